@@ -122,6 +122,9 @@ impl MapStoreAbi for FfiMapStore {
     fn pose(&self, hypothesis: usize) -> AbiResult<Pose2> {
         guard(|| ok(self.0.pose(hypothesis)))
     }
+    fn map_pose(&self, hypothesis: usize) -> AbiResult<Pose2> {
+        guard(|| ok(self.0.map_pose(hypothesis)))
+    }
     fn resolution(&self) -> AbiResult<f64> {
         guard(|| ok(self.0.resolution()))
     }

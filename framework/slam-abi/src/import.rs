@@ -93,6 +93,9 @@ impl MapStore for DynMapStore {
     fn pose(&self, hypothesis: usize) -> Pose2 {
         val(self.0.pose(hypothesis))
     }
+    fn map_pose(&self, hypothesis: usize) -> Pose2 {
+        val(self.0.map_pose(hypothesis))
+    }
     fn resolution(&self) -> f64 {
         val(self.0.resolution())
     }

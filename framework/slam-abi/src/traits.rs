@@ -71,6 +71,7 @@ pub trait MapStoreAbi: Send + Sync {
     fn init(&mut self, layout: &CellLayoutAbi, start: &Pose2) -> AbiResult<()>;
     fn hypotheses(&self) -> AbiResult<usize>;
     fn pose(&self, hypothesis: usize) -> AbiResult<Pose2>;
+    fn map_pose(&self, hypothesis: usize) -> AbiResult<Pose2>;
     fn resolution(&self) -> AbiResult<f64>;
     fn matching_grid(&self, hypothesis: usize) -> AbiResult<ROption<GridView<'_>>>;
     fn update(&mut self, step: &StepInfo, updates: RSlice<'_, HypothesisUpdate>) -> AbiResult<()>;

@@ -194,7 +194,15 @@ pub trait MapStore: Send + Sync {
     fn init(&mut self, layout: &CellLayout, start: &Pose2) -> Result<()>;
 
     fn hypotheses(&self) -> usize;
+    /// Pose at the last processed scan, in the frame the hypothesis' matching grid and the
+    /// tracker work in.
     fn pose(&self, hypothesis: usize) -> Pose2;
+    /// The same pose in the map frame, as known now: what the online trajectory records.
+    /// Differs from `pose` for stores whose local frame drifts from the map frame (submaps
+    /// placed by an optimiser). Default: `pose`.
+    fn map_pose(&self, hypothesis: usize) -> Pose2 {
+        self.pose(hypothesis)
+    }
     /// Resolution of the grids the store hands out, metres per cell.
     fn resolution(&self) -> f64;
 

@@ -202,6 +202,8 @@ pub fn run(
     let mut last_odom = start;
     let mut last_stamp = log.scans[0].stamp;
     let mut last_best = start;
+    // The best hypothesis' pose in the map frame, for the online trajectory.
+    let mut last_best_map = start;
     let mut last_anchor = 0usize;
     let mut previous_motion = Pose2::IDENTITY;
     let mut previous_dt = 0.0;
@@ -242,7 +244,7 @@ pub fn run(
             anchor_of_scan.push(last_anchor);
             online.push(StampedPose {
                 stamp: raw.stamp,
-                pose: last_best.compose(&motion.odometry),
+                pose: last_best_map.compose(&motion.odometry),
             });
             if let Some(p) = progress {
                 p(k + 1, log.scans.len());
@@ -372,8 +374,12 @@ pub fn run(
         optimize_if_requested(stages, &label, &mut out)?;
 
         let store = &stages.map_store;
-        let best_pose = guarded(label(StageKind::MapStore), || Ok(store.pose(store.best())))?;
+        let (best_pose, best_map_pose) = guarded(label(StageKind::MapStore), || {
+            let b = store.best();
+            Ok((store.pose(b), store.map_pose(b)))
+        })?;
         previous_motion = last_best.between(&best_pose);
+        last_best_map = best_map_pose;
         previous_dt = raw.stamp - last_stamp;
         last_best = best_pose;
         last_odom = odom_now;
@@ -382,7 +388,7 @@ pub fn run(
         anchor_of_scan.push(k);
         online.push(StampedPose {
             stamp: raw.stamp,
-            pose: best_pose,
+            pose: best_map_pose,
         });
         step += 1;
         if let Some(p) = progress {
