@@ -230,6 +230,13 @@ fn factories() -> &'static [Box<dyn PluginFactory>] {
 /// Builds the root module of a plugin library (used by [`export_plugin!`](crate::export_plugin)).
 pub fn library(make: fn() -> Vec<Box<dyn PluginFactory>>) -> SlamPluginLibRef {
     FACTORIES.get_or_init(make);
+    // A library has its own copy of std, hence its own panic hook. Every panic is caught at
+    // the boundary and reported by the host as an error naming the plugin, so the default
+    // hook's message and backtrace on stderr would only repeat it, in the middle of the
+    // host's output. `SLAM_PLUGIN_PANIC_HOOK=1` keeps the default hook for debugging.
+    if std::env::var_os("SLAM_PLUGIN_PANIC_HOOK").is_none_or(|v| v != "1") {
+        std::panic::set_hook(Box::new(|_| {}));
+    }
     SlamPluginLib {
         plugins,
         create_tracker,

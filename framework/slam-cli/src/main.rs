@@ -2,6 +2,7 @@
 
 mod assemble;
 mod commands;
+mod conformance;
 mod input;
 mod report;
 
@@ -47,6 +48,9 @@ enum Command {
     Plugins(commands::PluginsArgs),
     /// Evaluate a trajectory against relations or a ground-truth trajectory.
     Eval(commands::EvalArgs),
+    /// Check plugins (from libraries, or built in) against their stage's contract on
+    /// simulated data; exits with status 1 if one does not conform.
+    Conformance(conformance::ConformanceArgs),
 }
 
 fn main() -> ExitCode {
@@ -61,6 +65,11 @@ fn main() -> ExitCode {
         Command::Check(a) => commands::check(&a, cli.verbose),
         Command::Plugins(a) => commands::plugins(&a, cli.verbose),
         Command::Eval(a) => commands::eval(&a),
+        Command::Conformance(a) => match conformance::conformance(&a, cli.verbose) {
+            Ok(true) => Ok(()),
+            Ok(false) => return ExitCode::from(1),
+            Err(e) => Err(e),
+        },
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

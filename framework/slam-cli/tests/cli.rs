@@ -190,3 +190,44 @@ fn eval_prints_both_relations_variants() {
     );
     assert!(out.contains("ATE") || out.contains("ate"), "{out}");
 }
+
+#[test]
+fn conformance_reports_and_its_exit_status_says_whether_plugins_conform() {
+    let out = slam()
+        .args([
+            "conformance",
+            "--plugin",
+            "optimizer/none",
+            "--plugin",
+            "cell_model/tinyslam_blend",
+        ])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    assert!(
+        text.contains("optimizer plugin `none` (built-in): FAILS"),
+        "{text}"
+    );
+    assert!(text.contains("FAIL recovers a simulated loop"), "{text}");
+    assert!(
+        text.contains("grid cell model plugin `tinyslam_blend` (built-in): conforms"),
+        "{text}"
+    );
+
+    let (json, _) = run_ok(slam().args(["conformance", "--plugin", "tracker/odometry", "--json"]));
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v[0]["plugin"], "odometry");
+    assert!(
+        v[0]["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|c| c["outcome"] == "passed")
+    );
+
+    let e = run_err(slam().args(["conformance", "--plugin", "scan_matcher/nope"]));
+    assert!(e.contains("no scan matcher plugin `nope`"), "{e}");
+    let e = run_err(slam().args(["conformance", "--plugin", "matcher/x"]));
+    assert!(e.contains("unknown stage kind `matcher`"), "{e}");
+}

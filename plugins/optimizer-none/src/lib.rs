@@ -79,15 +79,41 @@ pub fn graph_cost(graph: &PoseGraphView<'_>) -> Result<f64> {
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct NoneOptimizer;
 
-impl Optimizer for NoneOptimizer {
-    fn optimize(&mut self, graph: &PoseGraphView<'_>) -> Result<OptimizeReport> {
-        if graph.fixed.len() != graph.poses.len() {
+/// Checks what every optimiser relies on: one fixed flag per pose, finite poses, edges between
+/// existing nodes with finite measurements and information.
+pub fn validate_graph(graph: &PoseGraphView<'_>) -> Result<()> {
+    let n = graph.poses.len();
+    if graph.fixed.len() != n {
+        return Err(SlamError::new(format!(
+            "pose graph has {n} poses but {} fixed flags",
+            graph.fixed.len()
+        )));
+    }
+    if let Some(i) = graph.poses.iter().position(|p| !p.is_finite()) {
+        return Err(SlamError::new(format!(
+            "pose graph node {i} has a non-finite pose"
+        )));
+    }
+    for (k, e) in graph.edges.iter().enumerate() {
+        if e.from as usize >= n || e.to as usize >= n {
             return Err(SlamError::new(format!(
-                "pose graph has {} poses but {} fixed flags",
-                graph.poses.len(),
-                graph.fixed.len()
+                "edge {k} ({}→{}) names a node outside the graph ({n} poses)",
+                e.from, e.to
             )));
         }
+        if !e.measurement.is_finite() || e.information.iter().any(|v| !v.is_finite()) {
+            return Err(SlamError::new(format!(
+                "edge {k} ({}→{}) has a non-finite measurement or information",
+                e.from, e.to
+            )));
+        }
+    }
+    Ok(())
+}
+
+impl Optimizer for NoneOptimizer {
+    fn optimize(&mut self, graph: &PoseGraphView<'_>) -> Result<OptimizeReport> {
+        validate_graph(graph)?;
         let cost = graph_cost(graph)?;
         Ok(OptimizeReport {
             poses: graph.poses.to_vec(),

@@ -1,0 +1,189 @@
+//! A stage inside a reference pipeline on a simulated world with ground truth.
+
+use slam_core::StageKind;
+use slam_core::params::ParamValues;
+use slam_engine::Stages;
+use slam_host::Registry;
+use slam_pipeline::{PluginCatalog, ResolvedPipeline, ResolvedStage};
+
+use crate::report::{Check, default_stage, no_panic};
+use crate::world::{Drive, office};
+
+/// The reference pipeline: tinySLAM as `pipelines/tinyslam.toml` configures it (odometry
+/// tracker, Monte-Carlo matcher, blended cells, the matcher's pose, one grid, no optimizer).
+const REFERENCE: [(StageKind, &str, &str); 6] = [
+    (StageKind::Tracker, "odometry", ""),
+    (
+        StageKind::ScanMatcher,
+        "monte_carlo",
+        "sigma_xy = 0.05\nsigma_theta = 0.2",
+    ),
+    (
+        StageKind::CellModel,
+        "tinyslam_blend",
+        "quality = 0.1953125\nhole_width = 0.6\nspan = 1",
+    ),
+    (StageKind::Fusion, "matcher_pose", ""),
+    (StageKind::MapStore, "single", ""),
+    (StageKind::Optimizer, "none", ""),
+];
+
+/// Scans of the simulated office drive a pipeline check runs on.
+const SCANS: usize = 300;
+/// ATE RMSE bound of a pipeline check, metres. On this drive the reference pipeline reaches
+/// 0.022 m, odometry alone (prediction-only fusion) 0.075 m, mean-probability cells in place of
+/// the blended ones 0.087 m (measured); a stage that breaks mapping ends far beyond.
+const ATE_BOUND: f64 = 0.15;
+
+/// The reference pipeline with `substitutions` (stage kind, plugin with its defaults) applied.
+pub fn reference_pipeline(
+    registry: &Registry,
+    substitutions: &[(StageKind, &str)],
+) -> Result<ResolvedPipeline, String> {
+    let stages = REFERENCE
+        .iter()
+        .map(|&(kind, name, params)| {
+            if let Some((_, sub)) = substitutions.iter().find(|(k, _)| *k == kind) {
+                return default_stage(registry, kind, sub);
+            }
+            let info = registry
+                .find(kind, name)
+                .ok_or_else(|| format!("the reference {kind} plugin `{name}` is missing"))?;
+            let params = ParamValues::from_toml_str(params, &info.params)?;
+            Ok(ResolvedStage {
+                kind,
+                plugin: name.to_owned(),
+                library: None,
+                info,
+                params,
+            })
+        })
+        .collect::<Result<Vec<_>, String>>()?;
+    Ok(ResolvedPipeline {
+        name: "conformance reference".into(),
+        description: None,
+        files: Vec::new(),
+        stages,
+    })
+}
+
+/// How a pipeline fared.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PipelineOutcome {
+    /// The stages do not fit together; the sentence says why (what `slam check` prints).
+    Refused(String),
+    /// The run failed with this error.
+    Failed(String),
+    /// The run finished: ATE RMSE against the simulator's truth, and the trajectory.
+    Ran {
+        ate_rmse: f64,
+        trajectory: Vec<slam_core::StampedPose>,
+    },
+}
+
+/// Runs `pipeline` on a drive with `threads` worker threads.
+fn run_on(
+    registry: &Registry,
+    pipeline: &ResolvedPipeline,
+    drive: &Drive,
+    seed: u64,
+    threads: usize,
+) -> PipelineOutcome {
+    let built = registry.build(pipeline, seed).map_err(|e| e.to_string());
+    let names = StageKind::ALL.map(|k| pipeline.stage(k).plugin.clone());
+    let mut stages = match built.and_then(|s| Stages::assemble(s, names).map_err(|e| e.to_string()))
+    {
+        Ok(s) => s,
+        Err(e) => return PipelineOutcome::Failed(e),
+    };
+    if let Err(e) = stages.check_compatibility() {
+        return PipelineOutcome::Refused(e.to_string());
+    }
+    let pool = match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
+        Ok(p) => p,
+        Err(e) => return PipelineOutcome::Failed(e.to_string()),
+    };
+    let out = match no_panic(|| pool.install(|| slam_engine::run(&drive.log, &mut stages, None))) {
+        Ok(Ok(o)) => o,
+        Ok(Err(e)) => return PipelineOutcome::Failed(e.to_string()),
+        Err(p) => return PipelineOutcome::Failed(p),
+    };
+    match slam_eval::evaluate_ate(&drive.truth, &out.trajectory, &Default::default()) {
+        Ok(r) => PipelineOutcome::Ran {
+            ate_rmse: r.translation.rmse,
+            trajectory: out.trajectory,
+        },
+        Err(e) => PipelineOutcome::Failed(format!("evaluation: {e}")),
+    }
+}
+
+/// Runs the reference pipeline with `substitutions` on the simulated office drive (300 scans,
+/// default noise and drift) with `threads` worker threads.
+pub fn run_substituted(
+    registry: &Registry,
+    substitutions: &[(StageKind, &str)],
+    seed: u64,
+    threads: usize,
+) -> PipelineOutcome {
+    match reference_pipeline(registry, substitutions) {
+        Ok(p) => run_on(registry, &p, &office(SCANS, true, 1), seed, threads),
+        Err(e) => PipelineOutcome::Failed(e),
+    }
+}
+
+fn bits(t: &[slam_core::StampedPose]) -> Vec<[u64; 3]> {
+    t.iter()
+        .map(|p| [p.pose.x, p.pose.y, p.pose.theta].map(f64::to_bits))
+        .collect()
+}
+
+pub(crate) fn checks(registry: &Registry, kind: StageKind, name: &str) -> Vec<Check> {
+    const RUNS: &str = "maps in the reference pipeline";
+    const SAME: &str = "thread count changes nothing";
+    // A matcher that reads extra layers runs with a cell model that provides them.
+    let mut subs = vec![(kind, name.to_owned())];
+    if kind == StageKind::ScanMatcher
+        && let Ok(slam_core::Stage::ScanMatcher(m)) = crate::report::create(registry, kind, name, 1)
+        && let Ok(layers) = no_panic(|| m.required_layers())
+        && !layers.is_empty()
+        && let Some((cells, _)) = crate::matcher::cells_for(registry, &layers)
+    {
+        subs.push((StageKind::CellModel, cells));
+    }
+    let subs: Vec<(StageKind, &str)> = subs.iter().map(|(k, n)| (*k, n.as_str())).collect();
+    let one = run_substituted(registry, &subs, 1, 1);
+    let (ate, trajectory) = match one {
+        PipelineOutcome::Refused(why) => {
+            return vec![Check::skip(
+                RUNS,
+                format!("the reference pipeline refuses it: {why}"),
+            )];
+        }
+        PipelineOutcome::Failed(e) => return vec![Check::fail(RUNS, e)],
+        PipelineOutcome::Ran {
+            ate_rmse,
+            trajectory,
+        } => (ate_rmse, trajectory),
+    };
+    let mut out = vec![Check::expect(
+        RUNS,
+        ate <= ATE_BOUND,
+        format!(
+            "ATE RMSE {ate:.3} m on {SCANS} simulated office scans (bound {ATE_BOUND} m; \
+             replacing the reference {kind})"
+        ),
+    )];
+    out.push(match run_substituted(registry, &subs, 1, 2) {
+        PipelineOutcome::Ran { trajectory: t2, .. } => Check::expect(
+            SAME,
+            bits(&t2) == bits(&trajectory),
+            if bits(&t2) == bits(&trajectory) {
+                "1 and 2 worker threads give bit-identical trajectories".to_owned()
+            } else {
+                "1 and 2 worker threads give different trajectories".to_owned()
+            },
+        ),
+        other => Check::fail(SAME, format!("the 2-thread run did not finish: {other:?}")),
+    });
+    out
+}
