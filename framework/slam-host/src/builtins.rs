@@ -11,5 +11,8 @@ pub fn factories() -> Vec<Box<dyn PluginFactory>> {
     all.extend(fusion_basic::plugins());
     all.extend(mapstore_single::plugins());
     all.extend(optimizer_none::plugins());
+    all.extend(cells_odds::plugins());
+    all.extend(matcher_least_squares::plugins());
+    all.extend(mapstore_submaps::plugins());
     all
 }

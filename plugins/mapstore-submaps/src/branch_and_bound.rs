@@ -1,0 +1,343 @@
+//! Cartographer's `FastCorrelativeScanMatcher2D`
+//! (`mapping/internal/2d/scan_matching/fast_correlative_scan_matcher_2d.cc`): a stack of
+//! precomputed max-grids and a depth-first branch-and-bound over (rotation, x, y).
+//!
+//! Level i of the stack holds, at cell (x, y), the maximum over the 2ⁱ × 2ⁱ cells from (x, y)
+//! up, as one byte (probability [0.1, 0.9] ↦ 0..=255, as `PrecomputationGrid2D`). A candidate
+//! at depth d covers the 2ᵈ × 2ᵈ offsets from its own, so its score on level d bounds every
+//! offset below it; level 0 is the grid itself.
+
+use matcher_least_squares::correlative::angular_step;
+use matcher_least_squares::filter::Point;
+use matcher_least_squares::solver::probability;
+use slam_core::grid::GridView;
+use slam_core::{Pose2, normalize_angle};
+
+const MIN_P: f32 = 0.1;
+const MAX_P: f32 = 0.9;
+
+/// Probability to a precomputation byte (`ComputeCellValue`).
+#[inline]
+fn to_byte(p: f32) -> u8 {
+    ((p.clamp(MIN_P, MAX_P) - MIN_P) * (255.0 / (MAX_P - MIN_P))).round() as u8
+}
+
+/// Mean byte to a score (`ToScore`).
+#[inline]
+fn to_score(sum: u64, n: usize) -> f64 {
+    MIN_P as f64 + (sum as f64 / n as f64) * ((MAX_P - MIN_P) as f64 / 255.0)
+}
+
+/// One level: a dense byte raster over cells [x0, x0 + w) × [y0, y0 + h).
+#[derive(Clone, Debug)]
+struct Level {
+    x0: i32,
+    y0: i32,
+    w: i32,
+    h: i32,
+    cells: Vec<u8>,
+}
+
+impl Level {
+    #[inline]
+    fn get(&self, ix: i32, iy: i32, outside: u8) -> u8 {
+        let (x, y) = (ix - self.x0, iy - self.y0);
+        if x < 0 || y < 0 || x >= self.w || y >= self.h {
+            outside
+        } else {
+            self.cells[(y * self.w + x) as usize]
+        }
+    }
+}
+
+/// The precomputation grids of one submap.
+#[derive(Clone, Debug)]
+pub struct PrecomputationStack {
+    levels: Vec<Level>,
+    resolution: f64,
+    /// Byte of cells outside the grid (the unknown probability).
+    outside: u8,
+}
+
+impl PrecomputationStack {
+    /// Builds `depth` levels from layer 0 of a grid; unobserved cells read as `unknown`.
+    pub fn new(grid: &GridView<'_>, unknown: f32, depth: u32) -> Self {
+        let outside = to_byte(unknown);
+        let resolution = grid.resolution();
+        let Some((bx0, by0, bx1, by1)) = grid.written_bounds() else {
+            return PrecomputationStack {
+                levels: Vec::new(),
+                resolution,
+                outside,
+            };
+        };
+        let (w, h) = (bx1 - bx0, by1 - by0);
+        let mut cells = vec![0u8; (w * h) as usize];
+        for y in 0..h {
+            for x in 0..w {
+                cells[(y * w + x) as usize] = to_byte(probability(grid, unknown, bx0 + x, by0 + y));
+            }
+        }
+        let mut levels = vec![Level {
+            x0: bx0,
+            y0: by0,
+            w,
+            h,
+            cells,
+        }];
+        for i in 1..depth.max(1) {
+            let prev = levels.last().expect("level 0 exists");
+            let half = 1i32 << (i - 1);
+            // Window [x, x + 2ⁱ) is two windows of 2ⁱ⁻¹: from x and from x + 2ⁱ⁻¹.
+            let (x0, y0, w, h) = (prev.x0 - half, prev.y0 - half, prev.w + half, prev.h + half);
+            let mut cells = vec![0u8; (w * h) as usize];
+            for y in 0..h {
+                for x in 0..w {
+                    let (ix, iy) = (x0 + x, y0 + y);
+                    cells[(y * w + x) as usize] = prev
+                        .get(ix, iy, outside)
+                        .max(prev.get(ix + half, iy, outside))
+                        .max(prev.get(ix, iy + half, outside))
+                        .max(prev.get(ix + half, iy + half, outside));
+                }
+            }
+            levels.push(Level {
+                x0,
+                y0,
+                w,
+                h,
+                cells,
+            });
+        }
+        PrecomputationStack {
+            levels,
+            resolution,
+            outside,
+        }
+    }
+
+    pub fn depth(&self) -> usize {
+        self.levels.len()
+    }
+
+    /// Bytes held, for the run report.
+    pub fn bytes(&self) -> usize {
+        self.levels.iter().map(|l| l.cells.len()).sum()
+    }
+
+    fn sum(&self, level: usize, cells: &[(i32, i32)], dx: i32, dy: i32) -> u64 {
+        let l = &self.levels[level];
+        cells
+            .iter()
+            .map(|&(x, y)| l.get(x + dx, y + dy, self.outside) as u64)
+            .sum()
+    }
+}
+
+/// Search window and acceptance of a branch-and-bound match.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BnbOptions {
+    pub linear_search_window: f64,
+    pub angular_search_window: f64,
+    pub min_score: f64,
+}
+
+/// The rotated, discretised scans of a search (`GenerateRotatedScans` + `DiscretizeScans`).
+struct Search {
+    step: f64,
+    n_ang: i32,
+    n_lin: i32,
+    scans: Vec<Vec<(i32, i32)>>,
+}
+
+fn discretize(
+    stack: &PrecomputationStack,
+    points: &[Point],
+    initial: &Pose2,
+    o: &BnbOptions,
+) -> Search {
+    let res = stack.resolution;
+    let step = angular_step(points, res);
+    let n_ang = (o.angular_search_window / step).ceil() as i32;
+    let n_lin = (o.linear_search_window / res).ceil() as i32;
+    let scans = (-n_ang..=n_ang)
+        .map(|k| {
+            let p = Pose2::new(initial.x, initial.y, initial.theta + k as f64 * step);
+            points
+                .iter()
+                .map(|&(px, py)| {
+                    let (x, y) = p.transform_point(px, py);
+                    ((x / res).floor() as i32, (y / res).floor() as i32)
+                })
+                .collect()
+        })
+        .collect();
+    Search {
+        step,
+        n_ang,
+        n_lin,
+        scans,
+    }
+}
+
+/// A candidate: rotated scan index, offsets in cells, and its score as a byte sum.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Candidate {
+    scan: usize,
+    dx: i32,
+    dy: i32,
+    sum: u64,
+}
+
+/// Sorts by score, best first; ties in (scan, dx, dy) order so the search is deterministic.
+fn sort_candidates(c: &mut [Candidate]) {
+    c.sort_by(|a, b| {
+        b.sum
+            .cmp(&a.sum)
+            .then(a.scan.cmp(&b.scan))
+            .then(a.dx.cmp(&b.dx))
+            .then(a.dy.cmp(&b.dy))
+    });
+}
+
+/// The result of a match: the pose, its score and how many candidates were scored.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BnbMatch {
+    pub pose: Pose2,
+    pub score: f64,
+    pub evaluations: u64,
+}
+
+fn to_pose(s: &Search, initial: &Pose2, res: f64, c: &Candidate) -> Pose2 {
+    let k = c.scan as i32 - s.n_ang;
+    Pose2::new(
+        initial.x + c.dx as f64 * res,
+        initial.y + c.dy as f64 * res,
+        normalize_angle(initial.theta + k as f64 * s.step),
+    )
+}
+
+/// Branch and bound around `initial` (grid frame): the best pose whose score exceeds
+/// `min_score`, or None.
+pub fn match_bnb(
+    stack: &PrecomputationStack,
+    points: &[Point],
+    initial: &Pose2,
+    o: &BnbOptions,
+) -> Option<BnbMatch> {
+    if points.is_empty() || stack.depth() == 0 {
+        return None;
+    }
+    let s = discretize(stack, points, initial, o);
+    let n = points.len();
+    let top = stack.depth() - 1;
+    let stride = 1i32 << top;
+    let mut evaluations = 0u64;
+    let mut candidates = Vec::new();
+    for (scan, cells) in s.scans.iter().enumerate() {
+        let mut dx = -s.n_lin;
+        while dx <= s.n_lin {
+            let mut dy = -s.n_lin;
+            while dy <= s.n_lin {
+                candidates.push(Candidate {
+                    scan,
+                    dx,
+                    dy,
+                    sum: stack.sum(top, cells, dx, dy),
+                });
+                dy += stride;
+            }
+            dx += stride;
+        }
+    }
+    evaluations += candidates.len() as u64;
+    sort_candidates(&mut candidates);
+    // min_score as a byte sum: a candidate must beat it strictly.
+    let min_sum = (((o.min_score - MIN_P as f64) * 255.0 / (MAX_P - MIN_P) as f64) * n as f64)
+        .max(0.0)
+        .floor() as u64;
+    let best = branch(stack, &s, candidates, top, min_sum, &mut evaluations)?;
+    Some(BnbMatch {
+        pose: to_pose(&s, initial, stack.resolution, &best),
+        score: to_score(best.sum, n),
+        evaluations,
+    })
+}
+
+fn branch(
+    stack: &PrecomputationStack,
+    s: &Search,
+    candidates: Vec<Candidate>,
+    depth: usize,
+    min_sum: u64,
+    evaluations: &mut u64,
+) -> Option<Candidate> {
+    if depth == 0 {
+        return candidates.first().copied().filter(|c| c.sum > min_sum);
+    }
+    let mut best: Option<Candidate> = None;
+    let mut bar = min_sum;
+    for c in candidates {
+        if c.sum <= bar {
+            break;
+        }
+        let half = 1i32 << (depth - 1);
+        let mut children = Vec::with_capacity(4);
+        for ox in [0, half] {
+            if c.dx + ox > s.n_lin {
+                break;
+            }
+            for oy in [0, half] {
+                if c.dy + oy > s.n_lin {
+                    break;
+                }
+                let (dx, dy) = (c.dx + ox, c.dy + oy);
+                children.push(Candidate {
+                    scan: c.scan,
+                    dx,
+                    dy,
+                    sum: stack.sum(depth - 1, &s.scans[c.scan], dx, dy),
+                });
+            }
+        }
+        *evaluations += children.len() as u64;
+        sort_candidates(&mut children);
+        if let Some(b) = branch(stack, s, children, depth - 1, bar, evaluations) {
+            bar = b.sum;
+            best = Some(b);
+        }
+    }
+    best
+}
+
+/// Scores every candidate of the window on level 0: what branch and bound must agree with.
+pub fn match_exhaustive(
+    stack: &PrecomputationStack,
+    points: &[Point],
+    initial: &Pose2,
+    o: &BnbOptions,
+) -> Option<(Vec<Pose2>, f64)> {
+    if points.is_empty() || stack.depth() == 0 {
+        return None;
+    }
+    let s = discretize(stack, points, initial, o);
+    let mut best_sum = 0u64;
+    let mut best: Vec<Pose2> = Vec::new();
+    for (scan, cells) in s.scans.iter().enumerate() {
+        for dx in -s.n_lin..=s.n_lin {
+            for dy in -s.n_lin..=s.n_lin {
+                let sum = stack.sum(0, cells, dx, dy);
+                let c = Candidate { scan, dx, dy, sum };
+                if sum > best_sum {
+                    best_sum = sum;
+                    best.clear();
+                }
+                if sum == best_sum {
+                    best.push(to_pose(&s, initial, stack.resolution, &c));
+                }
+            }
+        }
+    }
+    let score = to_score(best_sum, points.len());
+    (score > o.min_score).then_some((best, score))
+}

@@ -1,0 +1,210 @@
+use super::*;
+use crate::branch_and_bound::match_exhaustive;
+use slam_core::grid::TiledGrid;
+use slam_core::params::ParamValues;
+use slam_core::rng::{stream, uniform01};
+
+/// A random grid: blobs of occupied cells on observed free space, some cells left unknown.
+fn random_grid(seed: u64) -> TiledGrid {
+    let mut rng = stream(seed, &[1]);
+    let mut g = TiledGrid::new(0.05, vec![0.5]);
+    let keys: Vec<TileKey> = (-2..2)
+        .flat_map(|tx| (-2..2).map(move |ty| TileKey { tx, ty }))
+        .collect();
+    let mut v = g.view_mut(&keys);
+    for iy in -64..64 {
+        for ix in -64..64 {
+            let r = uniform01(&mut rng) as f32;
+            let p = if r < 0.1 {
+                0.5 // unknown
+            } else if r < 0.3 {
+                0.6 + 0.3 * uniform01(&mut rng) as f32
+            } else {
+                0.1 + 0.3 * uniform01(&mut rng) as f32
+            };
+            v.cell_mut(ix, iy).unwrap()[0] = p;
+        }
+    }
+    g
+}
+
+#[test]
+fn branch_and_bound_finds_the_exhaustive_optimum() {
+    for seed in 0..6u64 {
+        let g = random_grid(seed);
+        let mut rng = stream(seed, &[2]);
+        let points: Vec<Point> = (0..40)
+            .map(|_| {
+                (
+                    3.0 * uniform01(&mut rng) - 1.5,
+                    3.0 * uniform01(&mut rng) - 1.5,
+                )
+            })
+            .collect();
+        let depth = 1 + (seed as u32 % 4) * 2;
+        let stack = PrecomputationStack::new(&g.view(), 0.1, depth);
+        let o = BnbOptions {
+            linear_search_window: 0.6,
+            angular_search_window: 0.1,
+            min_score: 0.2,
+        };
+        let initial = Pose2::new(0.1, -0.2, 0.3);
+        let bnb = match_bnb(&stack, &points, &initial, &o).expect("a match above 0.2");
+        let (best, score) = match_exhaustive(&stack, &points, &initial, &o).expect("exists");
+        assert!(
+            (bnb.score - score).abs() < 1e-12,
+            "seed {seed} depth {depth}: {} vs {score}",
+            bnb.score
+        );
+        assert!(best.contains(&bnb.pose), "seed {seed}: {:?}", bnb.pose);
+        assert!(bnb.evaluations > 0);
+    }
+}
+
+#[test]
+fn branch_and_bound_rejects_below_min_score() {
+    let g = random_grid(9);
+    let stack = PrecomputationStack::new(&g.view(), 0.1, 4);
+    let points = vec![(0.3, 0.1), (-0.5, 0.7)];
+    let o = BnbOptions {
+        linear_search_window: 0.3,
+        angular_search_window: 0.05,
+        min_score: 0.9,
+    };
+    assert!(match_bnb(&stack, &points, &Pose2::IDENTITY, &o).is_none());
+    assert!(match_exhaustive(&stack, &points, &Pose2::IDENTITY, &o).is_none());
+}
+
+#[test]
+fn precomputation_levels_bound_their_windows() {
+    let g = random_grid(4);
+    let stack = PrecomputationStack::new(&g.view(), 0.1, 4);
+    let pts = [(0.0, 0.0)];
+    let o = BnbOptions {
+        linear_search_window: 0.0,
+        angular_search_window: 0.0,
+        min_score: 0.1,
+    };
+    // The single point at every offset: level-0 scores equal the cell's probability.
+    let m = match_bnb(&stack, &pts, &Pose2::new(0.52, 0.33, 0.0), &o).unwrap();
+    let p = g.view().occupancy(10, 6) as f64;
+    assert!(
+        (m.score - p.clamp(0.1, 0.9)).abs() < 0.8 / 255.0,
+        "{} vs {p}",
+        m.score
+    );
+}
+
+#[test]
+fn sampler_lets_through_its_ratio() {
+    let mut s = FixedRatioSampler::default();
+    let n = (0..1000).filter(|_| s.pulse(0.3)).count();
+    assert_eq!(n, 300);
+}
+
+fn layout() -> CellLayout {
+    CellLayout {
+        names: vec!["occupancy".into()],
+        defaults: vec![0.5],
+    }
+}
+
+fn step(i: u64, stamp: f64) -> StepInfo {
+    StepInfo {
+        step: i,
+        scan_index: i,
+        stamp,
+    }
+}
+
+fn upd(pose: Pose2) -> HypothesisUpdate {
+    HypothesisUpdate {
+        predicted: pose,
+        pose,
+        quality: 1.0,
+        matched: true,
+        score: 0.5,
+        log_likelihood: 0.0,
+    }
+}
+
+#[test]
+fn motion_filter_and_active_submaps_follow_cartographer() {
+    let mut s = SubmapGraphStore::new(SubmapParams {
+        num_range_data: 3,
+        optimize_every_n_nodes: 4,
+        ..Default::default()
+    });
+    s.init(&layout(), &Pose2::IDENTITY).unwrap();
+    let fp = vec![vec![TileKey { tx: 0, ty: 0 }]];
+    let mut graphs = 0;
+    for i in 0..40u64 {
+        // 0.1 m per step: every second scan moves 0.2 m past the last node... (> 0.2 only
+        // every third), so some scans are filtered.
+        let pose = Pose2::new(0.07 * i as f64, 0.0, 0.0);
+        s.update(&step(i, 0.1 * i as f64), &[upd(pose)]).unwrap();
+        let n_targets = s.insertion_targets(&fp).unwrap().len();
+        s.end_step(&step(i, 0.1 * i as f64)).unwrap();
+        if s.new_node {
+            assert!(n_targets == 2 || n_targets == 3, "{n_targets}");
+        } else {
+            assert_eq!(n_targets, 0);
+        }
+        assert!(s.active.len() <= 2);
+        if let Some(g) = s.pose_graph() {
+            graphs += 1;
+            assert_eq!(g.poses.len(), s.submaps.len() + s.nodes.len());
+            assert!(g.fixed[0]);
+            let report = OptimizeReport {
+                poses: g.poses.clone(),
+                ..Default::default()
+            };
+            s.apply_optimization(&report).unwrap();
+        }
+    }
+    let (nodes, submaps) = s.counts();
+    // Nodes every 3 scans (0.21 m > 0.2 m), the first scan too.
+    assert_eq!(nodes, 14);
+    // A new submap every 3 nodes.
+    assert_eq!(submaps, 5);
+    assert!(s.submaps[0].finished && s.submaps[0].nodes.len() == 6);
+    assert_eq!(graphs, 3);
+    assert_eq!(s.trajectory(0).len(), 40);
+    let tr = s.trajectory(0);
+    assert!((tr[39].pose.x - 0.07 * 39.0).abs() < 1e-12);
+    s.finish().unwrap();
+    assert!(s.pose_graph().is_some(), "final graph after finish");
+}
+
+#[test]
+fn time_alone_makes_a_node() {
+    let mut s = SubmapGraphStore::new(SubmapParams::default());
+    s.init(&layout(), &Pose2::IDENTITY).unwrap();
+    s.update(&step(0, 0.0), &[upd(Pose2::IDENTITY)]).unwrap();
+    s.update(&step(1, 4.0), &[upd(Pose2::IDENTITY)]).unwrap();
+    assert!(!s.new_node);
+    s.update(&step(2, 5.5), &[upd(Pose2::IDENTITY)]).unwrap();
+    assert!(s.new_node);
+    s.update(&step(3, 5.6), &[upd(Pose2::new(0.0, 0.0, 0.02))])
+        .unwrap();
+    assert!(s.new_node, "1° turned");
+}
+
+#[test]
+fn bad_input_is_an_error() {
+    let mut s = SubmapGraphStore::new(SubmapParams::default());
+    assert!(s.update(&step(0, 0.0), &[upd(Pose2::IDENTITY)]).is_err());
+    s.init(&layout(), &Pose2::IDENTITY).unwrap();
+    assert!(s.update(&step(0, 0.0), &[]).is_err());
+    assert!(
+        s.update(&step(0, 0.0), &[upd(Pose2::new(f64::NAN, 0.0, 0.0))])
+            .is_err()
+    );
+    assert!(s.apply_optimization(&OptimizeReport::default()).is_err());
+    let f = &plugins()[0];
+    let info = f.info();
+    assert!(matches!(
+        f.create(&ParamValues::defaults(&info.params), 0).unwrap(),
+        Stage::MapStore(_)
+    ));
+}

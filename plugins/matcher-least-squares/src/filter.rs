@@ -1,0 +1,97 @@
+//! Point-cloud filters of Cartographer's `sensor/internal/voxel_filter.cc`.
+
+use std::collections::HashSet;
+
+/// A 2D point in the sensor's (base) frame, metres.
+pub type Point = (f64, f64);
+
+/// Keeps the first point of every `size`-sided voxel, in input order.
+pub fn voxel_filter(points: &[Point], size: f64) -> Vec<Point> {
+    if size <= 0.0 {
+        return points.to_vec();
+    }
+    let mut seen: HashSet<(i64, i64)> = HashSet::with_capacity(points.len());
+    points
+        .iter()
+        .copied()
+        .filter(|&(x, y)| seen.insert(((x / size).floor() as i64, (y / size).floor() as i64)))
+        .collect()
+}
+
+/// Parameters of the adaptive voxel filter (`AdaptiveVoxelFilterOptions`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdaptiveVoxel {
+    pub max_length: f64,
+    pub min_num_points: usize,
+    pub max_range: f64,
+}
+
+/// Cartographer's `AdaptiveVoxelFilter`: points within `max_range`, voxel-filtered with the
+/// largest edge (at most `max_length`, found by halving then bisecting to 10 %) that still
+/// leaves `min_num_points`; clouds already that small are kept whole.
+pub fn adaptive_voxel_filter(points: &[Point], o: &AdaptiveVoxel) -> Vec<Point> {
+    let cloud: Vec<Point> = points
+        .iter()
+        .copied()
+        .filter(|p| p.0.hypot(p.1) <= o.max_range)
+        .collect();
+    if cloud.len() <= o.min_num_points {
+        return cloud;
+    }
+    let mut result = voxel_filter(&cloud, o.max_length);
+    if result.len() >= o.min_num_points {
+        return result;
+    }
+    let mut high = o.max_length;
+    while high > 1e-2 * o.max_length {
+        let mut low = high / 2.0;
+        result = voxel_filter(&cloud, low);
+        if result.len() >= o.min_num_points {
+            while (high - low) / low > 1e-1 {
+                let mid = (low + high) / 2.0;
+                let candidate = voxel_filter(&cloud, mid);
+                if candidate.len() >= o.min_num_points {
+                    low = mid;
+                    result = candidate;
+                } else {
+                    high = mid;
+                }
+            }
+            return result;
+        }
+        high /= 2.0;
+    }
+    result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn voxel_keeps_first_point_per_voxel() {
+        let pts = [(0.01, 0.01), (0.02, 0.02), (0.3, 0.0), (-0.01, 0.0)];
+        assert_eq!(
+            voxel_filter(&pts, 0.1),
+            vec![(0.01, 0.01), (0.3, 0.0), (-0.01, 0.0)]
+        );
+    }
+
+    #[test]
+    fn adaptive_filter_reaches_min_points_with_coarsest_edge() {
+        let pts: Vec<Point> = (0..1000)
+            .map(|i| (i as f64 * 0.01, (i % 10) as f64 * 0.01))
+            .collect();
+        let o = AdaptiveVoxel {
+            max_length: 0.5,
+            min_num_points: 200,
+            max_range: 50.0,
+        };
+        let out = adaptive_voxel_filter(&pts, &o);
+        assert!(out.len() >= 200 && out.len() < 1000, "{}", out.len());
+        let small = &pts[..150];
+        assert_eq!(adaptive_voxel_filter(small, &o).len(), 150);
+        let far = [(60.0, 0.0), (1.0, 0.0)];
+        assert_eq!(adaptive_voxel_filter(&far, &o), vec![(1.0, 0.0)]);
+    }
+}

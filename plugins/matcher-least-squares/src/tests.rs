@@ -1,0 +1,183 @@
+use super::*;
+use cells_odds::{OddsParams, ProbabilityOdds};
+use slam_core::grid::TiledGrid;
+use slam_core::params::ParamValues;
+use slam_core::stages::CellModel;
+use slam_core::{Scan, StampedPose};
+
+/// Noise-free simulated scans of the office world with their true poses.
+fn office() -> (Vec<Scan>, Vec<StampedPose>) {
+    let cfg = slam_sim::SimConfig {
+        world: "office".into(),
+        seed: 3,
+        ..Default::default()
+    }
+    .without_noise();
+    let out = slam_sim::simulate(&cfg).unwrap();
+    let log = out.log;
+    let scans = log
+        .scans
+        .iter()
+        .enumerate()
+        .map(|(k, r)| {
+            Scan::from_readings(
+                r.stamp,
+                k as u64,
+                &log.laser_offset,
+                r.angle_min,
+                r.angle_increment,
+                r.range_min,
+                r.range_max,
+                &r.ranges,
+            )
+            .0
+        })
+        .collect();
+    (scans, out.ground_truth)
+}
+
+/// A submap-like grid: scans `range` inserted at their true poses.
+fn map_of(scans: &[Scan], gt: &[StampedPose], range: std::ops::Range<usize>) -> TiledGrid {
+    let cells = ProbabilityOdds::new(OddsParams::default()).unwrap();
+    let mut g = TiledGrid::new(0.05, vec![0.5]);
+    for k in range {
+        let fp = cells.footprint(&scans[k].view(), &gt[k].pose, 0.05);
+        cells
+            .integrate(&mut g.view_mut(&fp), &scans[k].view(), &gt[k].pose, 1.0)
+            .unwrap();
+    }
+    g
+}
+
+fn err(a: &Pose2, b: &Pose2) -> (f64, f64) {
+    (
+        (a.x - b.x).hypot(a.y - b.y),
+        slam_core::normalize_angle(a.theta - b.theta).abs(),
+    )
+}
+
+#[test]
+fn least_squares_converges_from_perturbed_starts() {
+    let (scans, gt) = office();
+    let grid = map_of(&scans, &gt, 0..60);
+    let view = grid.view();
+    // Occupied space alone: the optimum is the true pose.
+    let m = LeastSquaresMatcher::new(LeastSquaresParams {
+        translation_weight: 0.0,
+        rotation_weight: 0.0,
+        ..Default::default()
+    })
+    .unwrap();
+    let ctx = MatchContext {
+        step: 0,
+        hypothesis: 0,
+    };
+    let mut worst = (0.0f64, 0.0f64);
+    for (i, k) in [20usize, 35, 50].into_iter().enumerate() {
+        for (j, d) in [
+            (0.04, -0.03, 0.02),
+            (-0.05, 0.02, -0.025),
+            (0.03, 0.04, 0.0),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let truth = gt[k].pose;
+            let guess = truth.compose(&Pose2::new(d.0, d.1, d.2));
+            let r = m.match_scan(&scans[k].view(), &view, &guess, &ctx).unwrap();
+            let (et, er) = err(&r.pose, &truth);
+            let (gt_, gr) = err(&guess, &truth);
+            eprintln!("scan {k} start {i}/{j}: {gt_:.3} m {gr:.3} rad -> {et:.4} m {er:.4} rad");
+            assert!(r.score >= r.initial_score);
+            worst = (worst.0.max(et), worst.1.max(er));
+        }
+    }
+    // Half a cell: the map itself holds each wall in 5 cm cells.
+    assert!(worst.0 < 0.02 && worst.1 < 0.004, "worst {worst:?}");
+}
+
+#[test]
+fn default_weights_with_correlative_search_improve_the_guess() {
+    let (scans, gt) = office();
+    let grid = map_of(&scans, &gt, 0..60);
+    let m = LeastSquaresMatcher::new(LeastSquaresParams {
+        use_online_correlative_scan_matching: true,
+        ..Default::default()
+    })
+    .unwrap();
+    let ctx = MatchContext {
+        step: 0,
+        hypothesis: 0,
+    };
+    let truth = gt[40].pose;
+    let guess = truth.compose(&Pose2::new(0.04, -0.03, 0.02));
+    let r = m
+        .match_scan(&scans[40].view(), &grid.view(), &guess, &ctx)
+        .unwrap();
+    let (et, er) = err(&r.pose, &truth);
+    let (gt_, gr) = err(&guess, &truth);
+    eprintln!("{et} {er} from {gt_} {gr}");
+    // The search takes out the rotation; the translation residual then pulls the pose back
+    // toward the guess's translation (Cartographer passes the prediction as its target).
+    assert!(et < gt_ && er < 0.25 * gr, "{et} {er} from {gt_} {gr}");
+}
+
+#[test]
+fn correlative_search_finds_large_offsets() {
+    let (scans, gt) = office();
+    let grid = map_of(&scans, &gt, 0..60);
+    let m = LeastSquaresMatcher::new(LeastSquaresParams {
+        use_online_correlative_scan_matching: true,
+        ..Default::default()
+    })
+    .unwrap();
+    let truth = gt[30].pose;
+    let guess = truth.compose(&Pose2::new(0.08, -0.07, 0.2));
+    let points = m.points(&scans[30].view());
+    let (pose, score, n) = correlative_search(
+        &points,
+        &grid.view(),
+        &guess,
+        &CorrelativeOptions {
+            linear_search_window: 0.1,
+            angular_search_window: 0.35,
+            translation_delta_cost_weight: 0.1,
+            rotation_delta_cost_weight: 0.1,
+            unknown_probability: 0.1,
+        },
+    );
+    let (et, er) = err(&pose, &truth);
+    assert!(n > 1000 && score > 0.3, "{n} {score}");
+    assert!(et < 0.06 && er < 0.02, "{et} {er}");
+}
+
+#[test]
+fn bad_input_is_an_error() {
+    assert!(
+        LeastSquaresMatcher::new(LeastSquaresParams {
+            min_range: 5.0,
+            max_range: 1.0,
+            ..Default::default()
+        })
+        .is_err()
+    );
+    let m = LeastSquaresMatcher::new(LeastSquaresParams::default()).unwrap();
+    let g = TiledGrid::new(0.05, vec![0.5]);
+    let s = Scan::default();
+    let ctx = MatchContext {
+        step: 0,
+        hypothesis: 0,
+    };
+    let nan = Pose2::new(f64::NAN, 0.0, 0.0);
+    assert!(m.match_scan(&s.view(), &g.view(), &nan, &ctx).is_err());
+    let r = m
+        .match_scan(&s.view(), &g.view(), &Pose2::IDENTITY, &ctx)
+        .unwrap();
+    assert_eq!(r.pose, Pose2::IDENTITY);
+    let f = &plugins()[0];
+    let info = f.info();
+    assert!(matches!(
+        f.create(&ParamValues::defaults(&info.params), 0).unwrap(),
+        Stage::ScanMatcher(_)
+    ));
+}
