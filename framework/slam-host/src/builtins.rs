@@ -11,5 +11,6 @@ pub fn factories() -> Vec<Box<dyn PluginFactory>> {
     all.extend(fusion_basic::plugins());
     all.extend(mapstore_single::plugins());
     all.extend(optimizer_none::plugins());
+    all.extend(optimizer_sparse::plugins());
     all
 }

@@ -3,8 +3,10 @@ Optimizer plugin `"none"`: returns the poses unchanged, but reports the graph's 
 
 The edge error is the usual pose-graph residual `e = t2v(Z⁻¹ · (Xᵢ⁻¹ · Xⱼ))`: the translation
 and wrapped heading of the discrepancy between measured and current relative pose (g2o's
-`EdgeSE2::computeError`). The cost is `Σ ρ(eᵀ Ω e)`, ρ the edge's robust kernel (identity for
-`RobustKernel::None`), so a no-op run reports the same figure a real optimiser would start from.
+`EdgeSE2::computeError`). The reported cost is `½ Σ ρ(eᵀ Ω e)`, ρ the edge's robust kernel
+(identity for `RobustKernel::None`), the convention of `sparse_pose_adjustment` (and Ceres), so a
+no-op run reports the same figure a real optimiser would start from; [`graph_cost`] is the sum
+without the ½ (g2o's χ² for robust-free edges).
 [`edge_error`], [`edge_cost`] and [`graph_cost`] are public for other optimisers and tests.
 */
 
@@ -88,7 +90,7 @@ impl Optimizer for NoneOptimizer {
                 graph.fixed.len()
             )));
         }
-        let cost = graph_cost(graph)?;
+        let cost = 0.5 * graph_cost(graph)?;
         Ok(OptimizeReport {
             poses: graph.poses.to_vec(),
             iterations: 0,
@@ -202,8 +204,8 @@ mod tests {
         assert_eq!(r.poses, g.poses);
         assert_eq!(r.iterations, 0);
         assert!(r.converged);
-        // 0.01 + 0.01 (edge 0) + 1.0 (edge 1) + 0 (edge 2).
-        assert!((r.initial_cost - 1.02).abs() < 1e-12, "{}", r.initial_cost);
+        // ½(0.01 + 0.01 (edge 0) + 1.0 (edge 1) + 0 (edge 2)).
+        assert!((r.initial_cost - 0.51).abs() < 1e-12, "{}", r.initial_cost);
         assert_eq!(r.initial_cost, r.final_cost);
     }
 
