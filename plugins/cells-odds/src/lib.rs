@@ -17,7 +17,7 @@ inserter (`mapping/2d/probability_grid_range_data_inserter_2d.cc`, `mapping/prob
   precision gives that set).
 */
 
-use slam_core::grid::{GridViewMut, TILE_SHIFT, TileKey};
+use slam_core::grid::{GridViewMut, TileKey, tiles_on_segment};
 use slam_core::stages::{CellLayout, CellModel};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory};
 
@@ -160,6 +160,29 @@ impl ProbabilityOdds {
         self.level_value[t[self.level_of(p) as usize] as usize]
     }
 
+    /// Calls `visit(end x, end y, is a return)` for every ray of the scan, in beam order.
+    fn rays(&self, scan: &ScanView<'_>, pose: &Pose2, mut visit: impl FnMut(f64, f64, bool)) {
+        let p = &self.params;
+        let (ox, oy) = scan.origin_in_world(pose);
+        let (s, c) = pose.theta.sin_cos();
+        for b in scan.beams() {
+            let r = b.range as f64;
+            if !r.is_finite() || r < 0.0 {
+                continue;
+            }
+            let (dx, dy) = (
+                c * b.dir_x as f64 - s * b.dir_y as f64,
+                s * b.dir_x as f64 + c * b.dir_y as f64,
+            );
+            if b.hit && r >= p.min_range && r <= p.max_range {
+                visit(ox + r * dx, oy + r * dy, true);
+            } else if (b.hit && r > p.max_range) || (!b.hit && p.no_return_rays) {
+                let l = p.missing_data_ray_length;
+                visit(ox + l * dx, oy + l * dy, false);
+            }
+        }
+    }
+
     /// Walks every cell `integrate` changes: hit cells first (`visit(ix, iy, true)`), then
     /// the cells of the free rays (`visit(ix, iy, false)`), in the order they are applied.
     fn trace(
@@ -169,39 +192,16 @@ impl ProbabilityOdds {
         res: f64,
         mut visit: impl FnMut(i32, i32, bool),
     ) {
-        let p = &self.params;
         let (ox, oy) = scan.origin_in_world(pose);
-        let (s, c) = pose.theta.sin_cos();
-        let dir = |b: &slam_core::Beam| {
-            (
-                c * b.dir_x as f64 - s * b.dir_y as f64,
-                s * b.dir_x as f64 + c * b.dir_y as f64,
-            )
-        };
-        // A beam's ray: (end x, end y, is a return).
-        let rays = scan.beams().iter().filter_map(|b| {
-            let r = b.range as f64;
-            if !r.is_finite() || r < 0.0 {
-                return None;
-            }
-            let (dx, dy) = dir(b);
-            if b.hit && r >= p.min_range && r <= p.max_range {
-                Some((ox + r * dx, oy + r * dy, true))
-            } else if (b.hit && r > p.max_range) || (!b.hit && p.no_return_rays) {
-                let l = p.missing_data_ray_length;
-                Some((ox + l * dx, oy + l * dy, false))
-            } else {
-                None
-            }
-        });
-        let rays: Vec<(f64, f64, bool)> = rays.collect();
+        let mut rays: Vec<(f64, f64, bool)> = Vec::with_capacity(scan.beams().len());
+        self.rays(scan, pose, |x, y, ret| rays.push((x, y, ret)));
         for &(x, y, ret) in &rays {
             if ret {
                 let (ix, iy) = cell_of(x, y, res);
                 visit(ix, iy, true);
             }
         }
-        if p.insert_free_space {
+        if self.params.insert_free_space {
             for &(x, y, _) in &rays {
                 traverse(res, ox, oy, x, y, |ix, iy| visit(ix, iy, false));
             }
@@ -277,16 +277,13 @@ impl CellModel for ProbabilityOdds {
         }
     }
 
+    /// The tiles the rays cross, traced at tile granularity (32× fewer steps than the cells;
+    /// a tile boundary is a cell boundary, so the cells `integrate` visits lie in these tiles).
     fn footprint(&self, scan: &ScanView<'_>, pose: &Pose2, resolution: f64) -> Vec<TileKey> {
         let mut keys: Vec<TileKey> = Vec::new();
-        self.trace(scan, pose, resolution, |ix, iy, _| {
-            let k = TileKey {
-                tx: ix >> TILE_SHIFT,
-                ty: iy >> TILE_SHIFT,
-            };
-            if keys.last() != Some(&k) {
-                keys.push(k);
-            }
+        let (ox, oy) = scan.origin_in_world(pose);
+        self.rays(scan, pose, |x, y, _| {
+            tiles_on_segment(resolution, ox, oy, x, y, &mut keys);
         });
         keys.sort_unstable();
         keys.dedup();

@@ -120,8 +120,8 @@ fn footprint_holds_every_changed_cell() {
     m.trace(&s.view(), &pose, 0.05, |ix, iy, _| {
         n += 1;
         let k = TileKey {
-            tx: ix >> TILE_SHIFT,
-            ty: iy >> TILE_SHIFT,
+            tx: ix >> slam_core::grid::TILE_SHIFT,
+            ty: iy >> slam_core::grid::TILE_SHIFT,
         };
         assert!(fp.binary_search(&k).is_ok());
     });
