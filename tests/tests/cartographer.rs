@@ -1,0 +1,88 @@
+//! Cartographer 2D (`pipelines/cartographer.toml`) end to end: a simulated loop closed by the
+//! pose graph, thread-count independence, and a bounded slice of ACES.
+
+use slam_core::datasets::require_dataset;
+use slam_eval::{RelationsOptions, RelationsVariant, evaluate_relations, read_relations};
+use slam_io::{ReadOptions, read_log};
+use slam_tests::{ate_rmse, pipeline, run, same_bits, simulate};
+
+fn stat(out: &slam_engine::RunOutput, name: &str) -> f64 {
+    out.store_stats
+        .iter()
+        .find(|(k, _)| k == name)
+        .map(|(_, v)| *v)
+        .unwrap_or_else(|| panic!("store stat {name} missing"))
+}
+
+#[test]
+fn the_pose_graph_closes_the_simulated_loop() {
+    let (log, gt) = simulate("loop", 5, None);
+    let out = run(&pipeline("cartographer.toml"), &[], &log, 1).unwrap();
+    let online = ate_rmse(&gt, &out.trajectory_online);
+    let offline = ate_rmse(&gt, &out.trajectory);
+    let loops = stat(&out, "loop_closure_constraints");
+    eprintln!(
+        "loop: {} scans, ATE online {online:.4} m, offline {offline:.4} m, {loops} loop closures, precision {:?}",
+        log.scans.len(),
+        out.store_stats
+            .iter()
+            .find(|(k, _)| k == "loop_closure_precision")
+    );
+    assert!(loops > 0.0, "loop closures were found");
+    assert!(!out.optimizations.is_empty());
+    assert!(offline <= online + 1e-3, "{offline} vs {online}");
+    assert!(offline < 0.05, "offline ATE {offline}");
+}
+
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    let (log, _) = simulate("loop", 6, Some(600));
+    let in_pool = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| run(&pipeline("cartographer.toml"), &[], &log, 3).unwrap())
+    };
+    let one = in_pool(1);
+    let two = in_pool(2);
+    assert!(stat(&one, "loop_closure_constraints") > 0.0);
+    assert!(same_bits(&one.trajectory, &two.trajectory));
+    assert!(same_bits(&one.trajectory_online, &two.trajectory_online));
+    assert_eq!(one.store_stats, two.store_stats);
+}
+
+#[test]
+fn cartographer_on_an_aces_slice_stays_within_its_measured_bound() {
+    let scans = 1500;
+    let log = read_log(
+        &require_dataset("bags/benchmark/aces.orig.bag"),
+        &ReadOptions {
+            max_scans: Some(scans),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let rels = read_relations(require_dataset("relations/aces.relations")).unwrap();
+    let out = run(&pipeline("cartographer.toml"), &[], &log, 1).unwrap();
+    assert_eq!(out.trajectory.len(), scans);
+    let err = |t: &[slam_core::StampedPose]| {
+        let r = evaluate_relations(
+            t,
+            &rels,
+            RelationsVariant::Cartographer,
+            &RelationsOptions::default(),
+        );
+        (r.translation_abs.mean, r.n_used)
+    };
+    let (offline, n) = err(&out.trajectory);
+    let (online, _) = err(&out.trajectory_online);
+    eprintln!("ACES first {scans} scans, {n} relations: offline {offline:.4} m, online {online:.4} m");
+    assert!(n > 100);
+    assert!(offline < BOUND_OFFLINE, "offline {offline} m");
+    assert!(online < BOUND_ONLINE, "online {online} m");
+}
+
+/// Measured on this slice with margin (docs/cartographer.md).
+const BOUND_OFFLINE: f64 = 1.0;
+const BOUND_ONLINE: f64 = 1.0;
