@@ -11,5 +11,10 @@ pub fn factories() -> Vec<Box<dyn PluginFactory>> {
     all.extend(fusion_basic::plugins());
     all.extend(mapstore_single::plugins());
     all.extend(optimizer_none::plugins());
+    // GMapping
+    all.extend(cells_hit_mean::plugins());
+    all.extend(matcher_hill_climbing::plugins());
+    all.extend(mapstore_particles::plugins());
+    all.extend(tracker_sampled::plugins());
     all
 }

@@ -1,0 +1,428 @@
+/*!
+Map store `"particles"`: the Rao-Blackwellised particle set of GMapping (Grisetti, Stachniss,
+Burgard 2007; openslam_gmapping `gridfastslam/gridslamprocessor.cpp` and `.hxx`).
+
+Each particle has a pose, a weight, a map and a node of a trajectory tree:
+- **Weights.** A particle's log weight accumulates the matcher's log-likelihood of each scan
+  (`Particle::weight`, reset to 0 at resampling) and, for choosing the best particle, a sum
+  that is never reset (`weightSum`). Normalised weights are GMapping's `normalize`:
+  `wᵢ ∝ exp((lᵢ − l_max) / (ogain · N))`, and `N_eff = 1 / Σ wᵢ²`.
+- **Selective resampling.** Only when `N_eff < resample_threshold · N`, by low-variance
+  (systematic) resampling with one uniform draw from the stream (seed, step)
+  (`uniform_resampler::resampleIndexes`, `particlefilter/particlefilter.h`).
+- **Best particle.** The one with the largest `weightSum` (`getBestParticleIndex`); its
+  trajectory and map are the output.
+- **Sharing.** A copied particle's map is a clone of a `TiledGrid`, which shares all 32×32
+  tiles (GMapping's reference-counted patches); insertion unshares only the tiles it writes.
+  Trajectories are a tree of `Arc` nodes, GMapping's `TNode`s: a copy shares its whole
+  history, so resampling costs O(N) whatever the trajectory length.
+*/
+
+use std::sync::Arc;
+
+use slam_core::grid::{GridView, TileKey, TiledGrid};
+use slam_core::rng::{stream, uniform01};
+use slam_core::stages::{
+    CellLayout, HypothesisUpdate, InsertionTarget, MapStore, StepInfo, TrajectoryPoint,
+};
+use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory};
+
+slam_core::params! {
+    /// Parameters of the `particles` map store.
+    pub struct ParticlesParams {
+        /// Number of particles. Default 30: slam_gmapping `particles`.
+        particles: usize = 30, range(1, 10000);
+        /// Resample when N_eff < this × N. Default 0.5: slam_gmapping `resampleThreshold`.
+        resample_threshold: f64 = 0.5, range(0.0, 1.0);
+        /// Smoothing of the likelihood in the weights, `exp((l − l_max)/(ogain·N))`. Default 3:
+        /// slam_gmapping `ogain`.
+        ogain: f64 = 3.0, range(1e-6, 1e6);
+        /// Grid cell side, metres. Default 0.05: slam_gmapping `delta`.
+        resolution: f64 = 0.05, range(0.005, 1.0);
+    }
+}
+
+/// A node of the trajectory tree: one processed scan of one line of ancestry.
+#[derive(Debug)]
+pub struct Node {
+    pub point: TrajectoryPoint,
+    pub parent: Option<Arc<Node>>,
+}
+
+impl Drop for Node {
+    /// Unlinks a chain iteratively: a recursive drop of thousands of nodes would overflow
+    /// the stack.
+    fn drop(&mut self) {
+        let mut next = self.parent.take();
+        while let Some(n) = next {
+            match Arc::try_unwrap(n) {
+                Ok(mut node) => next = node.parent.take(),
+                Err(_) => break,
+            }
+        }
+    }
+}
+
+/// One particle.
+#[derive(Clone, Debug)]
+pub struct Particle {
+    pub pose: Pose2,
+    /// Log-likelihood accumulated since the last resampling (GMapping `weight`).
+    pub weight: f64,
+    /// Log-likelihood accumulated over the whole run (GMapping `weightSum`).
+    pub weight_sum: f64,
+    pub grid: TiledGrid,
+    pub node: Option<Arc<Node>>,
+}
+
+/// The `particles` map store.
+#[derive(Debug)]
+pub struct ParticleStore {
+    params: ParticlesParams,
+    seed: u64,
+    particles: Vec<Particle>,
+    /// What `output_grid` shows for a particle that does not exist (before init).
+    placeholder: TiledGrid,
+    initialised: bool,
+    inserted: bool,
+    /// Normalised weights of the last update.
+    weights: Vec<f64>,
+    neff: f64,
+    min_neff: f64,
+    neff_sum: f64,
+    updates: usize,
+    resamplings: usize,
+    /// Indexes of the last resampling (particle i is a copy of old particle `last_indexes[i]`).
+    last_indexes: Vec<usize>,
+}
+
+/// GMapping's `normalize`: weights ∝ exp((l − l_max)·gain), summing to 1, and N_eff.
+pub fn normalize(log_weights: &[f64], gain: f64) -> (Vec<f64>, f64) {
+    let lmax = log_weights
+        .iter()
+        .copied()
+        .fold(f64::NEG_INFINITY, f64::max);
+    let w: Vec<f64> = log_weights
+        .iter()
+        .map(|l| (gain * (l - lmax)).exp())
+        .collect();
+    let sum: f64 = w.iter().sum();
+    let w: Vec<f64> = w.iter().map(|x| x / sum).collect();
+    let neff = 1.0 / w.iter().map(|x| x * x).sum::<f64>();
+    (w, neff)
+}
+
+/// Low-variance (systematic) resampling with one uniform draw `u` in [0, 1): the indexes of
+/// the particles to copy, as GMapping's `uniform_resampler::resampleIndexes`.
+pub fn low_variance_indexes(weights: &[f64], u: f64) -> Vec<usize> {
+    let n = weights.len();
+    let total: f64 = weights.iter().sum();
+    let interval = total / n as f64;
+    let mut target = interval * u;
+    let mut cum = 0.0;
+    let mut out = Vec::with_capacity(n);
+    for (i, w) in weights.iter().enumerate() {
+        cum += w;
+        while cum > target && out.len() < n {
+            out.push(i);
+            target += interval;
+        }
+    }
+    // Rounding can leave the last slot unfilled; it belongs to the last weighted particle.
+    while out.len() < n {
+        out.push(weights.iter().rposition(|w| *w > 0.0).unwrap_or(n - 1));
+    }
+    out
+}
+
+impl ParticleStore {
+    pub fn new(params: ParticlesParams, seed: u64) -> Self {
+        ParticleStore {
+            seed,
+            particles: Vec::new(),
+            placeholder: TiledGrid::new(params.resolution, vec![0.5]),
+            initialised: false,
+            inserted: false,
+            weights: Vec::new(),
+            neff: params.particles as f64,
+            min_neff: params.particles as f64,
+            neff_sum: 0.0,
+            updates: 0,
+            resamplings: 0,
+            last_indexes: Vec::new(),
+            params,
+        }
+    }
+
+    pub fn particles(&self) -> &[Particle] {
+        &self.particles
+    }
+
+    /// Normalised weights after the last update.
+    pub fn weights(&self) -> &[f64] {
+        &self.weights
+    }
+
+    pub fn neff(&self) -> f64 {
+        self.neff
+    }
+
+    pub fn resamplings(&self) -> usize {
+        self.resamplings
+    }
+
+    /// Which old particle each particle was copied from at the last resampling.
+    pub fn last_resampling(&self) -> &[usize] {
+        &self.last_indexes
+    }
+
+    /// Distinct tiles held by all particles (shared ones once), and the sum of every
+    /// particle's tiles: what sharing saves.
+    pub fn tile_counts(&self) -> (usize, usize) {
+        let mut distinct: Vec<*const f32> = Vec::new();
+        let mut total = 0;
+        for p in &self.particles {
+            let v = p.grid.view();
+            for t in v.tiles.as_slice() {
+                if !t.0.is_null() {
+                    distinct.push(t.0);
+                    total += 1;
+                }
+            }
+        }
+        distinct.sort_unstable();
+        distinct.dedup();
+        (distinct.len(), total)
+    }
+
+    fn check_init(&self, what: &str) -> Result<()> {
+        if self.initialised {
+            Ok(())
+        } else {
+            Err(SlamError::new(format!(
+                "the particles map store was asked for {what} before init"
+            )))
+        }
+    }
+}
+
+impl MapStore for ParticleStore {
+    fn init(&mut self, layout: &CellLayout, start: &Pose2) -> Result<()> {
+        if layout.defaults.is_empty() || layout.defaults.len() != layout.names.len() {
+            return Err(SlamError::new(format!(
+                "cell layout needs one default per layer and at least the occupancy layer (names {:?}, defaults {:?})",
+                layout.names, layout.defaults
+            )));
+        }
+        if !start.is_finite() {
+            return Err(SlamError::new(format!(
+                "start pose is not finite: {start:?}"
+            )));
+        }
+        let grid = TiledGrid::new(self.params.resolution, layout.defaults.clone());
+        let n = self.params.particles;
+        self.particles = (0..n)
+            .map(|_| Particle {
+                pose: *start,
+                weight: 0.0,
+                weight_sum: 0.0,
+                grid: grid.clone(),
+                node: None,
+            })
+            .collect();
+        self.initialised = true;
+        self.inserted = false;
+        self.weights = vec![1.0 / n as f64; n];
+        self.neff = n as f64;
+        self.min_neff = n as f64;
+        self.neff_sum = 0.0;
+        self.updates = 0;
+        self.resamplings = 0;
+        self.last_indexes.clear();
+        Ok(())
+    }
+
+    fn hypotheses(&self) -> usize {
+        self.particles.len()
+    }
+
+    fn pose(&self, hypothesis: usize) -> Pose2 {
+        self.particles
+            .get(hypothesis)
+            .map_or(Pose2::IDENTITY, |p| p.pose)
+    }
+
+    fn resolution(&self) -> f64 {
+        self.params.resolution
+    }
+
+    fn matching_grid(&self, hypothesis: usize) -> Option<GridView<'_>> {
+        if !self.inserted {
+            return None;
+        }
+        self.particles.get(hypothesis).map(|p| p.grid.view())
+    }
+
+    fn update(&mut self, step: &StepInfo, updates: &[HypothesisUpdate]) -> Result<()> {
+        self.check_init("an update")?;
+        if updates.len() != self.particles.len() {
+            return Err(SlamError::new(format!(
+                "the particles map store has {} particles and got {} updates",
+                self.particles.len(),
+                updates.len()
+            )));
+        }
+        for (i, u) in updates.iter().enumerate() {
+            if !u.pose.is_finite() || !u.log_likelihood.is_finite() {
+                return Err(SlamError::new(format!(
+                    "step {}: particle {i} has a non-finite pose or likelihood ({:?}, {})",
+                    step.step, u.pose, u.log_likelihood
+                )));
+            }
+        }
+        for (p, u) in self.particles.iter_mut().zip(updates) {
+            p.pose = u.pose;
+            if u.matched {
+                p.weight += u.log_likelihood;
+                p.weight_sum += u.log_likelihood;
+            }
+        }
+        let n = self.particles.len();
+        let log_w: Vec<f64> = self.particles.iter().map(|p| p.weight).collect();
+        let (w, neff) = normalize(&log_w, 1.0 / (self.params.ogain * n as f64));
+        self.weights = w;
+        self.neff = neff;
+        self.min_neff = self.min_neff.min(neff);
+        self.neff_sum += neff;
+        self.updates += 1;
+
+        let point = TrajectoryPoint {
+            scan_index: step.scan_index,
+            stamp: step.stamp,
+            pose: Pose2::IDENTITY,
+        };
+        let child = |p: &Particle, parent: &Option<Arc<Node>>| {
+            Some(Arc::new(Node {
+                point: TrajectoryPoint {
+                    pose: p.pose,
+                    ..point
+                },
+                parent: parent.clone(),
+            }))
+        };
+        if neff < self.params.resample_threshold * n as f64 {
+            let u = uniform01(&mut stream(self.seed, &[step.step]));
+            let idx = low_variance_indexes(&self.weights, u);
+            let old = std::mem::take(&mut self.particles);
+            self.particles = idx
+                .iter()
+                .map(|&i| {
+                    let src = &old[i];
+                    Particle {
+                        pose: src.pose,
+                        weight: 0.0,
+                        weight_sum: src.weight_sum,
+                        grid: src.grid.clone(),
+                        node: child(src, &src.node),
+                    }
+                })
+                .collect();
+            self.weights = vec![1.0 / n as f64; n];
+            self.last_indexes = idx;
+            self.resamplings += 1;
+        } else {
+            for p in &mut self.particles {
+                p.node = child(p, &p.node);
+            }
+        }
+        Ok(())
+    }
+
+    fn insertion_targets(
+        &mut self,
+        footprints: &[Vec<TileKey>],
+    ) -> Result<Vec<InsertionTarget<'_>>> {
+        self.check_init("insertion targets")?;
+        if footprints.len() != self.particles.len() {
+            return Err(SlamError::new(format!(
+                "the particles map store has {} particles and got {} footprints",
+                self.particles.len(),
+                footprints.len()
+            )));
+        }
+        self.inserted |= footprints.iter().any(|f| !f.is_empty());
+        Ok(self
+            .particles
+            .iter_mut()
+            .zip(footprints)
+            .enumerate()
+            .map(|(h, (p, fp))| InsertionTarget {
+                hypothesis: h as u32,
+                pose: p.pose,
+                quality: 1.0,
+                grid: p.grid.view_mut(fp),
+            })
+            .collect())
+    }
+
+    fn best(&self) -> usize {
+        let mut best = 0;
+        for (i, p) in self.particles.iter().enumerate() {
+            if p.weight_sum > self.particles[best].weight_sum {
+                best = i;
+            }
+        }
+        best
+    }
+
+    fn trajectory(&self, hypothesis: usize) -> Vec<TrajectoryPoint> {
+        let mut out = Vec::new();
+        let mut node = self.particles.get(hypothesis).and_then(|p| p.node.as_ref());
+        while let Some(n) = node {
+            out.push(n.point);
+            node = n.parent.as_ref();
+        }
+        out.reverse();
+        out
+    }
+
+    fn output_grid(&mut self, hypothesis: usize) -> GridView<'_> {
+        match self.particles.get(hypothesis) {
+            Some(p) => p.grid.view(),
+            None => self.placeholder.view(),
+        }
+    }
+
+    fn stats(&self) -> Vec<(String, f64)> {
+        let (distinct, total) = self.tile_counts();
+        let mean_neff = if self.updates == 0 {
+            self.params.particles as f64
+        } else {
+            self.neff_sum / self.updates as f64
+        };
+        vec![
+            ("particles".to_owned(), self.particles.len() as f64),
+            ("neff_last".to_owned(), self.neff),
+            ("neff_min".to_owned(), self.min_neff),
+            ("neff_mean".to_owned(), mean_neff),
+            ("resamplings".to_owned(), self.resamplings as f64),
+            ("processed_scans".to_owned(), self.updates as f64),
+            ("distinct_tiles".to_owned(), distinct as f64),
+            ("particle_tiles".to_owned(), total as f64),
+        ]
+    }
+}
+
+/// The plugins of this crate, for the host to register.
+pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
+    vec![factory::<ParticlesParams>(
+        StageKind::MapStore,
+        "particles",
+        env!("CARGO_PKG_VERSION"),
+        "GMapping's particle set: per-particle maps and trajectory tree, selective resampling",
+        |p, seed| Ok(Stage::MapStore(Box::new(ParticleStore::new(p, seed)))),
+    )]
+}
+
+#[cfg(test)]
+mod tests;

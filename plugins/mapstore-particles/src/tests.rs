@@ -1,0 +1,218 @@
+use super::*;
+
+fn layout() -> CellLayout {
+    CellLayout {
+        names: vec!["occupancy".into(), "hits".into()],
+        defaults: vec![0.5, 0.0],
+    }
+}
+
+fn store(n: usize, threshold: f64) -> ParticleStore {
+    let mut s = ParticleStore::new(
+        ParticlesParams {
+            particles: n,
+            resample_threshold: threshold,
+            ogain: 1.0 / n as f64, // gain 1: weights ∝ exp(l − l_max)
+            ..Default::default()
+        },
+        5,
+    );
+    s.init(&layout(), &Pose2::IDENTITY).unwrap();
+    s
+}
+
+fn updates(lls: &[f64]) -> Vec<HypothesisUpdate> {
+    lls.iter()
+        .enumerate()
+        .map(|(i, &l)| HypothesisUpdate {
+            predicted: Pose2::new(i as f64, 0.0, 0.0),
+            pose: Pose2::new(i as f64, 0.0, 0.0),
+            quality: 1.0,
+            matched: true,
+            score: 0.0,
+            log_likelihood: l,
+        })
+        .collect()
+}
+
+fn step(i: u64) -> StepInfo {
+    StepInfo {
+        step: i,
+        scan_index: i,
+        stamp: i as f64,
+    }
+}
+
+#[test]
+fn normalisation_is_gmappings() {
+    let (w, neff) = normalize(&[-10.0, -10.0 + 2f64.ln(), -1e9], 1.0);
+    assert!((w[0] - 1.0 / 3.0).abs() < 1e-12 && (w[1] - 2.0 / 3.0).abs() < 1e-12);
+    assert_eq!(w[2], 0.0);
+    assert!((neff - 1.0 / (1.0 / 9.0 + 4.0 / 9.0)).abs() < 1e-12);
+    // The gain flattens: with gain 1/2 the ratio is √2.
+    let (w, _) = normalize(&[0.0, 2f64.ln()], 0.5);
+    assert!((w[1] / w[0] - 2f64.sqrt()).abs() < 1e-12);
+}
+
+#[test]
+fn low_variance_resampling_copies_in_proportion_to_weight() {
+    // Weights 0.5, 0.25, 0.125, 0.125 of 8 draws: exactly 4, 2, 1, 1 copies for any u.
+    let w = [0.5, 0.25, 0.125, 0.125, 0.0, 0.0, 0.0, 0.0];
+    for u in [0.0, 0.3, 0.999] {
+        let idx = low_variance_indexes(&w, u);
+        let count = |k| idx.iter().filter(|&&i| i == k).count();
+        assert_eq!(idx.len(), 8);
+        assert_eq!(
+            (count(0), count(1), count(2), count(3), count(4)),
+            (4, 2, 1, 1, 0),
+            "u {u}: {idx:?}"
+        );
+        assert!(idx.windows(2).all(|p| p[0] <= p[1]), "sorted");
+    }
+    // Each particle gets ⌊N·w⌋ or ⌈N·w⌉ copies.
+    let w = [0.3, 0.05, 0.4, 0.25];
+    for k in 0..20 {
+        let idx = low_variance_indexes(&w, k as f64 / 20.0);
+        for (i, wi) in w.iter().enumerate() {
+            let c = idx.iter().filter(|&&j| j == i).count() as f64;
+            assert!(c >= (4.0 * wi).floor() && c <= (4.0 * wi).ceil());
+        }
+    }
+}
+
+#[test]
+fn selective_resampling_keeps_the_high_weight_particles() {
+    let mut s = store(4, 0.5);
+    // Balanced weights: N_eff = N, no resampling; log weights accumulate.
+    s.update(&step(0), &updates(&[-1.0, -1.0, -1.0, -1.0]))
+        .unwrap();
+    assert_eq!(s.resamplings(), 0);
+    assert!((s.neff() - 4.0).abs() < 1e-12);
+    assert_eq!(s.particles()[2].weight, -1.0);
+    // Particle 1 dominates: N_eff ≈ 1 < 2, resample to four copies of it.
+    s.update(&step(1), &updates(&[-50.0, 0.0, -50.0, -40.0]))
+        .unwrap();
+    assert_eq!(s.resamplings(), 1);
+    assert_eq!(s.last_resampling(), [1, 1, 1, 1]);
+    for p in s.particles() {
+        assert_eq!(p.pose, Pose2::new(1.0, 0.0, 0.0));
+        assert_eq!(p.weight, 0.0, "weights restart after resampling");
+        assert_eq!(p.weight_sum, -1.0, "the run's sum is kept");
+    }
+    // Two good and two bad: N_eff = 2 is not below 2, no resampling; then below.
+    let mut s = store(4, 0.5);
+    s.update(&step(0), &updates(&[0.0, -30.0, 0.0, -30.0]))
+        .unwrap();
+    assert_eq!(s.resamplings(), 0);
+    s.update(&step(1), &updates(&[0.0, 0.0, -0.5, 0.0]))
+        .unwrap();
+    assert_eq!(s.resamplings(), 1);
+    let idx = s.last_resampling();
+    assert!(idx.iter().all(|&i| i == 0 || i == 2), "{idx:?}");
+    assert_eq!(idx.iter().filter(|&&i| i == 0).count(), 2);
+    // The best particle is the one with the largest run sum: particle 0's copies.
+    assert_eq!(s.best(), 0);
+}
+
+#[test]
+fn trajectories_share_history_and_follow_ancestry() {
+    let mut s = store(3, 0.5);
+    s.update(&step(0), &updates(&[0.0, 0.0, 0.0])).unwrap();
+    s.update(&step(1), &updates(&[0.0, 0.0, 0.0])).unwrap();
+    s.update(&step(2), &updates(&[-100.0, -100.0, 0.0]))
+        .unwrap();
+    assert_eq!(s.last_resampling(), [2, 2, 2]);
+    for h in 0..3 {
+        let t = s.trajectory(h);
+        assert_eq!(t.len(), 3);
+        assert!(t.iter().all(|p| p.pose.x == 2.0), "particle 2's line");
+        assert_eq!(
+            t.iter().map(|p| p.scan_index).collect::<Vec<_>>(),
+            [0, 1, 2]
+        );
+    }
+    // The copies' nodes hang from one shared parent.
+    let parents: Vec<_> = s
+        .particles()
+        .iter()
+        .map(|p| Arc::as_ptr(p.node.as_ref().unwrap().parent.as_ref().unwrap()))
+        .collect();
+    assert!(parents.windows(2).all(|w| w[0] == w[1]));
+}
+
+#[test]
+fn copies_share_map_tiles_until_they_write() {
+    let mut s = store(3, 0.5);
+    let keys = [TileKey { tx: 0, ty: 0 }, TileKey { tx: 1, ty: 0 }];
+    s.update(&step(0), &updates(&[0.0, 0.0, 0.0])).unwrap();
+    for mut t in s
+        .insertion_targets(&[keys.to_vec(), keys.to_vec(), keys.to_vec()])
+        .unwrap()
+    {
+        t.grid.cell_mut(t.hypothesis as i32, 0).unwrap()[1] = 1.0;
+    }
+    assert_eq!(s.tile_counts(), (6, 6), "each particle wrote its own tiles");
+    s.update(&step(1), &updates(&[-100.0, 0.0, -100.0]))
+        .unwrap();
+    assert_eq!(s.last_resampling(), [1, 1, 1]);
+    let p = s.particles();
+    assert!(p[0].grid.shares_tile_with(&p[2].grid, keys[0]));
+    assert_eq!(s.tile_counts(), (2, 6), "three maps, one set of tiles");
+    // Each copy writes one tile: only that tile is unshared.
+    let fps = vec![vec![keys[0]]; 3];
+    for mut t in s.insertion_targets(&fps).unwrap() {
+        t.grid.cell_mut(5, 5).unwrap()[1] = t.hypothesis as f32;
+    }
+    let p = s.particles();
+    assert!(!p[0].grid.shares_tile_with(&p[1].grid, keys[0]));
+    assert!(p[0].grid.shares_tile_with(&p[1].grid, keys[1]));
+    assert_eq!(p[0].grid.allocated_tiles(), 2);
+    assert_eq!(s.tile_counts(), (4, 6));
+    assert_eq!(
+        s.matching_grid(2).unwrap().get(1, 1, 0),
+        1.0,
+        "history kept"
+    );
+    assert_eq!(s.matching_grid(2).unwrap().get(1, 5, 5), 2.0);
+}
+
+#[test]
+fn resampling_is_seeded_and_long_trees_drop() {
+    let run = |seed| {
+        let mut s = ParticleStore::new(
+            ParticlesParams {
+                particles: 10,
+                ..Default::default()
+            },
+            seed,
+        );
+        s.init(&layout(), &Pose2::IDENTITY).unwrap();
+        for k in 0..20_000u64 {
+            let lls: Vec<f64> = (0..10)
+                .map(|i| -(((i * 7 + k) % 10) as f64) * 30.0)
+                .collect();
+            s.update(&step(k), &updates(&lls)).unwrap();
+        }
+        (
+            s.best(),
+            s.trajectory(s.best()).len(),
+            s.resamplings(),
+            s.last_resampling().to_vec(),
+        )
+    };
+    let a = run(1);
+    assert_eq!(a, run(1));
+    assert_eq!(a.1, 20_000);
+    assert!(a.2 > 0);
+}
+
+#[test]
+fn wrong_counts_are_errors() {
+    let mut s = store(2, 0.5);
+    assert!(s.update(&step(0), &updates(&[0.0])).is_err());
+    assert!(s.update(&step(0), &updates(&[0.0, f64::NAN])).is_err());
+    assert!(s.insertion_targets(&[vec![]]).is_err());
+    let mut fresh = ParticleStore::new(ParticlesParams::default(), 0);
+    assert!(fresh.update(&step(0), &updates(&[0.0])).is_err());
+    assert_eq!(fresh.output_grid(0).layers, 1);
+}
