@@ -15,5 +15,10 @@ pub fn factories() -> Vec<Box<dyn PluginFactory>> {
     all.extend(cells_odds::plugins());
     all.extend(matcher_least_squares::plugins());
     all.extend(mapstore_submaps::plugins());
+    // GMapping
+    all.extend(cells_hit_mean::plugins());
+    all.extend(matcher_hill_climbing::plugins());
+    all.extend(mapstore_particles::plugins());
+    all.extend(tracker_sampled::plugins());
     all
 }
