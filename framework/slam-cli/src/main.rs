@@ -4,6 +4,7 @@ mod assemble;
 mod commands;
 mod input;
 mod report;
+mod sweep;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -47,6 +48,10 @@ enum Command {
     Plugins(commands::PluginsArgs),
     /// Evaluate a trajectory against relations or a ground-truth trajectory.
     Eval(commands::EvalArgs),
+    /// Run a sweep (pipelines × parameters × datasets × seeds), resumably, and report it.
+    Sweep(sweep::SweepArgs),
+    /// Merge the results of sweep output directories into results.csv, report.md and plots.
+    Report(sweep::ReportArgs),
 }
 
 fn main() -> ExitCode {
@@ -61,6 +66,8 @@ fn main() -> ExitCode {
         Command::Check(a) => commands::check(&a, cli.verbose),
         Command::Plugins(a) => commands::plugins(&a, cli.verbose),
         Command::Eval(a) => commands::eval(&a),
+        Command::Sweep(a) => sweep::sweep(&a, cli.verbose),
+        Command::Report(a) => sweep::report(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,364 @@
+//! `slam sweep` and `slam report` end to end, on small simulated slices.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn slam() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_slam"))
+}
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn run(cmd: &mut Command) -> (bool, String) {
+    let out = cmd.stdin(Stdio::null()).output().expect("slam runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr),
+    )
+}
+
+fn run_ok(cmd: &mut Command) -> String {
+    let (ok, text) = run(cmd);
+    assert!(ok, "slam failed:\n{text}");
+    text
+}
+
+/// 2 pipelines × 2 simulated datasets × 3 seeds, both trajectories.
+fn small_sweep(dir: &Path) -> PathBuf {
+    let p = repo().join("pipelines");
+    let text = format!(
+        r#"name = "small"
+seeds = [1, 2, 3]
+trajectories = ["offline", "online"]
+
+[[pipeline]]
+file = "{}"
+label = "tinySLAM"
+
+[[pipeline]]
+file = "{}"
+label = "odometry"
+
+[[dataset]]
+input = "sim:office"
+max_scans = 30
+
+[[dataset]]
+input = "sim:corridor"
+max_scans = 30
+"#,
+        p.join("tinyslam.toml").display(),
+        p.join("odometry.toml").display()
+    );
+    let path = dir.join("small.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// results.csv without the columns that measure the machine (time, memory).
+fn csv_without_resources(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("results.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| {
+            slam_sweep_resource_columns()
+                .iter()
+                .all(|c| *c != header[i])
+        })
+        .collect();
+    std::iter::once(header.join(","))
+        .chain(lines.map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| f[i]).collect::<Vec<_>>().join(",")
+        }))
+        .collect()
+}
+
+fn slam_sweep_resource_columns() -> [&'static str; 4] {
+    [
+        "wall_seconds",
+        "run_seconds",
+        "seconds_per_scan",
+        "peak_memory_mib",
+    ]
+}
+
+fn results(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("runs"))
+        .map(|d| {
+            d.filter_map(Result::ok)
+                .map(|e| e.path().join("result.json"))
+                .filter(|p| p.exists())
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+#[test]
+fn sweeps_run_in_parallel_resume_after_a_kill_and_shards_merge_to_the_same_report() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sweep = small_sweep(tmp.path());
+
+    // One unsharded run, two jobs at a time.
+    let whole = tmp.path().join("whole");
+    let log = run_ok(
+        slam()
+            .arg("sweep")
+            .arg(&sweep)
+            .arg("--out")
+            .arg(&whole)
+            .args(["--jobs", "2"]),
+    );
+    assert!(log.contains("12 runs planned"), "{log}");
+    let rows = csv_without_resources(&whole);
+    assert_eq!(rows.len(), 1 + 12 * 2, "a row per run and trajectory");
+    assert!(
+        rows[1..].iter().all(|r| r.contains(",ok,")),
+        "every run ok: {rows:#?}"
+    );
+    // Runs overlapped in time: the sweep ran them in parallel.
+    let spans: Vec<(f64, f64)> = results(&whole)
+        .iter()
+        .map(|p| {
+            let v: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+            (
+                v["started_at"].as_f64().unwrap(),
+                v["finished_at"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    assert!(
+        spans
+            .iter()
+            .enumerate()
+            .any(|(i, a)| spans[i + 1..].iter().any(|b| a.0 < b.1 && b.0 < a.1)),
+        "no two runs overlapped: {spans:?}"
+    );
+    let report = std::fs::read_to_string(whole.join("report.md")).unwrap();
+    assert!(
+        report.contains("| sequence | length, m | tinySLAM offline | tinySLAM online | odometry offline | odometry online |"),
+        "{report}"
+    );
+    assert!(report.contains(" ± "), "{report}");
+    for f in [
+        "errorbars_ate_rmse",
+        "time_per_scan",
+        "trajectories_office",
+        "error_along_corridor",
+    ] {
+        for ext in ["png", "svg"] {
+            let p = whole.join(format!("plots/{f}.{ext}"));
+            assert!(
+                std::fs::metadata(&p)
+                    .map(|m| m.len() > 1000)
+                    .unwrap_or(false),
+                "{} missing or empty",
+                p.display()
+            );
+        }
+    }
+    // A rerun of a finished sweep runs nothing.
+    let log = run_ok(slam().arg("sweep").arg(&sweep).arg("--out").arg(&whole));
+    assert!(log.contains("12 already finished, 0 to run"), "{log}");
+
+    // Two shards in separate directories, merged by `slam report`.
+    let (a, b, merged) = (
+        tmp.path().join("a"),
+        tmp.path().join("b"),
+        tmp.path().join("merged"),
+    );
+    for (k, dir) in [(1, &a), (2, &b)] {
+        let log = run_ok(slam().arg("sweep").arg(&sweep).arg("--out").arg(dir).args([
+            "--shard",
+            &format!("{k}/2"),
+            "--jobs",
+            "2",
+        ]));
+        assert!(log.contains("6 in shard"), "{log}");
+    }
+    assert_eq!(results(&a).len() + results(&b).len(), 12);
+    let log = run_ok(
+        slam()
+            .arg("report")
+            .arg(&a)
+            .arg(&b)
+            .arg("--out")
+            .arg(&merged),
+    );
+    assert!(log.contains("12 done"), "{log}");
+    assert_eq!(
+        csv_without_resources(&merged),
+        rows,
+        "shards merged = unsharded"
+    );
+
+    // Killed after its first stored run, then resumed.
+    let resumed = tmp.path().join("resumed");
+    let mut child = slam()
+        .arg("sweep")
+        .arg(&sweep)
+        .arg("--out")
+        .arg(&resumed)
+        .args(["--jobs", "2"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while results(&resumed).is_empty() {
+        assert!(t0.elapsed() < Duration::from_secs(60), "no run stored");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let before: Vec<(PathBuf, String)> = results(&resumed)
+        .into_iter()
+        .map(|p| {
+            let t = std::fs::read_to_string(&p).unwrap();
+            (p, t)
+        })
+        .collect();
+    assert!(
+        before.len() < 12,
+        "killed before the end ({} stored)",
+        before.len()
+    );
+    let log = run_ok(
+        slam()
+            .arg("sweep")
+            .arg(&sweep)
+            .arg("--out")
+            .arg(&resumed)
+            .args(["--jobs", "2"]),
+    );
+    assert!(
+        log.contains(&format!(
+            "{} already finished, {} to run",
+            before.len(),
+            12 - before.len()
+        )),
+        "{log}"
+    );
+    for (p, t) in &before {
+        assert_eq!(
+            &std::fs::read_to_string(p).unwrap(),
+            t,
+            "a finished run was rerun"
+        );
+    }
+    assert_eq!(
+        csv_without_resources(&resumed),
+        rows,
+        "resumed = uninterrupted: nothing lost or duplicated"
+    );
+}
+
+#[test]
+fn a_failing_run_is_recorded_and_the_sweep_goes_on() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sweep = tmp.path().join("ablation.toml");
+    std::fs::write(
+        &sweep,
+        format!(
+            "seeds = [1]\n[[pipeline]]\nfile = \"{}\"\nlabel = \"tinySLAM\"\n\
+             [[dataset]]\ninput = \"sim:office\"\nmax_scans = 20\n\
+             [params]\n\"scan_matcher.sigma_xy\" = [0.05, -1.0, 0.1]\n",
+            repo().join("pipelines/tinyslam.toml").display()
+        ),
+    )
+    .unwrap();
+    // --list validates each combination and names the bad one.
+    let (ok, text) = run(slam().arg("sweep").arg(&sweep).arg("--list"));
+    assert!(!ok, "--list accepts an out-of-range value: {text}");
+    assert!(
+        text.contains("scan_matcher.sigma_xy=-1") && text.contains("sigma_xy"),
+        "{text}"
+    );
+    let out = tmp.path().join("out");
+    let log = run_ok(slam().arg("sweep").arg(&sweep).arg("--out").arg(&out));
+    assert!(log.contains("FAILED"), "{log}");
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(rows.len(), 3, "{csv}");
+    assert_eq!(
+        rows.iter().filter(|r| r.contains(",ok,")).count(),
+        2,
+        "{csv}"
+    );
+    let failed = rows
+        .iter()
+        .find(|r| r.contains(",failed,"))
+        .expect("failed row");
+    assert!(
+        failed.contains("-1") && failed.contains("sigma_xy"),
+        "{failed}"
+    );
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("## Failed runs"), "{report}");
+    assert!(
+        report.contains("## Ablation of `scan_matcher.sigma_xy`"),
+        "{report}"
+    );
+    assert!(report.contains("1 failed"), "{report}");
+    // Failed runs count as finished; --retry-failed runs them again (and they fail again).
+    let log = run_ok(slam().arg("sweep").arg(&sweep).arg("--out").arg(&out));
+    assert!(log.contains("3 already finished"), "{log}");
+    let log = run_ok(
+        slam()
+            .arg("sweep")
+            .arg(&sweep)
+            .arg("--out")
+            .arg(&out)
+            .arg("--retry-failed"),
+    );
+    assert!(log.contains("2 already finished, 1 to run"), "{log}");
+}
+
+#[test]
+fn bad_sweep_files_are_one_line_errors_with_file_and_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("bad.toml");
+    std::fs::write(
+        &path,
+        "seeds = [1]\n[[pipeline]]\nfile = \"nowhere.toml\"\n[[dataset]]\ninput = \"sim\"\n",
+    )
+    .unwrap();
+    let (ok, text) = run(slam().arg("sweep").arg(&path).arg("--list"));
+    assert!(!ok);
+    let line = text.trim();
+    assert!(!line.contains('\n'), "one line: {line}");
+    assert!(
+        line.starts_with(&format!("error: {}:3:8: ", path.display()))
+            && line.contains("nowhere.toml"),
+        "{line}"
+    );
+    let (ok, text) = run(slam()
+        .arg("sweep")
+        .arg(repo().join("pipelines/sweeps/tinyslam-sigma-xy.toml"))
+        .args(["--list", "--shard", "3/2"]));
+    assert!(!ok && text.contains("--shard 3/2"), "{text}");
+}
+
+#[test]
+fn the_example_ablation_sweep_lists_its_runs() {
+    let (ok, text) = run(slam()
+        .arg("sweep")
+        .arg(repo().join("pipelines/sweeps/tinyslam-sigma-xy.toml"))
+        .arg("--list"));
+    assert!(ok, "{text}");
+    // 1 pipeline × 2 datasets × 4 values × 3 seeds.
+    assert!(text.contains(": 24 runs"), "{text}");
+    assert_eq!(
+        text.matches("scan_matcher.sigma_xy=0.2").count(),
+        6,
+        "{text}"
+    );
+}

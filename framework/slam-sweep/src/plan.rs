@@ -1,0 +1,218 @@
+//! The runs of a sweep: the cross product of its axes, with stable, content-derived ids.
+
+use serde::{Deserialize, Serialize};
+
+use crate::spec::{Sweep, Trajectory};
+
+/// One planned run: a pipeline with overrides on a dataset with a seed.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct RunSpec {
+    /// Stable id: readable axis values and a hash of everything that defines the run.
+    pub id: String,
+    pub pipeline: String,
+    pub pipeline_file: String,
+    pub dataset: String,
+    pub input: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub relations: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ground_truth: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_scans: Option<usize>,
+    /// The swept parameters' values, `(stage.key, value)`, in the sweep file's order.
+    pub params: Vec<(String, String)>,
+    /// Every `--set` of the run: the pipeline's fixed ones, then the swept ones.
+    pub overrides: Vec<String>,
+    pub seed: u64,
+    pub trajectories: Vec<String>,
+    /// Position on each axis (pipeline, dataset, parameter combination, seed), for ordering.
+    pub order: [usize; 4],
+}
+
+impl RunSpec {
+    pub fn trajectories(&self) -> Vec<Trajectory> {
+        self.trajectories
+            .iter()
+            .filter_map(|t| Trajectory::parse(t))
+            .collect()
+    }
+}
+
+/// FNV-1a, 64 bit: stable across platforms and Rust versions (unlike `DefaultHasher`).
+fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+fn slug(s: &str) -> String {
+    let mut out: String = s
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '.' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    out.truncate(40);
+    out
+}
+
+/// The id of a run. Everything that changes what the run computes enters the hash: the
+/// pipeline file as named in the sweep file, the overrides, the dataset's input, ground
+/// truth and slice, and the seed. The label and dataset name are only the readable part.
+pub fn run_id(
+    label: &str,
+    pipeline_file: &str,
+    overrides: &[String],
+    dataset_name: &str,
+    dataset_key: &str,
+    seed: u64,
+) -> String {
+    let key = format!(
+        "pipeline={pipeline_file}\noverrides={}\ndataset={dataset_key}\nseed={seed}\n",
+        overrides.join("\u{1f}")
+    );
+    format!(
+        "{}--{}--s{seed}--{:016x}",
+        slug(label),
+        slug(dataset_name),
+        fnv1a(key.as_bytes())
+    )
+}
+
+/// Every run of a sweep, in axis order (pipeline, dataset, parameter combination, seed).
+pub fn plan(sweep: &Sweep) -> Vec<RunSpec> {
+    // The parameter grid: the cross product of every swept parameter's values.
+    let mut grid: Vec<Vec<(String, String)>> = vec![Vec::new()];
+    for axis in &sweep.params {
+        grid = grid
+            .into_iter()
+            .flat_map(|combo| {
+                axis.values.iter().map(move |v| {
+                    let mut c = combo.clone();
+                    c.push((axis.key.clone(), v.clone()));
+                    c
+                })
+            })
+            .collect();
+    }
+    let mut runs = Vec::new();
+    for (pi, p) in sweep.pipelines.iter().enumerate() {
+        for (di, d) in sweep.datasets.iter().enumerate() {
+            let dataset_key = &d.key;
+            for (gi, combo) in grid.iter().enumerate() {
+                let mut overrides = p.set.clone();
+                overrides.extend(combo.iter().map(|(k, v)| format!("{k}={v}")));
+                for (si, &seed) in sweep.seeds.iter().enumerate() {
+                    runs.push(RunSpec {
+                        id: run_id(
+                            &p.label,
+                            &p.file_spec,
+                            &overrides,
+                            &d.name,
+                            dataset_key,
+                            seed,
+                        ),
+                        pipeline: p.label.clone(),
+                        pipeline_file: p.file.display().to_string(),
+                        dataset: d.name.clone(),
+                        input: d.input.clone(),
+                        relations: d.relations.as_ref().map(|p| p.display().to_string()),
+                        ground_truth: d.ground_truth.as_ref().map(|p| p.display().to_string()),
+                        max_scans: d.max_scans,
+                        params: combo.clone(),
+                        overrides: overrides.clone(),
+                        seed,
+                        trajectories: p.trajectories.iter().map(|t| t.name().to_owned()).collect(),
+                        order: [pi, di, gi, si],
+                    });
+                }
+            }
+        }
+    }
+    runs
+}
+
+/// `K/N` with 1 ≤ K ≤ N.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Shard, String> {
+        let bad = || format!("--shard {s}: expected K/N with 1 <= K <= N, e.g. 1/4");
+        let (k, n) = s.split_once('/').ok_or_else(bad)?;
+        let index: usize = k.trim().parse().map_err(|_| bad())?;
+        let count: usize = n.trim().parse().map_err(|_| bad())?;
+        if count == 0 || index == 0 || index > count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+impl Shard {
+    /// Whether the run at `position` of the plan belongs to this shard. Runs are dealt out
+    /// round-robin in plan order, so shards differ in size by at most one run and each gets
+    /// a mix of pipelines and datasets (similar run times).
+    pub fn contains(&self, position: usize) -> bool {
+        position % self.count == self.index - 1
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_depend_on_content_only() {
+        let a = run_id("tinySLAM", "../t.toml", &["a.b=1".into()], "office", "k", 3);
+        assert_eq!(
+            a,
+            run_id("tinySLAM", "../t.toml", &["a.b=1".into()], "office", "k", 3)
+        );
+        assert_ne!(
+            a,
+            run_id("tinySLAM", "../t.toml", &["a.b=2".into()], "office", "k", 3)
+        );
+        assert_ne!(
+            a,
+            run_id("tinySLAM", "../t.toml", &["a.b=1".into()], "office", "k", 4)
+        );
+        assert_ne!(
+            a,
+            run_id(
+                "tinySLAM",
+                "../t.toml",
+                &["a.b=1".into()],
+                "office",
+                "k2",
+                3
+            )
+        );
+        assert!(a.starts_with("tinySLAM--office--s3--"));
+    }
+
+    #[test]
+    fn shards_partition_the_plan() {
+        let n = 3;
+        let shards: Vec<Shard> = (1..=n)
+            .map(|k| format!("{k}/{n}").parse().unwrap())
+            .collect();
+        for pos in 0..10 {
+            assert_eq!(shards.iter().filter(|s| s.contains(pos)).count(), 1);
+        }
+        assert!("0/2".parse::<Shard>().is_err());
+        assert!("3/2".parse::<Shard>().is_err());
+        assert!("x".parse::<Shard>().is_err());
+    }
+}

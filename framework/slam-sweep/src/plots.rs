@@ -1,0 +1,587 @@
+//! Report plots, each as PNG and SVG (plotters): error bars per pipeline and dataset,
+//! trajectories on the map against ground truth, error over distance (or time), and time
+//! per scan.
+//!
+//! Text needs a TrueType font. It is looked up at run time in the usual system places;
+//! without one the plots are drawn without text (and the report says so).
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use slam_core::StampedPose;
+
+use crate::record::{METRICS, Status};
+use crate::report::{Merged, mean_std};
+
+const FONT_CANDIDATES: &[&str] = &[
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    "/usr/share/fonts/liberation/LiberationSans-Regular.ttf",
+    "/usr/share/fonts/truetype/freefont/FreeSans.ttf",
+];
+
+/// Registers a system font as plotters' `sans-serif` once; false when there is none.
+pub fn have_font() -> bool {
+    static FONT: OnceLock<bool> = OnceLock::new();
+    *FONT.get_or_init(|| {
+        let dirs: Vec<String> = std::env::var("SLAM_PLOT_FONT")
+            .ok()
+            .into_iter()
+            .chain(FONT_CANDIDATES.iter().map(|s| s.to_string()))
+            .collect();
+        for p in dirs {
+            if let Ok(bytes) = std::fs::read(&p) {
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
+                    return true;
+                }
+            }
+        }
+        false
+    })
+}
+
+const COLORS: &[RGBColor] = &[
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(23, 190, 207),
+];
+
+fn color(i: usize) -> RGBColor {
+    COLORS[i % COLORS.len()]
+}
+
+type R = Result<(), String>;
+
+fn e<E: std::fmt::Display>(x: E) -> String {
+    x.to_string()
+}
+
+/// Per category: mean and standard deviation, if any.
+type BarValues = Vec<Option<(f64, f64)>>;
+
+/// Grouped values with error bars: categories on x, one series per column.
+struct Bars {
+    title: String,
+    y_label: String,
+    categories: Vec<String>,
+    /// (series, per category: (mean, std)).
+    series: Vec<(String, BarValues)>,
+}
+
+fn draw_bars<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, b: &Bars, text: bool) -> R {
+    root.fill(&WHITE).map_err(e)?;
+    let ymax = b
+        .series
+        .iter()
+        .flat_map(|(_, v)| v.iter().flatten().map(|(m, s)| m + s))
+        .fold(0.0_f64, f64::max)
+        .max(1e-9)
+        * 1.15;
+    let n = b.categories.len().max(1);
+    let mut builder = ChartBuilder::on(root);
+    builder.margin(12);
+    if text {
+        builder
+            .caption(&b.title, ("sans-serif", 18))
+            .x_label_area_size(40)
+            .y_label_area_size(60);
+    }
+    let mut chart = builder
+        .build_cartesian_2d(-0.5..(n as f64 - 0.5), 0.0..ymax)
+        .map_err(e)?;
+    let cats = b.categories.clone();
+    let label = move |x: &f64| {
+        let i = x.round();
+        if (x - i).abs() < 1e-6 && i >= 0.0 {
+            cats.get(i as usize).cloned().unwrap_or_default()
+        } else {
+            String::new()
+        }
+    };
+    let mut mesh = chart.configure_mesh();
+    mesh.disable_x_mesh();
+    if text {
+        mesh.x_labels(n * 2 + 1)
+            .x_label_formatter(&label)
+            .y_desc(b.y_label.as_str());
+    } else {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.draw().map_err(e)?;
+    let k = b.series.len().max(1) as f64;
+    let width = 0.7 / k;
+    for (si, (name, values)) in b.series.iter().enumerate() {
+        let c = color(si);
+        let x_of = |ci: usize| ci as f64 - 0.35 + width * (si as f64 + 0.5);
+        let points: Vec<(f64, f64, f64)> = values
+            .iter()
+            .enumerate()
+            .filter_map(|(ci, v)| v.map(|(m, s)| (x_of(ci), m, s)))
+            .collect();
+        let series = chart
+            .draw_series(points.iter().map(|&(x, m, s)| {
+                ErrorBar::new_vertical(x, (m - s).max(0.0), m, m + s, c.filled(), 8)
+            }))
+            .map_err(e)?;
+        if text {
+            series
+                .label(name.as_str())
+                .legend(move |(x, y)| Circle::new((x + 8, y), 4, c.filled()));
+        }
+        chart
+            .draw_series(
+                points
+                    .iter()
+                    .map(|&(x, m, _)| Circle::new((x, m), 4, c.filled())),
+            )
+            .map_err(e)?;
+    }
+    if text {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(e)?;
+    }
+    root.present().map_err(e)
+}
+
+/// Trajectories on the map of one run, against ground truth.
+struct TrajPlot {
+    title: String,
+    /// Occupied cells (world x, y) and the cell size.
+    occupied: Vec<(f64, f64)>,
+    cell: f64,
+    ground_truth: Vec<(f64, f64)>,
+    trajectories: Vec<(String, Vec<(f64, f64)>)>,
+}
+
+fn draw_trajectories<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    t: &TrajPlot,
+    text: bool,
+) -> R {
+    root.fill(&WHITE).map_err(e)?;
+    let all = t
+        .occupied
+        .iter()
+        .chain(&t.ground_truth)
+        .chain(t.trajectories.iter().flat_map(|(_, v)| v));
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for &(x, y) in all {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    if x0 > x1 {
+        (x0, x1, y0, y1) = (-1.0, 1.0, -1.0, 1.0);
+    }
+    // Equal scales on both axes: widen the narrower range.
+    let (w, h) = root.dim_in_pixel();
+    let span = ((x1 - x0) / w as f64).max((y1 - y0) / h as f64).max(1e-6) * 1.08;
+    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    let (hx, hy) = (span * w as f64 / 2.0, span * h as f64 / 2.0);
+    let mut builder = ChartBuilder::on(root);
+    builder.margin(10);
+    if text {
+        builder
+            .caption(&t.title, ("sans-serif", 18))
+            .x_label_area_size(30)
+            .y_label_area_size(40);
+    }
+    let mut chart = builder
+        .build_cartesian_2d((cx - hx)..(cx + hx), (cy - hy)..(cy + hy))
+        .map_err(e)?;
+    let mut mesh = chart.configure_mesh();
+    mesh.light_line_style(WHITE);
+    if !text {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.draw().map_err(e)?;
+    let half = t.cell / 2.0;
+    chart
+        .draw_series(t.occupied.iter().map(|&(x, y)| {
+            Rectangle::new(
+                [(x - half, y - half), (x + half, y + half)],
+                RGBColor(90, 90, 90).filled(),
+            )
+        }))
+        .map_err(e)?;
+    if !t.ground_truth.is_empty() {
+        let s = chart
+            .draw_series(LineSeries::new(
+                t.ground_truth.clone(),
+                BLACK.stroke_width(2),
+            ))
+            .map_err(e)?;
+        if text {
+            s.label("ground truth")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK));
+        }
+    }
+    for (i, (name, pts)) in t.trajectories.iter().enumerate() {
+        let c = color(i);
+        let s = chart
+            .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
+            .map_err(e)?;
+        if text {
+            s.label(name.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c));
+        }
+    }
+    if text {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(e)?;
+    }
+    root.present().map_err(e)
+}
+
+/// Error along a trajectory, one line per column.
+struct Lines {
+    title: String,
+    x_label: String,
+    y_label: String,
+    series: Vec<(String, Vec<(f64, f64)>)>,
+}
+
+fn draw_lines<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, l: &Lines, text: bool) -> R {
+    root.fill(&WHITE).map_err(e)?;
+    let pts = l.series.iter().flat_map(|(_, v)| v);
+    let xmax = pts.clone().map(|p| p.0).fold(0.0_f64, f64::max).max(1e-9);
+    let xmin = pts.clone().map(|p| p.0).fold(xmax, f64::min);
+    let ymax = pts.map(|p| p.1).fold(0.0_f64, f64::max).max(1e-9) * 1.1;
+    let mut builder = ChartBuilder::on(root);
+    builder.margin(12);
+    if text {
+        builder
+            .caption(&l.title, ("sans-serif", 18))
+            .x_label_area_size(40)
+            .y_label_area_size(60);
+    }
+    let mut chart = builder
+        .build_cartesian_2d(xmin..xmax, 0.0..ymax)
+        .map_err(e)?;
+    let mut mesh = chart.configure_mesh();
+    if text {
+        mesh.x_desc(l.x_label.as_str()).y_desc(l.y_label.as_str());
+    } else {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.draw().map_err(e)?;
+    for (i, (name, v)) in l.series.iter().enumerate() {
+        let c = color(i);
+        let s = chart
+            .draw_series(LineSeries::new(v.clone(), c.stroke_width(1)))
+            .map_err(e)?;
+        if text {
+            s.label(name.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c));
+        }
+    }
+    if text {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(e)?;
+    }
+    root.present().map_err(e)
+}
+
+/// Draws with both backends: `dir/stem.png` and `dir/stem.svg`.
+macro_rules! both {
+    ($dir:expr, $stem:expr, $size:expr, $draw:ident, $data:expr, $out:expr) => {{
+        let text = have_font();
+        let png = $dir.join(format!("{}.png", $stem));
+        let svg = $dir.join(format!("{}.svg", $stem));
+        {
+            let root = BitMapBackend::new(&png, $size).into_drawing_area();
+            $draw(&root, $data, text).map_err(|x| format!("{}: {x}", png.display()))?;
+        }
+        {
+            let root = SVGBackend::new(&svg, $size).into_drawing_area();
+            $draw(&root, $data, text).map_err(|x| format!("{}: {x}", svg.display()))?;
+        }
+        $out.push(format!("{}.png", $stem));
+        $out.push(format!("{}.svg", $stem));
+    }};
+}
+
+fn file_stem(s: &str) -> String {
+    s.chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .collect()
+}
+
+/// Reads `map.pgm` + `map.yaml` of a run into occupied cell centres, subsampled to keep
+/// the plot light.
+fn read_map(dir: &Path) -> Option<(Vec<(f64, f64)>, f64)> {
+    let yaml = std::fs::read_to_string(dir.join("map.yaml")).ok()?;
+    let field = |k: &str| -> Option<String> {
+        yaml.lines()
+            .find_map(|l| l.strip_prefix(k).map(|v| v.trim().to_owned()))
+    };
+    let res: f64 = field("resolution:")?.parse().ok()?;
+    let origin = field("origin:")?;
+    let nums: Vec<f64> = origin
+        .trim_matches(|c| c == '[' || c == ']')
+        .split(',')
+        .filter_map(|s| s.trim().parse().ok())
+        .collect();
+    let (ox, oy) = (*nums.first()?, *nums.get(1)?);
+    let pgm = std::fs::read(dir.join("map.pgm")).ok()?;
+    // P5 header: magic, width, height, maxval, each separated by whitespace.
+    let mut fields = Vec::new();
+    let mut i = 0;
+    while fields.len() < 4 && i < pgm.len() {
+        while i < pgm.len() && pgm[i].is_ascii_whitespace() {
+            i += 1;
+        }
+        let start = i;
+        while i < pgm.len() && !pgm[i].is_ascii_whitespace() {
+            i += 1;
+        }
+        fields.push(String::from_utf8_lossy(&pgm[start..i]).into_owned());
+    }
+    if fields.first().map(String::as_str) != Some("P5") {
+        return None;
+    }
+    let (w, h): (usize, usize) = (fields[1].parse().ok()?, fields[2].parse().ok()?);
+    let data = pgm.get(i + 1..i + 1 + w * h)?;
+    let stride = ((w * h) as f64 / 250_000.0).sqrt().ceil().max(1.0) as usize;
+    let mut occ = Vec::new();
+    for row in (0..h).step_by(stride) {
+        for col in (0..w).step_by(stride) {
+            if data[row * w + col] < 100 {
+                let x = ox + (col as f64 + 0.5) * res;
+                let y = oy + ((h - 1 - row) as f64 + 0.5) * res;
+                occ.push((x, y));
+            }
+        }
+    }
+    Some((occ, res * stride as f64))
+}
+
+fn xy(poses: &[StampedPose]) -> Vec<(f64, f64)> {
+    poses.iter().map(|p| (p.pose.x, p.pose.y)).collect()
+}
+
+/// `errors_<trajectory>.tsv` of a run: `time distance error` rows (distance may be `nan`).
+fn read_errors(path: &Path) -> Vec<(f64, f64, f64)> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Vec::new();
+    };
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .filter_map(|l| {
+            let v: Vec<f64> = l
+                .split_whitespace()
+                .filter_map(|x| x.parse().ok())
+                .collect();
+            (v.len() == 3).then(|| (v[0], v[1], v[2]))
+        })
+        .collect()
+}
+
+/// Writes every plot of a report into `dir`; returns the file names.
+pub fn write_plots(m: &Merged, dir: &Path) -> Result<Vec<String>, String> {
+    std::fs::create_dir_all(dir).map_err(|x| format!("{}: {x}", dir.display()))?;
+    let mut out = Vec::new();
+    let columns = m.columns();
+    let datasets = m.datasets();
+    // Error bars per metric.
+    for metric in m.present_metrics() {
+        if metric.key == "length" || metric.key == "gt_length" {
+            continue;
+        }
+        let cells = m.cells(metric.key);
+        let series = columns
+            .iter()
+            .map(|c| {
+                let v = datasets
+                    .iter()
+                    .map(|d| {
+                        cells
+                            .get(&(d.clone(), c.clone()))
+                            .filter(|(v, _)| !v.is_empty())
+                            .map(|(v, _)| mean_std(v))
+                    })
+                    .collect();
+                (c.clone(), v)
+            })
+            .collect();
+        let bars = Bars {
+            title: format!("{} (mean ± std over seeds)", metric.title),
+            y_label: format!("{} [{}]", metric.key, metric.unit),
+            categories: datasets.clone(),
+            series,
+        };
+        both!(
+            dir,
+            format!("errorbars_{}", metric.key),
+            (900, 520),
+            draw_bars,
+            &bars,
+            out
+        );
+    }
+    // Time per scan per run column.
+    let mut tcols: Vec<String> = Vec::new();
+    for r in &m.planned {
+        let c = m.run_column(r);
+        if !tcols.contains(&c) {
+            tcols.push(c);
+        }
+    }
+    let series = tcols
+        .iter()
+        .map(|c| {
+            let v = datasets
+                .iter()
+                .map(|d| {
+                    let vals: Vec<f64> = m
+                        .records
+                        .iter()
+                        .filter(|(r, _)| &r.run.dataset == d && &m.run_column(&r.run) == c)
+                        .filter_map(|(r, _)| r.seconds_per_scan.map(|x| x * 1e3))
+                        .collect();
+                    (!vals.is_empty()).then(|| mean_std(&vals))
+                })
+                .collect();
+            (c.clone(), v)
+        })
+        .collect();
+    let bars = Bars {
+        title: "Time per processed scan (mean ± std over seeds)".into(),
+        y_label: "ms per scan".into(),
+        categories: datasets.clone(),
+        series,
+    };
+    if !m.records.is_empty() {
+        both!(dir, "time_per_scan", (900, 520), draw_bars, &bars, out);
+    }
+    // Per dataset: trajectories on the map, and error along the trajectory, for the first
+    // successful run (lowest seed) of each column.
+    for d in &datasets {
+        let mut trajectories = Vec::new();
+        let mut errors_x_is_distance = true;
+        let mut errors = Vec::new();
+        let mut map: Option<(Vec<(f64, f64)>, f64)> = None;
+        let mut ground_truth = Vec::new();
+        for c in &columns {
+            let first = m.records.iter().find_map(|(r, dir)| {
+                if &r.run.dataset != d || r.status != Status::Ok {
+                    return None;
+                }
+                r.run
+                    .trajectories
+                    .iter()
+                    .find(|t| &m.column(&r.run, t) == c)
+                    .map(|t| (r, dir, t.clone()))
+            });
+            let Some((rec, rdir, t)) = first else {
+                continue;
+            };
+            let file = crate::spec::Trajectory::parse(&t).map_or("trajectory.tum", |x| x.file());
+            if let Ok(p) = slam_io::read_tum(&rdir.join(file)) {
+                trajectories.push((format!("{c} (seed {})", rec.run.seed), xy(&p)));
+            }
+            if map.is_none() {
+                map = read_map(rdir);
+            }
+            if ground_truth.is_empty() {
+                let gt = rec
+                    .run
+                    .ground_truth
+                    .as_ref()
+                    .map(std::path::PathBuf::from)
+                    .unwrap_or_else(|| rdir.join("ground_truth.tum"));
+                if let Ok(p) = slam_io::read_tum(&gt) {
+                    ground_truth = xy(&p);
+                }
+            }
+            let errs = read_errors(&rdir.join(format!("errors_{t}.tsv")));
+            if !errs.is_empty() {
+                if errs.iter().any(|e| !e.1.is_finite()) {
+                    errors_x_is_distance = false;
+                }
+                errors.push((c.clone(), errs));
+            }
+        }
+        if trajectories.is_empty() {
+            continue;
+        }
+        let (occupied, cell) = map.unwrap_or((Vec::new(), 0.05));
+        let tp = TrajPlot {
+            title: format!("{d}: trajectories on the map"),
+            occupied,
+            cell,
+            ground_truth,
+            trajectories,
+        };
+        both!(
+            dir,
+            format!("trajectories_{}", file_stem(d)),
+            (800, 800),
+            draw_trajectories,
+            &tp,
+            out
+        );
+        if !errors.is_empty() {
+            let metric_name = if errors_x_is_distance {
+                "ATE translational error"
+            } else {
+                "relation translational error"
+            };
+            let lines = Lines {
+                title: format!("{d}: {metric_name}"),
+                x_label: if errors_x_is_distance {
+                    "distance travelled [m]".into()
+                } else {
+                    "time since start [s]".into()
+                },
+                y_label: "error [m]".into(),
+                series: errors
+                    .into_iter()
+                    .map(|(c, v)| {
+                        let t0 = v.first().map_or(0.0, |x| x.0);
+                        let pts = v
+                            .iter()
+                            .map(|&(t, dist, err)| {
+                                (if errors_x_is_distance { dist } else { t - t0 }, err)
+                            })
+                            .collect();
+                        (c, pts)
+                    })
+                    .collect(),
+            };
+            both!(
+                dir,
+                format!("error_along_{}", file_stem(d)),
+                (900, 520),
+                draw_lines,
+                &lines,
+                out
+            );
+        }
+    }
+    let _ = METRICS;
+    Ok(out)
+}

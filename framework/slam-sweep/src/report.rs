@@ -1,0 +1,605 @@
+//! Merging stored results and writing `results.csv` and `report.md`.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use crate::plan::RunSpec;
+use crate::record::{METRICS, RunRecord, Status, Stored};
+
+/// The results of one or more output directories, merged by run id.
+pub struct Merged {
+    pub name: String,
+    /// Swept parameter keys, in order.
+    pub params: Vec<String>,
+    /// Every planned run (union of the plans), in plan order.
+    pub planned: Vec<RunSpec>,
+    /// Finished runs and the directory holding each, in plan order.
+    pub records: Vec<(RunRecord, PathBuf)>,
+    /// Runs started and not finished in any directory.
+    pub running: Vec<String>,
+}
+
+/// Run counts for progress lines and the report header.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Counts {
+    pub planned: usize,
+    pub ok: usize,
+    pub failed: usize,
+    pub running: usize,
+    pub pending: usize,
+}
+
+impl std::fmt::Display for Counts {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} runs: {} done ({} ok, {} failed), {} running or interrupted, {} not started",
+            self.planned,
+            self.ok + self.failed,
+            self.ok,
+            self.failed,
+            self.running,
+            self.pending
+        )
+    }
+}
+
+fn sort_key(r: &RunSpec) -> ([usize; 4], String) {
+    (r.order, r.id.clone())
+}
+
+/// Merges stored directories. A run stored in several directories is taken once: a
+/// successful record wins over a failed one, then the first directory given.
+pub fn merge(stored: &[Stored]) -> Merged {
+    let mut name = String::new();
+    let mut params: Vec<String> = Vec::new();
+    let mut planned: BTreeMap<String, RunSpec> = BTreeMap::new();
+    let mut records: BTreeMap<String, (RunRecord, PathBuf)> = BTreeMap::new();
+    let mut started: BTreeSet<String> = BTreeSet::new();
+    for s in stored {
+        if let Some(p) = &s.plan {
+            if name.is_empty() {
+                name = p.name.clone();
+            }
+            for k in &p.params {
+                if !params.contains(k) {
+                    params.push(k.clone());
+                }
+            }
+            for r in &p.runs {
+                planned.entry(r.id.clone()).or_insert_with(|| r.clone());
+            }
+        }
+        for r in &s.records {
+            let dir = crate::record::run_dir(&s.dir, &r.run.id);
+            let replace = match records.get(&r.run.id) {
+                None => true,
+                Some((old, _)) => old.status == Status::Failed && r.status == Status::Ok,
+            };
+            if replace {
+                records.insert(r.run.id.clone(), (r.clone(), dir));
+            }
+            planned
+                .entry(r.run.id.clone())
+                .or_insert_with(|| r.run.clone());
+            for (k, _) in &r.run.params {
+                if !params.contains(k) {
+                    params.push(k.clone());
+                }
+            }
+        }
+        started.extend(s.started.iter().cloned());
+    }
+    let running: Vec<String> = started
+        .into_iter()
+        .filter(|id| !records.contains_key(id))
+        .collect();
+    let mut planned: Vec<RunSpec> = planned.into_values().collect();
+    planned.sort_by_key(sort_key);
+    let mut records: Vec<(RunRecord, PathBuf)> = records.into_values().collect();
+    records.sort_by_key(|(r, _)| sort_key(&r.run));
+    Merged {
+        name,
+        params,
+        planned,
+        records,
+        running,
+    }
+}
+
+impl Merged {
+    pub fn counts(&self) -> Counts {
+        let ok = self
+            .records
+            .iter()
+            .filter(|(r, _)| r.status == Status::Ok)
+            .count();
+        let failed = self.records.len() - ok;
+        let running = self.running.len();
+        Counts {
+            planned: self.planned.len(),
+            ok,
+            failed,
+            running,
+            pending: self.planned.len().saturating_sub(ok + failed + running),
+        }
+    }
+
+    /// Whether the pipeline is evaluated on more than one trajectory (then columns name it).
+    fn multi_trajectory(&self, pipeline: &str) -> bool {
+        self.planned
+            .iter()
+            .any(|r| r.pipeline == pipeline && r.trajectories.len() > 1)
+    }
+
+    fn combos(&self) -> Vec<Vec<(String, String)>> {
+        let mut out: Vec<Vec<(String, String)>> = Vec::new();
+        for r in &self.planned {
+            if !out.contains(&r.params) {
+                out.push(r.params.clone());
+            }
+        }
+        out
+    }
+
+    fn params_suffix(&self, run: &RunSpec) -> String {
+        if self.combos().len() > 1 && !run.params.is_empty() {
+            let p: Vec<String> = run.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            format!(" [{}]", p.join(", "))
+        } else {
+            String::new()
+        }
+    }
+
+    /// The column of a run's trajectory in comparison tables: the pipeline's label, its
+    /// trajectory when it has two, and the parameter values when several are swept.
+    pub fn column(&self, run: &RunSpec, trajectory: &str) -> String {
+        let mut c = run.pipeline.clone();
+        if self.multi_trajectory(&run.pipeline) {
+            c = format!("{c} {trajectory}");
+        }
+        c + &self.params_suffix(run)
+    }
+
+    /// The column of a run where trajectories do not matter (time per scan).
+    pub fn run_column(&self, run: &RunSpec) -> String {
+        run.pipeline.clone() + &self.params_suffix(run)
+    }
+
+    /// Columns in plan order.
+    pub fn columns(&self) -> Vec<String> {
+        let mut cols: Vec<String> = Vec::new();
+        for r in &self.planned {
+            for t in &r.trajectories {
+                let c = self.column(r, t);
+                if !cols.contains(&c) {
+                    cols.push(c);
+                }
+            }
+        }
+        cols
+    }
+
+    /// Datasets in plan order.
+    pub fn datasets(&self) -> Vec<String> {
+        let mut ds: Vec<String> = Vec::new();
+        for r in &self.planned {
+            if !ds.contains(&r.dataset) {
+                ds.push(r.dataset.clone());
+            }
+        }
+        ds
+    }
+
+    /// Values of `metric` for each (dataset, column), over seeds, plus the planned count.
+    pub fn cells(&self, metric: &str) -> BTreeMap<(String, String), (Vec<f64>, usize)> {
+        let mut out: BTreeMap<(String, String), (Vec<f64>, usize)> = BTreeMap::new();
+        for r in &self.planned {
+            for t in &r.trajectories {
+                out.entry((r.dataset.clone(), self.column(r, t)))
+                    .or_default()
+                    .1 += 1;
+            }
+        }
+        for (rec, _) in &self.records {
+            for tr in &rec.results {
+                if let Some(v) = tr.metrics.get(metric)
+                    && v.is_finite()
+                {
+                    out.entry((
+                        rec.run.dataset.clone(),
+                        self.column(&rec.run, &tr.trajectory),
+                    ))
+                    .or_default()
+                    .0
+                    .push(*v);
+                }
+            }
+        }
+        out
+    }
+
+    /// Metrics that at least one run has.
+    pub fn present_metrics(&self) -> Vec<&'static crate::record::MetricInfo> {
+        METRICS
+            .iter()
+            .filter(|m| {
+                self.records
+                    .iter()
+                    .any(|(r, _)| r.results.iter().any(|t| t.metrics.contains_key(m.key)))
+            })
+            .collect()
+    }
+}
+
+/// Mean and sample standard deviation (n − 1; 0 for a single value).
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = if v.len() > 1 {
+        v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
+    (mean, var.sqrt())
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_owned()
+    }
+}
+
+fn opt<T: ToString>(v: Option<T>) -> String {
+    v.map(|x| x.to_string()).unwrap_or_default()
+}
+
+/// Columns of results.csv that measure the machine rather than the algorithm.
+pub const RESOURCE_COLUMNS: &[&str] = &[
+    "wall_seconds",
+    "run_seconds",
+    "seconds_per_scan",
+    "peak_memory_mib",
+];
+
+/// `results.csv`: one row per run and evaluated trajectory, with every axis value, every
+/// metric, and the run's resource use. Failed runs have their error and no metrics.
+pub fn results_csv(m: &Merged) -> String {
+    let mut header: Vec<String> = [
+        "run_id",
+        "pipeline",
+        "trajectory",
+        "dataset",
+        "input",
+        "max_scans",
+        "seed",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    header.extend(m.params.iter().cloned());
+    header.push("status".into());
+    header.push("error".into());
+    header.extend(METRICS.iter().map(|x| x.key.to_string()));
+    header.push("scans".into());
+    header.extend(RESOURCE_COLUMNS.iter().map(|s| s.to_string()));
+    let mut out = header.join(",") + "\n";
+    for (rec, _) in &m.records {
+        let r = &rec.run;
+        let trajs: Vec<String> = if rec.results.is_empty() {
+            r.trajectories.clone()
+        } else {
+            rec.results.iter().map(|t| t.trajectory.clone()).collect()
+        };
+        for t in trajs {
+            let res = rec.results.iter().find(|x| x.trajectory == t);
+            let mut row: Vec<String> = vec![
+                r.id.clone(),
+                r.pipeline.clone(),
+                t.clone(),
+                r.dataset.clone(),
+                r.input.clone(),
+                opt(r.max_scans),
+                r.seed.to_string(),
+            ];
+            for k in &m.params {
+                row.push(
+                    r.params
+                        .iter()
+                        .find(|(pk, _)| pk == k)
+                        .map(|(_, v)| v.clone())
+                        .unwrap_or_default(),
+                );
+            }
+            let status = match (rec.status, res.and_then(|x| x.error.as_ref())) {
+                (Status::Failed, _) => "failed",
+                (Status::Ok, Some(_)) => "eval_failed",
+                (Status::Ok, None) => "ok",
+            };
+            row.push(status.into());
+            row.push(
+                rec.error
+                    .clone()
+                    .or_else(|| res.and_then(|x| x.error.clone()))
+                    .unwrap_or_default(),
+            );
+            for metric in METRICS {
+                row.push(opt(res.and_then(|x| x.metrics.get(metric.key))));
+            }
+            row.push(opt(rec.scans));
+            row.push(format!("{:.3}", rec.wall_seconds));
+            row.push(opt(rec.run_seconds.map(|x| format!("{x:.3}"))));
+            row.push(opt(rec.seconds_per_scan.map(|x| format!("{x:.6}"))));
+            row.push(opt(rec.peak_memory_mib.map(|x| format!("{x:.1}"))));
+            let row: Vec<String> = row.iter().map(|s| csv_field(s)).collect();
+            out += &row.join(",");
+            out.push('\n');
+        }
+    }
+    out
+}
+
+fn cell_text(values: &[f64], planned: usize) -> String {
+    if values.is_empty() {
+        return "–".into();
+    }
+    let (mean, std) = mean_std(values);
+    let mut s = format!("{mean:.3} ± {std:.3}");
+    if values.len() < planned {
+        s += &format!(" ({}/{planned})", values.len());
+    }
+    s
+}
+
+/// The length of a dataset's row: the ground truth's when there is one, else the mean
+/// length of the estimated trajectories (marked `≈`).
+fn dataset_length(m: &Merged, dataset: &str) -> String {
+    let mut gt = Vec::new();
+    let mut est = Vec::new();
+    for (rec, _) in &m.records {
+        if rec.run.dataset != dataset {
+            continue;
+        }
+        for t in &rec.results {
+            if let Some(v) = t.metrics.get("gt_length") {
+                gt.push(*v);
+            }
+            if t.trajectory == "offline"
+                && let Some(v) = t.metrics.get("length")
+            {
+                est.push(*v);
+            }
+        }
+    }
+    if !gt.is_empty() {
+        format!("{:.0}", mean_std(&gt).0)
+    } else if !est.is_empty() {
+        format!("≈{:.0}", mean_std(&est).0)
+    } else {
+        "–".into()
+    }
+}
+
+fn dataset_label(m: &Merged, dataset: &str) -> String {
+    let Some(r) = m.planned.iter().find(|r| r.dataset == dataset) else {
+        return dataset.to_owned();
+    };
+    match r.max_scans {
+        Some(n) => format!("{dataset} (first {n} scans)"),
+        None => dataset.to_owned(),
+    }
+}
+
+fn table_row(cells: &[String]) -> String {
+    format!("| {} |\n", cells.join(" | "))
+}
+
+/// `report.md`: status, one comparison table per metric (rows: datasets with their
+/// length; columns: pipelines; cells: mean ± std over seeds, as in Filatov et al.), one
+/// ablation table per swept parameter and metric, time per scan, and the failed runs.
+pub fn report_md(m: &Merged, plots: &[String]) -> String {
+    let mut s = String::new();
+    let title = if m.name.is_empty() { "Sweep" } else { &m.name };
+    let _ = writeln!(s, "# {title}\n");
+    let counts = m.counts();
+    let _ = writeln!(s, "{counts}.\n");
+    if counts.running + counts.pending > 0 {
+        let _ = writeln!(
+            s,
+            "This report is partial: it covers the runs finished so far.\n"
+        );
+    }
+    let _ = writeln!(
+        s,
+        "Cells: mean ± sample standard deviation over seeds; `(k/n)`: only k of n runs have the \
+         value (the others failed or are not finished); `–`: none. Lengths are in metres; `≈` \
+         marks the mean length of the estimated trajectories where there is no ground-truth \
+         trajectory.\n"
+    );
+    let columns = m.columns();
+    let datasets = m.datasets();
+    for metric in m.present_metrics() {
+        if metric.key == "length" || metric.key == "gt_length" {
+            continue;
+        }
+        let cells = m.cells(metric.key);
+        let _ = writeln!(s, "## {} ({})\n", metric.title, metric.unit);
+        let mut header = vec!["sequence".to_owned(), "length, m".to_owned()];
+        header.extend(columns.iter().cloned());
+        s += &table_row(&header);
+        s += &table_row(&vec!["---".to_owned(); header.len()]);
+        for d in &datasets {
+            let mut row = vec![dataset_label(m, d), dataset_length(m, d)];
+            for c in &columns {
+                let (v, n) = cells
+                    .get(&(d.clone(), c.clone()))
+                    .cloned()
+                    .unwrap_or_default();
+                row.push(if n == 0 {
+                    String::new()
+                } else {
+                    cell_text(&v, n)
+                });
+            }
+            s += &table_row(&row);
+        }
+        s.push('\n');
+    }
+    // Ablation tables: one per swept parameter and metric; other parameters are pooled.
+    for key in &m.params {
+        let mut values: Vec<String> = Vec::new();
+        for r in &m.planned {
+            if let Some((_, v)) = r.params.iter().find(|(k, _)| k == key)
+                && !values.contains(v)
+            {
+                values.push(v.clone());
+            }
+        }
+        let mut groups: Vec<(String, String, String)> = Vec::new(); // pipeline, trajectory, dataset
+        for r in &m.planned {
+            for t in &r.trajectories {
+                let g = (r.pipeline.clone(), t.clone(), r.dataset.clone());
+                if !groups.contains(&g) {
+                    groups.push(g);
+                }
+            }
+        }
+        for metric in m.present_metrics() {
+            if metric.key == "length" || metric.key == "gt_length" {
+                continue;
+            }
+            let _ = writeln!(
+                s,
+                "## Ablation of `{key}`: {} ({})\n",
+                metric.title, metric.unit
+            );
+            if m.params.len() > 1 {
+                let _ = writeln!(s, "Pooled over the other swept parameters.\n");
+            }
+            let mut header = vec![format!("`{key}`")];
+            for (p, t, d) in &groups {
+                let label = if m.multi_trajectory(p) {
+                    format!("{p} {t}, {d}")
+                } else {
+                    format!("{p}, {d}")
+                };
+                header.push(label);
+            }
+            s += &table_row(&header);
+            s += &table_row(&vec!["---".to_owned(); header.len()]);
+            for v in &values {
+                let mut row = vec![v.clone()];
+                for (p, t, d) in &groups {
+                    let matches = |r: &RunSpec| {
+                        &r.pipeline == p
+                            && &r.dataset == d
+                            && r.params.iter().any(|(k, x)| k == key && x == v)
+                    };
+                    let planned = m
+                        .planned
+                        .iter()
+                        .filter(|r| matches(r) && r.trajectories.contains(t))
+                        .count();
+                    let vals: Vec<f64> = m
+                        .records
+                        .iter()
+                        .filter(|(r, _)| matches(&r.run))
+                        .filter_map(|(r, _)| {
+                            r.results
+                                .iter()
+                                .find(|x| &x.trajectory == t)
+                                .and_then(|x| x.metrics.get(metric.key))
+                                .copied()
+                        })
+                        .filter(|x| x.is_finite())
+                        .collect();
+                    row.push(if planned == 0 {
+                        String::new()
+                    } else {
+                        cell_text(&vals, planned)
+                    });
+                }
+                s += &table_row(&row);
+            }
+            s.push('\n');
+        }
+    }
+    // Time per scan: a property of the run, so one column per pipeline (and parameters).
+    let _ = writeln!(s, "## Time per processed scan (ms)\n");
+    let mut tcols: Vec<String> = Vec::new();
+    for r in &m.planned {
+        let c = m.run_column(r);
+        if !tcols.contains(&c) {
+            tcols.push(c);
+        }
+    }
+    let mut header = vec!["sequence".to_owned()];
+    header.extend(tcols.iter().cloned());
+    s += &table_row(&header);
+    s += &table_row(&vec!["---".to_owned(); header.len()]);
+    for d in &datasets {
+        let mut row = vec![dataset_label(m, d)];
+        for c in &tcols {
+            let planned = m
+                .planned
+                .iter()
+                .filter(|r| &r.dataset == d && &m.run_column(r) == c)
+                .count();
+            let vals: Vec<f64> = m
+                .records
+                .iter()
+                .filter(|(r, _)| &r.run.dataset == d && &m.run_column(&r.run) == c)
+                .filter_map(|(r, _)| r.seconds_per_scan.map(|x| x * 1e3))
+                .collect();
+            row.push(if planned == 0 {
+                String::new()
+            } else {
+                cell_text(&vals, planned)
+            });
+        }
+        s += &table_row(&row);
+    }
+    s.push('\n');
+    let failed: Vec<&RunRecord> = m
+        .records
+        .iter()
+        .map(|(r, _)| r)
+        .filter(|r| r.status == Status::Failed)
+        .collect();
+    if !failed.is_empty() {
+        let _ = writeln!(s, "## Failed runs\n");
+        s += &table_row(&["run".into(), "error".into()]);
+        s += &table_row(&["---".into(), "---".into()]);
+        for r in failed {
+            let e = r.error.clone().unwrap_or_default().replace('|', "\\|");
+            s += &table_row(&[format!("`{}`", r.run.id), e]);
+        }
+        s.push('\n');
+    }
+    if !plots.is_empty() {
+        let _ = writeln!(s, "## Plots\n");
+        for p in plots {
+            if p.ends_with(".png") {
+                let _ = writeln!(s, "![{p}]({p})\n");
+            }
+        }
+    }
+    s
+}
+
+/// Writes `results.csv`, `report.md` and the plots into `out`; returns the plot files.
+pub fn write_report(m: &Merged, out: &Path) -> Result<Vec<String>, String> {
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let plots = crate::plots::write_plots(m, &out.join("plots"))?;
+    let plots: Vec<String> = plots.into_iter().map(|p| format!("plots/{p}")).collect();
+    let w = |name: &str, text: &str| {
+        let p = out.join(name);
+        slam_io::atomic_write(&p, text.as_bytes()).map_err(|e| format!("{}: {e}", p.display()))
+    };
+    w("results.csv", &results_csv(m))?;
+    w("report.md", &report_md(m, &plots))?;
+    Ok(plots)
+}

@@ -1,0 +1,530 @@
+//! Sweep files: the axes of a study, read strictly, with `file:line:column` errors.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use toml::Spanned;
+
+/// Which trajectory of a run is evaluated: the one after the final optimisation
+/// (`trajectory.tum`) or each pose as it was known when its scan was processed
+/// (`trajectory_online.tum`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Trajectory {
+    Offline,
+    Online,
+}
+
+impl Trajectory {
+    pub fn name(self) -> &'static str {
+        match self {
+            Trajectory::Offline => "offline",
+            Trajectory::Online => "online",
+        }
+    }
+
+    pub fn file(self) -> &'static str {
+        match self {
+            Trajectory::Offline => "trajectory.tum",
+            Trajectory::Online => "trajectory_online.tum",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Trajectory> {
+        match s {
+            "offline" => Some(Trajectory::Offline),
+            "online" => Some(Trajectory::Online),
+            _ => None,
+        }
+    }
+}
+
+/// One pipeline axis value.
+#[derive(Clone, Debug)]
+pub struct PipelineAxis {
+    /// Column name in reports (default: the file stem).
+    pub label: String,
+    /// The pipeline file, as written in the sweep file (enters the run id).
+    pub file_spec: String,
+    /// The pipeline file, resolved against the sweep file's directory.
+    pub file: PathBuf,
+    /// Fixed `stage.key=value` overrides of this pipeline.
+    pub set: Vec<String>,
+    /// Trajectories evaluated for this pipeline.
+    pub trajectories: Vec<Trajectory>,
+}
+
+/// One dataset axis value.
+#[derive(Clone, Debug)]
+pub struct DatasetAxis {
+    pub name: String,
+    /// `sim`, `sim:WORLD`, or a resolved log path.
+    pub input: String,
+    pub relations: Option<PathBuf>,
+    pub ground_truth: Option<PathBuf>,
+    pub max_scans: Option<usize>,
+    /// What defines the dataset as written in the sweep file (enters the run id, so that
+    /// machines with different dataset roots agree on ids).
+    pub key: String,
+}
+
+impl DatasetAxis {
+    pub fn is_sim(&self) -> bool {
+        self.input == "sim" || self.input.starts_with("sim:")
+    }
+}
+
+/// A swept parameter: `stage.key` and its values (as `--set` value strings).
+#[derive(Clone, Debug)]
+pub struct ParamAxis {
+    pub key: String,
+    pub values: Vec<String>,
+}
+
+/// A validated sweep file.
+#[derive(Clone, Debug)]
+pub struct Sweep {
+    pub file: PathBuf,
+    pub name: String,
+    pub description: String,
+    pub pipelines: Vec<PipelineAxis>,
+    pub datasets: Vec<DatasetAxis>,
+    /// Swept parameters; runs take their cross product (a grid).
+    pub params: Vec<ParamAxis>,
+    pub seeds: Vec<u64>,
+    /// RPE delta, metres of travel.
+    pub rpe_delta: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSweep {
+    name: Option<String>,
+    description: Option<String>,
+    #[serde(default)]
+    trajectories: Option<Spanned<Vec<Spanned<String>>>>,
+    seeds: Option<Spanned<Vec<Spanned<i64>>>>,
+    rpe_delta: Option<Spanned<f64>>,
+    #[serde(default)]
+    pipeline: Vec<Spanned<RawPipeline>>,
+    #[serde(default)]
+    dataset: Vec<Spanned<RawDataset>>,
+    #[serde(default)]
+    params: BTreeMap<Spanned<String>, Spanned<Vec<toml::Value>>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPipeline {
+    file: Spanned<String>,
+    label: Option<String>,
+    #[serde(default)]
+    set: Vec<Spanned<String>>,
+    trajectories: Option<Spanned<Vec<Spanned<String>>>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDataset {
+    name: Option<Spanned<String>>,
+    input: Spanned<String>,
+    relations: Option<Spanned<String>>,
+    ground_truth: Option<Spanned<String>>,
+    max_scans: Option<Spanned<i64>>,
+}
+
+/// Reads and validates a sweep file. Errors are one line: `file:line:column: message`.
+pub fn read_sweep(path: &Path) -> Result<Sweep, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    parse_sweep(path, &text)
+}
+
+/// Byte offset → 1-based line and column.
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+    (line, column)
+}
+
+struct Located<'a> {
+    path: &'a Path,
+    text: &'a str,
+}
+
+impl Located<'_> {
+    fn err(&self, span: std::ops::Range<usize>, msg: impl std::fmt::Display) -> String {
+        let (l, c) = line_col(self.text, span.start);
+        format!("{}:{l}:{c}: {msg}", self.path.display())
+    }
+
+    /// A path as written in the sweep file: `data:REL` and `${SLAM_DATA_DIR}` name the
+    /// dataset root; other relative paths are relative to the sweep file.
+    fn path(&self, s: &Spanned<String>) -> Result<PathBuf, String> {
+        let raw = s.get_ref().as_str();
+        let root = slam_core::datasets::dataset_root();
+        let expanded = if let Some(rel) = raw.strip_prefix("data:") {
+            root.join(rel)
+        } else if raw.contains("${SLAM_DATA_DIR}") {
+            PathBuf::from(raw.replace("${SLAM_DATA_DIR}", &root.to_string_lossy()))
+        } else if raw.contains("${") {
+            return Err(self.err(
+                s.span(),
+                format!("`{raw}`: only ${{SLAM_DATA_DIR}} is expanded"),
+            ));
+        } else {
+            let p = PathBuf::from(raw);
+            if p.is_relative() {
+                self.path.parent().unwrap_or(Path::new(".")).join(p)
+            } else {
+                p
+            }
+        };
+        if !expanded.exists() {
+            let hint = if raw.starts_with("data:") || raw.contains("${SLAM_DATA_DIR}") {
+                " (set SLAM_DATA_DIR to the datasets folder)"
+            } else {
+                ""
+            };
+            return Err(self.err(s.span(), format!("{} not found{hint}", expanded.display())));
+        }
+        Ok(expanded)
+    }
+
+    fn trajectories(&self, t: &Spanned<Vec<Spanned<String>>>) -> Result<Vec<Trajectory>, String> {
+        if t.get_ref().is_empty() {
+            return Err(self.err(t.span(), "`trajectories` must not be empty"));
+        }
+        let mut out = Vec::new();
+        for s in t.get_ref() {
+            let tr = Trajectory::parse(s.get_ref()).ok_or_else(|| {
+                self.err(
+                    s.span(),
+                    format!(
+                        "unknown trajectory `{}`; expected \"offline\" or \"online\"",
+                        s.get_ref()
+                    ),
+                )
+            })?;
+            if out.contains(&tr) {
+                return Err(self.err(s.span(), format!("trajectory `{}` twice", s.get_ref())));
+            }
+            out.push(tr);
+        }
+        Ok(out)
+    }
+}
+
+/// TOML value → the string `--set stage.key=VALUE` takes.
+fn override_value(v: &toml::Value) -> Option<String> {
+    match v {
+        toml::Value::String(s) => Some(s.clone()),
+        toml::Value::Integer(_) | toml::Value::Float(_) | toml::Value::Boolean(_) => {
+            Some(v.to_string())
+        }
+        _ => None,
+    }
+}
+
+fn check_override(loc: &Located<'_>, span: std::ops::Range<usize>, s: &str) -> Result<(), String> {
+    let ok = s
+        .split_once('=')
+        .and_then(|(k, _)| k.trim().split_once('.'))
+        .is_some_and(|(st, key)| !st.is_empty() && !key.is_empty());
+    if ok {
+        Ok(())
+    } else {
+        Err(loc.err(span, format!("`{s}`: expected \"stage.key=value\"")))
+    }
+}
+
+/// Parses a sweep file's text (`path` names it in errors and anchors relative paths).
+pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
+    let loc = Located { path, text };
+    let raw: RawSweep = toml::from_str(text).map_err(|e| {
+        let msg = e.message().trim().replace('\n', " ");
+        loc.err(e.span().unwrap_or(0..0), msg)
+    })?;
+    let whole = 0..0;
+    let default_traj = match &raw.trajectories {
+        Some(t) => loc.trajectories(t)?,
+        None => vec![Trajectory::Offline],
+    };
+    if raw.pipeline.is_empty() {
+        return Err(loc.err(
+            whole,
+            "no pipelines: add at least one [[pipeline]] table with `file = \"...\"`",
+        ));
+    }
+    let mut pipelines: Vec<PipelineAxis> = Vec::new();
+    for p in &raw.pipeline {
+        let r = p.get_ref();
+        let file = loc.path(&r.file)?;
+        let label = r.label.clone().unwrap_or_else(|| {
+            Path::new(r.file.get_ref())
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        });
+        if pipelines.iter().any(|q| q.label == label) {
+            return Err(loc.err(
+                p.span(),
+                format!("two pipelines labelled `{label}`; give one a different `label`"),
+            ));
+        }
+        for s in &r.set {
+            check_override(&loc, s.span(), s.get_ref())?;
+        }
+        let trajectories = match &r.trajectories {
+            Some(t) => loc.trajectories(t)?,
+            None => default_traj.clone(),
+        };
+        pipelines.push(PipelineAxis {
+            label,
+            file_spec: r.file.get_ref().clone(),
+            file,
+            set: r.set.iter().map(|s| s.get_ref().clone()).collect(),
+            trajectories,
+        });
+    }
+    if raw.dataset.is_empty() {
+        return Err(loc.err(
+            whole,
+            "no datasets: add at least one [[dataset]] table with `input = \"...\"`",
+        ));
+    }
+    let mut datasets: Vec<DatasetAxis> = Vec::new();
+    for d in &raw.dataset {
+        let r = d.get_ref();
+        let spec = r.input.get_ref().as_str();
+        let is_sim = spec == "sim" || spec.starts_with("sim:");
+        let input = if is_sim {
+            spec.to_owned()
+        } else {
+            loc.path(&r.input)?.to_string_lossy().into_owned()
+        };
+        let relations = r.relations.as_ref().map(|s| loc.path(s)).transpose()?;
+        let ground_truth = r.ground_truth.as_ref().map(|s| loc.path(s)).transpose()?;
+        if relations.is_some() && ground_truth.is_some() {
+            return Err(loc.err(
+                d.span(),
+                "a dataset takes `relations` or `ground_truth`, not both",
+            ));
+        }
+        if !is_sim && relations.is_none() && ground_truth.is_none() {
+            return Err(loc.err(
+                r.input.span(),
+                format!("`{spec}` has no ground truth: add `relations` or `ground_truth`"),
+            ));
+        }
+        let max_scans = match &r.max_scans {
+            Some(m) if *m.get_ref() < 1 => {
+                return Err(loc.err(m.span(), "`max_scans` must be at least 1"));
+            }
+            Some(m) => Some(*m.get_ref() as usize),
+            None => None,
+        };
+        let name = match &r.name {
+            Some(n) if n.get_ref().is_empty() || n.get_ref().contains(['/', ',']) => {
+                return Err(loc.err(n.span(), "dataset `name` must be non-empty, without / or ,"));
+            }
+            Some(n) => n.get_ref().clone(),
+            None if is_sim => spec.strip_prefix("sim:").unwrap_or("office").to_owned(),
+            None => Path::new(spec)
+                .file_name()
+                .map(|s| {
+                    s.to_string_lossy()
+                        .split('.')
+                        .next()
+                        .unwrap_or("")
+                        .to_owned()
+                })
+                .unwrap_or_default(),
+        };
+        if datasets.iter().any(|q| q.name == name) {
+            return Err(loc.err(
+                d.span(),
+                format!("two datasets named `{name}`; give one a different `name`"),
+            ));
+        }
+        let key = format!(
+            "input={spec}\nrelations={}\nground_truth={}\nmax_scans={}",
+            r.relations
+                .as_ref()
+                .map(|s| s.get_ref().as_str())
+                .unwrap_or(""),
+            r.ground_truth
+                .as_ref()
+                .map(|s| s.get_ref().as_str())
+                .unwrap_or(""),
+            max_scans.map(|n| n.to_string()).unwrap_or_default()
+        );
+        datasets.push(DatasetAxis {
+            key,
+            name,
+            input,
+            relations,
+            ground_truth,
+            max_scans,
+        });
+    }
+    let Some(seeds) = &raw.seeds else {
+        return Err(loc.err(whole, "missing `seeds = [...]`"));
+    };
+    if seeds.get_ref().is_empty() {
+        return Err(loc.err(seeds.span(), "`seeds` must not be empty"));
+    }
+    let mut seed_list = Vec::new();
+    for s in seeds.get_ref() {
+        if *s.get_ref() < 0 {
+            return Err(loc.err(s.span(), "seeds must be non-negative"));
+        }
+        let v = *s.get_ref() as u64;
+        if seed_list.contains(&v) {
+            return Err(loc.err(s.span(), format!("seed {v} twice")));
+        }
+        seed_list.push(v);
+    }
+    let mut params = Vec::new();
+    for (k, vals) in &raw.params {
+        let key = k.get_ref();
+        let ok = key
+            .split_once('.')
+            .is_some_and(|(s, n)| !s.is_empty() && !n.is_empty() && !n.contains('.'));
+        if !ok {
+            return Err(loc.err(
+                k.span(),
+                format!("parameter `{key}`: expected \"stage.key\""),
+            ));
+        }
+        if vals.get_ref().is_empty() {
+            return Err(loc.err(vals.span(), format!("parameter `{key}` has no values")));
+        }
+        let mut values = Vec::new();
+        for v in vals.get_ref() {
+            let s = override_value(v).ok_or_else(|| {
+                loc.err(
+                    vals.span(),
+                    format!("parameter `{key}`: values must be numbers, booleans or strings"),
+                )
+            })?;
+            if values.contains(&s) {
+                return Err(loc.err(vals.span(), format!("parameter `{key}`: value {s} twice")));
+            }
+            values.push(s);
+        }
+        params.push(ParamAxis {
+            key: key.clone(),
+            values,
+        });
+    }
+    let rpe_delta = match &raw.rpe_delta {
+        Some(d) if !(d.get_ref().is_finite() && *d.get_ref() > 0.0) => {
+            return Err(loc.err(d.span(), "`rpe_delta` must be positive"));
+        }
+        Some(d) => *d.get_ref(),
+        None => 1.0,
+    };
+    Ok(Sweep {
+        file: path.to_path_buf(),
+        name: raw.name.unwrap_or_else(|| {
+            path.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        }),
+        description: raw.description.unwrap_or_default(),
+        pipelines,
+        datasets,
+        params,
+        seeds: seed_list,
+        rpe_delta,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Sweep, String> {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("p.toml"), "").unwrap();
+        let path = dir.path().join("s.toml");
+        parse_sweep(&path, text).map(|mut s| {
+            s.file = PathBuf::from("s.toml");
+            s
+        })
+    }
+
+    const BASE: &str = "seeds = [1, 2]\n[[pipeline]]\nfile = \"p.toml\"\n[[dataset]]\ninput = \"sim:office\"\nmax_scans = 10\n";
+
+    #[test]
+    fn a_valid_sweep_has_its_axes() {
+        let s = parse(&format!(
+            "{BASE}[params]\n\"scan_matcher.sigma_xy\" = [0.05, 0.1]\n\"cell_model.span\" = [1, 3]\n"
+        ))
+        .unwrap();
+        assert_eq!(s.pipelines[0].label, "p");
+        assert_eq!(s.pipelines[0].trajectories, vec![Trajectory::Offline]);
+        assert_eq!(s.datasets[0].name, "office");
+        assert_eq!(s.datasets[0].max_scans, Some(10));
+        assert_eq!(s.seeds, vec![1, 2]);
+        assert_eq!(s.params.len(), 2);
+        assert_eq!(s.params[1].values, vec!["0.05", "0.1"]);
+        // 2 × 2 parameter grid × 2 seeds.
+        assert_eq!(crate::plan::plan(&s).len(), 8);
+    }
+
+    fn error_at(text: &str, line: usize, needle: &str) {
+        let e = parse(text).expect_err("invalid sweep");
+        assert!(!e.contains('\n'), "one line: {e}");
+        assert!(
+            e.contains(&format!("s.toml:{line}:")) && e.contains(needle),
+            "expected line {line} and `{needle}` in: {e}"
+        );
+    }
+
+    #[test]
+    fn errors_name_file_and_line() {
+        error_at(&format!("{BASE}colour = 1\n"), 7, "unknown field `colour`");
+        error_at(
+            "seeds = [1]\n[[pipeline]]\nfile = \"missing.toml\"\n",
+            3,
+            "missing.toml not found",
+        );
+        error_at(
+            &BASE.replace("max_scans = 10", "max_scans = 0"),
+            6,
+            "at least 1",
+        );
+        error_at(&BASE.replace("[1, 2]", "[1, 1]"), 1, "seed 1 twice");
+        error_at(
+            &format!("trajectories = [\"offline\", \"sideways\"]\n{BASE}"),
+            1,
+            "unknown trajectory `sideways`",
+        );
+        error_at(&format!("{BASE}[params]\nsigma = [1]\n"), 8, "stage.key");
+        error_at(
+            &format!("{BASE}[params]\n\"a.b\" = []\n"),
+            8,
+            "has no values",
+        );
+        error_at(&BASE.replace("sim:office", "log.bag"), 5, "not found");
+        error_at("seeds = [1]\n", 1, "no pipelines");
+        error_at(
+            &format!("{BASE}[[dataset]]\ninput = \"sim:office\"\n"),
+            7,
+            "two datasets named `office`",
+        );
+        error_at("seeds = [1\n", 1, "");
+    }
+
+    #[test]
+    fn data_paths_resolve_under_the_dataset_root() {
+        let e = parse(&BASE.replace(
+            "input = \"sim:office\"",
+            "input = \"data:no/such.bag\"\nrelations = \"data:no/such.relations\"",
+        ))
+        .expect_err("missing data");
+        assert!(e.contains("SLAM_DATA_DIR"), "{e}");
+    }
+}
