@@ -4,6 +4,7 @@ mod assemble;
 mod commands;
 mod input;
 mod report;
+mod slurm;
 mod sweep;
 
 use std::path::PathBuf;

@@ -41,6 +41,8 @@ pub struct SweepArgs {
     /// No line per finished run.
     #[arg(long, short)]
     pub quiet: bool,
+    #[command(flatten)]
+    pub slurm: crate::slurm::SlurmArgs,
 }
 
 pub fn plan_file(sweep: &slam_sweep::Sweep, runs: &[RunSpec]) -> PlanFile {
@@ -82,6 +84,20 @@ pub fn sweep(a: &SweepArgs, verbose: bool) -> Result<(), String> {
         None => false,
     };
     let todo: Vec<&RunSpec> = mine.iter().filter(|r| !finished(r)).collect();
+    if a.slurm.wanted() {
+        if a.shard.is_some() {
+            return Err("--slurm and --emit-slurm make the shards themselves; drop --shard".into());
+        }
+        return crate::slurm::submit(
+            &a.slurm,
+            &sweep.name,
+            &a.sweep,
+            &out,
+            &a.plugin_dirs,
+            &all,
+            todo.len(),
+        );
+    }
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     let jobs = a.jobs.unwrap_or(cpus).max(1);
     // Each run's own rayon pool gets an equal share of the CPUs.
