@@ -5,6 +5,8 @@ mod commands;
 mod conformance;
 mod input;
 mod report;
+mod slurm;
+mod sweep;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -51,6 +53,10 @@ enum Command {
     /// Check plugins (from libraries, or built in) against their stage's contract on
     /// simulated data; exits with status 1 if one does not conform.
     Conformance(conformance::ConformanceArgs),
+    /// Run a sweep (pipelines × parameters × datasets × seeds), resumably, and report it.
+    Sweep(sweep::SweepArgs),
+    /// Merge the results of sweep output directories into results.csv, report.md and plots.
+    Report(sweep::ReportArgs),
 }
 
 fn main() -> ExitCode {
@@ -70,6 +76,8 @@ fn main() -> ExitCode {
             Ok(false) => return ExitCode::from(1),
             Err(e) => Err(e),
         },
+        Command::Sweep(a) => sweep::sweep(&a, cli.verbose),
+        Command::Report(a) => sweep::report(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
