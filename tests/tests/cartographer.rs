@@ -77,7 +77,9 @@ fn cartographer_on_an_aces_slice_stays_within_its_measured_bound() {
     };
     let (offline, n) = err(&out.trajectory);
     let (online, _) = err(&out.trajectory_online);
-    eprintln!("ACES first {scans} scans, {n} relations: offline {offline:.4} m, online {online:.4} m");
+    eprintln!(
+        "ACES first {scans} scans, {n} relations: offline {offline:.4} m, online {online:.4} m"
+    );
     assert!(n > 100);
     assert!(offline < BOUND_OFFLINE, "offline {offline} m");
     assert!(online < BOUND_ONLINE, "online {online} m");
