@@ -326,18 +326,25 @@ impl SubmapGraphStore {
 
     /// The node's returns, from its one-scan grid: cells above the default, in the node frame.
     fn node_points(&self, grid: &TiledGrid, local: &Pose2) -> Vec<Point> {
+        use slam_core::grid::TILE_SIDE;
         let v = grid.view();
         let default = v.defaults.as_slice()[0];
-        let Some((x0, y0, x1, y1)) = v.written_bounds() else {
-            return Vec::new();
-        };
+        let g = v.geometry;
         let inv = local.inverse();
         let mut pts = Vec::new();
-        for iy in y0..y1 {
-            for ix in x0..x1 {
-                if v.occupancy(ix, iy) > default {
-                    let (cx, cy) = v.geometry.cell_center(ix, iy);
-                    pts.push(inv.transform_point(cx, cy));
+        // Only the written tiles: the footprint is far larger than the hits.
+        for (slot, t) in v.tiles.as_slice().iter().enumerate() {
+            if t.0.is_null() {
+                continue;
+            }
+            let tx = g.tile_x0 + (slot % g.tiles_w as usize) as i32;
+            let ty = g.tile_y0 + (slot / g.tiles_w as usize) as i32;
+            for iy in ty * TILE_SIDE..(ty + 1) * TILE_SIDE {
+                for ix in tx * TILE_SIDE..(tx + 1) * TILE_SIDE {
+                    if v.occupancy(ix, iy) > default {
+                        let (cx, cy) = g.cell_center(ix, iy);
+                        pts.push(inv.transform_point(cx, cy));
+                    }
                 }
             }
         }
