@@ -3,6 +3,7 @@
 mod assemble;
 mod commands;
 mod input;
+mod optimize;
 mod report;
 
 use std::path::PathBuf;
@@ -47,6 +48,8 @@ enum Command {
     Plugins(commands::PluginsArgs),
     /// Evaluate a trajectory against relations or a ground-truth trajectory.
     Eval(commands::EvalArgs),
+    /// Optimise a pose-graph file (g2o or TORO) and certify the result.
+    Optimize(optimize::OptimizeArgs),
 }
 
 fn main() -> ExitCode {
@@ -61,6 +64,7 @@ fn main() -> ExitCode {
         Command::Check(a) => commands::check(&a, cli.verbose),
         Command::Plugins(a) => commands::plugins(&a, cli.verbose),
         Command::Eval(a) => commands::eval(&a),
+        Command::Optimize(a) => optimize::optimize(&a, cli.verbose),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -24,12 +24,10 @@ pattern and reused across LM iterations and across calls on graphs with the same
   optimises (x, y, θ) the same way). Nodes flagged `fixed` are not variables.
 */
 
-pub mod spd;
-
 use optimizer_none::{edge_error, robust_loss, whitened_sq};
 use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraphView, RobustKernel};
 use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory, normalize_angle};
-use spd::{BlockPattern, SpdSolver};
+use slam_posegraph::spd::{BlockPattern, SpdSolver};
 
 slam_core::params! {
     /// Parameters of the `sparse_pose_adjustment` optimizer.

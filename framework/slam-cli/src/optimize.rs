@@ -1,0 +1,207 @@
+//! `slam optimize`: optimise a pose-graph file with any optimizer plugin and certify the result.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use slam_core::StageKind;
+use slam_core::params::{ParamKind, ParamValue, ParamValues};
+use slam_core::stages::PoseGraph;
+use slam_host::Registry;
+use slam_pipeline::{PluginCatalog, ResolvedStage};
+use slam_posegraph::certificate::CertificateOptions;
+use slam_posegraph::io::{read_graph, write_g2o};
+use slam_posegraph::solve::{Init, Objective, solve};
+
+#[derive(Args, Clone, Debug)]
+pub struct OptimizeArgs {
+    /// Pose graph: g2o (`VERTEX_SE2`/`EDGE_SE2`) or TORO (`VERTEX2`/`EDGE2`).
+    pub graph: PathBuf,
+    /// Optimizer plugin (built-in or from `--plugin-lib`).
+    #[arg(long, default_value = "sparse_pose_adjustment")]
+    pub optimizer: String,
+    /// Set an optimizer parameter `key=value` (repeatable). Presets where the optimizer has the
+    /// parameter: `rotation_error=chordal` for the se-sync objective, `max_iterations=500`,
+    /// `function_tolerance=1e-12`, `parameter_tolerance=0` (a certificate needs a tightly
+    /// converged result).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Load optimizer plugins from this library (repeatable).
+    #[arg(long = "plugin-lib", value_name = "FILE")]
+    pub plugin_libs: Vec<PathBuf>,
+    /// Initial guess: chordal, odometry or file.
+    #[arg(long, default_value = "chordal")]
+    pub init: String,
+    /// Objective the optimizer minimises: se-sync (F, isotropic weights) or g2o (χ²).
+    #[arg(long, default_value = "se-sync")]
+    pub objective: String,
+    /// Skip the optimality certificate.
+    #[arg(long)]
+    pub no_certify: bool,
+    /// Optimised graph to write (g2o).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Parameter values of `info` with `key=value` overrides applied and checked.
+fn optimizer_params(
+    specs: &[slam_core::params::ParamSpec],
+    overrides: &[String],
+    objective: Objective,
+) -> Result<ParamValues, String> {
+    let mut values = ParamValues::defaults(specs);
+    // Presets, for the optimizers that have these parameters: SE-Sync's rotation term is
+    // chordal, and a certificate needs a tightly converged stationary point (the pipeline
+    // defaults, Cartographer's 50 iterations and Ceres's tolerances, stop earlier: on ais2klinik
+    // the relative decrease falls below 1e-10 while the duality gap is still 7e-4).
+    let mut preset = |name: &str, v: ParamValue| {
+        if specs.iter().any(|s| s.name == name && s.kind == v.kind()) {
+            values.0.insert(name.into(), v);
+        }
+    };
+    if objective == Objective::SeSync {
+        preset("rotation_error", ParamValue::Str("chordal".into()));
+    }
+    preset("max_iterations", ParamValue::Int(500));
+    preset("function_tolerance", ParamValue::Float(1e-12));
+    preset("parameter_tolerance", ParamValue::Float(0.0));
+    for o in overrides {
+        let (key, raw) = o
+            .split_once('=')
+            .ok_or_else(|| format!("--set {o}: expected KEY=VALUE"))?;
+        let spec = specs
+            .iter()
+            .find(|s| s.name == key.trim())
+            .ok_or_else(|| format!("--set {o}: the optimizer has no parameter `{key}`"))?;
+        let raw = raw.trim();
+        let bad = || format!("--set {o}: expected {}", spec.kind);
+        let v = match spec.kind {
+            ParamKind::Float => ParamValue::Float(raw.parse().map_err(|_| bad())?),
+            ParamKind::Int => ParamValue::Int(raw.parse().map_err(|_| bad())?),
+            ParamKind::Bool => ParamValue::Bool(raw.parse().map_err(|_| bad())?),
+            ParamKind::Str => ParamValue::Str(raw.trim_matches('"').to_owned()),
+        };
+        spec.check(&v).map_err(|e| format!("--set {o}: {e}"))?;
+        values.0.insert(spec.name.clone(), v);
+    }
+    Ok(values)
+}
+
+pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
+    let init = Init::parse(&a.init).map_err(|e| e.to_string())?;
+    let objective = Objective::parse(&a.objective).map_err(|e| e.to_string())?;
+    let mut registry = Registry::with_builtins();
+    for lib in &a.plugin_libs {
+        registry
+            .load_library(lib, verbose)
+            .map_err(|e| e.to_string())?;
+    }
+    let info = registry
+        .find(StageKind::Optimizer, &a.optimizer)
+        .ok_or_else(|| {
+            format!(
+                "unknown optimizer plugin `{}` (available: {})",
+                a.optimizer,
+                registry.names(StageKind::Optimizer).join(", ")
+            )
+        })?;
+    let params = optimizer_params(&info.params, &a.overrides, objective)?;
+    let stage = ResolvedStage {
+        kind: StageKind::Optimizer,
+        plugin: a.optimizer.clone(),
+        library: None,
+        info,
+        params,
+    };
+    let slam_core::Stage::Optimizer(mut optimizer) =
+        registry.create(&stage, 0).map_err(|e| e.to_string())?
+    else {
+        return Err(format!("plugin `{}` is not an optimizer", a.optimizer));
+    };
+    let file = read_graph(&a.graph).map_err(|e| e.to_string())?;
+    let cert = (!a.no_certify).then(CertificateOptions::default);
+    let out = solve(
+        &file.graph,
+        file.has_vertices,
+        init,
+        objective,
+        optimizer.as_mut(),
+        cert.as_ref(),
+    )
+    .map_err(|e| e.to_string())?;
+    if let Some(path) = &a.out {
+        let g = PoseGraph {
+            poses: out.poses.clone(),
+            ..file.graph.clone()
+        };
+        write_g2o(path, &g, &file.ids).map_err(|e| e.to_string())?;
+    }
+    let certificate = out.certificate.map(|c| {
+        serde_json::json!({
+            "certified": c.certified,
+            "psd": c.psd,
+            "dual_bound": c.dual_bound,
+            "gap": c.gap,
+            "lambda_min": c.lambda_min,
+            "shift": c.shift,
+        })
+    });
+    let report = serde_json::json!({
+        "graph": a.graph.display().to_string(),
+        "nodes": file.graph.poses.len(),
+        "edges": file.graph.edges.len(),
+        "optimizer": a.optimizer,
+        "init": a.init,
+        "objective": a.objective,
+        "F_initial": out.f_initial,
+        "F": out.f,
+        "chi2_initial": out.chi2_initial,
+        "chi2": out.chi2,
+        "iterations": out.iterations,
+        "converged": out.converged,
+        "seconds": {
+            "init": out.init_seconds,
+            "solve": out.solve_seconds,
+            "certify": out.certify_seconds,
+            "total": out.total_seconds(),
+        },
+        "certificate": certificate,
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report).expect("json"));
+    } else {
+        let cert = match out.certificate {
+            Some(c) => format!(
+                "{} (gap {:.3e}, λmin {:.3e})",
+                if c.certified {
+                    "certified"
+                } else {
+                    "NOT certified"
+                },
+                c.gap,
+                c.lambda_min
+            ),
+            None => "not checked".into(),
+        };
+        println!(
+            "{}: {} nodes, {} edges; F {:.6} → {:.6}, χ² {:.6} → {:.6}; {} iterations{}; {:.3} s; {cert}",
+            a.graph.display(),
+            file.graph.poses.len(),
+            file.graph.edges.len(),
+            out.f_initial,
+            out.f,
+            out.chi2_initial,
+            out.chi2,
+            out.iterations,
+            if out.converged {
+                ""
+            } else {
+                " (not converged)"
+            },
+            out.total_seconds(),
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,133 @@
+//! One pose-graph solve as the `slam optimize` command and the benchmarks run it: initialise,
+//! optimise with any [`Optimizer`], certify, with the wall time of each step.
+
+use std::time::Instant;
+
+use crate::certificate::{Certificate, CertificateOptions, certify};
+use crate::init;
+use crate::sesync::{chi2, isotropic_graph, objective};
+use slam_core::stages::{Optimizer, PoseGraph};
+use slam_core::{Pose2, Result, SlamError};
+
+/// The initial guess.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Init {
+    Chordal,
+    Odometry,
+    /// The poses in the file.
+    File,
+}
+
+impl Init {
+    pub fn parse(s: &str) -> Result<Init> {
+        match s {
+            "chordal" => Ok(Init::Chordal),
+            "odometry" => Ok(Init::Odometry),
+            "file" => Ok(Init::File),
+            _ => Err(SlamError::new(format!(
+                "unknown initialisation `{s}` (chordal, odometry, file)"
+            ))),
+        }
+    }
+}
+
+/// What is minimised.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Objective {
+    /// SE-Sync's F: the optimizer sees the isotropic graph diag(τ, τ, 2κ).
+    SeSync,
+    /// g2o's χ²: the optimizer sees the file's information.
+    G2o,
+}
+
+impl Objective {
+    pub fn parse(s: &str) -> Result<Objective> {
+        match s {
+            "se-sync" => Ok(Objective::SeSync),
+            "g2o" => Ok(Objective::G2o),
+            _ => Err(SlamError::new(format!(
+                "unknown objective `{s}` (se-sync, g2o)"
+            ))),
+        }
+    }
+}
+
+/// The result of [`solve`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outcome {
+    pub poses: Vec<Pose2>,
+    pub f_initial: f64,
+    pub f: f64,
+    pub chi2_initial: f64,
+    pub chi2: f64,
+    pub iterations: u32,
+    pub converged: bool,
+    pub certificate: Option<Certificate>,
+    pub init_seconds: f64,
+    pub solve_seconds: f64,
+    pub certify_seconds: f64,
+}
+
+impl Outcome {
+    pub fn total_seconds(&self) -> f64 {
+        self.init_seconds + self.solve_seconds + self.certify_seconds
+    }
+}
+
+/// The initial poses of `graph` by `how`.
+pub fn initial_poses(graph: &PoseGraph, has_vertices: bool, how: Init) -> Result<Vec<Pose2>> {
+    let n = graph.poses.len();
+    let anchor = graph.poses.first().copied().unwrap_or(Pose2::IDENTITY);
+    match how {
+        Init::Chordal => init::chordal(n, &graph.edges, 0, anchor),
+        Init::Odometry => init::odometry(n, &graph.edges, 0, anchor),
+        Init::File if has_vertices => Ok(graph.poses.clone()),
+        Init::File => Err(SlamError::new(
+            "the file has no vertex poses: use --init chordal or odometry",
+        )),
+    }
+}
+
+/// Initialises, optimises `graph` for `objective` and (if asked) certifies the result.
+pub fn solve(
+    graph: &PoseGraph,
+    has_vertices: bool,
+    init: Init,
+    objective_kind: Objective,
+    optimizer: &mut dyn Optimizer,
+    certificate: Option<&CertificateOptions>,
+) -> Result<Outcome> {
+    let t0 = Instant::now();
+    let mut problem = match objective_kind {
+        Objective::SeSync => isotropic_graph(graph),
+        Objective::G2o => graph.clone(),
+    };
+    problem.poses = initial_poses(graph, has_vertices, init)?;
+    let t1 = Instant::now();
+    let report = optimizer.optimize(&problem.view())?;
+    if report.poses.len() != graph.poses.len() {
+        return Err(SlamError::new(format!(
+            "the optimizer returned {} poses for {} nodes",
+            report.poses.len(),
+            graph.poses.len()
+        )));
+    }
+    let t2 = Instant::now();
+    let certificate = certificate
+        .map(|o| certify(&report.poses, &graph.edges, o))
+        .transpose()?;
+    let t3 = Instant::now();
+    Ok(Outcome {
+        f_initial: objective(&problem.poses, &graph.edges)?,
+        f: objective(&report.poses, &graph.edges)?,
+        chi2_initial: chi2(&problem.poses, &graph.edges)?,
+        chi2: chi2(&report.poses, &graph.edges)?,
+        poses: report.poses,
+        iterations: report.iterations,
+        converged: report.converged,
+        certificate,
+        init_seconds: (t1 - t0).as_secs_f64(),
+        solve_seconds: (t2 - t1).as_secs_f64(),
+        certify_seconds: (t3 - t2).as_secs_f64(),
+    })
+}

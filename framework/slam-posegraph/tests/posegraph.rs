@@ -1,0 +1,229 @@
+//! File formats, information conventions, initialisation and the certificate, on constructed
+//! graphs and on the small published benchmark graphs.
+
+use optimizer_sparse::{RotationError, SpaSettings, SparsePoseAdjustment};
+use slam_core::datasets::require_dataset;
+use slam_core::stages::{GraphEdge, Optimizer, PoseGraph, RobustKernel};
+use slam_core::{Pose2, normalize_angle};
+use slam_posegraph::certificate::{CertificateOptions, certify};
+use slam_posegraph::init::{chordal, odometry};
+use slam_posegraph::io::{GraphFormat, g2o_text, parse_graph, read_graph};
+use slam_posegraph::sesync::{chi2, isotropic_graph, objective};
+use slam_posegraph::solve::{Init, Objective, solve};
+
+fn sesync_optimizer() -> SparsePoseAdjustment {
+    SparsePoseAdjustment::new(SpaSettings {
+        rotation_error: RotationError::Chordal,
+        max_iterations: 200,
+        function_tolerance: 1e-12,
+        parameter_tolerance: 0.0,
+        ..SpaSettings::default()
+    })
+}
+
+#[test]
+fn g2o_and_toro_lines_parse_with_their_information_orders() {
+    // The same edge, heading of the measurement π/2, information diag(1, 4, 9) plus xy = 0.5,
+    // xθ = 0.25, yθ = 0.125 in g2o's frame.
+    let g2o = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 2 0.5\n\
+               EDGE_SE2 0 1 1 2 1.5707963267948966 1 0.5 0.25 4 0.125 9\n";
+    let f = parse_graph(g2o).unwrap();
+    assert_eq!(f.format, GraphFormat::G2o);
+    assert!(f.has_vertices);
+    assert_eq!(
+        f.graph.edges[0].information,
+        [1.0, 0.5, 0.25, 4.0, 0.125, 9.0]
+    );
+    assert_eq!(f.graph.poses[1], Pose2::new(1.0, 2.0, 0.5));
+    // TORO stores I11 I12 I22 I33 I13 I23 for the error in pose i's frame, R(θ_z) times g2o's
+    // error: for θ_z = π/2, Ω_toro = RΩ_g2oRᵀ swaps x and y and flips the xy and xθ signs.
+    let toro = "VERTEX2 0 0 0 0\nVERTEX2 1 1 2 0.5\n\
+                EDGE2 0 1 1 2 1.5707963267948966 4 -0.5 1 9 -0.125 0.25\n";
+    let t = parse_graph(toro).unwrap();
+    assert_eq!(t.format, GraphFormat::Toro);
+    let got = t.graph.edges[0].information;
+    let want = [1.0, 0.5, 0.25, 4.0, 0.125, 9.0];
+    for (g, w) in got.iter().zip(want) {
+        assert!((g - w).abs() < 1e-12, "{got:?} vs {want:?}");
+    }
+    // Round trip through the writer.
+    let again = parse_graph(&g2o_text(&f.graph, &f.ids)).unwrap();
+    assert_eq!(again.graph, f.graph);
+    // Errors name the line.
+    let e = parse_graph("VERTEX_SE2 0 0 0 0\nEDGE_SE2 0 1 1 2 x 1 0 0 1 0 1\n").unwrap_err();
+    assert!(e.to_string().starts_with("line 2:"), "{e}");
+    assert!(parse_graph("VERTEX_SE2 0 0 0 0\nEDGE2 0 1 1 0 0 1 0 1 1 0 0\n").is_err());
+}
+
+/// A noise-free graph: chordal and odometry initialisation recover it exactly.
+#[test]
+fn initialisers_recover_a_consistent_graph() {
+    let truth: Vec<Pose2> = (0..12)
+        .map(|i| {
+            let a = i as f64 * 0.5;
+            Pose2::new(3.0 * a.cos(), 2.0 * a.sin(), normalize_angle(a * 1.3))
+        })
+        .collect();
+    let info = [10.0, 1.0, 0.0, 20.0, 0.0, 50.0];
+    let mut edges = Vec::new();
+    for i in 0..12 {
+        for j in [i + 1, i + 5] {
+            if j < 12 {
+                edges.push(GraphEdge {
+                    from: i as u32,
+                    to: j as u32,
+                    measurement: truth[i].between(&truth[j]),
+                    information: info,
+                    robust: RobustKernel::None,
+                });
+            }
+        }
+    }
+    for poses in [
+        chordal(12, &edges, 0, truth[0]).unwrap(),
+        odometry(12, &edges, 0, truth[0]).unwrap(),
+    ] {
+        for (p, t) in poses.iter().zip(&truth) {
+            assert!(
+                (p.x - t.x).abs() < 1e-9
+                    && (p.y - t.y).abs() < 1e-9
+                    && normalize_angle(p.theta - t.theta).abs() < 1e-9,
+                "{p:?} vs {t:?}"
+            );
+        }
+        assert!(objective(&poses, &edges).unwrap() < 1e-15);
+    }
+    // A node with no edge cannot be initialised.
+    assert!(chordal(13, &edges, 0, truth[0]).is_err());
+    assert!(odometry(13, &edges, 0, truth[0]).is_err());
+}
+
+/// A ring whose rotation measurements are consistent, with noise on the translations, and a
+/// start that winds once more around the ring than the measurements: a local minimum.
+fn winding_ring(n: usize) -> (PoseGraph, Vec<Pose2>) {
+    let step = std::f64::consts::TAU / n as f64;
+    let truth: Vec<Pose2> = (0..n)
+        .map(|i| {
+            let a = i as f64 * step;
+            Pose2::new(
+                a.cos(),
+                a.sin(),
+                normalize_angle(a + std::f64::consts::FRAC_PI_2),
+            )
+        })
+        .collect();
+    let edges: Vec<GraphEdge> = (0..n)
+        .map(|i| {
+            let j = (i + 1) % n;
+            let mut z = truth[i].between(&truth[j]);
+            z.x *= 1.0 + 0.1 * ((i * 37 % 11) as f64 / 11.0 - 0.5);
+            GraphEdge {
+                from: i as u32,
+                to: j as u32,
+                measurement: z,
+                information: [1.0, 0.0, 0.0, 1.0, 0.0, 100.0],
+                robust: RobustKernel::None,
+            }
+        })
+        .collect();
+    let wound: Vec<Pose2> = truth
+        .iter()
+        .enumerate()
+        .map(|(i, p)| Pose2::new(p.x, p.y, normalize_angle(p.theta + i as f64 * step)))
+        .collect();
+    let mut fixed = vec![false; n];
+    fixed[0] = true;
+    (
+        PoseGraph {
+            poses: truth,
+            fixed,
+            edges,
+        },
+        wound,
+    )
+}
+
+#[test]
+fn certificate_accepts_the_optimum_and_rejects_a_local_minimum() {
+    let (graph, wound) = winding_ring(8);
+    let opts = CertificateOptions::default();
+    let mut spa = sesync_optimizer();
+    // From the chordal start: the global optimum, certified.
+    let good = solve(
+        &graph,
+        true,
+        Init::Chordal,
+        Objective::SeSync,
+        &mut spa,
+        Some(&opts),
+    )
+    .unwrap();
+    let c = good.certificate.unwrap();
+    assert!(
+        c.certified && c.gap.abs() < 1e-8 && c.lambda_min > -1e-6,
+        "{c:?}"
+    );
+    assert!((c.objective - good.f).abs() <= 1e-9 * good.f.max(1.0));
+    // From the wound start: a worse stationary point, not certified, S indefinite.
+    let mut problem = isotropic_graph(&graph);
+    problem.poses = wound;
+    let r = spa.optimize(&problem.view()).unwrap();
+    let f_local = objective(&r.poses, &graph.edges).unwrap();
+    assert!(f_local > good.f + 1.0, "{f_local} vs {}", good.f);
+    let bad = certify(&r.poses, &graph.edges, &opts).unwrap();
+    assert!(
+        !bad.certified && !bad.psd && bad.lambda_min < -1e-3,
+        "{bad:?}"
+    );
+    // The dual bound of an uncertified point is no bound; the certified one bounds F from below.
+    assert!(c.dual_bound <= good.f + 1e-9);
+}
+
+#[test]
+fn objective_is_the_quadratic_form_of_the_certificate() {
+    let (graph, wound) = winding_ring(6);
+    let c = certify(&wound, &graph.edges, &CertificateOptions::default()).unwrap();
+    let f = objective(&wound, &graph.edges).unwrap();
+    assert!((c.objective - f).abs() < 1e-9 * f, "{} vs {f}", c.objective);
+}
+
+fn published(relative: &str, f_star: f64) {
+    let path = require_dataset(relative);
+    let file = read_graph(&path).unwrap();
+    let mut spa = sesync_optimizer();
+    let out = solve(
+        &file.graph,
+        file.has_vertices,
+        Init::Chordal,
+        Objective::SeSync,
+        &mut spa,
+        Some(&CertificateOptions::default()),
+    )
+    .unwrap();
+    let rel = (out.f - f_star).abs() / f_star;
+    assert!(
+        rel < 1e-4,
+        "{relative}: F = {} vs {f_star} ({rel:e})",
+        out.f
+    );
+    let c = out.certificate.unwrap();
+    assert!(c.certified, "{relative}: {c:?}");
+    assert!(out.chi2 > 0.0 && out.chi2.is_finite());
+    // χ² is measured with the file's information: recomputing from the optimised poses agrees.
+    assert_eq!(out.chi2, chi2(&out.poses, &file.graph.edges).unwrap());
+}
+
+/// CSAIL in both formats (g2o from SE-Sync, TORO from Carlone): the same problem once TORO's
+/// information is rotated into g2o's frame, so both reach SE-Sync's F* = 31.70 (Table 1;
+/// 31.7037 recomputed and certified).
+#[test]
+fn csail_in_g2o_and_toro_reaches_the_published_optimum() {
+    published("posegraphs/se-sync/CSAIL.g2o", 31.7037);
+    published("posegraphs/carlone/CSAIL_P_toro.graph", 31.7037);
+}
+
+#[test]
+fn kitti_06_reaches_the_published_optimum() {
+    // Cartan-Sync Table I: f*ML = 17.66 = F*/2; recomputed F* = 35.3252.
+    published("posegraphs/se-sync/kitti_06.g2o", 35.3252);
+}
