@@ -4,6 +4,7 @@ mod assemble;
 mod commands;
 mod conformance;
 mod input;
+mod optimize;
 mod report;
 mod slurm;
 mod sweep;
@@ -57,6 +58,8 @@ enum Command {
     Sweep(sweep::SweepArgs),
     /// Merge the results of sweep output directories into results.csv, report.md and plots.
     Report(sweep::ReportArgs),
+    /// Optimise a pose-graph file (g2o or TORO) and certify the result.
+    Optimize(optimize::OptimizeArgs),
 }
 
 fn main() -> ExitCode {
@@ -78,6 +81,7 @@ fn main() -> ExitCode {
         },
         Command::Sweep(a) => sweep::sweep(&a, cli.verbose),
         Command::Report(a) => sweep::report(&a),
+        Command::Optimize(a) => optimize::optimize(&a, cli.verbose),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
