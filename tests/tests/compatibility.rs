@@ -77,7 +77,7 @@ fn every_matcher_with_every_cell_model_and_map_store_maps_or_is_refused() {
                                 .iter()
                                 .find(|(s, mm, cc, _)| *s == store && mm == m && cc == c)
                                 .map_or(ATE_BOUND, |k| k.3);
-                            if !(ate <= bound) {
+                            if ate.is_nan() || ate > bound {
                                 bad.push(format!("{row}: ATE {ate:.3} m > {bound} m"));
                             }
                             table.push(format!("{row}: ATE {ate:.3} m"));
