@@ -21,7 +21,7 @@ const SCANS: usize = 300;
 const ATE_BOUND: f64 = 0.2;
 
 /// Combinations that run but map worse than the bound, with the bound they are held to (about
-/// 1.25× what they reach). Measured, listed in docs/hybrids.md, not yet explained: they are
+/// 1.25× what they reach). Measured, listed in docs/compatibility.md, not yet explained: they are
 /// findings of this matrix, kept visible so that they neither regress nor pass unnoticed.
 const KNOWN_WEAK: [(&str, &str, &str, f64); 2] = [
     // Monte-Carlo search on clamped odds cells of fresh submaps: 0.83 m.
