@@ -362,3 +362,18 @@ fn the_example_ablation_sweep_lists_its_runs() {
         "{text}"
     );
 }
+
+/// The comparison sweep of Filatov et al.'s layout names the benchmark logs by `data:` paths
+/// and every reference pipeline; `--list` validates all of them without running.
+#[test]
+fn the_example_comparison_sweep_lists_its_runs() {
+    slam_core::datasets::require_dataset("relations/aces.relations");
+    let (ok, text) = run(slam()
+        .arg("sweep")
+        .arg(repo().join("pipelines/sweeps/filatov-benchmark.toml"))
+        .arg("--list"));
+    assert!(ok, "{text}");
+    // tinySLAM, GMapping, Cartographer (online and offline) × 3 logs × 5 seeds.
+    assert!(text.contains(": 45 runs"), "{text}");
+    assert_eq!(text.matches("online,offline").count(), 15, "{text}");
+}
