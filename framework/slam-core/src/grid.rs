@@ -502,6 +502,73 @@ pub fn rasterize(view: &GridView<'_>, unknown: impl Fn(&[f32]) -> bool) -> Optio
     })
 }
 
+/// Walks the cells a segment from (x0, y0) to (x1, y1) crosses — a 4-connected supercover
+/// (Amanatides–Woo; slam-constructor's `RegularSquaresGrid::world_to_cells`) — from the cell of
+/// the start to the cell of the end inclusive; `visit` learns whether a cell is the end cell.
+/// Cell models trace their rays with it.
+pub fn cells_on_segment(
+    res: f64,
+    x0: f64,
+    y0: f64,
+    x1: f64,
+    y1: f64,
+    mut visit: impl FnMut(i32, i32, bool),
+) {
+    let cell_of = |x: f64, y: f64| ((x / res).floor() as i32, (y / res).floor() as i32);
+    let (mut ix, mut iy) = cell_of(x0, y0);
+    let (ex, ey) = cell_of(x1, y1);
+    let (gx0, gy0, dx, dy) = (x0 / res, y0 / res, (x1 - x0) / res, (y1 - y0) / res);
+    let step_x = if ex > ix { 1 } else { -1 };
+    let step_y = if ey > iy { 1 } else { -1 };
+    let t_delta_x = if dx != 0.0 {
+        (1.0 / dx).abs()
+    } else {
+        f64::INFINITY
+    };
+    let t_delta_y = if dy != 0.0 {
+        (1.0 / dy).abs()
+    } else {
+        f64::INFINITY
+    };
+    let mut t_max_x = if dx > 0.0 {
+        (ix as f64 + 1.0 - gx0) * t_delta_x
+    } else if dx < 0.0 {
+        (gx0 - ix as f64) * t_delta_x
+    } else {
+        f64::INFINITY
+    };
+    let mut t_max_y = if dy > 0.0 {
+        (iy as f64 + 1.0 - gy0) * t_delta_y
+    } else if dy < 0.0 {
+        (gy0 - iy as f64) * t_delta_y
+    } else {
+        f64::INFINITY
+    };
+    loop {
+        let last = ix == ex && iy == ey;
+        visit(ix, iy, last);
+        if last {
+            return;
+        }
+        // Once an axis has reached the end cell, only the other one may move: rounding can
+        // then never walk the ray past its end.
+        let go_x = if ix == ex {
+            false
+        } else if iy == ey {
+            true
+        } else {
+            t_max_x < t_max_y
+        };
+        if go_x {
+            ix += step_x;
+            t_max_x += t_delta_x;
+        } else {
+            iy += step_y;
+            t_max_y += t_delta_y;
+        }
+    }
+}
+
 /// Tiles crossed by the segment from (x0, y0) to (x1, y1), world metres (Amanatides–Woo
 /// traversal at tile granularity).
 pub fn tiles_on_segment(

@@ -17,7 +17,7 @@ inserter (`mapping/2d/probability_grid_range_data_inserter_2d.cc`, `mapping/prob
   precision gives that set).
 */
 
-use slam_core::grid::{GridViewMut, TileKey, tiles_on_segment};
+use slam_core::grid::{GridViewMut, TileKey, cells_on_segment, tiles_on_segment};
 use slam_core::stages::{CellLayout, CellModel};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory};
 
@@ -203,7 +203,7 @@ impl ProbabilityOdds {
         }
         if self.params.insert_free_space {
             for &(x, y, _) in &rays {
-                traverse(res, ox, oy, x, y, |ix, iy| visit(ix, iy, false));
+                cells_on_segment(res, ox, oy, x, y, |ix, iy, _| visit(ix, iy, false));
             }
         }
     }
@@ -212,61 +212,6 @@ impl ProbabilityOdds {
 #[inline]
 fn cell_of(x: f64, y: f64, res: f64) -> (i32, i32) {
     ((x / res).floor() as i32, (y / res).floor() as i32)
-}
-
-/// Every cell the segment from (x0, y0) to (x1, y1) crosses, from the start cell to the end
-/// cell inclusive (Amanatides–Woo).
-fn traverse(res: f64, x0: f64, y0: f64, x1: f64, y1: f64, mut visit: impl FnMut(i32, i32)) {
-    let (mut ix, mut iy) = cell_of(x0, y0, res);
-    let (ex, ey) = cell_of(x1, y1, res);
-    let (gx0, gy0, dx, dy) = (x0 / res, y0 / res, (x1 - x0) / res, (y1 - y0) / res);
-    let step_x = if ex > ix { 1 } else { -1 };
-    let step_y = if ey > iy { 1 } else { -1 };
-    let tdx = if dx != 0.0 {
-        (1.0 / dx).abs()
-    } else {
-        f64::INFINITY
-    };
-    let tdy = if dy != 0.0 {
-        (1.0 / dy).abs()
-    } else {
-        f64::INFINITY
-    };
-    let mut tmx = if dx > 0.0 {
-        (ix as f64 + 1.0 - gx0) * tdx
-    } else if dx < 0.0 {
-        (gx0 - ix as f64) * tdx
-    } else {
-        f64::INFINITY
-    };
-    let mut tmy = if dy > 0.0 {
-        (iy as f64 + 1.0 - gy0) * tdy
-    } else if dy < 0.0 {
-        (gy0 - iy as f64) * tdy
-    } else {
-        f64::INFINITY
-    };
-    loop {
-        visit(ix, iy);
-        if ix == ex && iy == ey {
-            return;
-        }
-        // Once an axis reached the end cell only the other moves: never past the end.
-        let go_x = if ix == ex {
-            false
-        } else if iy == ey {
-            true
-        } else {
-            tmx < tmy
-        };
-        if go_x {
-            ix += step_x;
-            tmx += tdx;
-        } else {
-            iy += step_y;
-            tmy += tdy;
-        }
-    }
 }
 
 impl CellModel for ProbabilityOdds {

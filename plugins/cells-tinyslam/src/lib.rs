@@ -16,7 +16,7 @@ Both models trace their rays once more in `footprint`, with the very same arithm
 footprint holds exactly the tiles `integrate` writes.
 */
 
-use slam_core::grid::{GridViewMut, TILE_SHIFT, TileKey};
+use slam_core::grid::{GridViewMut, TILE_SHIFT, TileKey, cells_on_segment};
 use slam_core::scan::Beam;
 use slam_core::stages::{CellLayout, CellModel};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory, normalize_angle};
@@ -312,63 +312,6 @@ impl CellModel for TinySlamBlend {
 
 // ---------------------------------------------------------------- mean_probability
 
-/// Walks the cells a segment crosses (4-connected supercover, slam-constructor's
-/// `RegularSquaresGrid::world_to_cells`), from the cell of the start to the cell of the end.
-fn supercover(res: f64, x0: f64, y0: f64, x1: f64, y1: f64, mut visit: impl FnMut(i32, i32, bool)) {
-    let (mut ix, mut iy) = cell_of(x0, y0, res);
-    let (ex, ey) = cell_of(x1, y1, res);
-    let (gx0, gy0, dx, dy) = (x0 / res, y0 / res, (x1 - x0) / res, (y1 - y0) / res);
-    let step_x = if ex > ix { 1 } else { -1 };
-    let step_y = if ey > iy { 1 } else { -1 };
-    let t_delta_x = if dx != 0.0 {
-        (1.0 / dx).abs()
-    } else {
-        f64::INFINITY
-    };
-    let t_delta_y = if dy != 0.0 {
-        (1.0 / dy).abs()
-    } else {
-        f64::INFINITY
-    };
-    let mut t_max_x = if dx > 0.0 {
-        (ix as f64 + 1.0 - gx0) * t_delta_x
-    } else if dx < 0.0 {
-        (gx0 - ix as f64) * t_delta_x
-    } else {
-        f64::INFINITY
-    };
-    let mut t_max_y = if dy > 0.0 {
-        (iy as f64 + 1.0 - gy0) * t_delta_y
-    } else if dy < 0.0 {
-        (gy0 - iy as f64) * t_delta_y
-    } else {
-        f64::INFINITY
-    };
-    loop {
-        let last = ix == ex && iy == ey;
-        visit(ix, iy, last);
-        if last {
-            return;
-        }
-        // Once an axis has reached the end cell, only the other one may move: rounding can
-        // then never walk the ray past its end.
-        let go_x = if ix == ex {
-            false
-        } else if iy == ey {
-            true
-        } else {
-            t_max_x < t_max_y
-        };
-        if go_x {
-            ix += step_x;
-            t_max_x += t_delta_x;
-        } else {
-            iy += step_y;
-            t_max_y += t_delta_y;
-        }
-    }
-}
-
 /// The improved variant's mean-probability cell: layers `occupancy` and `weight_sum`.
 ///
 /// `weight_sum` counts the observations (slam-constructor's `_n`; each has weight 1), and the
@@ -428,7 +371,7 @@ impl MeanProbability {
                 -p.blur / res * range * range
             };
             let hole_sq = hole * hole;
-            supercover(res, ox, oy, ex, ey, |ix, iy, last| {
+            cells_on_segment(res, ox, oy, ex, ey, |ix, iy, last| {
                 let obs = if last {
                     if b.hit { p.occupied_prob } else { p.empty_prob }
                 } else {
