@@ -12,24 +12,7 @@ use slam_tests::simulate;
 
 fn bench(c: &mut Criterion) {
     let (log, gt) = simulate("office", 1, Some(200));
-    let scans: Vec<Scan> = log
-        .scans
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            Scan::from_readings(
-                s.stamp,
-                i as u64,
-                &log.laser_offset,
-                s.angle_min,
-                s.angle_increment,
-                s.range_min,
-                s.range_max,
-                &s.ranges,
-            )
-            .0
-        })
-        .collect();
+    let scans: Vec<Scan> = (0..log.scans.len()).map(|k| log.scan(k).0).collect();
     let cells = cells_odds::ProbabilityOdds::new(cells_odds::OddsParams::default()).unwrap();
     let mut grid = TiledGrid::new(0.05, cells.layout().defaults.clone());
     for (s, p) in scans.iter().zip(&gt).take(180) {

@@ -15,24 +15,7 @@ use slam_tests::{pipeline, run, simulate};
 
 fn bench(c: &mut Criterion) {
     let (log, gt) = simulate("office", 1, Some(300));
-    let scans: Vec<Scan> = log
-        .scans
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            Scan::from_readings(
-                s.stamp,
-                i as u64,
-                &log.laser_offset,
-                s.angle_min,
-                s.angle_increment,
-                s.range_min,
-                s.range_max,
-                &s.ranges,
-            )
-            .0
-        })
-        .collect();
+    let scans: Vec<Scan> = (0..log.scans.len()).map(|k| log.scan(k).0).collect();
     let cells = HitMean::new(HitMeanParams::default());
     let layout = cells.layout();
     let mut grid = TiledGrid::new(0.05, layout.defaults.clone());

@@ -13,23 +13,7 @@ use slam_io::{ReadOptions, read_log};
 use slam_tests::{ate_rmse, pipeline, run, same_bits, simulate};
 
 fn scans_of(log: &slam_io::Log) -> Vec<Scan> {
-    log.scans
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            Scan::from_readings(
-                s.stamp,
-                i as u64,
-                &log.laser_offset,
-                s.angle_min,
-                s.angle_increment,
-                s.range_min,
-                s.range_max,
-                &s.ranges,
-            )
-            .0
-        })
-        .collect()
+    (0..log.scans.len()).map(|k| log.scan(k).0).collect()
 }
 
 #[test]

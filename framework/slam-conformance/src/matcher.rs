@@ -7,7 +7,7 @@ use slam_core::{Pose2, Scan, Stage, StageKind, normalize_angle};
 use slam_host::Registry;
 
 use crate::report::{Check, create, no_panic};
-use crate::world::{Drive, office, scan, true_map};
+use crate::world::{Drive, office, true_map};
 
 /// Cell models tried, in order, to build the matcher's map: the first whose layout has the
 /// layers the matcher reads.
@@ -110,7 +110,7 @@ fn corrects_guesses(m: &dyn ScanMatcher, drive: &Drive, grid: &TiledGrid, cells:
     for (&k, &(dx, dy, dt)) in TEST_SCANS.iter().zip(&PERTURBATIONS) {
         let truth = drive.truth[k].pose;
         let guess = Pose2::new(truth.x + dx, truth.y + dy, truth.theta + dt);
-        let s = scan(&drive.log, k);
+        let s = drive.log.scan(k).0;
         let ctx = MatchContext {
             step: k as u64,
             hypothesis: 0,
@@ -153,7 +153,7 @@ fn deterministic(
     let (dx, dy, dt) = PERTURBATIONS[0];
     let t = drive.truth[k].pose;
     let guess = Pose2::new(t.x + dx, t.y + dy, t.theta + dt);
-    let s = scan(&drive.log, k);
+    let s = drive.log.scan(k).0;
     let ctx = MatchContext {
         step: 7,
         hypothesis: 3,
@@ -212,7 +212,7 @@ fn degenerate_input(
         &blank,
     );
     let empty = TiledGrid::new(RESOLUTION, defaults.to_vec());
-    let s = scan(&drive.log, k);
+    let s = drive.log.scan(k).0;
     let nan = Pose2::new(f64::NAN, truth.y, truth.theta);
     let cases: [(&str, _, _, Pose2); 3] = [
         ("a scan without hits", no_hits.view(), view, truth),

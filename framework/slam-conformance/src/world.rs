@@ -2,7 +2,7 @@
 
 use slam_core::grid::TiledGrid;
 use slam_core::stages::CellModel;
-use slam_core::{Pose2, Scan, StampedPose};
+use slam_core::{Pose2, StampedPose};
 use slam_io::Log;
 use slam_sim::{SimConfig, simulate};
 
@@ -30,22 +30,6 @@ pub(crate) fn office(scans: usize, noisy: bool, seed: u64) -> Drive {
     Drive { log, truth }
 }
 
-/// Scan `k` of a log in the engine's representation.
-pub(crate) fn scan(log: &Log, k: usize) -> Scan {
-    let r = &log.scans[k];
-    Scan::from_readings(
-        r.stamp,
-        k as u64,
-        &log.laser_offset,
-        r.angle_min,
-        r.angle_increment,
-        r.range_min,
-        r.range_max,
-        &r.ranges,
-    )
-    .0
-}
-
 /// A grid built by `cells` from the given scans of `drive` at their true poses.
 pub(crate) fn true_map(
     cells: &dyn CellModel,
@@ -56,7 +40,7 @@ pub(crate) fn true_map(
     let layout = cells.layout();
     let mut grid = TiledGrid::new(resolution, layout.defaults.clone());
     for k in scans {
-        let s = scan(&drive.log, k);
+        let s = drive.log.scan(k).0;
         let pose: Pose2 = drive.truth[k].pose;
         let keys = cells.footprint(&s.view(), &pose, resolution);
         let mut view = grid.view_mut(&keys);

@@ -8,7 +8,7 @@ use slam_core::stages::{
     CellLayout, CellModel, Fusion, HypothesisUpdate, MapStore, MatchContext, MatchResult,
     MotionInput, OptimizeReport, Optimizer, ScanMatcher, StepInfo, Tracker,
 };
-use slam_core::{Pose2, Scan, SlamError, Stage, StageKind, StampedPose};
+use slam_core::{Pose2, SlamError, Stage, StageKind, StampedPose};
 use slam_io::Log;
 
 use crate::odometry::OdometryTrack;
@@ -210,16 +210,7 @@ pub fn run(
     let mut step: u64 = 0;
 
     for (k, raw) in log.scans.iter().enumerate() {
-        let (scan, counts) = Scan::from_readings(
-            raw.stamp,
-            k as u64,
-            &log.laser_offset,
-            raw.angle_min,
-            raw.angle_increment,
-            raw.range_min,
-            raw.range_max,
-            &raw.ranges,
-        );
+        let (scan, counts) = log.scan(k);
         out.beams_invalid += counts.invalid;
         out.beams_no_return += counts.no_returns;
         let odom_now = odom_at(raw.stamp);

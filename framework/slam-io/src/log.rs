@@ -33,3 +33,21 @@ pub struct Log {
     /// Things the reader noticed and worked around, shown to the user (never silently dropped).
     pub notes: Vec<String>,
 }
+
+impl Log {
+    /// Scan `k` as the stages see it — beams in the robot base frame, classified into hits and
+    /// no-returns, invalid readings dropped (`Scan::from_readings`) — with the count of each kind.
+    pub fn scan(&self, k: usize) -> (slam_core::Scan, slam_core::scan::BeamCounts) {
+        let r = &self.scans[k];
+        slam_core::Scan::from_readings(
+            r.stamp,
+            k as u64,
+            &self.laser_offset,
+            r.angle_min,
+            r.angle_increment,
+            r.range_min,
+            r.range_max,
+            &r.ranges,
+        )
+    }
+}

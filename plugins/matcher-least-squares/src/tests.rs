@@ -15,24 +15,7 @@ fn office() -> (Vec<Scan>, Vec<StampedPose>) {
     .without_noise();
     let out = slam_sim::simulate(&cfg).unwrap();
     let log = out.log;
-    let scans = log
-        .scans
-        .iter()
-        .enumerate()
-        .map(|(k, r)| {
-            Scan::from_readings(
-                r.stamp,
-                k as u64,
-                &log.laser_offset,
-                r.angle_min,
-                r.angle_increment,
-                r.range_min,
-                r.range_max,
-                &r.ranges,
-            )
-            .0
-        })
-        .collect();
+    let scans = (0..log.scans.len()).map(|k| log.scan(k).0).collect();
     (scans, out.ground_truth)
 }
 
