@@ -4,6 +4,7 @@ mod assemble;
 mod commands;
 mod conformance;
 mod input;
+mod new_plugin;
 mod optimize;
 mod report;
 mod slurm;
@@ -60,6 +61,9 @@ enum Command {
     Report(sweep::ReportArgs),
     /// Optimise a pose-graph file (g2o or TORO) and certify the result.
     Optimize(optimize::OptimizeArgs),
+    /// Create an out-of-tree plugin crate: a working stage, its parameters, the cdylib export
+    /// and a test that runs the conformance checks on it.
+    NewPlugin(new_plugin::NewPluginArgs),
 }
 
 fn main() -> ExitCode {
@@ -82,6 +86,7 @@ fn main() -> ExitCode {
         Command::Sweep(a) => sweep::sweep(&a, cli.verbose),
         Command::Report(a) => sweep::report(&a),
         Command::Optimize(a) => optimize::optimize(&a, cli.verbose),
+        Command::NewPlugin(a) => new_plugin::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,175 @@
+//! The hybrid pipelines of `pipelines/hybrids/`: each says what it tests, passes `slam check`,
+//! really mixes the stages of two parent systems, and maps the simulated office; the sweeps
+//! that compare them with their parents validate.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+
+fn slam() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_slam"))
+}
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn run(cmd: &mut Command) -> (bool, String) {
+    let out = cmd.stdin(Stdio::null()).output().expect("slam runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr),
+    )
+}
+
+/// The plugin of each stage of a pipeline, as `slam check` resolves it.
+fn stage_plugins(pipeline: &str) -> BTreeMap<String, String> {
+    let (ok, text) = run(slam()
+        .arg("check")
+        .arg(repo().join("pipelines").join(pipeline)));
+    assert!(ok, "slam check {pipeline}:\n{text}");
+    let mut section = String::new();
+    let mut plugins = BTreeMap::new();
+    for line in text.lines() {
+        if let Some(s) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            section = s.to_owned();
+        } else if let Some(v) = line.strip_prefix("plugin = ") {
+            plugins.insert(section.clone(), v.trim_matches('"').to_owned());
+        }
+    }
+    assert_eq!(plugins.len(), 6, "{pipeline}: {text}");
+    plugins
+}
+
+/// (hybrid, its two parents).
+const HYBRIDS: [(&str, &str, &str); 4] = [
+    (
+        "hybrids/tinyslam-loops.toml",
+        "tinyslam.toml",
+        "cartographer.toml",
+    ),
+    (
+        "hybrids/tinyslam-least-squares.toml",
+        "tinyslam.toml",
+        "cartographer.toml",
+    ),
+    (
+        "hybrids/gmapping-least-squares.toml",
+        "gmapping.toml",
+        "cartographer.toml",
+    ),
+    (
+        "hybrids/cartographer-hill-climbing.toml",
+        "cartographer.toml",
+        "gmapping.toml",
+    ),
+];
+
+#[test]
+fn every_hybrid_says_what_it_tests_and_mixes_two_parents() {
+    let mut files: Vec<String> = std::fs::read_dir(repo().join("pipelines/hybrids"))
+        .unwrap()
+        .map(|e| format!("hybrids/{}", e.unwrap().file_name().to_string_lossy()))
+        .filter(|f| f.ends_with(".toml"))
+        .collect();
+    files.sort();
+    let mut listed: Vec<String> = HYBRIDS.iter().map(|h| h.0.to_owned()).collect();
+    listed.sort();
+    assert_eq!(files, listed, "every hybrid is tested here");
+    for (hybrid, a, b) in HYBRIDS {
+        let text = std::fs::read_to_string(repo().join("pipelines").join(hybrid)).unwrap();
+        let header: String = text
+            .lines()
+            .take_while(|l| l.starts_with('#'))
+            .collect::<Vec<_>>()
+            .join("\n");
+        assert!(
+            header.contains("What it tests:") && header.contains("Compare with"),
+            "{hybrid}: its header comment says what it tests and against what"
+        );
+        let (h, pa, pb) = (stage_plugins(hybrid), stage_plugins(a), stage_plugins(b));
+        // Every stage comes from one of the parents, and each parent gives at least one stage
+        // the other does not have.
+        for (stage, plugin) in &h {
+            assert!(
+                &pa[stage] == plugin || &pb[stage] == plugin,
+                "{hybrid}: {stage} = {plugin} is in neither {a} nor {b}"
+            );
+        }
+        for (parent, other) in [(&pa, &pb), (&pb, &pa)] {
+            assert!(
+                h.iter().any(|(s, p)| &parent[s] == p && &other[s] != p),
+                "{hybrid} takes no stage of its own from one of {a}, {b}: {h:?}"
+            );
+        }
+    }
+}
+
+/// Each hybrid maps 300 scans of the simulated office as well as the compatibility bound of
+/// docs/compatibility.md (ATE RMSE ≤ 0.2 m; odometry alone: 0.08 m), and the ones with a
+/// back end build and optimise their pose graph.
+#[test]
+fn every_hybrid_maps_the_simulated_office() {
+    let dir = tempfile::tempdir().unwrap();
+    for (hybrid, _, _) in HYBRIDS {
+        let out = dir.path().join(hybrid.replace('/', "_"));
+        let (ok, text) = run(slam()
+            .arg("run")
+            .arg(repo().join("pipelines").join(hybrid))
+            .args(["--input", "sim:office", "--max-scans", "300", "--seed", "1"])
+            .arg("--out")
+            .arg(&out)
+            .arg("--quiet"));
+        assert!(ok, "{hybrid}:\n{text}");
+        let run: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
+        let ate = run["evaluation"]["ate"]["translation"]["rmse"]
+            .as_f64()
+            .unwrap();
+        assert!(ate <= 0.2, "{hybrid}: ATE RMSE {ate:.3} m");
+        let stats = &run["map_store_stats"];
+        if stats.get("nodes").is_some() {
+            assert!(stats["nodes"].as_f64().unwrap() > 50.0, "{hybrid}: {stats}");
+            assert!(
+                run["optimizations"].as_u64().unwrap() >= 1,
+                "{hybrid}: {run}"
+            );
+        }
+        if hybrid.contains("gmapping") {
+            // No likelihood from the least-squares matcher: the weights stay equal.
+            assert_eq!(stats["resamplings"].as_f64(), Some(0.0), "{stats}");
+            assert_eq!(stats["neff_min"].as_f64(), Some(30.0), "{stats}");
+        }
+    }
+}
+
+/// The whole comparison, as Filatov et al. lay it out, names the benchmark logs by `data:`
+/// paths; `--list` builds every pipeline of it without running.
+#[test]
+fn the_hybrid_sweeps_list_their_runs() {
+    slam_core::datasets::require_dataset("relations/aces.relations");
+    let (ok, text) = run(slam()
+        .arg("sweep")
+        .arg(repo().join("pipelines/sweeps/hybrids.toml"))
+        .arg("--list"));
+    assert!(ok, "{text}");
+    // 7 pipelines × 3 logs × 5 seeds; three pipelines with a back end report both trajectories.
+    assert!(text.contains(": 105 runs"), "{text}");
+    assert_eq!(text.matches("online,offline").count(), 45, "{text}");
+    for label in [
+        "tinySLAM+loops",
+        "tinySLAM+LSQ",
+        "GMapping+LSQ",
+        "Cartographer+HC",
+    ] {
+        assert_eq!(text.matches(&format!("\t{label}\t")).count(), 15, "{text}");
+    }
+
+    let (ok, text) = run(slam()
+        .arg("sweep")
+        .arg(repo().join("pipelines/sweeps/hybrids-bounded.toml"))
+        .arg("--list"));
+    assert!(ok, "{text}");
+    // The same pipelines on 2000-scan slices of two logs × 2 seeds.
+    assert!(text.contains(": 28 runs"), "{text}");
+}
