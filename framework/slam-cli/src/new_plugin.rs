@@ -187,6 +187,15 @@ pub fn new_plugin(a: &NewPluginArgs) -> Result<PathBuf, String> {
         }
         std::fs::write(&path, text).map_err(|e| format!("new-plugin: {}: {e}", path.display()))?;
     }
+    // In the project's style whatever the name's length; without rustfmt the files are left
+    // as written (they compile either way).
+    let _ = std::process::Command::new("rustfmt")
+        .args(["--edition", "2024"])
+        .arg(dir.join("src/lib.rs"))
+        .arg(dir.join("tests/conformance.rs"))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status();
     // The framework's lock file: the plugin builds against the exact versions of the host's
     // dependencies (abi_stable checks the layout of what crosses the boundary).
     let lock = framework.join("Cargo.lock");
