@@ -71,7 +71,11 @@ fn skeleton(kind: &str, name: &str) -> (PathBuf, PathBuf) {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
     // Formatted as `cargo fmt` would.
-    run_ok(Command::new(env!("CARGO")).args(["fmt", "--check"]).current_dir(&dir));
+    run_ok(
+        Command::new(env!("CARGO"))
+            .args(["fmt", "--check"])
+            .current_dir(&dir),
+    );
     // Its own test: the conformance checks on the statically linked plugin.
     let text = run_ok(&mut cargo(&dir, &["test"]));
     assert!(
