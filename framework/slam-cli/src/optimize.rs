@@ -114,6 +114,7 @@ pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
         library: None,
         info,
         params,
+        host: Default::default(),
     };
     let slam_core::Stage::Optimizer(mut optimizer) =
         registry.create(&stage, 0).map_err(|e| e.to_string())?

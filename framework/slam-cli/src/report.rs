@@ -116,6 +116,9 @@ pub struct RunReport {
     pub beams_invalid: usize,
     pub beams_no_return: usize,
     pub optimizations: usize,
+    /// `[optimizer] certify`: the certificate of each optimisation's result.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub certificates: Vec<CertificateReport>,
     pub map_store_stats: serde_json::Map<String, serde_json::Value>,
     /// The engine's run over the log.
     pub run_seconds: f64,
@@ -127,6 +130,88 @@ pub struct RunReport {
     pub peak_memory_mib: Option<f64>,
     pub outputs: Vec<String>,
     pub evaluation: Evaluation,
+}
+
+/// One optimisation's certificate in `run.json`.
+#[derive(Serialize)]
+pub struct CertificateReport {
+    /// Index of the optimisation (0 = first).
+    pub optimization: usize,
+    pub nodes: usize,
+    pub edges: usize,
+    /// Whether the applied result is certified globally optimal.
+    pub certified: bool,
+    /// F at the applied result: Σ τ‖tⱼ − tᵢ − Rᵢt̃‖² + Ω_θθ (2 sin(eθ/2))².
+    pub objective: f64,
+    /// The dual lower bound Σ tr Λᵢ (valid when `psd`).
+    pub dual_bound: f64,
+    pub gap: f64,
+    /// Smallest eigenvalue estimate of the certificate matrix S.
+    pub lambda_min: f64,
+    pub psd: bool,
+    pub certify_seconds: f64,
+    /// The configured optimizer's own result, when a fallback replaced it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub local: Option<CertificateFigures>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fallback: Option<FallbackReport>,
+}
+
+#[derive(Serialize)]
+pub struct CertificateFigures {
+    pub certified: bool,
+    pub objective: f64,
+    pub gap: f64,
+    pub lambda_min: f64,
+}
+
+impl From<&slam_posegraph::certificate::Certificate> for CertificateFigures {
+    fn from(c: &slam_posegraph::certificate::Certificate) -> Self {
+        CertificateFigures {
+            certified: c.certified,
+            objective: c.objective,
+            gap: c.gap,
+            lambda_min: c.lambda_min,
+        }
+    }
+}
+
+#[derive(Serialize)]
+pub struct FallbackReport {
+    pub plugin: String,
+    pub used: bool,
+    pub seconds: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub result: Option<CertificateFigures>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+impl From<&slam_engine::OptimizationCertificate> for CertificateReport {
+    fn from(o: &slam_engine::OptimizationCertificate) -> Self {
+        let c = o.applied();
+        let replaced = o.fallback.as_ref().is_some_and(|f| f.used);
+        CertificateReport {
+            optimization: o.optimization,
+            nodes: o.nodes,
+            edges: o.edges,
+            certified: c.certified,
+            objective: c.objective,
+            dual_bound: c.dual_bound,
+            gap: c.gap,
+            lambda_min: c.lambda_min,
+            psd: c.psd,
+            certify_seconds: o.certify_seconds,
+            local: replaced.then(|| (&o.local).into()),
+            fallback: o.fallback.as_ref().map(|f| FallbackReport {
+                plugin: f.plugin.clone(),
+                used: f.used,
+                seconds: f.seconds,
+                result: f.certificate.as_ref().ok().map(Into::into),
+                error: f.certificate.as_ref().err().cloned(),
+            }),
+        }
+    }
 }
 
 fn json_value(v: &slam_core::params::ParamValue) -> serde_json::Value {
@@ -176,6 +261,7 @@ impl RunReport {
                     .params
                     .0
                     .iter()
+                    .chain(&s.host.0)
                     .map(|(k, v)| (k.clone(), json_value(v)))
                     .collect(),
                 seconds: timings
@@ -211,6 +297,7 @@ impl RunReport {
             beams_invalid: out.beams_invalid,
             beams_no_return: out.beams_no_return,
             optimizations: out.optimizations.len(),
+            certificates: out.certificates.iter().map(Into::into).collect(),
             map_store_stats: out
                 .store_stats
                 .iter()

@@ -56,6 +56,7 @@ pub fn reference_pipeline(
                 library: None,
                 info,
                 params,
+                host: ParamValues::defaults(&slam_pipeline::host_keys(kind)),
             })
         })
         .collect::<Result<Vec<_>, String>>()?;

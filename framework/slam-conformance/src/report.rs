@@ -131,6 +131,7 @@ pub(crate) fn default_stage(
         library: None,
         params: ParamValues::defaults(&info.params),
         info,
+        host: ParamValues::defaults(&slam_pipeline::host_keys(kind)),
     })
 }
 

@@ -12,6 +12,8 @@ use slam_core::{Pose2, SlamError, Stage, StageKind, StampedPose};
 use slam_io::Log;
 
 use crate::odometry::OdometryTrack;
+use slam_posegraph::certificate::{Certificate, CertificateOptions, certify};
+use slam_posegraph::sesync::chordal_weights;
 
 /// The six constructed stages of a pipeline, with the names of their plugins.
 pub struct Stages {
@@ -23,6 +25,10 @@ pub struct Stages {
     pub optimizer: Box<dyn Optimizer>,
     /// Plugin name per stage, in [`StageKind::ALL`] order, for error messages.
     pub plugin_names: [String; 6],
+    /// `[optimizer] certify`: certify every optimisation's result (see [`OptimizationCertificate`]).
+    pub certify: bool,
+    /// `[optimizer] fallback`: the plugin's name and instance, run when a result is not certified.
+    pub fallback: Option<(String, Box<dyn Optimizer>)>,
 }
 
 impl Stages {
@@ -49,6 +55,8 @@ impl Stages {
             map_store: ms.ok_or_else(|| missing(StageKind::MapStore))?,
             optimizer: op.ok_or_else(|| missing(StageKind::Optimizer))?,
             plugin_names,
+            certify: false,
+            fallback: None,
         })
     }
 
@@ -151,8 +159,63 @@ pub struct RunOutput {
     pub beams_invalid: usize,
     pub beams_no_return: usize,
     pub optimizations: Vec<OptimizeReport>,
+    /// One per optimisation when `[optimizer] certify` (or `fallback`) is set.
+    pub certificates: Vec<OptimizationCertificate>,
     pub timings: StageTimings,
     pub store_stats: Vec<(String, f64)>,
+}
+
+/// The optimality certificate of one optimisation's result
+/// ([`slam_posegraph::certificate::certify`] on the graph's cost with the chordal heading
+/// residual and isotropic translation weights, [`slam_posegraph::sesync::chordal_weights`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct OptimizationCertificate {
+    /// Index into [`RunOutput::optimizations`].
+    pub optimization: usize,
+    pub nodes: usize,
+    pub edges: usize,
+    /// The configured optimizer's result.
+    pub local: Certificate,
+    pub certify_seconds: f64,
+    pub fallback: Option<FallbackOutcome>,
+}
+
+/// What the `[optimizer] fallback` plugin did for a result that was not certified.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FallbackOutcome {
+    pub plugin: String,
+    /// Whether its result replaced the local one (it is certified, or has a lower objective).
+    pub used: bool,
+    /// Its result's certificate, or why it has none (e.g. the plugin refused the graph).
+    pub certificate: std::result::Result<Certificate, String>,
+    pub seconds: f64,
+}
+
+impl OptimizationCertificate {
+    /// The certificate of the result that was applied.
+    pub fn applied(&self) -> &Certificate {
+        match &self.fallback {
+            Some(FallbackOutcome {
+                used: true,
+                certificate: Ok(c),
+                ..
+            }) => c,
+            _ => &self.local,
+        }
+    }
+}
+
+fn certificate_of(
+    poses: &[Pose2],
+    edges: &[slam_core::stages::GraphEdge],
+    label: &str,
+) -> Result<Certificate, EngineError> {
+    certify(
+        poses,
+        &chordal_weights(edges),
+        &CertificateOptions::default(),
+    )
+    .map_err(|e| EngineError(format!("{label}: certificate: {e}")))
 }
 
 /// Called after each scan with (scans done, total).
@@ -448,7 +511,7 @@ fn optimize_if_requested<'l>(
         return Ok(());
     };
     let optimizer = &mut stages.optimizer;
-    let report = timed(&mut out.timings.optimizer, || {
+    let mut report = timed(&mut out.timings.optimizer, || {
         guarded(label(StageKind::Optimizer), || {
             optimizer.optimize(&graph.view())
         })
@@ -460,6 +523,54 @@ fn optimize_if_requested<'l>(
             report.poses.len(),
             graph.poses.len()
         )));
+    }
+    if (stages.certify || stages.fallback.is_some()) && !graph.poses.is_empty() {
+        let t = Instant::now();
+        let opt_label = label(StageKind::Optimizer);
+        let local = certificate_of(&report.poses, &graph.edges, opt_label)?;
+        let certify_seconds = t.elapsed().as_secs_f64();
+        let mut fallback = None;
+        if let Some((name, alt)) = stages.fallback.as_mut().filter(|_| !local.certified) {
+            let t = Instant::now();
+            let alt_label = format!("optimizer plugin `{name}` (fallback)");
+            let tried = timed(&mut out.timings.optimizer, || {
+                guarded(&alt_label, || alt.optimize(&graph.view()))
+            });
+            let (certificate, alt_report) = match tried {
+                Ok(r) if r.poses.len() == graph.poses.len() => (
+                    Ok(certificate_of(&r.poses, &graph.edges, &alt_label)?),
+                    Some(r),
+                ),
+                Ok(r) => (
+                    Err(format!(
+                        "returned {} poses for a graph of {}",
+                        r.poses.len(),
+                        graph.poses.len()
+                    )),
+                    None,
+                ),
+                Err(e) => (Err(e.to_string()), None),
+            };
+            let used =
+                matches!(&certificate, Ok(c) if c.certified || c.objective < local.objective);
+            if let (true, Some(r)) = (used, alt_report) {
+                report = r;
+            }
+            fallback = Some(FallbackOutcome {
+                plugin: name.clone(),
+                used,
+                certificate,
+                seconds: t.elapsed().as_secs_f64(),
+            });
+        }
+        out.certificates.push(OptimizationCertificate {
+            optimization: out.optimizations.len(),
+            nodes: graph.poses.len(),
+            edges: graph.edges.len(),
+            local,
+            certify_seconds,
+            fallback,
+        });
     }
     let store = &mut stages.map_store;
     timed(&mut out.timings.map_store, || {

@@ -13,5 +13,8 @@ whatever the thread count.
 mod engine;
 mod odometry;
 
-pub use engine::{EngineError, Progress, RunOutput, StageTimings, Stages, guarded, run};
+pub use engine::{
+    EngineError, FallbackOutcome, OptimizationCertificate, Progress, RunOutput, StageTimings,
+    Stages, guarded, run,
+};
 pub use odometry::OdometryTrack;

@@ -12,6 +12,7 @@ pub fn factories() -> Vec<Box<dyn PluginFactory>> {
     all.extend(mapstore_single::plugins());
     all.extend(optimizer_none::plugins());
     all.extend(optimizer_sparse::plugins());
+    all.extend(optimizer_sdp::plugins());
     all.extend(cells_odds::plugins());
     all.extend(matcher_least_squares::plugins());
     all.extend(mapstore_submaps::plugins());

@@ -341,7 +341,8 @@ impl PipelineDoc {
     }
 
     /// Later wins, key by key. A table that switches to another plugin drops the parameters
-    /// set for the previous one: they belong to a different parameter list.
+    /// set for the previous one (they belong to a different parameter list), but keeps the
+    /// host's keys of the table ([`crate::host_keys`]).
     fn merge_stage(&mut self, kind: StageKind, table: StageTable) {
         match self.stages.get_mut(&kind) {
             None => {
@@ -353,7 +354,11 @@ impl PipelineDoc {
                     _ => false,
                 };
                 if switches {
-                    existing.params.clear();
+                    // The host's own keys (e.g. [optimizer] certify) do not depend on the plugin.
+                    let host = crate::resolve::host_keys(kind);
+                    existing
+                        .params
+                        .retain(|k, _| host.iter().any(|spec| &spec.name == k));
                     existing.library = None;
                 }
                 existing.origin = table.origin;

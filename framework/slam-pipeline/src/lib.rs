@@ -21,4 +21,6 @@ mod document;
 mod resolve;
 
 pub use document::{Origin, PipelineDoc, Setting, StageTable, TOP_LEVEL_KEYS};
-pub use resolve::{PipelineError, PluginCatalog, ResolvedPipeline, ResolvedStage, resolve};
+pub use resolve::{
+    PipelineError, PluginCatalog, ResolvedPipeline, ResolvedStage, host_keys, resolve,
+};

@@ -3,7 +3,7 @@
 use std::fmt;
 use std::path::PathBuf;
 
-use slam_core::params::{ParamValue, ParamValues};
+use slam_core::params::{ParamSpec, ParamValue, ParamValues};
 use slam_core::{PluginInfo, StageKind};
 
 use crate::document::{LocatedError, Origin, PipelineDoc, ReadError};
@@ -23,6 +23,31 @@ pub struct ResolvedStage {
     pub library: Option<String>,
     pub info: PluginInfo,
     pub params: ParamValues,
+    /// Keys the host reads itself, whatever the plugin ([`host_keys`]); empty for stages
+    /// without any.
+    pub host: ParamValues,
+}
+
+/// Keys of a stage table that the host reads rather than the plugin, with their defaults. The
+/// `[optimizer]` table has `certify` (record the optimality certificate of every optimisation in
+/// `run.json`) and `fallback` (an optimizer plugin run when a result is not certified; "" for
+/// none). A plugin parameter of the same name is shadowed by them.
+pub fn host_keys(kind: StageKind) -> Vec<ParamSpec> {
+    match kind {
+        StageKind::Optimizer => vec![
+            ParamSpec::new(
+                "certify",
+                false,
+                "Certify every optimisation's result (Lagrangian-dual certificate of the graph's cost with chordal heading residual) and record it in run.json",
+            ),
+            ParamSpec::new(
+                "fallback",
+                String::new(),
+                "Optimizer plugin (default parameters) run when a result is not certified; its result replaces the local one when it is certified or lower; \"\" for none. Implies certify",
+            ),
+        ],
+        _ => Vec::new(),
+    }
 }
 
 /// A pipeline ready to build.
@@ -56,7 +81,7 @@ impl ResolvedPipeline {
             if let Some(l) = &s.library {
                 t.insert("library".into(), toml::Value::String(l.clone()));
             }
-            for (k, v) in &s.params.0 {
+            for (k, v) in s.params.0.iter().chain(&s.host.0) {
                 t.insert(k.clone(), v.to_toml());
             }
             root.insert(s.kind.table().into(), toml::Value::Table(t));
@@ -135,9 +160,45 @@ pub fn resolve(
             continue;
         };
         let mut values = ParamValues::defaults(&info.params);
+        let host_specs = host_keys(*kind);
+        let mut host = ParamValues::defaults(&host_specs);
         for (key, setting) in &table.params {
+            if let Some(spec) = host_specs.iter().find(|s| &s.name == key) {
+                let checked = ParamValue::from_toml(&setting.value, spec.kind)
+                    .and_then(|v| spec.check(&v).map(|_| v));
+                match checked {
+                    Ok(v) => {
+                        if let (StageKind::Optimizer, "fallback", ParamValue::Str(f)) =
+                            (*kind, key.as_str(), &v)
+                            && !f.is_empty()
+                            && catalog.find(StageKind::Optimizer, f).is_none()
+                        {
+                            let mut names = catalog.names(StageKind::Optimizer);
+                            names.sort();
+                            errors.push(at(
+                                &setting.origin,
+                                format!(
+                                    "[optimizer] fallback: unknown optimizer plugin `{f}`; available: {}",
+                                    names.join(", ")
+                                ),
+                            ));
+                            continue;
+                        }
+                        host.0.insert(key.clone(), v);
+                    }
+                    Err(e) => errors.push(at(
+                        &setting.origin,
+                        format!("[{}] {key}: {e}", kind.table()),
+                    )),
+                }
+                continue;
+            }
             let Some(spec) = info.params.iter().find(|s| &s.name == key) else {
-                let valid: Vec<&str> = info.params.iter().map(|s| s.name.as_str()).collect();
+                let valid: Vec<&str> = host_specs
+                    .iter()
+                    .chain(&info.params)
+                    .map(|s| s.name.as_str())
+                    .collect();
                 errors.push(at(
                     &setting.origin,
                     format!(
@@ -169,6 +230,7 @@ pub fn resolve(
                 .and_then(|l| l.value.as_str().map(str::to_owned)),
             info,
             params: values,
+            host,
         });
     }
     if !errors.is_empty() {

@@ -54,8 +54,9 @@ pub struct Certificate {
     pub shift: f64,
 }
 
-/// Q's blocks for one edge, row-major 3×3: (i,i), (j,j), (i,j).
-fn edge_blocks(e: &GraphEdge) -> [[f64; 9]; 3] {
+/// Q's blocks for one edge, row-major 3×3: (i,i), (j,j), (i,j), with node i's rows ordered
+/// (Rᵢᵀ's two rows, tᵢᵀ) as in `Yᵢ = [Rᵢᵀ; tᵢᵀ]`.
+pub fn edge_blocks(e: &GraphEdge) -> [[f64; 9]; 3] {
     let (kappa, tau) = kappa_tau(&e.information);
     let (s, c) = e.measurement.theta.sin_cos();
     let (tx, ty) = (e.measurement.x, e.measurement.y);

@@ -22,7 +22,6 @@ pub fn chordal(
 ) -> Result<Vec<Pose2>> {
     check(n, edges, anchor)?;
     let id = [1.0, 0.0, 0.0, 1.0];
-    let neg = [-1.0, 0.0, 0.0, -1.0];
     // Rotations: rⱼ − R(θ̃)rᵢ = 0, r = (cos θ, sin θ).
     let rot_blocks: Vec<[(usize, [f64; 4]); 2]> = edges
         .iter()
@@ -45,6 +44,41 @@ pub fn chordal(
     known[anchor] = Some([ca, sa]);
     let r = solve_2d(&known, &terms)?;
     let theta: Vec<f64> = r.iter().map(|v| v[1].atan2(v[0])).collect();
+    let t = translations(n, edges, &theta, anchor, [anchor_pose.x, anchor_pose.y])?;
+    Ok((0..n)
+        .map(|i| {
+            Pose2::new(
+                t[i][0],
+                t[i][1],
+                if i == anchor {
+                    anchor_pose.theta
+                } else {
+                    theta[i]
+                },
+            )
+        })
+        .collect())
+}
+
+/// The translations minimising `Σ τ‖tⱼ − tᵢ − Rᵢt̃ᵢⱼ‖²` for the headings `theta`, node `anchor`
+/// held at `anchor_xy`: the second step of [`chordal`], and the translation recovery of any
+/// rotation estimate (e.g. a rounded semidefinite relaxation).
+pub fn translations(
+    n: usize,
+    edges: &[GraphEdge],
+    theta: &[f64],
+    anchor: usize,
+    anchor_xy: [f64; 2],
+) -> Result<Vec<[f64; 2]>> {
+    check(n, edges, anchor)?;
+    if theta.len() != n {
+        return Err(SlamError::new(format!(
+            "{} headings for {n} nodes",
+            theta.len()
+        )));
+    }
+    let id = [1.0, 0.0, 0.0, 1.0];
+    let neg = [-1.0, 0.0, 0.0, -1.0];
     // Translations: tⱼ − tᵢ = Rᵢt̃.
     let tr_blocks: Vec<[(usize, [f64; 4]); 2]> = edges
         .iter()
@@ -64,21 +98,8 @@ pub fn chordal(
         })
         .collect();
     let mut known = vec![None; n];
-    known[anchor] = Some([anchor_pose.x, anchor_pose.y]);
-    let t = solve_2d(&known, &terms)?;
-    Ok((0..n)
-        .map(|i| {
-            Pose2::new(
-                t[i][0],
-                t[i][1],
-                if i == anchor {
-                    anchor_pose.theta
-                } else {
-                    theta[i]
-                },
-            )
-        })
-        .collect())
+    known[anchor] = Some(anchor_xy);
+    solve_2d(&known, &terms)
 }
 
 /// Composes measurements along a breadth-first spanning tree from `anchor` (edges in file

@@ -38,6 +38,22 @@ pub struct GraphFile {
     pub ignored_equiv: usize,
 }
 
+/// The subgraph of the first `n` nodes and the edges between them (for size studies: a prefix of
+/// a sequentially numbered graph is the graph of the first part of the run).
+pub fn prefix(graph: &PoseGraph, n: usize) -> PoseGraph {
+    let n = n.min(graph.poses.len());
+    PoseGraph {
+        poses: graph.poses[..n].to_vec(),
+        fixed: graph.fixed[..n].to_vec(),
+        edges: graph
+            .edges
+            .iter()
+            .filter(|e| (e.from as usize) < n && (e.to as usize) < n)
+            .cloned()
+            .collect(),
+    }
+}
+
 /// Reads a g2o or TORO file (told apart by its tags).
 pub fn read_graph(path: &Path) -> Result<GraphFile> {
     let text = std::fs::read_to_string(path)

@@ -51,3 +51,22 @@ pub fn isotropic_graph(graph: &PoseGraph) -> PoseGraph {
     }
     g
 }
+
+/// The edges re-weighted so that SE-Sync's F on them (as [`kappa_tau`] reads weights: information
+/// diag(τ, τ, Ω_θθ/2)) is the graph's own cost with the chordal heading residual and isotropic
+/// translation weight: `Σ τ‖tⱼ − tᵢ − Rᵢt̃‖² + Ω_θθ (2 sin(eθ/2))²`, τ = 2 / tr(Ω_tt⁻¹). That is
+/// twice what `sparse_pose_adjustment` minimises with `rotation_error = "chordal"` on isotropic
+/// information, and on [`isotropic_graph`]'s edges diag(τ, τ, 2κ) it is F of the original file.
+/// The optimizers and the pipeline's certificate use this reading of a graph.
+pub fn chordal_weights(edges: &[GraphEdge]) -> Vec<GraphEdge> {
+    edges
+        .iter()
+        .map(|e| {
+            let (_, tau) = kappa_tau(&e.information);
+            GraphEdge {
+                information: [tau, 0.0, 0.0, tau, 0.0, 0.5 * e.information[5]],
+                ..*e
+            }
+        })
+        .collect()
+}

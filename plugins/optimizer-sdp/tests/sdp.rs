@@ -1,0 +1,243 @@
+//! The `sdp_relaxation` optimizer against the certified local solve: constructed graphs with a
+//! known optimum, a ring where the local solve from a poor start is stuck and not certified, a
+//! prefix of the intel benchmark graph, parameter and graph errors, determinism.
+
+use optimizer_sdp::{SdpParams, SdpRelaxation, SdpSettings};
+use optimizer_sparse::{RotationError, SpaSettings, SparsePoseAdjustment};
+use slam_core::datasets::require_dataset;
+use slam_core::params::{ParamValue, ParamValues, Params};
+use slam_core::stages::{GraphEdge, Optimizer, PoseGraph, RobustKernel};
+use slam_core::{Pose2, Stage, normalize_angle};
+use slam_posegraph::certificate::{CertificateOptions, certify};
+use slam_posegraph::io::{prefix, read_graph};
+use slam_posegraph::sesync::{isotropic_graph, objective};
+use slam_posegraph::solve::{Init, Objective, Outcome, solve};
+
+fn local_optimizer() -> SparsePoseAdjustment {
+    SparsePoseAdjustment::new(SpaSettings {
+        rotation_error: RotationError::Chordal,
+        max_iterations: 500,
+        function_tolerance: 1e-12,
+        parameter_tolerance: 0.0,
+        ..SpaSettings::default()
+    })
+}
+
+fn sdp() -> SdpRelaxation {
+    SdpRelaxation::new(SdpSettings::default())
+}
+
+fn run(graph: &PoseGraph, init: Init, optimizer: &mut dyn Optimizer) -> Outcome {
+    solve(
+        graph,
+        true,
+        init,
+        Objective::SeSync,
+        optimizer,
+        Some(&CertificateOptions::default()),
+    )
+    .unwrap()
+}
+
+/// A ring of `n` poses on the unit circle, odometry with scale errors and heading noise, plus
+/// chords between every `chord`-th pair of nodes; information diag(1, 1, 100) (κ = 100, τ = 1).
+fn ring(n: usize, chord: usize) -> (PoseGraph, Vec<Pose2>) {
+    let step = std::f64::consts::TAU / n as f64;
+    let truth: Vec<Pose2> = (0..n)
+        .map(|i| {
+            let a = i as f64 * step;
+            Pose2::new(
+                a.cos(),
+                a.sin(),
+                normalize_angle(a + std::f64::consts::FRAC_PI_2),
+            )
+        })
+        .collect();
+    let mut pairs: Vec<(usize, usize)> = (0..n).map(|i| (i, (i + 1) % n)).collect();
+    if chord > 0 {
+        pairs.extend((0..n).step_by(chord).map(|i| (i, (i + n / 2) % n)));
+    }
+    let edges: Vec<GraphEdge> = pairs
+        .iter()
+        .enumerate()
+        .map(|(k, &(i, j))| {
+            let mut z = truth[i].between(&truth[j]);
+            z.x *= 1.0 + 0.1 * ((k * 37 % 11) as f64 / 11.0 - 0.5);
+            z.theta += 0.02 * ((k * 53 % 7) as f64 / 7.0 - 0.5);
+            GraphEdge {
+                from: i as u32,
+                to: j as u32,
+                measurement: z,
+                information: [1.0, 0.0, 0.0, 1.0, 0.0, 100.0],
+                robust: RobustKernel::None,
+            }
+        })
+        .collect();
+    // A poor start: one extra winding of the headings.
+    let wound: Vec<Pose2> = truth
+        .iter()
+        .enumerate()
+        .map(|(i, p)| Pose2::new(p.x, p.y, normalize_angle(p.theta + i as f64 * step)))
+        .collect();
+    let mut fixed = vec![false; n];
+    fixed[0] = true;
+    (
+        PoseGraph {
+            poses: truth,
+            fixed,
+            edges,
+        },
+        wound,
+    )
+}
+
+#[test]
+fn reaches_the_certified_optimum_of_the_local_solve_on_constructed_graphs() {
+    for (n, chord) in [(8, 0), (12, 3), (30, 4)] {
+        let (graph, _) = ring(n, chord);
+        let local = run(&graph, Init::Chordal, &mut local_optimizer());
+        assert!(local.certificate.unwrap().certified, "{n}: local solve");
+        let relaxed = run(&graph, Init::Odometry, &mut sdp());
+        let c = relaxed.certificate.unwrap();
+        assert!(c.certified, "{n}: {c:?}");
+        let rel = (relaxed.f - local.f).abs() / local.f;
+        assert!(rel < 1e-6, "{n}: F {} vs {} ({rel:e})", relaxed.f, local.f);
+        // The anchor keeps its pose.
+        assert_eq!(relaxed.poses[0], graph.poses[0]);
+    }
+}
+
+#[test]
+fn the_rounding_alone_is_the_optimum_when_the_relaxation_is_tight() {
+    let (graph, _) = ring(12, 3);
+    let local = run(&graph, Init::Chordal, &mut local_optimizer());
+    let iso = isotropic_graph(&graph);
+    let out = sdp().relax(&iso.view()).unwrap();
+    assert!(out.solved, "{}", out.status);
+    assert_eq!(out.cone_order, 3 * 12 - 1);
+    let f = objective(&out.poses, &graph.edges).unwrap();
+    assert!(
+        (f - local.f).abs() <= 1e-5 * local.f,
+        "rounded F {f} vs {}",
+        local.f
+    );
+    // Exactness: the relaxation's value is F* (to the interior-point solve's accuracy; its
+    // multipliers are feasible only to that accuracy, so the value is no rigorous bound).
+    assert!(
+        (out.relaxation_bound - local.f).abs() <= 1e-3 * local.f,
+        "{} vs {}",
+        out.relaxation_bound,
+        local.f
+    );
+}
+
+#[test]
+fn recovers_the_global_optimum_where_the_local_solve_from_a_poor_start_is_stuck() {
+    let (graph, wound) = ring(8, 0);
+    // The local solve from one extra winding of the headings: a worse stationary point.
+    let mut problem = isotropic_graph(&graph);
+    problem.poses = wound;
+    let stuck = local_optimizer().optimize(&problem.view()).unwrap();
+    let f_stuck = objective(&stuck.poses, &graph.edges).unwrap();
+    let c_stuck = certify(&stuck.poses, &graph.edges, &CertificateOptions::default()).unwrap();
+    assert!(!c_stuck.certified && !c_stuck.psd, "{c_stuck:?}");
+    // The relaxation needs no start: from the same wound poses it finds the global optimum.
+    let mut sdp = sdp();
+    let r = sdp.optimize(&problem.view()).unwrap();
+    let f = objective(&r.poses, &graph.edges).unwrap();
+    let c = certify(&r.poses, &graph.edges, &CertificateOptions::default()).unwrap();
+    assert!(c.certified, "{c:?}");
+    let global = run(&graph, Init::Chordal, &mut local_optimizer());
+    assert!(global.certificate.unwrap().certified);
+    assert!(
+        (f - global.f).abs() <= 1e-6 * global.f,
+        "{f} vs {}",
+        global.f
+    );
+    assert!(f_stuck > f + 1.0, "stuck {f_stuck} vs global {f}");
+}
+
+#[test]
+fn reaches_the_optimum_on_a_prefix_of_intel() {
+    let file = read_graph(&require_dataset("posegraphs/se-sync/intel.g2o")).unwrap();
+    // The first 300 nodes hold 25 loop closures.
+    let graph = prefix(&file.graph, 300);
+    assert_eq!(graph.edges.len(), 324);
+    let local = run(&graph, Init::Chordal, &mut local_optimizer());
+    let relaxed = run(&graph, Init::Odometry, &mut sdp());
+    assert!(relaxed.certificate.unwrap().certified);
+    assert!(
+        (relaxed.f - local.f).abs() <= 1e-6 * local.f,
+        "{} vs {}",
+        relaxed.f,
+        local.f
+    );
+}
+
+#[test]
+fn refuses_graphs_above_max_nodes_and_bad_graphs_with_one_line_errors() {
+    let (graph, _) = ring(12, 3);
+    let mut small = SdpRelaxation::new(SdpSettings {
+        max_nodes: 10,
+        ..SdpSettings::default()
+    });
+    let e = small.optimize(&graph.view()).unwrap_err().to_string();
+    assert!(
+        e.starts_with("sdp_relaxation: the graph has 12 nodes, above max_nodes = 10")
+            && !e.contains('\n'),
+        "{e}"
+    );
+    let mut two_fixed = graph.clone();
+    two_fixed.fixed[5] = true;
+    let e = sdp().optimize(&two_fixed.view()).unwrap_err().to_string();
+    assert!(e.contains("2 nodes are fixed"), "{e}");
+    let mut split = graph.clone();
+    split.edges.retain(|e| e.from < 6 && e.to < 6);
+    let e = sdp().optimize(&split.view()).unwrap_err().to_string();
+    assert!(e.contains("is not connected to node 0"), "{e}");
+    let mut bad = graph.clone();
+    bad.edges[0].to = 99;
+    let e = sdp().optimize(&bad.view()).unwrap_err().to_string();
+    assert!(
+        e.starts_with("sdp_relaxation: ") && e.contains("out of range"),
+        "{e}"
+    );
+}
+
+#[test]
+fn parameters_are_validated_and_documented() {
+    let specs = SdpParams::specs();
+    let names: Vec<&str> = specs.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "max_nodes",
+            "max_iterations",
+            "tolerance",
+            "refine_iterations"
+        ]
+    );
+    assert!(specs.iter().all(|s| !s.doc.trim().is_empty()));
+    let max_nodes = specs.iter().find(|s| s.name == "max_nodes").unwrap();
+    assert!(max_nodes.check(&ParamValue::Int(0)).is_err());
+    let tolerance = specs.iter().find(|s| s.name == "tolerance").unwrap();
+    assert!(tolerance.check(&ParamValue::Float(0.5)).is_err());
+    let factory = optimizer_sdp::plugins().pop().unwrap();
+    assert_eq!(factory.info().name, "sdp_relaxation");
+    let built = factory.create(&ParamValues::defaults(&specs), 0).unwrap();
+    assert!(matches!(built, Stage::Optimizer(_)));
+}
+
+#[test]
+fn results_are_bit_identical_for_any_thread_count() {
+    let (graph, _) = ring(30, 4);
+    let iso = isotropic_graph(&graph);
+    let with = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| sdp().optimize(&iso.view()).unwrap().poses)
+    };
+    assert_eq!(with(1), with(2));
+}
