@@ -231,3 +231,87 @@ fn conformance_reports_and_its_exit_status_says_whether_plugins_conform() {
     let e = run_err(slam().args(["conformance", "--plugin", "matcher/x"]));
     assert!(e.contains("unknown stage kind `matcher`"), "{e}");
 }
+
+fn run_json(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn optimizer_certify_records_each_certificate_in_run_json() {
+    // Cartographer on the loop world closes loops and optimises its graph; with the
+    // relaxation as the optimizer the result is certified, and run.json says so.
+    let dir = tempfile::tempdir().unwrap();
+    run_ok(
+        slam()
+            .arg("run")
+            .arg(repo().join("pipelines/cartographer.toml"))
+            .args(["--input", "sim:loop", "--max-scans", "300", "-q"])
+            .args(["--set", "optimizer.plugin=sdp_relaxation"])
+            .args(["--set", "optimizer.certify=true", "--out"])
+            .arg(dir.path()),
+    );
+    let r = run_json(dir.path());
+    let certs = r["certificates"].as_array().expect("certificates");
+    assert_eq!(certs.len() as u64, r["optimizations"].as_u64().unwrap());
+    assert!(!certs.is_empty());
+    for c in certs {
+        assert!(c["nodes"].as_u64().unwrap() > 10, "{c}");
+        assert_eq!(c["certified"], true, "{c}");
+        let (f, gap) = (c["objective"].as_f64().unwrap(), c["gap"].as_f64().unwrap());
+        assert!(f > 0.0 && gap.abs() <= 1e-6 * f, "{c}");
+        assert!(c["lambda_min"].is_number() && c.get("fallback").is_none(), "{c}");
+    }
+    let toml = r["pipeline_toml"].as_str().unwrap();
+    assert!(toml.contains("certify = true"), "{toml}");
+}
+
+#[test]
+fn optimizer_fallback_replaces_an_uncertified_result_and_says_so() {
+    // sparse_pose_adjustment minimises Cartographer's cost (angle residual), not the chordal
+    // one the certificate is about: not certified; the relaxation's result is, and replaces it.
+    let dir = tempfile::tempdir().unwrap();
+    run_ok(
+        slam()
+            .arg("run")
+            .arg(repo().join("pipelines/cartographer.toml"))
+            .args(["--input", "sim:loop", "--max-scans", "300", "-q"])
+            .args(["--set", "optimizer.fallback=sdp_relaxation", "--out"])
+            .arg(dir.path()),
+    );
+    let r = run_json(dir.path());
+    let c = &r["certificates"][0];
+    assert_eq!(c["local"]["certified"], false, "{c}");
+    assert_eq!(c["fallback"]["plugin"], "sdp_relaxation", "{c}");
+    assert_eq!(c["fallback"]["used"], true, "{c}");
+    assert_eq!(c["certified"], true, "{c}");
+    assert!(c["objective"].as_f64() <= c["local"]["objective"].as_f64(), "{c}");
+    // Bad host keys are located one-line errors.
+    let e = run_err(
+        slam()
+            .arg("check")
+            .arg(repo().join("pipelines/cartographer.toml"))
+            .args(["--set", "optimizer.fallback=nonesuch"]),
+    );
+    assert!(
+        e.contains("[optimizer] fallback: unknown optimizer plugin `nonesuch`; available:")
+            && e.contains("sdp_relaxation"),
+        "{e}"
+    );
+    let e = run_err(
+        slam()
+            .arg("check")
+            .arg(repo().join("pipelines/cartographer.toml"))
+            .args(["--set", "optimizer.certify=3"]),
+    );
+    assert!(e.contains("[optimizer] certify: expected boolean"), "{e}");
+    let e = run_err(
+        slam()
+            .arg("check")
+            .arg(repo().join("pipelines/cartographer.toml"))
+            .args(["--set", "optimizer.certfy=true"]),
+    );
+    assert!(
+        e.contains("unknown key `certfy`") && e.contains("valid keys: plugin, library, certify, fallback, "),
+        "{e}"
+    );
+}

@@ -478,6 +478,24 @@ mod tests {
     }
 
     #[test]
+    fn plugin_switch_keeps_the_optimizer_host_keys() {
+        let dir = tempfile::tempdir().unwrap();
+        write(
+            dir.path(),
+            "base.toml",
+            "[optimizer]\nplugin = \"a\"\ncertify = true\nsteps = 3\n",
+        );
+        let child = write(
+            dir.path(),
+            "child.toml",
+            "extends = \"base.toml\"\n[optimizer]\nplugin = \"b\"\n",
+        );
+        let doc = PipelineDoc::load(&child).unwrap();
+        let o = &doc.stages[&StageKind::Optimizer];
+        assert_eq!(o.params.keys().collect::<Vec<_>>(), ["certify"]);
+    }
+
+    #[test]
     fn extends_cycle_and_missing_parent_are_errors() {
         let dir = tempfile::tempdir().unwrap();
         write(dir.path(), "x.toml", "extends = \"y.toml\"\n");

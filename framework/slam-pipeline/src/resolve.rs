@@ -338,6 +338,38 @@ mod tests {
     }
 
     #[test]
+    fn optimizer_host_keys_resolve_apart_from_the_plugin_and_round_trip() {
+        let text = ALL_P.replace(
+            "[optimizer]\nplugin = \"p\"\n",
+            "[optimizer]\nplugin = \"p\"\ncertify = true\nfallback = \"p\"\nsigma = 0.5\n",
+        );
+        let (_d, d) = doc(&text);
+        let r = resolve(&d, &Catalog).unwrap();
+        let opt = r.stage(StageKind::Optimizer);
+        assert_eq!(opt.host.0["certify"], ParamValue::Bool(true));
+        assert_eq!(opt.host.0["fallback"], ParamValue::Str("p".into()));
+        assert!(!opt.params.0.contains_key("certify"));
+        assert_eq!(opt.params.0["sigma"], ParamValue::Float(0.5));
+        // Other stages have no host keys; the written file reproduces the host keys.
+        assert!(r.stage(StageKind::Tracker).host.0.is_empty());
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("again.toml");
+        std::fs::write(&p, r.to_toml_string()).unwrap();
+        let again = resolve(&PipelineDoc::load(&p).unwrap(), &Catalog).unwrap();
+        assert_eq!(again.stages, r.stages);
+        // Unknown fallback plugins and host keys on other stages are located errors.
+        let (_d, d) = doc(&text.replace("fallback = \"p\"", "fallback = \"q\""));
+        let e = resolve(&d, &Catalog).unwrap_err().to_string();
+        assert!(
+            e.contains("pipe.toml:14:1: [optimizer] fallback: unknown optimizer plugin `q`; available: p"),
+            "{e}"
+        );
+        let (_d, d) = doc(&ALL_P.replace("[tracker]\nplugin = \"p\"\n", "[tracker]\nplugin = \"p\"\ncertify = true\n"));
+        let e = resolve(&d, &Catalog).unwrap_err().to_string();
+        assert!(e.contains("unknown key `certify` for tracker plugin `p`"), "{e}");
+    }
+
+    #[test]
     fn command_line_override_errors_name_the_override() {
         let (_d, mut doc) = doc(ALL_P);
         doc.apply_override("scan_matcher.sigma=-1").unwrap();
