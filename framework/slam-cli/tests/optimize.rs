@@ -67,3 +67,36 @@ fn optimize_errors_are_one_line() {
         String::from_utf8_lossy(&ok.stderr)
     );
 }
+
+#[test]
+fn optimize_with_the_relaxation_reaches_the_local_optimum_and_refuses_big_graphs() {
+    let graph = require_dataset("posegraphs/gtsam/pose2example.txt");
+    let run = |args: &[&str]| {
+        let out = slam()
+            .arg("optimize")
+            .arg(&graph)
+            .args(args)
+            .arg("--json")
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let local = run(&["--optimizer", "sparse_pose_adjustment"]);
+    let sdp = run(&["--optimizer", "sdp_relaxation"]);
+    let (fl, fs) = (local["F"].as_f64().unwrap(), sdp["F"].as_f64().unwrap());
+    assert!((fl - fs).abs() <= 1e-6 * fl.max(1.0), "{fl} vs {fs}");
+    assert_eq!(sdp["certificate"]["certified"], true, "{sdp}");
+    let out = slam()
+        .arg("optimize")
+        .arg(&graph)
+        .args(["--optimizer", "sdp_relaxation", "--set", "max_nodes=3"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("above max_nodes = 3") && err.trim().lines().count() == 1,
+        "{err}"
+    );
+}

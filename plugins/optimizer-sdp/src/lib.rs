@@ -54,9 +54,10 @@ slam_core::params! {
     /// Parameters of the `sdp_relaxation` optimizer.
     pub struct SdpParams {
         /// Largest graph (nodes) the relaxation is attempted on; bigger graphs are refused with
-        /// an error instead of exhausting time and memory. Default 300: about 20 s and 0.3 GB on
-        /// the 2-core reference machine for an intel prefix (docs/pose-graphs.md).
-        max_nodes: u32 = 300, range(1, 1000000);
+        /// an error instead of exhausting time and memory. Default 1200: CSAIL (1045 nodes) and
+        /// KITTI 06/07 (1101) take ≈30 s of CPU and 0.4–0.5 GB; a denser intel prefix of 800
+        /// nodes ≈1 min and 0.6 GB (docs/pose-graphs.md).
+        max_nodes: u32 = 1200, range(1, 1000000);
         /// Interior-point iteration limit. Default 200, clarabel's `max_iter`.
         max_iterations: u32 = 200, range(1, 100000);
         /// Duality-gap (absolute and relative) and feasibility tolerance of the interior-point
