@@ -259,7 +259,10 @@ fn optimizer_certify_records_each_certificate_in_run_json() {
         assert_eq!(c["certified"], true, "{c}");
         let (f, gap) = (c["objective"].as_f64().unwrap(), c["gap"].as_f64().unwrap());
         assert!(f > 0.0 && gap.abs() <= 1e-6 * f, "{c}");
-        assert!(c["lambda_min"].is_number() && c.get("fallback").is_none(), "{c}");
+        assert!(
+            c["lambda_min"].is_number() && c.get("fallback").is_none(),
+            "{c}"
+        );
     }
     let toml = r["pipeline_toml"].as_str().unwrap();
     assert!(toml.contains("certify = true"), "{toml}");
@@ -284,7 +287,10 @@ fn optimizer_fallback_replaces_an_uncertified_result_and_says_so() {
     assert_eq!(c["fallback"]["plugin"], "sdp_relaxation", "{c}");
     assert_eq!(c["fallback"]["used"], true, "{c}");
     assert_eq!(c["certified"], true, "{c}");
-    assert!(c["objective"].as_f64() <= c["local"]["objective"].as_f64(), "{c}");
+    assert!(
+        c["objective"].as_f64() <= c["local"]["objective"].as_f64(),
+        "{c}"
+    );
     // Bad host keys are located one-line errors.
     let e = run_err(
         slam()
@@ -311,7 +317,8 @@ fn optimizer_fallback_replaces_an_uncertified_result_and_says_so() {
             .args(["--set", "optimizer.certfy=true"]),
     );
     assert!(
-        e.contains("unknown key `certfy`") && e.contains("valid keys: plugin, library, certify, fallback, "),
+        e.contains("unknown key `certfy`")
+            && e.contains("valid keys: plugin, library, certify, fallback, "),
         "{e}"
     );
 }

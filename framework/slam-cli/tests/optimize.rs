@@ -79,7 +79,11 @@ fn optimize_with_the_relaxation_reaches_the_local_optimum_and_refuses_big_graphs
             .arg("--json")
             .output()
             .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
     };
     let local = run(&["--optimizer", "sparse_pose_adjustment"]);

@@ -361,12 +361,20 @@ mod tests {
         let (_d, d) = doc(&text.replace("fallback = \"p\"", "fallback = \"q\""));
         let e = resolve(&d, &Catalog).unwrap_err().to_string();
         assert!(
-            e.contains("pipe.toml:14:1: [optimizer] fallback: unknown optimizer plugin `q`; available: p"),
+            e.contains(
+                "pipe.toml:14:1: [optimizer] fallback: unknown optimizer plugin `q`; available: p"
+            ),
             "{e}"
         );
-        let (_d, d) = doc(&ALL_P.replace("[tracker]\nplugin = \"p\"\n", "[tracker]\nplugin = \"p\"\ncertify = true\n"));
+        let (_d, d) = doc(&ALL_P.replace(
+            "[tracker]\nplugin = \"p\"\n",
+            "[tracker]\nplugin = \"p\"\ncertify = true\n",
+        ));
         let e = resolve(&d, &Catalog).unwrap_err().to_string();
-        assert!(e.contains("unknown key `certify` for tracker plugin `p`"), "{e}");
+        assert!(
+            e.contains("unknown key `certify` for tracker plugin `p`"),
+            "{e}"
+        );
     }
 
     #[test]

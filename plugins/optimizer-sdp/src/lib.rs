@@ -453,7 +453,7 @@ fn inverse_sqrt_2x2(m: [[f64; 2]; 2]) -> Result<[[f64; 2]; 2]> {
     let mean = 0.5 * (a + d);
     let radius = (0.25 * (a - d) * (a - d) + b * b).sqrt();
     let (l1, l2) = (mean + radius, mean - radius);
-    if !(l2 > 1e-300) {
+    if l2.is_nan() || l2 <= 1e-300 {
         return Err(SlamError::new(
             "sdp_relaxation: the recovered rotation subspace is degenerate",
         ));
