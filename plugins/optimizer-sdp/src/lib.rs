@@ -4,7 +4,9 @@ relaxation, solved by clarabel's interior-point method on the PSD cone, without 
 
 The problem is SE-Sync's (Rosen et al., IJRR 2019) objective `F = tr(YᵀQY)` with
 `Yᵢ = [Rᵢᵀ; tᵢᵀ]` and Q the 3n×3n connection Laplacian of the graph
-([`slam_posegraph::certificate`]; κ, τ from each edge's information as SE-Sync reads g2o files).
+([`slam_posegraph::certificate`]), with the weights of
+[`slam_posegraph::sesync::chordal_weights`]: `F = Σ τ‖tⱼ − tᵢ − Rᵢt̃‖² + Ω_θθ (2 sin(eθ/2))²`,
+`τ = 2 / tr(Ω_tt⁻¹)`, which is SE-Sync's F on the isotropic graph `slam optimize` builds.
 Its Lagrangian dual is the semidefinite program
 
 ```text
@@ -34,8 +36,8 @@ with Levenberg–Marquardt on F first (the interior-point solution is accurate t
 only).
 
 Costs in the report follow the optimizer contract (`½ Σ ρ(eᵀΩe)` with the graph's own
-information); what is minimised is F, i.e. the isotropic weights diag(τ, τ, 2κ) and the chordal
-rotation distance, robust kernels ignored.
+information); what is minimised is F above (isotropic translation weight, chordal heading
+residual), robust kernels ignored. The data are scaled to unit mean diagonal before the solve.
 */
 
 use clarabel::algebra::CscMatrix;
