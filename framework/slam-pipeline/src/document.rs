@@ -341,7 +341,8 @@ impl PipelineDoc {
     }
 
     /// Later wins, key by key. A table that switches to another plugin drops the parameters
-    /// set for the previous one: they belong to a different parameter list.
+    /// set for the previous one (they belong to a different parameter list), but keeps the
+    /// host's keys of the table ([`crate::host_keys`]).
     fn merge_stage(&mut self, kind: StageKind, table: StageTable) {
         match self.stages.get_mut(&kind) {
             None => {
@@ -353,7 +354,11 @@ impl PipelineDoc {
                     _ => false,
                 };
                 if switches {
-                    existing.params.clear();
+                    // The host's own keys (e.g. [optimizer] certify) do not depend on the plugin.
+                    let host = crate::resolve::host_keys(kind);
+                    existing
+                        .params
+                        .retain(|k, _| host.iter().any(|spec| &spec.name == k));
                     existing.library = None;
                 }
                 existing.origin = table.origin;
@@ -470,6 +475,24 @@ mod tests {
         assert_eq!(t.plugin.as_ref().unwrap().value.as_str(), Some("u"));
         assert!(t.params.is_empty());
         assert_eq!(doc.files.len(), 2);
+    }
+
+    #[test]
+    fn plugin_switch_keeps_the_optimizer_host_keys() {
+        let dir = tempfile::tempdir().unwrap();
+        write(
+            dir.path(),
+            "base.toml",
+            "[optimizer]\nplugin = \"a\"\ncertify = true\nsteps = 3\n",
+        );
+        let child = write(
+            dir.path(),
+            "child.toml",
+            "extends = \"base.toml\"\n[optimizer]\nplugin = \"b\"\n",
+        );
+        let doc = PipelineDoc::load(&child).unwrap();
+        let o = &doc.stages[&StageKind::Optimizer];
+        assert_eq!(o.params.keys().collect::<Vec<_>>(), ["certify"]);
     }
 
     #[test]
