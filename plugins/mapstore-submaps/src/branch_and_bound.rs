@@ -8,8 +8,8 @@
 //! offset below it; level 0 is the grid itself.
 
 use matcher_least_squares::correlative::angular_step;
+use matcher_least_squares::dense::{DenseWindow, floor_i32};
 use matcher_least_squares::filter::Point;
-use matcher_least_squares::solver::probability;
 use slam_core::grid::GridView;
 use slam_core::{Pose2, normalize_angle};
 
@@ -39,13 +39,30 @@ struct Level {
 }
 
 impl Level {
+    /// Byte sum of the cells at `cells` shifted by (dx, dy); `outside` beyond the level.
+    #[inline]
+    fn sum(&self, cells: &[(i32, i32)], dx: i32, dy: i32, outside: u8) -> u32 {
+        let (ox, oy) = (dx - self.x0, dy - self.y0);
+        let (w, h) = (self.w as u32, self.h as u32);
+        let mut sum = 0u32;
+        for &(x, y) in cells {
+            let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
+            sum += if lx < w && ly < h {
+                self.cells[(ly * w + lx) as usize]
+            } else {
+                outside
+            } as u32;
+        }
+        sum
+    }
+
     #[inline]
     fn get(&self, ix: i32, iy: i32, outside: u8) -> u8 {
-        let (x, y) = (ix - self.x0, iy - self.y0);
-        if x < 0 || y < 0 || x >= self.w || y >= self.h {
-            outside
+        let (x, y) = ((ix - self.x0) as u32, (iy - self.y0) as u32);
+        if x < self.w as u32 && y < self.h as u32 {
+            self.cells[(y * self.w as u32 + x) as usize]
         } else {
-            self.cells[(y * self.w + x) as usize]
+            outside
         }
     }
 }
@@ -72,12 +89,11 @@ impl PrecomputationStack {
             };
         };
         let (w, h) = (bx1 - bx0, by1 - by0);
-        let mut cells = vec![0u8; (w * h) as usize];
-        for y in 0..h {
-            for x in 0..w {
-                cells[(y * w + x) as usize] = to_byte(probability(grid, unknown, bx0 + x, by0 + y));
-            }
-        }
+        let dense = DenseWindow::new(grid, unknown, bx0, by0, bx1, by1);
+        let cells: Vec<u8> = dense.cells[..(w * h) as usize]
+            .iter()
+            .map(|&p| to_byte(p))
+            .collect();
         let mut levels = vec![Level {
             x0: bx0,
             y0: by0,
@@ -125,12 +141,9 @@ impl PrecomputationStack {
         self.levels.iter().map(|l| l.cells.len()).sum()
     }
 
+    #[inline]
     fn sum(&self, level: usize, cells: &[(i32, i32)], dx: i32, dy: i32) -> u64 {
-        let l = &self.levels[level];
-        cells
-            .iter()
-            .map(|&(x, y)| l.get(x + dx, y + dy, self.outside) as u64)
-            .sum()
+        self.levels[level].sum(cells, dx, dy, self.outside) as u64
     }
 }
 
@@ -167,7 +180,7 @@ fn discretize(
                 .iter()
                 .map(|&(px, py)| {
                     let (x, y) = p.transform_point(px, py);
-                    ((x / res).floor() as i32, (y / res).floor() as i32)
+                    (floor_i32(x / res), floor_i32(y / res))
                 })
                 .collect()
         })
@@ -256,7 +269,7 @@ pub fn match_bnb(
     let min_sum = (((o.min_score - MIN_P as f64) * 255.0 / (MAX_P - MIN_P) as f64) * n as f64)
         .max(0.0)
         .floor() as u64;
-    let best = branch(stack, &s, candidates, top, min_sum, &mut evaluations)?;
+    let best = branch(stack, &s, &candidates, top, min_sum, &mut evaluations)?;
     Some(BnbMatch {
         pose: to_pose(&s, initial, stack.resolution, &best),
         score: to_score(best.sum, n),
@@ -267,7 +280,7 @@ pub fn match_bnb(
 fn branch(
     stack: &PrecomputationStack,
     s: &Search,
-    candidates: Vec<Candidate>,
+    candidates: &[Candidate],
     depth: usize,
     min_sum: u64,
     evaluations: &mut u64,
@@ -277,12 +290,13 @@ fn branch(
     }
     let mut best: Option<Candidate> = None;
     let mut bar = min_sum;
-    for c in candidates {
+    for &c in candidates {
         if c.sum <= bar {
             break;
         }
         let half = 1i32 << (depth - 1);
-        let mut children = Vec::with_capacity(4);
+        let mut children = [c; 4];
+        let mut k = 0;
         for ox in [0, half] {
             if c.dx + ox > s.n_lin {
                 break;
@@ -292,16 +306,18 @@ fn branch(
                     break;
                 }
                 let (dx, dy) = (c.dx + ox, c.dy + oy);
-                children.push(Candidate {
+                children[k] = Candidate {
                     scan: c.scan,
                     dx,
                     dy,
                     sum: stack.sum(depth - 1, &s.scans[c.scan], dx, dy),
-                });
+                };
+                k += 1;
             }
         }
-        *evaluations += children.len() as u64;
-        sort_candidates(&mut children);
+        *evaluations += k as u64;
+        let children = &mut children[..k];
+        sort_candidates(children);
         if let Some(b) = branch(stack, s, children, depth - 1, bar, evaluations) {
             bar = b.sum;
             best = Some(b);

@@ -5,8 +5,8 @@
 use slam_core::grid::GridView;
 use slam_core::{Pose2, normalize_angle};
 
+use crate::dense::{DenseWindow, PADDING, floor_i32};
 use crate::filter::Point;
-use crate::solver::probability;
 
 /// Angular step of a correlative search: the rotation that moves the farthest point by one
 /// cell, with Cartographer's safety margin (`SearchParameters`).
@@ -29,6 +29,11 @@ pub struct CorrelativeOptions {
 }
 
 /// The best candidate pose and its (penalised) score, and how many candidates were scored.
+///
+/// As `RealTimeCorrelativeScanMatcher2D`: the scan is rotated and discretised once per angle
+/// (`GenerateRotatedScans`, `DiscretizeScans`), and every (angle, x offset, y offset)
+/// candidate is the sum of the dense window's probabilities at the discretised points shifted
+/// by whole cells; the penalty then multiplies the mean.
 pub fn correlative_search(
     points: &[Point],
     grid: &GridView<'_>,
@@ -43,35 +48,57 @@ pub fn correlative_search(
     let n_ang = (o.angular_search_window / step).ceil() as i32;
     let n_lin = (o.linear_search_window / res).ceil() as i32;
     let side = (2 * n_lin + 1) as usize;
+    // Discretised scans, one per angle.
+    let n_scans = (2 * n_ang + 1) as usize;
+    let mut cells: Vec<(i32, i32)> = Vec::with_capacity(points.len() * n_scans);
+    let (mut bx0, mut by0, mut bx1, mut by1) = (i32::MAX, i32::MAX, i32::MIN, i32::MIN);
+    for k in -n_ang..=n_ang {
+        let (s, c) = (initial.theta + k as f64 * step).sin_cos();
+        for &(px, py) in points {
+            let cx = floor_i32((initial.x + c * px - s * py) / res);
+            let cy = floor_i32((initial.y + s * px + c * py) / res);
+            (bx0, by0, bx1, by1) = (bx0.min(cx), by0.min(cy), bx1.max(cx), by1.max(cy));
+            cells.push((cx, cy));
+        }
+    }
+    // The window: every shifted point, clipped to the written part of the grid (beyond it
+    // every cell reads as unknown).
+    let (mut x0, mut y0, mut x1, mut y1) =
+        (bx0 - n_lin, by0 - n_lin, bx1 + n_lin + 1, by1 + n_lin + 1);
+    if let Some((wx0, wy0, wx1, wy1)) = grid.written_bounds() {
+        (x0, y0, x1, y1) = (x0.max(wx0), y0.max(wy0), x1.min(wx1), y1.min(wy1));
+    } else {
+        (x1, y1) = (x0, y0);
+    }
+    let window = DenseWindow::new(grid, o.unknown_probability, x0, y0, x1, y1);
     let mut best = (*initial, f64::NEG_INFINITY);
     let mut evaluations = 0u32;
-    let mut cells: Vec<(i32, i32)> = Vec::with_capacity(points.len());
-    let mut sums = vec![0.0f64; side * side];
-    for k in -n_ang..=n_ang {
+    let mut sums = vec![0.0f32; side * side];
+    // Translation part of the penalty, per offset.
+    let translation_penalty: Vec<f64> = (-n_lin..=n_lin)
+        .flat_map(|dy| {
+            (-n_lin..=n_lin).map(move |dx| {
+                (dx as f64 * res).hypot(dy as f64 * res) * o.translation_delta_cost_weight
+            })
+        })
+        .collect();
+    for (scan, k) in (-n_ang..=n_ang).enumerate() {
         let dth = k as f64 * step;
-        let rotated = Pose2::new(initial.x, initial.y, initial.theta + dth);
-        cells.clear();
-        cells.extend(points.iter().map(|&(px, py)| {
-            let (wx, wy) = rotated.transform_point(px, py);
-            grid.world_to_cell(wx, wy)
-        }));
-        sums.iter_mut().for_each(|s| *s = 0.0);
-        for &(cx, cy) in &cells {
-            for (j, dy) in (-n_lin..=n_lin).enumerate() {
-                for (i, dx) in (-n_lin..=n_lin).enumerate() {
-                    sums[j * side + i] +=
-                        probability(grid, o.unknown_probability, cx + dx, cy + dy) as f64;
-                }
-            }
+        let scan_cells = &cells[scan * points.len()..(scan + 1) * points.len()];
+        match side {
+            1 => offset_sums::<1>(&window, scan_cells, &mut sums),
+            3 => offset_sums::<3>(&window, scan_cells, &mut sums),
+            5 => offset_sums::<5>(&window, scan_cells, &mut sums),
+            7 => offset_sums::<7>(&window, scan_cells, &mut sums),
+            _ => offset_sums_any(&window, scan_cells, side, &mut sums),
         }
+        let rotation_penalty = dth.abs() * o.rotation_delta_cost_weight;
         for (j, dy) in (-n_lin..=n_lin).enumerate() {
             for (i, dx) in (-n_lin..=n_lin).enumerate() {
                 evaluations += 1;
                 let (tx, ty) = (dx as f64 * res, dy as f64 * res);
-                let penalty = (tx.hypot(ty) * o.translation_delta_cost_weight
-                    + dth.abs() * o.rotation_delta_cost_weight)
-                    .powi(2);
-                let score = sums[j * side + i] / points.len() as f64 * (-penalty).exp();
+                let penalty = (translation_penalty[j * side + i] + rotation_penalty).powi(2);
+                let score = sums[j * side + i] as f64 / points.len() as f64 * (-penalty).exp();
                 if score > best.1 {
                     best = (
                         Pose2::new(
@@ -86,4 +113,55 @@ pub fn correlative_search(
         }
     }
     (best.0, best.1, evaluations)
+}
+
+/// Sums over the points of the window at every offset of an `S` × `S` square whose corner
+/// (offset −(S−1)/2 in x and y) is the point's cell, into `sums` (row-major, y then x).
+/// Eight lanes cover a row (S ≤ 8), so a point's row is one short vector add into
+/// accumulators held in registers; the window's padding keeps the last row's load in bounds.
+fn offset_sums<const S: usize>(window: &DenseWindow, cells: &[(i32, i32)], sums: &mut [f32]) {
+    const LANES: usize = PADDING;
+    let half = (S / 2) as i32;
+    let (w, h) = (window.w, window.h);
+    let mut lanes = [[0.0f32; LANES]; S];
+    let mut edge = [[0.0f32; S]; S];
+    for &(cx, cy) in cells {
+        let (lx, ly) = (cx - half - window.x0, cy - half - window.y0);
+        if lx >= 0 && ly >= 0 && lx as usize + S <= w && ly as usize + S <= h {
+            let base = ly as usize * w + lx as usize;
+            for (j, acc) in lanes.iter_mut().enumerate() {
+                let at = base + j * w;
+                let row: &[f32; LANES] = window.cells[at..at + LANES]
+                    .try_into()
+                    .expect("eight lanes");
+                for (a, v) in acc.iter_mut().zip(row) {
+                    *a += v;
+                }
+            }
+        } else {
+            for j in 0..S {
+                for i in 0..S {
+                    edge[j][i] += window.get(cx - half + i as i32, cy - half + j as i32);
+                }
+            }
+        }
+    }
+    for j in 0..S {
+        for i in 0..S {
+            sums[j * S + i] = lanes[j][i] + edge[j][i];
+        }
+    }
+}
+
+/// [`offset_sums`] for any square side.
+fn offset_sums_any(window: &DenseWindow, cells: &[(i32, i32)], side: usize, sums: &mut [f32]) {
+    let half = (side / 2) as i32;
+    sums.iter_mut().for_each(|s| *s = 0.0);
+    for &(cx, cy) in cells {
+        for j in 0..side {
+            for i in 0..side {
+                sums[j * side + i] += window.get(cx - half + i as i32, cy - half + j as i32);
+            }
+        }
+    }
 }

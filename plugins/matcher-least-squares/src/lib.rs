@@ -19,6 +19,7 @@ The solver and the filters are public for the submap store's loop closure.
 */
 
 pub mod correlative;
+pub mod dense;
 pub mod filter;
 pub mod solver;
 

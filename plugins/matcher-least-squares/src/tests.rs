@@ -164,3 +164,79 @@ fn bad_input_is_an_error() {
         Stage::ScanMatcher(_)
     ));
 }
+
+/// Every candidate scored the plain way: per point and offset, a grid lookup.
+fn correlative_reference(
+    points: &[Point],
+    grid: &GridView<'_>,
+    initial: &Pose2,
+    o: &CorrelativeOptions,
+) -> (Pose2, f64) {
+    let res = grid.resolution();
+    let step = correlative::angular_step(points, res);
+    let n_ang = (o.angular_search_window / step).ceil() as i32;
+    let n_lin = (o.linear_search_window / res).ceil() as i32;
+    let mut best = (*initial, f64::NEG_INFINITY);
+    for k in -n_ang..=n_ang {
+        let dth = k as f64 * step;
+        let rotated = Pose2::new(initial.x, initial.y, initial.theta + dth);
+        for dy in -n_lin..=n_lin {
+            for dx in -n_lin..=n_lin {
+                let sum: f64 = points
+                    .iter()
+                    .map(|&(px, py)| {
+                        let (wx, wy) = rotated.transform_point(px, py);
+                        let (cx, cy) = grid.world_to_cell(wx, wy);
+                        solver::probability(grid, o.unknown_probability, cx + dx, cy + dy) as f64
+                    })
+                    .sum();
+                let (tx, ty) = (dx as f64 * res, dy as f64 * res);
+                let penalty = (tx.hypot(ty) * o.translation_delta_cost_weight
+                    + dth.abs() * o.rotation_delta_cost_weight)
+                    .powi(2);
+                let score = sum / points.len() as f64 * (-penalty).exp();
+                if score > best.1 {
+                    best = (
+                        Pose2::new(
+                            initial.x + tx,
+                            initial.y + ty,
+                            slam_core::normalize_angle(initial.theta + dth),
+                        ),
+                        score,
+                    );
+                }
+            }
+        }
+    }
+    best
+}
+
+#[test]
+fn dense_correlative_search_agrees_with_plain_lookups() {
+    let (scans, gt) = office();
+    let grid = map_of(&scans, &gt, 0..40);
+    let view = grid.view();
+    let m = LeastSquaresMatcher::new(LeastSquaresParams::default()).unwrap();
+    // Windows of ±1, ±2 (the default) and ±5 cells: the fixed-width and the general sums;
+    // a guess near the map's edge takes the bounds-checked path for some points.
+    for (k, window, shift) in [(10usize, 0.05, 0.0), (25, 0.1, 0.03), (39, 0.25, 0.08)] {
+        let points = m.points(&scans[k].view());
+        let o = CorrelativeOptions {
+            linear_search_window: window,
+            angular_search_window: 0.1,
+            translation_delta_cost_weight: 0.1,
+            rotation_delta_cost_weight: 0.1,
+            unknown_probability: 0.1,
+        };
+        let t = gt[k].pose;
+        let guess = Pose2::new(t.x + shift, t.y - shift, t.theta + 0.03);
+        let (pose, score, n) = correlative_search(&points, &view, &guess, &o);
+        let (ref_pose, ref_score) = correlative_reference(&points, &view, &guess, &o);
+        assert!(n > 0);
+        assert!((score - ref_score).abs() < 1e-5, "{score} vs {ref_score}");
+        assert!(
+            err(&pose, &ref_pose).0 < 1e-9 && err(&pose, &ref_pose).1 < 1e-9,
+            "{pose:?} vs {ref_pose:?}"
+        );
+    }
+}
