@@ -1,5 +1,5 @@
 //! Cost of Cartographer's stages on a simulated office: one least-squares match (with and
-//! without the real-time correlative search), one odds insertion, one precomputation stack,
+//! without the real-time correlative search), the correlative search alone, one odds insertion, one precomputation stack,
 //! one branch-and-bound search, and one pose-graph optimisation of a simulated loop.
 //! `cargo bench -p slam-tests --bench cartographer_stages`.
 
@@ -45,6 +45,27 @@ fn bench(c: &mut Criterion) {
             b.iter(|| m.match_scan(&scan, &grid.view(), &guess, &ctx).unwrap())
         });
     }
+    // The correlative search alone, at the pipeline's window: 25 offsets per rotation, the
+    // rotations from the cloud's farthest point.
+    let ls = matcher_least_squares::LeastSquaresMatcher::new(Default::default()).unwrap();
+    let cloud = ls.points(&scan);
+    let co = matcher_least_squares::correlative::CorrelativeOptions {
+        linear_search_window: 0.1,
+        angular_search_window: 20f64.to_radians(),
+        translation_delta_cost_weight: 0.1,
+        rotation_delta_cost_weight: 0.1,
+        unknown_probability: 0.1,
+    };
+    c.bench_function("real-time correlative search (0.1 m, 20°)", |b| {
+        b.iter(|| {
+            matcher_least_squares::correlative::correlative_search(
+                &cloud,
+                &grid.view(),
+                &guess,
+                &co,
+            )
+        })
+    });
     c.bench_function("probability_odds footprint + insertion", |b| {
         b.iter(|| {
             let mut g = TiledGrid::new(0.05, vec![0.5]);

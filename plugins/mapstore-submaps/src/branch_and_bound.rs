@@ -40,18 +40,28 @@ struct Level {
 
 impl Level {
     /// Byte sum of the cells at `cells` shifted by (dx, dy); `outside` beyond the level.
+    /// Stops early, returning some sum ≤ `limit`, once the points left (at 255 each) could
+    /// not lift the sum above `limit`: such a candidate is pruned whatever its exact sum.
     #[inline]
-    fn sum(&self, cells: &[(i32, i32)], dx: i32, dy: i32, outside: u8) -> u32 {
+    fn sum(&self, cells: &[(i32, i32)], dx: i32, dy: i32, outside: u8, limit: u64) -> u32 {
+        const CHUNK: usize = 16;
         let (ox, oy) = (dx - self.x0, dy - self.y0);
         let (w, h) = (self.w as u32, self.h as u32);
         let mut sum = 0u32;
-        for &(x, y) in cells {
-            let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
-            sum += if lx < w && ly < h {
-                self.cells[(ly * w + lx) as usize]
-            } else {
-                outside
-            } as u32;
+        let mut left = cells.len() as u64;
+        for chunk in cells.chunks(CHUNK) {
+            for &(x, y) in chunk {
+                let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
+                sum += if lx < w && ly < h {
+                    self.cells[(ly * w + lx) as usize]
+                } else {
+                    outside
+                } as u32;
+            }
+            left -= chunk.len() as u64;
+            if sum as u64 + 255 * left <= limit {
+                return sum;
+            }
         }
         sum
     }
@@ -141,9 +151,10 @@ impl PrecomputationStack {
         self.levels.iter().map(|l| l.cells.len()).sum()
     }
 
+    /// A candidate's byte sum on `level`, exact when it exceeds `limit` (see [`Level::sum`]).
     #[inline]
-    fn sum(&self, level: usize, cells: &[(i32, i32)], dx: i32, dy: i32) -> u64 {
-        self.levels[level].sum(cells, dx, dy, self.outside) as u64
+    fn sum(&self, level: usize, cells: &[(i32, i32)], dx: i32, dy: i32, limit: u64) -> u64 {
+        self.levels[level].sum(cells, dx, dy, self.outside, limit) as u64
     }
 }
 
@@ -245,6 +256,10 @@ pub fn match_bnb(
     let n = points.len();
     let top = stack.depth() - 1;
     let stride = 1i32 << top;
+    // min_score as a byte sum: a candidate must beat it strictly.
+    let min_sum = (((o.min_score - MIN_P as f64) * 255.0 / (MAX_P - MIN_P) as f64) * n as f64)
+        .max(0.0)
+        .floor() as u64;
     let mut evaluations = 0u64;
     let mut candidates = Vec::new();
     for (scan, cells) in s.scans.iter().enumerate() {
@@ -252,23 +267,18 @@ pub fn match_bnb(
         while dx <= s.n_lin {
             let mut dy = -s.n_lin;
             while dy <= s.n_lin {
-                candidates.push(Candidate {
-                    scan,
-                    dx,
-                    dy,
-                    sum: stack.sum(top, cells, dx, dy),
-                });
+                evaluations += 1;
+                let sum = stack.sum(top, cells, dx, dy, min_sum);
+                // Candidates at or below min_score are never expanded.
+                if sum > min_sum {
+                    candidates.push(Candidate { scan, dx, dy, sum });
+                }
                 dy += stride;
             }
             dx += stride;
         }
     }
-    evaluations += candidates.len() as u64;
     sort_candidates(&mut candidates);
-    // min_score as a byte sum: a candidate must beat it strictly.
-    let min_sum = (((o.min_score - MIN_P as f64) * 255.0 / (MAX_P - MIN_P) as f64) * n as f64)
-        .max(0.0)
-        .floor() as u64;
     let best = branch(stack, &s, &candidates, top, min_sum, &mut evaluations)?;
     Some(BnbMatch {
         pose: to_pose(&s, initial, stack.resolution, &best),
@@ -310,7 +320,7 @@ fn branch(
                     scan: c.scan,
                     dx,
                     dy,
-                    sum: stack.sum(depth - 1, &s.scans[c.scan], dx, dy),
+                    sum: stack.sum(depth - 1, &s.scans[c.scan], dx, dy, bar),
                 };
                 k += 1;
             }
@@ -342,7 +352,7 @@ pub fn match_exhaustive(
     for (scan, cells) in s.scans.iter().enumerate() {
         for dx in -s.n_lin..=s.n_lin {
             for dy in -s.n_lin..=s.n_lin {
-                let sum = stack.sum(0, cells, dx, dy);
+                let sum = stack.sum(0, cells, dx, dy, 0);
                 let c = Candidate { scan, dx, dy, sum };
                 if sum > best_sum {
                     best_sum = sum;
