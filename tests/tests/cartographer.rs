@@ -15,7 +15,7 @@ fn stat(out: &slam_engine::RunOutput, name: &str) -> f64 {
 }
 
 #[test]
-#[ignore = "known failure: the optimised graph worsens the simulated loop (docs/cartographer.md, open points)"]
+#[ignore = "known failure: corridor aliasing gives wrong loop closures and the biased odometry edges pull the graph (docs/cartographer.md, open points)"]
 fn the_pose_graph_closes_the_simulated_loop() {
     let (log, gt) = simulate("loop", 5, None);
     let out = run(&pipeline("cartographer.toml"), &[], &log, 1).unwrap();

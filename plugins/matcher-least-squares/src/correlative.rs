@@ -139,16 +139,16 @@ fn offset_sums<const S: usize>(window: &DenseWindow, cells: &[(i32, i32)], sums:
                 }
             }
         } else {
-            for j in 0..S {
-                for i in 0..S {
-                    edge[j][i] += window.get(cx - half + i as i32, cy - half + j as i32);
+            for (j, row) in edge.iter_mut().enumerate() {
+                for (i, e) in row.iter_mut().enumerate() {
+                    *e += window.get(cx - half + i as i32, cy - half + j as i32);
                 }
             }
         }
     }
-    for j in 0..S {
+    for (j, (acc, e)) in lanes.iter().zip(&edge).enumerate() {
         for i in 0..S {
-            sums[j * S + i] = lanes[j][i] + edge[j][i];
+            sums[j * S + i] = acc[i] + e[i];
         }
     }
 }
