@@ -186,7 +186,17 @@ fn missing_and_foreign_libraries_are_clear_errors() {
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("/nonexistent/libnothing.so") && !e.contains('\n'),
+        e.contains("/nonexistent/libnothing.so") && e.ends_with("no such file") && !e.contains('\n'),
+        "{e}"
+    );
+    // A file that is not a shared library: dlopen's reason, not an empty one.
+    let junk = std::env::temp_dir().join(format!("slam-not-a-library-{}.so", std::process::id()));
+    std::fs::write(&junk, b"not an ELF file").unwrap();
+    let e = registry.load_library(&junk, false).unwrap_err().to_string();
+    std::fs::remove_file(&junk).unwrap();
+    let reason = e.rsplit(": ").next().unwrap_or_default();
+    assert!(
+        !e.contains('\n') && reason.trim().len() > 5 && !e.trim_end().ends_with(':'),
         "{e}"
     );
     let search = slam_host::SearchPath {

@@ -95,12 +95,25 @@ pub(crate) fn describe_load_error(path: &Path, e: &LibraryError, verbose: bool) 
         } => format!(
             "it was built against slam-abi {actual_version}, this host needs {expected_version}; rebuild it"
         ),
-        _ => full.lines().next().unwrap_or_default().trim().to_owned(),
+        // abi_stable's messages start with an empty line; the first line with text says what
+        // went wrong (e.g. dlopen's reason).
+        _ => full
+            .lines()
+            .map(str::trim)
+            .find(|l| !l.is_empty())
+            .unwrap_or("unknown error")
+            .to_owned(),
     };
     format!("cannot load plugin library {}: {reason}", path.display())
 }
 
 pub(crate) fn load(path: &Path, verbose: bool) -> std::result::Result<SlamPluginLibRef, String> {
+    if !path.is_file() {
+        return Err(format!(
+            "cannot load plugin library {}: no such file",
+            path.display()
+        ));
+    }
     let header = lib_header_from_path(path).map_err(|e| describe_load_error(path, &e, verbose))?;
     header
         .init_root_module::<SlamPluginLibRef>()

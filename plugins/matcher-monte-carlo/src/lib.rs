@@ -64,6 +64,10 @@ slam_core::params! {
         /// Search rule: "tinyslam" (`ts_monte_carlo_search` / `rmhc_position_search`) or
         /// "slam_constructor" (`GaussianPoseEnumerator`). Default "tinyslam".
         variant: String = "tinyslam".to_string(), one_of("tinyslam", "slam_constructor");
+        /// How the map is read at a hit point: "nearest" (the value of the point's cell) or
+        /// "bilinear" (interpolated between the four surrounding cell centres). Default
+        /// "nearest": tinySLAM and slam-constructor read the cell.
+        interpolation: String = "nearest".to_string(), one_of("nearest", "bilinear");
     }
 }
 
@@ -79,11 +83,36 @@ pub enum Variant {
 pub struct MonteCarloMatcher {
     params: MonteCarloParams,
     variant: Variant,
+    bilinear: bool,
     seed: u64,
 }
 
 /// Mean occupancy of `map` at the cells of `points` (base-frame end points) seen from `pose`.
 pub fn mean_occupancy(points: &[(f64, f64)], map: &GridView<'_>, pose: &Pose2) -> f64 {
+    mean_occupancy_with(points, map, pose, false)
+}
+
+/// Mean occupancy of `map` at `points` seen from `pose`, each read from its cell or, with
+/// `bilinear`, interpolated between cell centres.
+pub fn mean_occupancy_with(
+    points: &[(f64, f64)],
+    map: &GridView<'_>,
+    pose: &Pose2,
+    bilinear: bool,
+) -> f64 {
+    if bilinear {
+        if points.is_empty() {
+            return 0.0;
+        }
+        let (s, c) = pose.theta.sin_cos();
+        let sum: f64 = points
+            .iter()
+            .map(|&(px, py)| {
+                map.occupancy_bilinear(pose.x + c * px - s * py, pose.y + s * px + c * py)
+            })
+            .sum();
+        return sum / points.len() as f64;
+    }
     if points.is_empty() {
         return 0.0;
     }
@@ -103,9 +132,11 @@ impl MonteCarloMatcher {
             "slam_constructor" => Variant::SlamConstructor,
             v => return Err(SlamError::new(format!("unknown monte_carlo variant {v:?}"))),
         };
+        let bilinear = params.interpolation == "bilinear";
         Ok(MonteCarloMatcher {
             params,
             variant,
+            bilinear,
             seed,
         })
     }
@@ -161,7 +192,7 @@ impl ScanMatcher for MonteCarloMatcher {
         }
         let p = &self.params;
         let mut rng = rng::stream(self.seed, &[ctx.step, ctx.hypothesis as u64]);
-        let score = |q: &Pose2| mean_occupancy(&points, map, q);
+        let score = |q: &Pose2| mean_occupancy_with(&points, map, q, self.bilinear);
         let (mut sigma_xy, mut sigma_theta) = (p.sigma_xy, p.sigma_theta);
         let initial = score(guess);
         let (mut best, mut best_score) = (*guess, initial);

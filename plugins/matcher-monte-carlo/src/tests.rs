@@ -456,3 +456,39 @@ fn factory_builds_the_matcher_and_documents_defaults() {
     let specs = MonteCarloParams::specs();
     assert!(ParamValues::from_toml_str("variant = \"hill\"", &specs).is_err());
 }
+
+#[test]
+fn bilinear_scores_interpolate_between_cells_and_recover_the_pose() {
+    let g = room_grid();
+    let s = room_scan(&TRUTH);
+    let params = MonteCarloParams {
+        interpolation: "bilinear".into(),
+        ..MonteCarloParams::default()
+    };
+    let m = MonteCarloMatcher::new(params, 7).unwrap();
+    let pts = m.score_points(&s.view());
+    let view = g.view();
+    // A sub-cell shift changes the bilinear score continuously, but the nearest-cell score
+    // only when a point crosses a cell boundary: over shifts of a tenth of a cell the
+    // bilinear score takes (almost) as many values as there are shifts.
+    let values: Vec<f64> = (0..10)
+        .map(|k| {
+            let p = Pose2::new(TRUTH.x + k as f64 * RES / 10.0, TRUTH.y, TRUTH.theta);
+            mean_occupancy_with(&pts, &view, &p, true)
+        })
+        .collect();
+    let distinct = values.windows(2).filter(|w| w[0] != w[1]).count();
+    assert_eq!(distinct, 9, "{values:?}");
+    let guess = Pose2::new(TRUTH.x + 0.12, TRUTH.y - 0.08, TRUTH.theta + 0.08);
+    let r = m.match_scan(&s.view(), &view, &guess, &ctx(3)).unwrap();
+    assert!(r.score >= r.initial_score);
+    let (ex, ey) = (r.pose.x - TRUTH.x, r.pose.y - TRUTH.y);
+    let et = normalize_angle(r.pose.theta - TRUTH.theta);
+    assert!(
+        ex.abs() < 0.02 && ey.abs() < 0.02 && et.abs() < 1f64.to_radians(),
+        "error ({ex:.4}, {ey:.4}, {:.3}°)",
+        et.to_degrees()
+    );
+    let specs = MonteCarloParams::specs();
+    assert!(ParamValues::from_toml_str("interpolation = \"cubic\"", &specs).is_err());
+}
