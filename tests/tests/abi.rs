@@ -186,7 +186,9 @@ fn missing_and_foreign_libraries_are_clear_errors() {
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("/nonexistent/libnothing.so") && e.ends_with("no such file") && !e.contains('\n'),
+        e.contains("/nonexistent/libnothing.so")
+            && e.ends_with("no such file")
+            && !e.contains('\n'),
         "{e}"
     );
     // A file that is not a shared library: dlopen's reason, not an empty one.

@@ -246,6 +246,10 @@ fn optimizer_certify_records_each_certificate_in_run_json() {
             .arg("run")
             .arg(repo().join("pipelines/cartographer.toml"))
             .args(["--input", "sim:loop", "--max-scans", "300", "-q"])
+            // With the store's odometry edges (cartographer.toml drops them) the graph has
+            // cycles from the first optimisation on, so F > 0 and the check means something.
+            .args(["--set", "map_store.odometry_translation_weight=1e5"])
+            .args(["--set", "map_store.odometry_rotation_weight=1e5"])
             .args(["--set", "optimizer.plugin=sdp_relaxation"])
             .args(["--set", "optimizer.certify=true", "--out"])
             .arg(dir.path()),
@@ -278,6 +282,10 @@ fn optimizer_fallback_replaces_an_uncertified_result_and_says_so() {
             .arg("run")
             .arg(repo().join("pipelines/cartographer.toml"))
             .args(["--input", "sim:loop", "--max-scans", "300", "-q"])
+            // With the store's odometry edges (cartographer.toml drops them) the graph has
+            // cycles from the first optimisation on, so F > 0 and the check means something.
+            .args(["--set", "map_store.odometry_translation_weight=1e5"])
+            .args(["--set", "map_store.odometry_rotation_weight=1e5"])
             .args(["--set", "optimizer.fallback=sdp_relaxation", "--out"])
             .arg(dir.path()),
     );

@@ -136,9 +136,9 @@ pub fn certify(
     for k in 0..2 {
         pattern.mul_add(&q, &y[k], &mut qy[k]);
     }
-    let objective: f64 = (0..2)
-        .map(|k| y[k].iter().zip(&qy[k]).map(|(a, b)| a * b).sum::<f64>())
-        .sum();
+    // F as a sum of squares rather than tr(YᵀQY): with the weights of SLAM graphs (1e10 on
+    // local constraints) the quadratic form cancels to ±1e-4 at an exact optimum F = 0.
+    let objective = crate::sesync::objective(poses, edges)?;
     let diag = pattern.diagonal();
     let mean_diag = diag.iter().map(|&d| q[d]).sum::<f64>() / diag.len() as f64;
     let mut s_vals = q.clone();
