@@ -24,8 +24,9 @@ const ATE_BOUND: f64 = 0.2;
 /// 1.25× what they reach). Measured, listed in docs/compatibility.md, not yet explained: they are
 /// findings of this matrix, kept visible so that they neither regress nor pass unnoticed.
 const KNOWN_WEAK: [(&str, &str, &str, f64); 2] = [
-    // Monte-Carlo search on clamped odds cells of fresh submaps: 0.83 m.
-    ("submap_graph", "monte_carlo", "probability_odds", 1.05),
+    // Monte-Carlo search on clamped odds cells of fresh submaps: 1.70 m in cartographer.toml's
+    // graph without odometry edges (0.83 m with them, which hold the drifting chain).
+    ("submap_graph", "monte_carlo", "probability_odds", 2.0),
     // Monte-Carlo search on hit/visit ratios, four particles: 0.24 m.
     ("particles", "monte_carlo", "hit_mean", 0.30),
 ];

@@ -97,12 +97,19 @@ pub(crate) fn describe_load_error(path: &Path, e: &LibraryError, verbose: bool) 
         ),
         // abi_stable's messages start with an empty line; the first line with text says what
         // went wrong (e.g. dlopen's reason).
-        _ => full
-            .lines()
-            .map(str::trim)
-            .find(|l| !l.is_empty())
-            .unwrap_or("unknown error")
-            .to_owned(),
+        // e.g. "Could not open library at:\n\t<path>\nbecause:\n\t<dlopen's reason>".
+        _ => {
+            let lines: Vec<&str> = full
+                .lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty())
+                .collect();
+            match lines.iter().position(|l| *l == "because:") {
+                Some(k) if k + 1 < lines.len() => lines[k + 1..].join(" "),
+                _ if lines.is_empty() => "unknown error".to_owned(),
+                _ => lines.join(" "),
+            }
+        }
     };
     format!("cannot load plugin library {}: {reason}", path.display())
 }
