@@ -1,15 +1,10 @@
 //! The `slam` binary end to end.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-fn slam() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_slam"))
-}
-
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
+mod common;
+use common::{repo, slam};
 
 fn run_ok(cmd: &mut Command) -> (String, String) {
     let out = cmd.output().expect("slam runs");

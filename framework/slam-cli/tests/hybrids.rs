@@ -3,24 +3,9 @@
 //! that compare them with their parents validate.
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
-use std::process::{Command, Stdio};
 
-fn slam() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_slam"))
-}
-
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn run(cmd: &mut Command) -> (bool, String) {
-    let out = cmd.stdin(Stdio::null()).output().expect("slam runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr),
-    )
-}
+mod common;
+use common::{repo, run, slam};
 
 /// The plugin of each stage of a pipeline, as `slam check` resolves it.
 fn stage_plugins(pipeline: &str) -> BTreeMap<String, String> {

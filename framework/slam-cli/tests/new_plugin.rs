@@ -8,25 +8,10 @@
 //! (the first run of this test costs a few minutes of compiling; later runs seconds).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 
-fn slam() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_slam"))
-}
-
-fn run(cmd: &mut Command) -> (bool, String) {
-    let out = cmd.stdin(Stdio::null()).output().expect("the command runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr),
-    )
-}
-
-fn run_ok(cmd: &mut Command) -> String {
-    let (ok, text) = run(cmd);
-    assert!(ok, "{cmd:?} failed:\n{text}");
-    text
-}
+mod common;
+use common::{run, run_ok, slam};
 
 /// (target directory, profile directory in it) of the running test.
 fn target_dirs() -> (PathBuf, PathBuf) {

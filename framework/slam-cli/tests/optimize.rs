@@ -1,12 +1,9 @@
 //! `slam optimize` end to end on a small benchmark graph.
 
-use std::process::Command;
-
 use slam_core::datasets::require_dataset;
 
-fn slam() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_slam"))
-}
+mod common;
+use common::slam;
 
 #[test]
 fn optimize_reads_toro_writes_g2o_and_reports_a_certified_optimum() {

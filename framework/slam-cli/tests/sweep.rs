@@ -1,30 +1,11 @@
 //! `slam sweep` and `slam report` end to end, on small simulated slices.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-fn slam() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_slam"))
-}
-
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn run(cmd: &mut Command) -> (bool, String) {
-    let out = cmd.stdin(Stdio::null()).output().expect("slam runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr),
-    )
-}
-
-fn run_ok(cmd: &mut Command) -> String {
-    let (ok, text) = run(cmd);
-    assert!(ok, "slam failed:\n{text}");
-    text
-}
+mod common;
+use common::{repo, run, run_ok, slam};
 
 /// 2 pipelines × 2 simulated datasets × 3 seeds, both trajectories.
 fn small_sweep(dir: &Path) -> PathBuf {

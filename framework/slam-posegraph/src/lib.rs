@@ -10,3 +10,4 @@ mod lsq;
 pub mod sesync;
 pub mod solve;
 pub mod spd;
+pub mod synthetic;

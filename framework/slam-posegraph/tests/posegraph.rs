@@ -101,46 +101,7 @@ fn initialisers_recover_a_consistent_graph() {
 /// A ring whose rotation measurements are consistent, with noise on the translations, and a
 /// start that winds once more around the ring than the measurements: a local minimum.
 fn winding_ring(n: usize) -> (PoseGraph, Vec<Pose2>) {
-    let step = std::f64::consts::TAU / n as f64;
-    let truth: Vec<Pose2> = (0..n)
-        .map(|i| {
-            let a = i as f64 * step;
-            Pose2::new(
-                a.cos(),
-                a.sin(),
-                normalize_angle(a + std::f64::consts::FRAC_PI_2),
-            )
-        })
-        .collect();
-    let edges: Vec<GraphEdge> = (0..n)
-        .map(|i| {
-            let j = (i + 1) % n;
-            let mut z = truth[i].between(&truth[j]);
-            z.x *= 1.0 + 0.1 * ((i * 37 % 11) as f64 / 11.0 - 0.5);
-            GraphEdge {
-                from: i as u32,
-                to: j as u32,
-                measurement: z,
-                information: [1.0, 0.0, 0.0, 1.0, 0.0, 100.0],
-                robust: RobustKernel::None,
-            }
-        })
-        .collect();
-    let wound: Vec<Pose2> = truth
-        .iter()
-        .enumerate()
-        .map(|(i, p)| Pose2::new(p.x, p.y, normalize_angle(p.theta + i as f64 * step)))
-        .collect();
-    let mut fixed = vec![false; n];
-    fixed[0] = true;
-    (
-        PoseGraph {
-            poses: truth,
-            fixed,
-            edges,
-        },
-        wound,
-    )
+    slam_posegraph::synthetic::winding_ring(n, 0, false)
 }
 
 #[test]

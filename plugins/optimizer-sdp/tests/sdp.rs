@@ -6,8 +6,8 @@ use optimizer_sdp::{SdpParams, SdpRelaxation, SdpSettings};
 use optimizer_sparse::{RotationError, SpaSettings, SparsePoseAdjustment};
 use slam_core::datasets::require_dataset;
 use slam_core::params::{ParamValue, ParamValues, Params};
-use slam_core::stages::{GraphEdge, Optimizer, PoseGraph, RobustKernel};
-use slam_core::{Pose2, Stage, normalize_angle};
+use slam_core::stages::{Optimizer, PoseGraph};
+use slam_core::{Pose2, Stage};
 use slam_posegraph::certificate::{CertificateOptions, certify};
 use slam_posegraph::io::{prefix, read_graph};
 use slam_posegraph::sesync::{isotropic_graph, objective};
@@ -39,56 +39,9 @@ fn run(graph: &PoseGraph, init: Init, optimizer: &mut dyn Optimizer) -> Outcome 
     .unwrap()
 }
 
-/// A ring of `n` poses on the unit circle, odometry with scale errors and heading noise, plus
-/// chords between every `chord`-th pair of nodes; information diag(1, 1, 100) (κ = 100, τ = 1).
+/// A ring with chords and noisy headings, and a start wound once more than its measurements.
 fn ring(n: usize, chord: usize) -> (PoseGraph, Vec<Pose2>) {
-    let step = std::f64::consts::TAU / n as f64;
-    let truth: Vec<Pose2> = (0..n)
-        .map(|i| {
-            let a = i as f64 * step;
-            Pose2::new(
-                a.cos(),
-                a.sin(),
-                normalize_angle(a + std::f64::consts::FRAC_PI_2),
-            )
-        })
-        .collect();
-    let mut pairs: Vec<(usize, usize)> = (0..n).map(|i| (i, (i + 1) % n)).collect();
-    if chord > 0 {
-        pairs.extend((0..n).step_by(chord).map(|i| (i, (i + n / 2) % n)));
-    }
-    let edges: Vec<GraphEdge> = pairs
-        .iter()
-        .enumerate()
-        .map(|(k, &(i, j))| {
-            let mut z = truth[i].between(&truth[j]);
-            z.x *= 1.0 + 0.1 * ((k * 37 % 11) as f64 / 11.0 - 0.5);
-            z.theta += 0.02 * ((k * 53 % 7) as f64 / 7.0 - 0.5);
-            GraphEdge {
-                from: i as u32,
-                to: j as u32,
-                measurement: z,
-                information: [1.0, 0.0, 0.0, 1.0, 0.0, 100.0],
-                robust: RobustKernel::None,
-            }
-        })
-        .collect();
-    // A poor start: one extra winding of the headings.
-    let wound: Vec<Pose2> = truth
-        .iter()
-        .enumerate()
-        .map(|(i, p)| Pose2::new(p.x, p.y, normalize_angle(p.theta + i as f64 * step)))
-        .collect();
-    let mut fixed = vec![false; n];
-    fixed[0] = true;
-    (
-        PoseGraph {
-            poses: truth,
-            fixed,
-            edges,
-        },
-        wound,
-    )
+    slam_posegraph::synthetic::winding_ring(n, chord, true)
 }
 
 #[test]
