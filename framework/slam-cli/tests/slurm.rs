@@ -195,23 +195,36 @@ impl Drop for Cluster {
     }
 }
 
-fn sweep_file(dir: &Path) -> PathBuf {
+/// A sweep over `pipelines` (file in pipelines/, label) × the office and corridor worlds
+/// (`max_scans` each) × seeds 1 and 2.
+fn sweep_file(dir: &Path, name: &str, pipelines: &[(&str, &str)], max_scans: u32) -> PathBuf {
     let p = repo().join("pipelines");
-    let path = dir.join("slurm-sweep.toml");
-    std::fs::write(
-        &path,
-        format!(
-            "name = \"slurm test\"\nseeds = [1, 2]\n\
-             [[pipeline]]\nfile = \"{}\"\nlabel = \"tinySLAM\"\n\
-             [[pipeline]]\nfile = \"{}\"\nlabel = \"odometry\"\n\
-             [[dataset]]\ninput = \"sim:office\"\nmax_scans = 50\n\
-             [[dataset]]\ninput = \"sim:corridor\"\nmax_scans = 50\n",
-            p.join("tinyslam.toml").display(),
-            p.join("odometry.toml").display()
-        ),
-    )
-    .unwrap();
+    let path = dir.join(format!("{name}.toml"));
+    let mut text = format!("name = \"{name}\"\nseeds = [1, 2]\n");
+    for (file, label) in pipelines {
+        text += &format!(
+            "[[pipeline]]\nfile = \"{}\"\nlabel = \"{label}\"\n",
+            p.join(file).display()
+        );
+    }
+    for world in ["office", "corridor"] {
+        text += &format!("[[dataset]]\ninput = \"sim:{world}\"\nmax_scans = {max_scans}\n");
+    }
+    std::fs::write(&path, text).unwrap();
     path
+}
+
+/// `sweep` run locally in one process, into `out`.
+fn local_sweep(sweep: &Path, out: &Path) {
+    let (ok, text) = output(
+        slam()
+            .arg("sweep")
+            .arg(sweep)
+            .arg("--out")
+            .arg(out)
+            .args(["--jobs", "2"]),
+    );
+    assert!(ok, "{text}");
 }
 
 fn csv_without_resources(dir: &Path) -> Vec<String> {
@@ -277,19 +290,15 @@ fn a_sweep_as_a_slurm_job_array_matches_the_local_run_and_resubmitting_finishes_
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
-    let sweep = sweep_file(tmp.path());
-
+    let sweep = sweep_file(
+        tmp.path(),
+        "slurm-sweep",
+        &[("tinyslam.toml", "tinySLAM"), ("odometry.toml", "odometry")],
+        50,
+    );
     // The same sweep locally, in one process.
     let local = tmp.path().join("local");
-    let (ok, text) = output(
-        slam()
-            .arg("sweep")
-            .arg(&sweep)
-            .arg("--out")
-            .arg(&local)
-            .args(["--jobs", "2"]),
-    );
-    assert!(ok, "{text}");
+    local_sweep(&sweep, &local);
 
     let cluster = Cluster::start(&tmp.path().join("cluster"));
 
@@ -318,9 +327,18 @@ fn a_sweep_as_a_slurm_job_array_matches_the_local_run_and_resubmitting_finishes_
         "{script}"
     );
 
-    // A second array, one of whose tasks is cancelled while it runs.
+    // A second array, one of whose tasks is cancelled while it runs: one tinySLAM run of a
+    // few seconds per task, so that the task is still running when scancel reaches it.
+    let slow = sweep_file(
+        tmp.path(),
+        "slurm-slow",
+        &[("tinyslam.toml", "tinySLAM")],
+        400,
+    );
+    let slow_local = tmp.path().join("slow-local");
+    local_sweep(&slow, &slow_local);
     let out = tmp.path().join("killed");
-    let job = submit(&cluster, &sweep, &out);
+    let job = submit(&cluster, &slow, &out);
     let t0 = Instant::now();
     let victim = loop {
         if let Some((id, _)) = cluster
@@ -338,21 +356,21 @@ fn a_sweep_as_a_slurm_job_array_matches_the_local_run_and_resubmitting_finishes_
     cluster.wait(&job);
     let after_kill = stored(&out);
     assert!(
-        after_kill < 8,
+        after_kill < 4,
         "the cancelled task left runs undone ({after_kill} stored)"
     );
     // A partial report while runs are missing.
     let (ok, text) = output(slam().arg("report").arg(&out));
     assert!(ok && text.contains(&format!("{after_kill} done")), "{text}");
     // Resubmitting runs only what is missing.
-    let job = submit(&cluster, &sweep, &out);
+    let job = submit(&cluster, &slow, &out);
     cluster.wait(&job);
-    assert_eq!(stored(&out), 8, "resubmission finished the sweep");
+    assert_eq!(stored(&out), 4, "resubmission finished the sweep");
     let (ok, text) = output(slam().arg("report").arg(&out));
-    assert!(ok && text.contains("8 done"), "{text}");
+    assert!(ok && text.contains("4 done"), "{text}");
     assert_eq!(
         csv_without_resources(&out),
-        csv_without_resources(&local),
+        csv_without_resources(&slow_local),
         "nothing lost or duplicated"
     );
     let logs: String = std::fs::read_dir(out.join("slurm"))
