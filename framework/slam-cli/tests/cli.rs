@@ -231,25 +231,29 @@ fn run_json(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap()
 }
 
+/// `run.json` of Cartographer on 300 scans of the loop world with `sets` overrides.
+fn cartographer_loop_run(sets: &[&str]) -> serde_json::Value {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cmd = slam();
+    cmd.arg("run")
+        .arg(repo().join("pipelines/cartographer.toml"))
+        .args(["--input", "sim:loop", "--max-scans", "300", "-q"])
+        // With the store's odometry edges (cartographer.toml drops them) the graph has
+        // cycles from the first optimisation on, so F > 0 and the check means something.
+        .args(["--set", "map_store.odometry_translation_weight=1e5"])
+        .args(["--set", "map_store.odometry_rotation_weight=1e5"]);
+    for s in sets {
+        cmd.args(["--set", s]);
+    }
+    run_ok(cmd.arg("--out").arg(dir.path()));
+    run_json(dir.path())
+}
+
 #[test]
 fn optimizer_certify_records_each_certificate_in_run_json() {
     // Cartographer on the loop world closes loops and optimises its graph; with the
     // relaxation as the optimizer the result is certified, and run.json says so.
-    let dir = tempfile::tempdir().unwrap();
-    run_ok(
-        slam()
-            .arg("run")
-            .arg(repo().join("pipelines/cartographer.toml"))
-            .args(["--input", "sim:loop", "--max-scans", "300", "-q"])
-            // With the store's odometry edges (cartographer.toml drops them) the graph has
-            // cycles from the first optimisation on, so F > 0 and the check means something.
-            .args(["--set", "map_store.odometry_translation_weight=1e5"])
-            .args(["--set", "map_store.odometry_rotation_weight=1e5"])
-            .args(["--set", "optimizer.plugin=sdp_relaxation"])
-            .args(["--set", "optimizer.certify=true", "--out"])
-            .arg(dir.path()),
-    );
-    let r = run_json(dir.path());
+    let r = cartographer_loop_run(&["optimizer.plugin=sdp_relaxation", "optimizer.certify=true"]);
     let certs = r["certificates"].as_array().expect("certificates");
     assert_eq!(certs.len() as u64, r["optimizations"].as_u64().unwrap());
     assert!(!certs.is_empty());
@@ -271,20 +275,7 @@ fn optimizer_certify_records_each_certificate_in_run_json() {
 fn optimizer_fallback_replaces_an_uncertified_result_and_says_so() {
     // sparse_pose_adjustment minimises Cartographer's cost (angle residual), not the chordal
     // one the certificate is about: not certified; the relaxation's result is, and replaces it.
-    let dir = tempfile::tempdir().unwrap();
-    run_ok(
-        slam()
-            .arg("run")
-            .arg(repo().join("pipelines/cartographer.toml"))
-            .args(["--input", "sim:loop", "--max-scans", "300", "-q"])
-            // With the store's odometry edges (cartographer.toml drops them) the graph has
-            // cycles from the first optimisation on, so F > 0 and the check means something.
-            .args(["--set", "map_store.odometry_translation_weight=1e5"])
-            .args(["--set", "map_store.odometry_rotation_weight=1e5"])
-            .args(["--set", "optimizer.fallback=sdp_relaxation", "--out"])
-            .arg(dir.path()),
-    );
-    let r = run_json(dir.path());
+    let r = cartographer_loop_run(&["optimizer.fallback=sdp_relaxation"]);
     let c = &r["certificates"][0];
     assert_eq!(c["local"]["certified"], false, "{c}");
     assert_eq!(c["fallback"]["plugin"], "sdp_relaxation", "{c}");
