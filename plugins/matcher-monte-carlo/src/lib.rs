@@ -100,28 +100,22 @@ pub fn mean_occupancy_with(
     pose: &Pose2,
     bilinear: bool,
 ) -> f64 {
-    if bilinear {
-        if points.is_empty() {
-            return 0.0;
-        }
-        let (s, c) = pose.theta.sin_cos();
-        let sum: f64 = points
-            .iter()
-            .map(|&(px, py)| {
-                map.occupancy_bilinear(pose.x + c * px - s * py, pose.y + s * px + c * py)
-            })
-            .sum();
-        return sum / points.len() as f64;
-    }
     if points.is_empty() {
         return 0.0;
     }
+    let read = |x: f64, y: f64| {
+        if bilinear {
+            map.occupancy_bilinear(x, y)
+        } else {
+            let (ix, iy) = map.world_to_cell(x, y);
+            map.occupancy(ix, iy) as f64
+        }
+    };
     let (s, c) = pose.theta.sin_cos();
-    let mut sum = 0.0;
-    for &(px, py) in points {
-        let (ix, iy) = map.world_to_cell(pose.x + c * px - s * py, pose.y + s * px + c * py);
-        sum += map.occupancy(ix, iy) as f64;
-    }
+    let sum: f64 = points
+        .iter()
+        .map(|&(px, py)| read(pose.x + c * px - s * py, pose.y + s * px + c * py))
+        .sum();
     sum / points.len() as f64
 }
 
