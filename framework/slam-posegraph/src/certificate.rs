@@ -40,7 +40,7 @@ impl Default for CertificateOptions {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Certificate {
     pub certified: bool,
-    /// F at the poses, `tr(YᵀQY)`.
+    /// F at the poses (`tr(YᵀQY)`, summed as squares).
     pub objective: f64,
     /// `Σ tr Λᵢ`: a lower bound on F* when S ⪰ 0.
     pub dual_bound: f64,
@@ -88,6 +88,27 @@ pub fn edge_blocks(e: &GraphEdge) -> [[f64; 9]; 3] {
     [ii, jj, ij]
 }
 
+/// SE-Sync's Q (3n×3n) of `edges` between `n` nodes, on its block pattern: one 3×3 block per
+/// node and per edge, as [`edge_blocks`] gives them. Node indices must be in range.
+pub fn assemble_q(n: usize, edges: &[GraphEdge]) -> (BlockPattern, Vec<f64>) {
+    let pattern = BlockPattern::new(n, 3, edges.iter().map(|e| (e.from as usize, e.to as usize)));
+    let mut q = vec![0.0; pattern.pattern().nnz()];
+    for e in edges {
+        let (i, j) = (e.from as usize, e.to as usize);
+        let [ii, jj, ij] = edge_blocks(e);
+        pattern.add_pair(&mut q, i, i, &ii);
+        pattern.add_pair(&mut q, j, j, &jj);
+        if i != j {
+            pattern.add_pair(&mut q, i, j, &ij);
+        } else {
+            // A self-loop: both blocks on the diagonal (ij + ijᵀ).
+            let sym: Vec<f64> = (0..9).map(|x| ij[x] + ij[(x % 3) * 3 + x / 3]).collect();
+            pattern.add_pair(&mut q, i, i, &sym);
+        }
+    }
+    (pattern, q)
+}
+
 /// Certifies `poses` as a global minimiser of SE-Sync's objective on `edges`.
 pub fn certify(
     poses: &[Pose2],
@@ -107,21 +128,7 @@ pub fn certify(
     if n == 0 {
         return Err(SlamError::new("cannot certify an empty graph"));
     }
-    let pattern = BlockPattern::new(n, 3, edges.iter().map(|e| (e.from as usize, e.to as usize)));
-    let mut q = vec![0.0; pattern.pattern().nnz()];
-    for e in edges {
-        let (i, j) = (e.from as usize, e.to as usize);
-        let [ii, jj, ij] = edge_blocks(e);
-        pattern.add_pair(&mut q, i, i, &ii);
-        pattern.add_pair(&mut q, j, j, &jj);
-        if i != j {
-            pattern.add_pair(&mut q, i, j, &ij);
-        } else {
-            // A self-loop: both blocks on the diagonal (ij + ijᵀ).
-            let sym: Vec<f64> = (0..9).map(|x| ij[x] + ij[(x % 3) * 3 + x / 3]).collect();
-            pattern.add_pair(&mut q, i, i, &sym);
-        }
-    }
+    let (pattern, q) = assemble_q(n, edges);
     // Y's two columns.
     let mut y = [vec![0.0; 3 * n], vec![0.0; 3 * n]];
     for (i, p) in poses.iter().enumerate() {

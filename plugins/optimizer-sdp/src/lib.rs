@@ -47,10 +47,10 @@ use clarabel::solver::{
 use optimizer_sparse::{RotationError, SpaSettings, SparsePoseAdjustment};
 use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraphView};
 use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory, normalize_angle};
-use slam_posegraph::certificate::edge_blocks;
+use slam_posegraph::certificate::{assemble_q, edge_blocks};
 use slam_posegraph::init::translations;
 use slam_posegraph::sesync::{chordal_weights, isotropic_graph};
-use slam_posegraph::spd::{BlockPattern, SpdSolver};
+use slam_posegraph::spd::SpdSolver;
 
 slam_core::params! {
     /// Parameters of the `sdp_relaxation` optimizer.
@@ -292,20 +292,7 @@ fn round(
 ) -> Result<Vec<Pose2>> {
     let n = graph.poses.len();
     // S on the full 3n pattern: Q − blkdiag(Λ ⊕ 0).
-    let pattern = BlockPattern::new(n, 3, edges.iter().map(|e| (e.from as usize, e.to as usize)));
-    let mut s = vec![0.0; pattern.pattern().nnz()];
-    for e in edges {
-        let (i, j) = (e.from as usize, e.to as usize);
-        let [ii, jj, ij] = edge_blocks(e);
-        pattern.add_pair(&mut s, i, i, &ii);
-        pattern.add_pair(&mut s, j, j, &jj);
-        if i != j {
-            pattern.add_pair(&mut s, i, j, &ij);
-        } else {
-            let sym: Vec<f64> = (0..9).map(|x| ij[x] + ij[(x % 3) * 3 + x / 3]).collect();
-            pattern.add_pair(&mut s, i, i, &sym);
-        }
-    }
+    let (pattern, mut s) = assemble_q(n, edges);
     let diag = pattern.diagonal();
     let mean_diag = diag.iter().map(|&d| s[d]).sum::<f64>() / diag.len() as f64;
     for i in 0..n {
