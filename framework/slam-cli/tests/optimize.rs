@@ -5,16 +5,13 @@ use slam_core::datasets::require_dataset;
 mod common;
 use common::slam;
 
-#[test]
-fn optimize_reads_toro_writes_g2o_and_reports_a_certified_optimum() {
-    let graph = require_dataset("posegraphs/carlone/CSAIL_P_toro.graph");
-    let dir = tempfile::tempdir().unwrap();
-    let out_path = dir.path().join("csail.g2o");
+/// The `--json` report of `slam optimize GRAPH ARGS…`, which must succeed.
+fn optimize_json(graph: &std::path::Path, args: &[&str]) -> serde_json::Value {
     let out = slam()
         .arg("optimize")
-        .arg(&graph)
-        .args(["--optimizer", "sparse_pose_adjustment", "--json", "--out"])
-        .arg(&out_path)
+        .arg(graph)
+        .args(args)
+        .arg("--json")
         .output()
         .unwrap();
     assert!(
@@ -22,7 +19,23 @@ fn optimize_reads_toro_writes_g2o_and_reports_a_certified_optimum() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn optimize_reads_toro_writes_g2o_and_reports_a_certified_optimum() {
+    let graph = require_dataset("posegraphs/carlone/CSAIL_P_toro.graph");
+    let dir = tempfile::tempdir().unwrap();
+    let out_path = dir.path().join("csail.g2o");
+    let report = optimize_json(
+        &graph,
+        &[
+            "--optimizer",
+            "sparse_pose_adjustment",
+            "--out",
+            out_path.to_str().unwrap(),
+        ],
+    );
     let f = report["F"].as_f64().unwrap();
     // SE-Sync Table 1: 3.170e1 (31.7037 recomputed, certified).
     assert!((f - 31.7037).abs() / 31.7037 < 1e-4, "F = {f}");
@@ -68,23 +81,8 @@ fn optimize_errors_are_one_line() {
 #[test]
 fn optimize_with_the_relaxation_reaches_the_local_optimum_and_refuses_big_graphs() {
     let graph = require_dataset("posegraphs/gtsam/pose2example.txt");
-    let run = |args: &[&str]| {
-        let out = slam()
-            .arg("optimize")
-            .arg(&graph)
-            .args(args)
-            .arg("--json")
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
-    };
-    let local = run(&["--optimizer", "sparse_pose_adjustment"]);
-    let sdp = run(&["--optimizer", "sdp_relaxation"]);
+    let local = optimize_json(&graph, &["--optimizer", "sparse_pose_adjustment"]);
+    let sdp = optimize_json(&graph, &["--optimizer", "sdp_relaxation"]);
     let (fl, fs) = (local["F"].as_f64().unwrap(), sdp["F"].as_f64().unwrap());
     assert!((fl - fs).abs() <= 1e-6 * fl.max(1.0), "{fl} vs {fs}");
     assert_eq!(sdp["certificate"]["certified"], true, "{sdp}");
