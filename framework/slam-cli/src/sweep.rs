@@ -223,7 +223,15 @@ fn list(
             .iter()
             .map(|p| p.values.len())
             .product::<usize>(),
-        sweep.seeds.len(),
+        {
+            let mut n: Vec<usize> = sweep.pipelines.iter().map(|p| p.seeds.len()).collect();
+            n.sort_unstable();
+            n.dedup();
+            n.iter()
+                .map(|k| k.to_string())
+                .collect::<Vec<_>>()
+                .join(" or ")
+        },
         a.shard
             .map(|s| format!("; shard {}/{}", s.index, s.count))
             .unwrap_or_default()

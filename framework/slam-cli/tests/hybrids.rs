@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 
 mod common;
-use common::{repo, run, slam};
+use common::{repo, run, run_ok, slam};
 
 /// The plugin of each stage of a pipeline, as `slam check` resolves it.
 fn stage_plugins(pipeline: &str) -> BTreeMap<String, String> {
@@ -138,16 +138,21 @@ fn the_hybrid_sweeps_list_their_runs() {
         .arg(repo().join("pipelines/sweeps/hybrids.toml"))
         .arg("--list"));
     assert!(ok, "{text}");
-    // 7 pipelines × 3 logs × 5 seeds; three pipelines with a back end report both trajectories.
-    assert!(text.contains(": 105 runs"), "{text}");
-    assert_eq!(text.matches("online,offline").count(), 45, "{text}");
-    for label in [
-        "tinySLAM+loops",
-        "tinySLAM+LSQ",
-        "GMapping+LSQ",
-        "Cartographer+HC",
+    // 4 pipelines × 3 logs × 5 seeds, and 3 without a random stage × 3 logs × 1 seed; the
+    // three with a back end report both trajectories.
+    assert!(text.contains(": 69 runs"), "{text}");
+    assert_eq!(text.matches("online,offline").count(), 15 + 3 + 3, "{text}");
+    for (label, runs) in [
+        ("tinySLAM+loops", 15),
+        ("tinySLAM+LSQ", 3),
+        ("GMapping+LSQ", 15),
+        ("Cartographer+HC", 3),
     ] {
-        assert_eq!(text.matches(&format!("\t{label}\t")).count(), 15, "{text}");
+        assert_eq!(
+            text.matches(&format!("\t{label}\t")).count(),
+            runs,
+            "{text}"
+        );
     }
 
     let (ok, text) = run(slam()
@@ -157,4 +162,42 @@ fn the_hybrid_sweeps_list_their_runs() {
     assert!(ok, "{text}");
     // The same pipelines on 2000-scan slices of two logs × 2 seeds.
     assert!(text.contains(": 28 runs"), "{text}");
+}
+
+/// The pipelines that `hybrids.toml` runs with one seed have no random stage: two seeds give
+/// byte-identical trajectories (the first 400 scans of ACES: the simulator takes its noise from
+/// the run's seed, so a simulated input would differ between seeds).
+#[test]
+fn single_seed_pipelines_of_the_hybrid_sweep_do_not_depend_on_the_seed() {
+    let aces = slam_core::datasets::require_dataset("bags/benchmark/aces.orig.bag");
+    let sweep = slam_sweep::read_sweep(&repo().join("pipelines/sweeps/hybrids.toml")).unwrap();
+    let single: Vec<_> = sweep
+        .pipelines
+        .iter()
+        .filter(|p| p.seeds.len() == 1)
+        .collect();
+    assert_eq!(single.len(), 3, "{:?}", sweep.pipelines);
+    let dir = tempfile::tempdir().unwrap();
+    for p in single {
+        let trajectory = |seed: &str| {
+            let out = dir.path().join(format!("{}-{seed}", p.label));
+            run_ok(
+                slam()
+                    .arg("run")
+                    .arg(&p.file)
+                    .arg("--input")
+                    .arg(&aces)
+                    .args(["--max-scans", "400", "--seed", seed])
+                    .arg("--out")
+                    .arg(&out)
+                    .arg("--quiet"),
+            );
+            std::fs::read(out.join("trajectory.tum")).unwrap()
+        };
+        assert!(
+            trajectory("1") == trajectory("2"),
+            "{}: the seed changes the trajectory",
+            p.label
+        );
+    }
 }

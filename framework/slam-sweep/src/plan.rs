@@ -109,7 +109,7 @@ pub fn plan(sweep: &Sweep) -> Vec<RunSpec> {
             for (gi, combo) in grid.iter().enumerate() {
                 let mut overrides = p.set.clone();
                 overrides.extend(combo.iter().map(|(k, v)| format!("{k}={v}")));
-                for (si, &seed) in sweep.seeds.iter().enumerate() {
+                for (si, &seed) in p.seeds.iter().enumerate() {
                     runs.push(RunSpec {
                         id: run_id(
                             &p.label,

@@ -347,7 +347,12 @@ fn cell_text(values: &[f64], planned: usize) -> String {
         return "–".into();
     }
     let (mean, std) = mean_std(values);
-    let mut s = format!("{mean:.3} ± {std:.3}");
+    // One planned run (a pipeline with one seed) has no spread to show.
+    let mut s = if planned == 1 {
+        format!("{mean:.3}")
+    } else {
+        format!("{mean:.3} ± {std:.3}")
+    };
     if values.len() < planned {
         s += &format!(" ({}/{planned})", values.len());
     }
@@ -414,7 +419,8 @@ pub fn report_md(m: &Merged, plots: &[String]) -> String {
     }
     let _ = writeln!(
         s,
-        "Cells: mean ± sample standard deviation over seeds; `(k/n)`: only k of n runs have the \
+        "Cells: mean ± sample standard deviation over seeds; a cell without `±` is a \
+         single run (a pipeline given one seed); `(k/n)`: only k of n runs have the \
          value (the others failed or are not finished); `–`: none. Lengths are in metres; `≈` \
          marks the mean length of the estimated trajectories where there is no ground-truth \
          trajectory.\n"

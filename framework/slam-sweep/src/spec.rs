@@ -52,6 +52,9 @@ pub struct PipelineAxis {
     pub set: Vec<String>,
     /// Trajectories evaluated for this pipeline.
     pub trajectories: Vec<Trajectory>,
+    /// The seeds this pipeline runs with: its own `seeds`, else the sweep's. A pipeline
+    /// without a random stage gives the same trajectory for every seed and needs one.
+    pub seeds: Vec<u64>,
 }
 
 /// One dataset axis value.
@@ -121,6 +124,7 @@ struct RawPipeline {
     #[serde(default)]
     set: Vec<Spanned<String>>,
     trajectories: Option<Spanned<Vec<Spanned<String>>>>,
+    seeds: Option<Spanned<Vec<Spanned<i64>>>>,
 }
 
 #[derive(Deserialize)]
@@ -189,6 +193,24 @@ impl Located<'_> {
             return Err(self.err(s.span(), format!("{} not found{hint}", expanded.display())));
         }
         Ok(expanded)
+    }
+
+    fn seeds(&self, seeds: &Spanned<Vec<Spanned<i64>>>) -> Result<Vec<u64>, String> {
+        if seeds.get_ref().is_empty() {
+            return Err(self.err(seeds.span(), "`seeds` must not be empty"));
+        }
+        let mut out = Vec::new();
+        for s in seeds.get_ref() {
+            if *s.get_ref() < 0 {
+                return Err(self.err(s.span(), "seeds must be non-negative"));
+            }
+            let v = *s.get_ref() as u64;
+            if out.contains(&v) {
+                return Err(self.err(s.span(), format!("seed {v} twice")));
+            }
+            out.push(v);
+        }
+        Ok(out)
     }
 
     fn trajectories(&self, t: &Spanned<Vec<Spanned<String>>>) -> Result<Vec<Trajectory>, String> {
@@ -285,6 +307,7 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
             file,
             set: r.set.iter().map(|s| s.get_ref().clone()).collect(),
             trajectories,
+            seeds: Vec::new(),
         });
     }
     if raw.dataset.is_empty() {
@@ -371,19 +394,12 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
     let Some(seeds) = &raw.seeds else {
         return Err(loc.err(whole, "missing `seeds = [...]`"));
     };
-    if seeds.get_ref().is_empty() {
-        return Err(loc.err(seeds.span(), "`seeds` must not be empty"));
-    }
-    let mut seed_list = Vec::new();
-    for s in seeds.get_ref() {
-        if *s.get_ref() < 0 {
-            return Err(loc.err(s.span(), "seeds must be non-negative"));
-        }
-        let v = *s.get_ref() as u64;
-        if seed_list.contains(&v) {
-            return Err(loc.err(s.span(), format!("seed {v} twice")));
-        }
-        seed_list.push(v);
+    let seed_list = loc.seeds(seeds)?;
+    for (p, r) in pipelines.iter_mut().zip(&raw.pipeline) {
+        p.seeds = match &r.get_ref().seeds {
+            Some(own) => loc.seeds(own)?,
+            None => seed_list.clone(),
+        };
     }
     let mut params = Vec::new();
     for (k, vals) in &raw.params {
@@ -472,6 +488,33 @@ mod tests {
         assert_eq!(s.params[1].values, vec!["0.05", "0.1"]);
         // 2 × 2 parameter grid × 2 seeds.
         assert_eq!(crate::plan::plan(&s).len(), 8);
+    }
+
+    #[test]
+    fn a_pipeline_may_run_its_own_seeds() {
+        let s = parse(&format!(
+            "{BASE}[[pipeline]]\nfile = \"p.toml\"\nlabel = \"fixed\"\nseeds = [7]\n"
+        ))
+        .unwrap();
+        assert_eq!(s.pipelines[0].seeds, vec![1, 2]);
+        assert_eq!(s.pipelines[1].seeds, vec![7]);
+        let runs = crate::plan::plan(&s);
+        let fixed: Vec<u64> = runs
+            .iter()
+            .filter(|r| r.pipeline == "fixed")
+            .map(|r| r.seed)
+            .collect();
+        assert_eq!((runs.len(), fixed), (3, vec![7]));
+        // The run's hash does not depend on where its seed came from.
+        let shared = crate::plan::plan(&parse(&BASE.replace("[1, 2]", "[7]")).unwrap());
+        let hash = |id: &str| id.rsplit("--").next().unwrap().to_owned();
+        let fixed_id = &runs.iter().find(|r| r.pipeline == "fixed").unwrap().id;
+        assert_eq!(hash(fixed_id), hash(&shared[0].id));
+        error_at(
+            &format!("{BASE}[[pipeline]]\nfile = \"p.toml\"\nlabel = \"x\"\nseeds = []\n"),
+            10,
+            "must not be empty",
+        );
     }
 
     fn error_at(text: &str, line: usize, needle: &str) {
