@@ -9,10 +9,14 @@ use slam_host::Registry;
 use slam_tests::{ate_rmse, build, pipeline, resolve, simulate};
 
 /// Each map store with the pipeline it comes from, and what keeps the run short.
-const BASES: [(&str, &[&str]); 3] = [
+const BASES: [(&str, &[&str]); 4] = [
     ("tinyslam.toml", &[]),
     ("gmapping.toml", &["map_store.particles=4"]),
     ("cartographer.toml", &[]),
+    (
+        "hybrids/particle-submap-graphs.toml",
+        &["map_store.particles=3"],
+    ),
 ];
 
 /// Scans of the simulated office drive (30 s at 10 Hz, 15 m of travel).
@@ -23,10 +27,17 @@ const ATE_BOUND: f64 = 0.2;
 /// Combinations that run but map worse than the bound, with the bound they are held to (about
 /// 1.25× what they reach). Measured, listed in docs/compatibility.md, not yet explained: they are
 /// findings of this matrix, kept visible so that they neither regress nor pass unnoticed.
-const KNOWN_WEAK: [(&str, &str, &str, f64); 2] = [
+const KNOWN_WEAK: [(&str, &str, &str, f64); 3] = [
     // Monte-Carlo search on clamped odds cells of fresh submaps: 1.70 m in cartographer.toml's
     // graph without odometry edges (0.83 m with them, which hold the drifting chain).
     ("submap_graph", "monte_carlo", "probability_odds", 2.0),
+    // The same, in three particles that each carry such a graph: 1.38 m.
+    (
+        "particle_submap_graphs",
+        "monte_carlo",
+        "probability_odds",
+        1.75,
+    ),
     // Monte-Carlo search on hit/visit ratios, four particles: 0.24 m.
     ("particles", "monte_carlo", "hit_mean", 0.30),
 ];

@@ -27,7 +27,7 @@ fn stage_plugins(pipeline: &str) -> BTreeMap<String, String> {
 }
 
 /// (hybrid, its two parents).
-const HYBRIDS: [(&str, &str, &str); 4] = [
+const HYBRIDS: [(&str, &str, &str); 5] = [
     (
         "hybrids/tinyslam-loops.toml",
         "tinyslam.toml",
@@ -48,7 +48,20 @@ const HYBRIDS: [(&str, &str, &str); 4] = [
         "cartographer.toml",
         "gmapping.toml",
     ),
+    (
+        "hybrids/particle-submap-graphs.toml",
+        "gmapping.toml",
+        "cartographer.toml",
+    ),
 ];
+
+/// Plugins that are neither parent's but compose one plugin of each parent for the same stage:
+/// (stage, plugin, what it is made of).
+const COMPOSED: [(&str, &str, [&str; 2]); 1] = [(
+    "map_store",
+    "particle_submap_graphs",
+    ["particles", "submap_graph"],
+)];
 
 #[test]
 fn every_hybrid_says_what_it_tests_and_mixes_two_parents() {
@@ -76,8 +89,14 @@ fn every_hybrid_says_what_it_tests_and_mixes_two_parents() {
         // Every stage comes from one of the parents, and each parent gives at least one stage
         // the other does not have.
         for (stage, plugin) in &h {
+            let composed = COMPOSED.iter().any(|(s, p, parts)| {
+                s == stage
+                    && p == plugin
+                    && parts.contains(&pa[stage].as_str())
+                    && parts.contains(&pb[stage].as_str())
+            });
             assert!(
-                &pa[stage] == plugin || &pb[stage] == plugin,
+                &pa[stage] == plugin || &pb[stage] == plugin || composed,
                 "{hybrid}: {stage} = {plugin} is in neither {a} nor {b}"
             );
         }
@@ -138,12 +157,17 @@ fn the_hybrid_sweeps_list_their_runs() {
         .arg(repo().join("pipelines/sweeps/hybrids.toml"))
         .arg("--list"));
     assert!(ok, "{text}");
-    // 4 pipelines × 3 logs × 5 seeds, and 3 without a random stage × 3 logs × 1 seed; the
-    // three with a back end report both trajectories.
-    assert!(text.contains(": 69 runs"), "{text}");
-    assert_eq!(text.matches("online,offline").count(), 15 + 3 + 3, "{text}");
+    // 5 pipelines × 3 logs × 5 seeds, and 3 without a random stage × 3 logs × 1 seed; the
+    // four with a back end report both trajectories.
+    assert!(text.contains(": 84 runs"), "{text}");
+    assert_eq!(
+        text.matches("online,offline").count(),
+        15 + 3 + 3 + 15,
+        "{text}"
+    );
     for (label, runs) in [
         ("tinySLAM+loops", 15),
+        ("Particle graphs", 15),
         ("tinySLAM+LSQ", 3),
         ("GMapping+LSQ", 15),
         ("Cartographer+HC", 3),

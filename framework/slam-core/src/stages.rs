@@ -225,7 +225,9 @@ pub trait MapStore: Send + Sync {
         Ok(())
     }
 
-    /// A pose graph the store wants optimised now, if any.
+    /// A pose graph the store wants optimised now, if any. After each step (and after
+    /// `finish`) the engine asks again after applying each result, up to `hypotheses()` times,
+    /// so a store whose hypotheses carry their own graphs hands them out one after the other.
     fn pose_graph(&mut self) -> Option<PoseGraph> {
         None
     }

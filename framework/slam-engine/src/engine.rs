@@ -498,17 +498,36 @@ pub fn run(
     Ok(out)
 }
 
+/// Optimises every pose graph the store hands out now: one per hypothesis at most (a store
+/// whose hypotheses carry graphs hands them out one after the other; each report is applied
+/// before the next graph is asked for).
 fn optimize_if_requested<'l>(
     stages: &mut Stages,
     label: &dyn Fn(StageKind) -> &'l str,
     out: &mut RunOutput,
 ) -> Result<(), EngineError> {
+    let store = &stages.map_store;
+    let most = guarded(label(StageKind::MapStore), || Ok(store.hypotheses()))?.max(1);
+    for _ in 0..most {
+        if !optimize_one(stages, label, out)? {
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// Optimises the store's next pose graph, if it hands one out; whether it did.
+fn optimize_one<'l>(
+    stages: &mut Stages,
+    label: &dyn Fn(StageKind) -> &'l str,
+    out: &mut RunOutput,
+) -> Result<bool, EngineError> {
     let store = &mut stages.map_store;
     let Some(graph) = timed(&mut out.timings.map_store, || {
         guarded(label(StageKind::MapStore), || Ok(store.pose_graph()))
     })?
     else {
-        return Ok(());
+        return Ok(false);
     };
     let optimizer = &mut stages.optimizer;
     let mut report = timed(&mut out.timings.optimizer, || {
@@ -579,5 +598,5 @@ fn optimize_if_requested<'l>(
         })
     })?;
     out.optimizations.push(report);
-    Ok(())
+    Ok(true)
 }

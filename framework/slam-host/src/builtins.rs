@@ -20,6 +20,7 @@ pub fn factories() -> Vec<Box<dyn PluginFactory>> {
     all.extend(cells_hit_mean::plugins());
     all.extend(matcher_hill_climbing::plugins());
     all.extend(mapstore_particles::plugins());
+    all.extend(mapstore_particle_graphs::plugins());
     all.extend(tracker_sampled::plugins());
     all
 }

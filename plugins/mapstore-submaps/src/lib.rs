@@ -34,6 +34,8 @@ and `output_grid` the submaps composed at their optimised poses.
 
 pub mod branch_and_bound;
 
+use std::sync::Arc;
+
 use matcher_least_squares::filter::{AdaptiveVoxel, Point, adaptive_voxel_filter};
 use matcher_least_squares::solver::{LsOptions, LsWeights, match_least_squares};
 use rayon::prelude::*;
@@ -141,7 +143,9 @@ impl FixedRatioSampler {
     }
 }
 
-#[derive(Debug)]
+/// Clones share what never changes once built (precomputation stacks, node clouds) and the
+/// grids' tiles, so a particle set of stores copies little at resampling.
+#[derive(Clone, Debug)]
 struct Submap {
     /// The submap frame in the local frame: the robot position at creation, no rotation.
     local: Pose2,
@@ -150,16 +154,16 @@ struct Submap {
     num_range_data: u32,
     finished: bool,
     nodes: Vec<usize>,
-    stack: Option<PrecomputationStack>,
+    stack: Option<Arc<PrecomputationStack>>,
     sampler: FixedRatioSampler,
 }
 
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 struct Node {
     local: Pose2,
     global: Pose2,
     /// The scan's returns in the node frame, loop-closure filtered.
-    points: Vec<Point>,
+    points: Arc<Vec<Point>>,
     /// Odometry from the previous node to this one.
     odometry: Option<Pose2>,
 }
@@ -177,6 +181,9 @@ struct Constraint {
     node: usize,
     relative: Pose2,
     kind: Kind,
+    /// Whether the graph uses it. Always true here; a store holding several of these graphs
+    /// may reject loop closures ([`SubmapGraphStore::set_loop_closure_accepted`]).
+    accepted: bool,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -189,7 +196,7 @@ struct ScanRecord {
 }
 
 /// The `submap_graph` store.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct SubmapGraphStore {
     p: SubmapParams,
     layout: Option<CellLayout>,
@@ -300,7 +307,7 @@ impl SubmapGraphStore {
         self.nodes.push(Node {
             local,
             global: self.local_to_global().compose(&local),
-            points: Vec::new(),
+            points: Arc::default(),
             odometry,
         });
         for &s in &self.active {
@@ -312,6 +319,7 @@ impl SubmapGraphStore {
                 node: id,
                 relative: sm.local.between(&local),
                 kind: Kind::Intra,
+                accepted: true,
             });
         }
         let front = self.active[0];
@@ -412,7 +420,7 @@ impl SubmapGraphStore {
             .map(|&s| PrecomputationStack::new(&self.submaps[s].grid.view(), unknown, depth))
             .collect();
         for (s, st) in need.into_iter().zip(stacks) {
-            self.submaps[s].stack = Some(st);
+            self.submaps[s].stack = Some(Arc::new(st));
         }
         let bnb = BnbOptions {
             linear_search_window: self.p.linear_search_window,
@@ -451,6 +459,7 @@ impl SubmapGraphStore {
                         node,
                         relative: sm.local.between(&refined.pose),
                         kind: Kind::Inter,
+                        accepted: true,
                     },
                     m.evaluations,
                 ))
@@ -480,7 +489,7 @@ impl SubmapGraphStore {
             *f = true;
         }
         let p = &self.p;
-        for c in &self.constraints {
+        for c in self.constraints.iter().filter(|c| c.accepted) {
             let (info, robust) = match c.kind {
                 Kind::Intra => (
                     Self::info(p.matcher_translation_weight, p.matcher_rotation_weight),
@@ -540,7 +549,11 @@ impl SubmapGraphStore {
     pub fn loop_closure_precision(&self) -> (usize, usize) {
         let mut n = 0;
         let mut ok = 0;
-        for c in self.constraints.iter().filter(|c| c.kind == Kind::Inter) {
+        for c in self
+            .constraints
+            .iter()
+            .filter(|c| c.kind == Kind::Inter && c.accepted)
+        {
             n += 1;
             let now = self.submaps[c.submap]
                 .global
@@ -553,6 +566,42 @@ impl SubmapGraphStore {
             }
         }
         (n, ok)
+    }
+
+    /// Loop-closure (inter-submap) constraints found so far, accepted or not.
+    pub fn loop_closure_count(&self) -> usize {
+        self.constraints
+            .iter()
+            .filter(|c| c.kind == Kind::Inter)
+            .count()
+    }
+
+    /// Keeps the `k`-th loop-closure constraint (in the order found) in the pose graph, or
+    /// leaves it out.
+    pub fn set_loop_closure_accepted(&mut self, k: usize, accepted: bool) {
+        if let Some(c) = self
+            .constraints
+            .iter_mut()
+            .filter(|c| c.kind == Kind::Inter)
+            .nth(k)
+        {
+            c.accepted = accepted;
+        }
+    }
+
+    /// Every loop-closure constraint, in the order found: whether the graph uses it, and how
+    /// far the current global poses are from it (measurement⁻¹ ⊕ current relative pose).
+    pub fn loop_closure_errors(&self) -> Vec<(bool, Pose2)> {
+        self.constraints
+            .iter()
+            .filter(|c| c.kind == Kind::Inter)
+            .map(|c| {
+                let now = self.submaps[c.submap]
+                    .global
+                    .between(&self.nodes[c.node].global);
+                (c.accepted, c.relative.between(&now))
+            })
+            .collect()
     }
 
     /// Number of nodes and submaps.
@@ -782,7 +831,7 @@ impl MapStore for SubmapGraphStore {
         if let Some(g) = self.scratch.take() {
             let id = self.nodes.len() - 1;
             let pts = self.node_points(&g, &self.nodes[id].local);
-            self.nodes[id].points = pts;
+            self.nodes[id].points = Arc::new(pts);
         }
         let pairs = self.sample_pairs();
         self.compute_constraints(&pairs);
