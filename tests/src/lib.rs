@@ -49,6 +49,25 @@ pub fn run(pipeline: &Path, overrides: &[&str], log: &Log, seed: u64) -> Result<
     slam_engine::run(log, &mut stages, None).map_err(|e| e.to_string())
 }
 
+/// Runs `f` on a rayon pool of `threads` threads: what thread-count independence is tested
+/// with.
+pub fn in_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("a thread pool")
+        .install(f)
+}
+
+/// A map store statistic of a run (`run.json`'s `map_store_stats`); panics when it is missing.
+pub fn store_stat(out: &RunOutput, name: &str) -> f64 {
+    out.store_stats
+        .iter()
+        .find(|(k, _)| k == name)
+        .map(|(_, v)| *v)
+        .unwrap_or_else(|| panic!("store stat {name} missing"))
+}
+
 /// A simulated run of a built-in world, truncated to `max_scans`.
 pub fn simulate(world: &str, seed: u64, max_scans: Option<usize>) -> (Log, Vec<StampedPose>) {
     let cfg = slam_sim::SimConfig {

@@ -4,15 +4,7 @@
 use slam_core::datasets::require_dataset;
 use slam_eval::{RelationsOptions, RelationsVariant, evaluate_relations, read_relations};
 use slam_io::{ReadOptions, read_log};
-use slam_tests::{ate_rmse, pipeline, run, same_bits, simulate};
-
-fn stat(out: &slam_engine::RunOutput, name: &str) -> f64 {
-    out.store_stats
-        .iter()
-        .find(|(k, _)| k == name)
-        .map(|(_, v)| *v)
-        .unwrap_or_else(|| panic!("store stat {name} missing"))
-}
+use slam_tests::{ate_rmse, in_pool, pipeline, run, same_bits, simulate, store_stat as stat};
 
 #[test]
 #[ignore = "known failure: corridor aliasing gives wrong loop closures and the biased odometry edges pull the graph (docs/cartographer.md, open points)"]
@@ -38,23 +30,19 @@ fn the_pose_graph_closes_the_simulated_loop() {
 #[test]
 fn results_do_not_depend_on_the_thread_count() {
     let (log, _) = simulate("loop", 6, Some(600));
-    let in_pool = |threads: usize| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap()
-            .install(|| {
-                // Without the correlative search, to keep the test short; small submaps, so
-                // that submaps finish and branch and bound runs on the pool.
-                let fast = [
-                    "scan_matcher.use_online_correlative_scan_matching=false",
-                    "map_store.num_range_data=20",
-                ];
-                run(&pipeline("cartographer.toml"), &fast, &log, 3).unwrap()
-            })
+    // Without the correlative search, to keep the test short; small submaps, so that submaps
+    // finish and branch and bound runs on the pool.
+    let fast = [
+        "scan_matcher.use_online_correlative_scan_matching=false",
+        "map_store.num_range_data=20",
+    ];
+    let with = |threads| {
+        in_pool(threads, || {
+            run(&pipeline("cartographer.toml"), &fast, &log, 3).unwrap()
+        })
     };
-    let one = in_pool(1);
-    let two = in_pool(2);
+    let one = with(1);
+    let two = with(2);
     assert!(
         stat(&one, "candidate_pairs_matched") > 0.0,
         "branch and bound ran"

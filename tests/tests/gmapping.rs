@@ -10,7 +10,7 @@ use slam_core::stages::{CellModel, MatchContext, ScanMatcher};
 use slam_core::{Pose2, Scan};
 use slam_eval::{RelationsOptions, RelationsVariant, evaluate_relations, read_relations};
 use slam_io::{ReadOptions, read_log};
-use slam_tests::{ate_rmse, pipeline, run, same_bits, simulate};
+use slam_tests::{ate_rmse, in_pool, pipeline, run, same_bits, simulate};
 
 fn scans_of(log: &slam_io::Log) -> Vec<Scan> {
     (0..log.scans.len()).map(|k| log.scan(k).0).collect()
@@ -98,19 +98,15 @@ fn gmapping_beats_odometry_on_the_simulated_office() {
 fn gmapping_is_bit_identical_whatever_the_thread_count() {
     let (log, _) = simulate("loop", 5, Some(900));
     let with = |threads: usize, seed: u64| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
+        in_pool(threads, || {
+            run(
+                &pipeline("gmapping.toml"),
+                &["map_store.particles=12"],
+                &log,
+                seed,
+            )
             .unwrap()
-            .install(|| {
-                run(
-                    &pipeline("gmapping.toml"),
-                    &["map_store.particles=12"],
-                    &log,
-                    seed,
-                )
-                .unwrap()
-            })
+        })
     };
     let one = with(1, 11);
     let two = with(2, 11);

@@ -3,17 +3,9 @@
 //! loop whose corridor aliasing misleads a single graph (docs/cartographer.md), and thread-count
 //! independence.
 
-use slam_tests::{ate_rmse, pipeline, run, same_bits, simulate};
+use slam_tests::{ate_rmse, in_pool, pipeline, run, same_bits, simulate, store_stat as stat};
 
 const HYBRID: &str = "hybrids/particle-submap-graphs.toml";
-
-fn stat(out: &slam_engine::RunOutput, name: &str) -> f64 {
-    out.store_stats
-        .iter()
-        .find(|(k, _)| k == name)
-        .map(|(_, v)| *v)
-        .unwrap_or_else(|| panic!("store stat {name} missing"))
-}
 
 /// On the simulated loop (seed 5, 2704 scans) most loop closures are aliased. Particles that
 /// draw which closures to keep and are weighted by their graph's residuals end closer to the
@@ -51,19 +43,11 @@ fn competing_loop_closures_beat_keeping_every_closure_on_the_simulated_loop() {
 #[test]
 fn results_do_not_depend_on_the_thread_count() {
     let (log, _) = simulate("loop", 6, Some(600));
-    let in_pool = |threads: usize| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap()
-            .install(|| {
-                // Small submaps, so that submaps finish and every particle searches closures.
-                let small = ["map_store.num_range_data=20", "map_store.particles=4"];
-                run(&pipeline(HYBRID), &small, &log, 3).unwrap()
-            })
-    };
-    let one = in_pool(1);
-    let two = in_pool(2);
+    // Small submaps, so that submaps finish and every particle searches closures.
+    let small = ["map_store.num_range_data=20", "map_store.particles=4"];
+    let with = |threads| in_pool(threads, || run(&pipeline(HYBRID), &small, &log, 3).unwrap());
+    let one = with(1);
+    let two = with(2);
     assert!(
         stat(&one, "candidate_pairs_matched") > 0.0,
         "branch and bound ran"

@@ -1,7 +1,7 @@
 //! tinySLAM on the simulator: accuracy against ground truth, reproducibility, and
 //! independence from the thread count.
 
-use slam_tests::{ate_rmse, pipeline, run, same_bits, simulate};
+use slam_tests::{ate_rmse, in_pool, pipeline, run, same_bits, simulate};
 
 #[test]
 fn tinyslam_beats_odometry_by_far_on_the_simulated_office() {
@@ -62,15 +62,13 @@ fn same_seed_same_trajectory_other_seed_other_trajectory() {
 #[test]
 fn results_do_not_depend_on_the_thread_count() {
     let (log, _) = simulate("office", 4, Some(200));
-    let in_pool = |threads: usize| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap()
-            .install(|| run(&pipeline("tinyslam.toml"), &[], &log, 9).unwrap())
+    let with = |threads| {
+        in_pool(threads, || {
+            run(&pipeline("tinyslam.toml"), &[], &log, 9).unwrap()
+        })
     };
-    let one = in_pool(1);
-    let three = in_pool(3);
+    let one = with(1);
+    let three = with(3);
     assert!(same_bits(&one.trajectory, &three.trajectory));
 }
 
