@@ -104,3 +104,51 @@ fn improved_tinyslam_on_intel_beats_the_scan_matching_baseline() {
         0.220,
     );
 }
+
+/// FR079's odometry loses the direction of travel: while the robot reverses (negative
+/// `twist.linear.x`), its pose still moves forward. Reversing those increments
+/// (`--odometry-direction-from-twist`) brings the odometry closer to the relations; ACES and
+/// Intel report no negative speed, so nothing changes there.
+#[test]
+fn fr079_odometry_direction_from_twist_agrees_better_with_the_relations() {
+    let bag = require_dataset("bags/benchmark/fr079.orig.bag");
+    let rels = read_relations(require_dataset("relations/fr079.relations")).unwrap();
+    let odometry_error = |direction_from_twist: bool| {
+        let log = read_log(
+            &bag,
+            &ReadOptions {
+                direction_from_twist,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let notes = log.notes.join("\n");
+        let out = run(&pipeline("odometry.toml"), &[], &log, 1).unwrap();
+        let r = evaluate_relations(
+            &out.trajectory,
+            &rels,
+            RelationsVariant::Freiburg,
+            &RelationsOptions::default(),
+        );
+        (r.translation_abs.mean, notes)
+    };
+    let (raw, _) = odometry_error(false);
+    let (repaired, notes) = odometry_error(true);
+    eprintln!("FR079 odometry: {raw:.3} m as recorded, {repaired:.3} m repaired; {notes}");
+    assert!(notes.contains("increments reversed"), "{notes}");
+    assert!(repaired < 0.8 * raw, "{repaired} vs {raw}");
+    let aces = read_log(
+        &require_dataset("bags/benchmark/aces.orig.bag"),
+        &ReadOptions {
+            direction_from_twist: true,
+            max_scans: Some(500),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(
+        aces.notes.iter().any(|n| n.contains(": 0 of")),
+        "{:?}",
+        aces.notes
+    );
+}

@@ -36,6 +36,10 @@ pub struct RunArgs {
     /// Read only the first N scans.
     #[arg(long)]
     pub max_scans: Option<usize>,
+    /// Reverse odometry increments whose reported speed is negative while the pose moves
+    /// forward (FR079's odometry loses the direction of travel; docs/cartographer.md).
+    #[arg(long)]
+    pub odometry_direction_from_twist: bool,
     /// Evaluate against a relations file (Kümmerle et al. 2009), stored in run.json.
     #[arg(long)]
     pub relations: Option<PathBuf>,
@@ -55,6 +59,7 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
         scan_topic: a.scan_topic.clone(),
         odom_topic: a.odom_topic.clone(),
         max_scans: a.max_scans,
+        direction_from_twist: a.odometry_direction_from_twist,
     };
     let input = crate::input::load(a.input.as_deref(), &read, a.seed)?;
     for note in &input.log.notes {

@@ -51,10 +51,12 @@ mod tests {
             Odometry {
                 stamp: 1.0,
                 pose: Pose2::new(0.0, 0.0, 0.0),
+                speed: None,
             },
             Odometry {
                 stamp: 2.0,
                 pose: Pose2::new(1.0, 2.0, 0.5),
+                speed: None,
             },
         ];
         let t = OdometryTrack::new(&s);

@@ -272,6 +272,7 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
                 odom_lines.push(Odometry {
                     stamp: l.stamp()?,
                     pose,
+                    speed: Some(l.f64(4, "velocity")?),
                 });
             }
             "FLASER" => lasers
@@ -377,6 +378,7 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
                 l.odom.map(|pose| Odometry {
                     stamp: l.scan.stamp,
                     pose,
+                    speed: None,
                 })
             })
             .collect();

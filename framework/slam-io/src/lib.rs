@@ -56,6 +56,9 @@ pub struct ReadOptions {
     /// Keep only the first `n` scans (by stamp), and odometry up to the last kept scan plus
     /// one more sample (so the last scan can still be interpolated).
     pub max_scans: Option<usize>,
+    /// Reverse the odometry increments during which the reported speed says the robot drove
+    /// backwards while the pose moved forward ([`Log::direction_from_twist`]; FR079).
+    pub direction_from_twist: bool,
 }
 
 /// The formats [`read_log`] understands.
@@ -72,6 +75,24 @@ const GZIP_MAGIC: &[u8] = &[0x1f, 0x8b];
 
 /// Reads a log of any supported format.
 pub fn read_log(path: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
+    let mut log = read_format(path, opts)?;
+    if opts.direction_from_twist {
+        let with_speed = log.odometry.iter().filter(|o| o.speed.is_some()).count();
+        let n = log.direction_from_twist();
+        log.notes.push(format!(
+            "odometry direction from twist: {n} of {} increments reversed (the speed says the robot drove backwards){}",
+            log.odometry.len().saturating_sub(1),
+            if with_speed == 0 {
+                "; the odometry has no speed, so nothing could be checked"
+            } else {
+                ""
+            }
+        ));
+    }
+    Ok(log)
+}
+
+fn read_format(path: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
     if path.is_dir() {
         return match detect_dir(path) {
             Some(LogFormat::Rosbag2Dir) => ros2::read_dir(path, opts),

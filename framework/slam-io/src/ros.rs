@@ -312,6 +312,7 @@ pub(crate) fn assemble(
                     .map(|o| Odometry {
                         stamp: o.stamp,
                         pose: o.pose,
+                        speed: o.speed.is_finite().then_some(o.speed),
                     })
                     .collect(),
                 base,
@@ -327,7 +328,11 @@ pub(crate) fn assemble(
                 (
                     link.samples
                         .iter()
-                        .map(|&(stamp, pose)| Odometry { stamp, pose })
+                        .map(|&(stamp, pose)| Odometry {
+                            stamp,
+                            pose,
+                            speed: None,
+                        })
                         .collect(),
                     Some(base),
                 )

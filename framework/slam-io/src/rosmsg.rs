@@ -189,6 +189,8 @@ pub(crate) struct OdomMsg {
     pub frame_id: String,
     pub child_frame_id: String,
     pub pose: Pose2,
+    /// `twist.twist.linear.x`.
+    pub speed: f64,
 }
 
 #[derive(Clone)]
@@ -225,17 +227,22 @@ pub(crate) fn decode_scan(r: &mut MsgReader<'_>) -> Result<ScanMsg, String> {
     })
 }
 
-/// `nav_msgs/Odometry`: header, child_frame_id, pose.pose (the covariance and twist that
-/// follow are not needed).
+/// `nav_msgs/Odometry`: header, child_frame_id, pose.pose, and twist.twist.linear.x (the
+/// covariances are not needed).
 pub(crate) fn decode_odom(r: &mut MsgReader<'_>) -> Result<OdomMsg, String> {
     let (stamp, frame) = r.header()?;
     let child = r.string()?;
     let pose = r.pose3_as_pose2()?;
+    for _ in 0..36 {
+        r.f64()?; // pose covariance
+    }
+    let speed = r.f64()?;
     Ok(OdomMsg {
         stamp,
         frame_id: frame_name(&frame),
         child_frame_id: frame_name(&child),
         pose,
+        speed,
     })
 }
 

@@ -277,6 +277,7 @@ fn topic_options_are_checked() {
         scan_topic: Some("scan".into()),
         odom_topic: None,
         max_scans: Some(3),
+        direction_from_twist: false,
     };
     assert_eq!(read_log(&p, &opts).unwrap().scans.len(), 3);
 }

@@ -105,6 +105,7 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimOutput, SimError> {
         odometry.push(Odometry {
             stamp: cfg.start_stamp + t,
             pose: odom_pose,
+            speed: None,
         });
     }
 
