@@ -32,6 +32,10 @@ pub struct SweepArgs {
     /// Print the planned runs and validate the sweep file and every pipeline; run nothing.
     #[arg(long)]
     pub list: bool,
+    /// Write the plan into --out and run nothing: `slam report` then counts every planned run,
+    /// e.g. when the runs were done by several partial sweep files or machines.
+    #[arg(long, requires = "out")]
+    pub plan_only: bool,
     /// Also rerun runs that are stored as failed (by default they are finished too).
     #[arg(long)]
     pub retry_failed: bool,
@@ -79,6 +83,15 @@ pub fn sweep(a: &SweepArgs, verbose: bool) -> Result<(), String> {
     let out = a.out.clone().expect("clap requires --out without --list");
     std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
     record::write_plan(&out, &plan_file(&sweep, &all))?;
+    if a.plan_only {
+        eprintln!(
+            "{}: plan of {} runs written to {}",
+            a.sweep.display(),
+            all.len(),
+            out.join("sweep.json").display()
+        );
+        return Ok(());
+    }
     let finished = |r: &RunSpec| match record::read_record(&out, &r.id) {
         Some(rec) => rec.status == Status::Ok || !a.retry_failed,
         None => false,
@@ -340,6 +353,9 @@ fn run_child(
         .arg("--quiet");
     if let Some(n) = run.max_scans {
         cmd.arg("--max-scans").arg(n.to_string());
+    }
+    if run.odometry_direction_from_twist {
+        cmd.arg("--odometry-direction-from-twist");
     }
     for s in &run.overrides {
         cmd.arg("--set").arg(s);

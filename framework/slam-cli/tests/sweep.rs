@@ -149,6 +149,24 @@ fn sweeps_run_in_parallel_resume_after_a_kill_and_shards_merge_to_the_same_repor
     let log = run_ok(slam().arg("sweep").arg(&sweep).arg("--out").arg(&whole));
     assert!(log.contains("12 already finished, 0 to run"), "{log}");
 
+    // --plan-only writes the plan and runs nothing; the report counts every planned run.
+    let planned = tmp.path().join("planned");
+    let log = run_ok(
+        slam()
+            .arg("sweep")
+            .arg(&sweep)
+            .arg("--out")
+            .arg(&planned)
+            .arg("--plan-only"),
+    );
+    assert!(log.contains("plan of 12 runs written"), "{log}");
+    assert!(!planned.join("runs").exists(), "nothing ran");
+    let log = run_ok(slam().arg("report").arg(&planned));
+    assert!(
+        log.contains("12 runs: 0 done") && log.contains("12 not started"),
+        "{log}"
+    );
+
     // Two shards in separate directories, merged by `slam report`.
     let (a, b, merged) = (
         tmp.path().join("a"),

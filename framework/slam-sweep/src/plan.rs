@@ -19,6 +19,8 @@ pub struct RunSpec {
     pub ground_truth: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_scans: Option<usize>,
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub odometry_direction_from_twist: bool,
     /// The swept parameters' values, `(stage.key, value)`, in the sweep file's order.
     pub params: Vec<(String, String)>,
     /// Every `--set` of the run: the pipeline's fixed ones, then the swept ones.
@@ -126,6 +128,7 @@ pub fn plan(sweep: &Sweep) -> Vec<RunSpec> {
                         relations: d.relations.as_ref().map(|p| p.display().to_string()),
                         ground_truth: d.ground_truth.as_ref().map(|p| p.display().to_string()),
                         max_scans: d.max_scans,
+                        odometry_direction_from_twist: d.odometry_direction_from_twist,
                         params: combo.clone(),
                         overrides: overrides.clone(),
                         seed,

@@ -66,6 +66,8 @@ pub struct DatasetAxis {
     pub relations: Option<PathBuf>,
     pub ground_truth: Option<PathBuf>,
     pub max_scans: Option<usize>,
+    /// Read with `--odometry-direction-from-twist` (FR079's odometry loses reversing).
+    pub odometry_direction_from_twist: bool,
     /// What defines the dataset as written in the sweep file (enters the run id, so that
     /// machines with different dataset roots agree on ids).
     pub key: String,
@@ -135,6 +137,8 @@ struct RawDataset {
     relations: Option<Spanned<String>>,
     ground_truth: Option<Spanned<String>>,
     max_scans: Option<Spanned<i64>>,
+    #[serde(default)]
+    odometry_direction_from_twist: bool,
 }
 
 /// Reads and validates a sweep file. Errors are one line: `file:line:column: message`.
@@ -381,7 +385,12 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
                 .map(|s| s.get_ref().as_str())
                 .unwrap_or(""),
             max_scans.map(|n| n.to_string()).unwrap_or_default()
-        );
+        ) + if r.odometry_direction_from_twist {
+            // Only when set, so that the ids of existing datasets stay as they were.
+            "\nodometry_direction_from_twist=true"
+        } else {
+            ""
+        };
         datasets.push(DatasetAxis {
             key,
             name,
@@ -389,6 +398,7 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
             relations,
             ground_truth,
             max_scans,
+            odometry_direction_from_twist: r.odometry_direction_from_twist,
         });
     }
     let Some(seeds) = &raw.seeds else {
@@ -515,6 +525,23 @@ mod tests {
             10,
             "must not be empty",
         );
+    }
+
+    #[test]
+    fn the_twist_direction_repair_is_part_of_the_dataset() {
+        let plain = parse(BASE).unwrap();
+        let twist = parse(&BASE.replace(
+            "max_scans = 10\n",
+            "max_scans = 10\nodometry_direction_from_twist = true\n",
+        ))
+        .unwrap();
+        assert!(!plain.datasets[0].odometry_direction_from_twist);
+        assert!(twist.datasets[0].odometry_direction_from_twist);
+        // Unset, the key is what it was before the option existed: stored runs keep their ids.
+        assert!(!plain.datasets[0].key.contains("twist"));
+        let (a, b) = (crate::plan::plan(&plain), crate::plan::plan(&twist));
+        assert_ne!(a[0].id, b[0].id);
+        assert!(b[0].odometry_direction_from_twist);
     }
 
     fn error_at(text: &str, line: usize, needle: &str) {
