@@ -347,8 +347,8 @@ fn cell_text(values: &[f64], planned: usize) -> String {
         return "–".into();
     }
     let (mean, std) = mean_std(values);
-    // One planned run (a pipeline with one seed) has no spread to show.
-    let mut s = if planned == 1 {
+    // One value (a pipeline with one seed, or one run finished) has no spread to show.
+    let mut s = if values.len() == 1 {
         format!("{mean:.3}")
     } else {
         format!("{mean:.3} ± {std:.3}")
@@ -420,7 +420,7 @@ pub fn report_md(m: &Merged, plots: &[String]) -> String {
     let _ = writeln!(
         s,
         "Cells: mean ± sample standard deviation over seeds; a cell without `±` is a \
-         single run (a pipeline given one seed); `(k/n)`: only k of n runs have the \
+         single run (a pipeline given one seed, or `(1/n)`: one run finished); `(k/n)`: only k of n runs have the \
          value (the others failed or are not finished); `–`: none. Lengths are in metres; `≈` \
          marks the mean length of the estimated trajectories where there is no ground-truth \
          trajectory.\n"
@@ -608,4 +608,18 @@ pub fn write_report(m: &Merged, out: &Path) -> Result<Vec<String>, String> {
     w("results.csv", &results_csv(m))?;
     w("report.md", &report_md(m, &plots))?;
     Ok(plots)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::cell_text;
+
+    #[test]
+    fn cells_show_a_spread_only_for_several_values() {
+        assert_eq!(cell_text(&[0.1, 0.3], 2), "0.200 ± 0.141");
+        assert_eq!(cell_text(&[0.25], 1), "0.250");
+        assert_eq!(cell_text(&[0.25], 5), "0.250 (1/5)");
+        assert_eq!(cell_text(&[0.1, 0.3], 5), "0.200 ± 0.141 (2/5)");
+        assert_eq!(cell_text(&[], 5), "–");
+    }
 }
