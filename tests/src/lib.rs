@@ -59,6 +59,13 @@ pub fn in_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
         .install(f)
 }
 
+/// Whether two runs are the same to the bit: both trajectories and the store's statistics.
+pub fn same_run(a: &RunOutput, b: &RunOutput) -> bool {
+    same_bits(&a.trajectory, &b.trajectory)
+        && same_bits(&a.trajectory_online, &b.trajectory_online)
+        && a.store_stats == b.store_stats
+}
+
 /// A map store statistic of a run (`run.json`'s `map_store_stats`); panics when it is missing.
 pub fn store_stat(out: &RunOutput, name: &str) -> f64 {
     out.store_stats

@@ -4,7 +4,7 @@
 use slam_core::datasets::require_dataset;
 use slam_eval::{RelationsOptions, RelationsVariant, evaluate_relations, read_relations};
 use slam_io::{ReadOptions, read_log};
-use slam_tests::{ate_rmse, in_pool, pipeline, run, same_bits, simulate, store_stat as stat};
+use slam_tests::{ate_rmse, in_pool, pipeline, run, same_run, simulate, store_stat as stat};
 
 #[test]
 #[ignore = "known failure: corridor aliasing gives wrong loop closures and the biased odometry edges pull the graph (docs/cartographer.md, open points)"]
@@ -47,9 +47,7 @@ fn results_do_not_depend_on_the_thread_count() {
         stat(&one, "candidate_pairs_matched") > 0.0,
         "branch and bound ran"
     );
-    assert!(same_bits(&one.trajectory, &two.trajectory));
-    assert!(same_bits(&one.trajectory_online, &two.trajectory_online));
-    assert_eq!(one.store_stats, two.store_stats);
+    assert!(same_run(&one, &two));
 }
 
 #[test]

@@ -3,7 +3,7 @@
 //! loop whose corridor aliasing misleads a single graph (docs/cartographer.md), and thread-count
 //! independence.
 
-use slam_tests::{ate_rmse, in_pool, pipeline, run, same_bits, simulate, store_stat as stat};
+use slam_tests::{ate_rmse, in_pool, pipeline, run, same_run, simulate, store_stat as stat};
 
 const HYBRID: &str = "hybrids/particle-submap-graphs.toml";
 
@@ -52,7 +52,5 @@ fn results_do_not_depend_on_the_thread_count() {
         stat(&one, "candidate_pairs_matched") > 0.0,
         "branch and bound ran"
     );
-    assert!(same_bits(&one.trajectory, &two.trajectory));
-    assert!(same_bits(&one.trajectory_online, &two.trajectory_online));
-    assert_eq!(one.store_stats, two.store_stats);
+    assert!(same_run(&one, &two));
 }
