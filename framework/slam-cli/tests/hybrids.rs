@@ -186,6 +186,14 @@ fn the_hybrid_sweeps_list_their_runs() {
     assert!(ok, "{text}");
     // The same pipelines on 2000-scan slices of two logs × 2 seeds.
     assert!(text.contains(": 28 runs"), "{text}");
+
+    // The three reference pipelines on FR079 with its odometry direction repaired.
+    let (ok, text) = run(slam()
+        .arg("sweep")
+        .arg(repo().join("pipelines/sweeps/fr079-twist.toml"))
+        .arg("--list"));
+    assert!(ok, "{text}");
+    assert!(text.contains(": 11 runs"), "{text}");
 }
 
 /// The pipelines that `hybrids.toml` runs with one seed have no random stage: two seeds give
