@@ -54,6 +54,14 @@ const COLORS: &[RGBColor] = &[
     RGBColor(140, 86, 75),
     RGBColor(227, 119, 194),
     RGBColor(23, 190, 207),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(0, 0, 128),
+    RGBColor(128, 0, 0),
+    RGBColor(0, 100, 0),
+    RGBColor(255, 187, 120),
+    RGBColor(152, 223, 138),
+    RGBColor(197, 176, 213),
 ];
 
 fn color(i: usize) -> RGBColor {
@@ -76,6 +84,33 @@ struct Bars {
     categories: Vec<String>,
     /// (series, per category: (mean, std)).
     series: Vec<(String, BarValues)>,
+}
+
+/// The upper corner over the third of the categories whose bars reach least high, so that the
+/// legend hides as few points as possible.
+fn legend_position(b: &Bars) -> SeriesLabelPosition {
+    let n = b.categories.len().max(1);
+    let height = |ci: usize| {
+        b.series
+            .iter()
+            .filter_map(|(_, v)| v.get(ci).copied().flatten())
+            .map(|(m, s)| m + s)
+            .fold(0.0_f64, f64::max)
+    };
+    let third = |k: usize| {
+        (k * n / 3..((k + 1) * n).div_ceil(3).max(k * n / 3 + 1))
+            .filter(|&ci| ci < n)
+            .map(height)
+            .fold(0.0_f64, f64::max)
+    };
+    let (left, middle, right) = (third(0), third(1), third(2));
+    if middle < left && middle < right {
+        SeriesLabelPosition::UpperMiddle
+    } else if left < right {
+        SeriesLabelPosition::UpperLeft
+    } else {
+        SeriesLabelPosition::UpperRight
+    }
 }
 
 fn draw_bars<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, b: &Bars, text: bool) -> R {
@@ -149,6 +184,7 @@ fn draw_bars<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, b: &Bars, text: 
     if text {
         chart
             .configure_series_labels()
+            .position(legend_position(b))
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
             .draw()
@@ -584,4 +620,41 @@ pub fn write_plots(m: &Merged, dir: &Path) -> Result<Vec<String>, String> {
     }
     let _ = METRICS;
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bars(heights: &[f64]) -> Bars {
+        Bars {
+            title: String::new(),
+            y_label: String::new(),
+            categories: heights.iter().map(|h| h.to_string()).collect(),
+            series: vec![(
+                "a".into(),
+                heights.iter().map(|&h| Some((h, 0.0))).collect(),
+            )],
+        }
+    }
+
+    #[test]
+    fn the_legend_goes_over_the_lowest_third() {
+        assert!(matches!(
+            legend_position(&bars(&[5.0, 0.1, 4.0])),
+            SeriesLabelPosition::UpperMiddle
+        ));
+        assert!(matches!(
+            legend_position(&bars(&[0.1, 2.0, 4.0])),
+            SeriesLabelPosition::UpperLeft
+        ));
+        assert!(matches!(
+            legend_position(&bars(&[3.0, 2.0, 0.5])),
+            SeriesLabelPosition::UpperRight
+        ));
+        assert!(matches!(
+            legend_position(&bars(&[1.0])),
+            SeriesLabelPosition::UpperRight
+        ));
+    }
 }
