@@ -169,16 +169,6 @@ impl ParticleGraphStore {
         self.resamplings
     }
 
-    /// Loop closures kept and left out by the acceptance draws, over all particles.
-    pub fn closure_draws(&self) -> (usize, usize) {
-        (self.closures_accepted, self.closures_rejected)
-    }
-
-    /// Each particle's graph.
-    pub fn graphs(&self) -> impl Iterator<Item = &SubmapGraphStore> {
-        self.particles.iter().map(|q| &q.graph)
-    }
-
     fn gain(&self) -> f64 {
         1.0 / (self.p.set.ogain * self.particles.len().max(1) as f64)
     }
@@ -194,6 +184,18 @@ impl ParticleGraphStore {
             )))
         } else {
             Ok(())
+        }
+    }
+
+    /// That a step brought one `what` per particle.
+    fn check_one_per_particle(&self, got: usize, what: &str) -> Result<()> {
+        if got == self.particles.len() {
+            Ok(())
+        } else {
+            Err(SlamError::new(format!(
+                "the particle_submap_graphs store has {} particles and got {got} {what}",
+                self.particles.len()
+            )))
         }
     }
 }
@@ -243,13 +245,7 @@ impl MapStore for ParticleGraphStore {
 
     fn update(&mut self, step: &StepInfo, updates: &[HypothesisUpdate]) -> Result<()> {
         self.check("an update")?;
-        if updates.len() != self.particles.len() {
-            return Err(SlamError::new(format!(
-                "the particle_submap_graphs store has {} particles and got {} updates",
-                self.particles.len(),
-                updates.len()
-            )));
-        }
+        self.check_one_per_particle(updates.len(), "updates")?;
         for (i, (q, u)) in self.particles.iter_mut().zip(updates).enumerate() {
             if !u.log_likelihood.is_finite() {
                 return Err(SlamError::new(format!(
@@ -293,13 +289,7 @@ impl MapStore for ParticleGraphStore {
         footprints: &[Vec<TileKey>],
     ) -> Result<Vec<InsertionTarget<'_>>> {
         self.check("insertion targets")?;
-        if footprints.len() != self.particles.len() {
-            return Err(SlamError::new(format!(
-                "the particle_submap_graphs store has {} particles and got {} footprints",
-                self.particles.len(),
-                footprints.len()
-            )));
-        }
+        self.check_one_per_particle(footprints.len(), "footprints")?;
         let mut out = Vec::new();
         for (h, (q, fp)) in self.particles.iter_mut().zip(footprints).enumerate() {
             for mut t in q.graph.insertion_targets(std::slice::from_ref(fp))? {
@@ -322,19 +312,22 @@ impl MapStore for ParticleGraphStore {
                     .map_err(|e| SlamError::new(format!("particle {i}: {e}")))
             })?;
         let acceptance = self.p.set.loop_closure_acceptance;
+        let (seed, accepted, rejected) = (
+            self.seed,
+            &mut self.closures_accepted,
+            &mut self.closures_rejected,
+        );
         for (h, q) in self.particles.iter_mut().enumerate() {
-            let found = q.graph.loop_closure_count();
-            for k in q.closures_drawn..found {
-                let u = uniform01(&mut stream(self.seed, &[step.step, h as u64, k as u64]));
+            q.closures_drawn = q.graph.choose_loop_closures(q.closures_drawn, |k| {
+                let u = uniform01(&mut stream(seed, &[step.step, h as u64, k as u64]));
                 let keep = u < acceptance;
-                q.graph.set_loop_closure_accepted(k, keep);
                 if keep {
-                    self.closures_accepted += 1;
+                    *accepted += 1;
                 } else {
-                    self.closures_rejected += 1;
+                    *rejected += 1;
                 }
-            }
-            q.closures_drawn = found;
+                keep
+            });
         }
         self.cursor = 0;
         Ok(())

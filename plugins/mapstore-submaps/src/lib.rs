@@ -182,7 +182,7 @@ struct Constraint {
     relative: Pose2,
     kind: Kind,
     /// Whether the graph uses it. Always true here; a store holding several of these graphs
-    /// may reject loop closures ([`SubmapGraphStore::set_loop_closure_accepted`]).
+    /// may reject loop closures ([`SubmapGraphStore::choose_loop_closures`]).
     accepted: bool,
 }
 
@@ -206,6 +206,8 @@ pub struct SubmapGraphStore {
     nodes: Vec<Node>,
     scans: Vec<ScanRecord>,
     constraints: Vec<Constraint>,
+    /// How many of `constraints` are loop closures (`Kind::Inter`).
+    loop_closures: usize,
     pose: Pose2,
     /// Odometry accumulated since the last node.
     odometry_since_node: Pose2,
@@ -236,6 +238,7 @@ impl SubmapGraphStore {
             nodes: Vec::new(),
             scans: Vec::new(),
             constraints: Vec::new(),
+            loop_closures: 0,
             pose: Pose2::IDENTITY,
             odometry_since_node: Pose2::IDENTITY,
             last_node: None,
@@ -469,6 +472,7 @@ impl SubmapGraphStore {
         for (c, e) in results.into_iter().flatten() {
             self.bnb_evaluations += e;
             self.constraints.push(c);
+            self.loop_closures += 1;
         }
     }
 
@@ -544,49 +548,45 @@ impl SubmapGraphStore {
         g
     }
 
-    /// Loop-closure constraints and how many the current poses satisfy within the precision
-    /// thresholds.
+    /// Loop-closure constraints the graph uses and how many the current poses satisfy within
+    /// the precision thresholds.
     pub fn loop_closure_precision(&self) -> (usize, usize) {
-        let mut n = 0;
-        let mut ok = 0;
-        for c in self
-            .constraints
+        let used: Vec<Pose2> = self
+            .loop_closure_errors()
+            .into_iter()
+            .filter_map(|(accepted, e)| accepted.then_some(e))
+            .collect();
+        let ok = used
             .iter()
-            .filter(|c| c.kind == Kind::Inter && c.accepted)
-        {
-            n += 1;
-            let now = self.submaps[c.submap]
-                .global
-                .between(&self.nodes[c.node].global);
-            let e = c.relative.between(&now);
-            if e.norm() <= self.p.precision_translation
-                && normalize_angle(e.theta).abs() <= self.p.precision_rotation
-            {
-                ok += 1;
-            }
-        }
-        (n, ok)
+            .filter(|e| {
+                e.norm() <= self.p.precision_translation
+                    && normalize_angle(e.theta).abs() <= self.p.precision_rotation
+            })
+            .count();
+        (used.len(), ok)
     }
 
-    /// Loop-closure (inter-submap) constraints found so far, accepted or not.
-    pub fn loop_closure_count(&self) -> usize {
-        self.constraints
-            .iter()
-            .filter(|c| c.kind == Kind::Inter)
-            .count()
-    }
-
-    /// Keeps the `k`-th loop-closure constraint (in the order found) in the pose graph, or
-    /// leaves it out.
-    pub fn set_loop_closure_accepted(&mut self, k: usize, accepted: bool) {
-        if let Some(c) = self
+    /// Lets `keep` decide, for every loop closure from the `from`-th on (numbered in the order
+    /// found), whether the pose graph uses it, in that order. Returns how many loop closures
+    /// have been found. Only the newest constraints are visited: they are at the end of the list.
+    pub fn choose_loop_closures(
+        &mut self,
+        from: usize,
+        mut keep: impl FnMut(usize) -> bool,
+    ) -> usize {
+        let total = self.loop_closures;
+        let mut newest: Vec<&mut Constraint> = self
             .constraints
             .iter_mut()
+            .rev()
             .filter(|c| c.kind == Kind::Inter)
-            .nth(k)
-        {
-            c.accepted = accepted;
+            .take(total.saturating_sub(from))
+            .collect();
+        newest.reverse();
+        for (k, c) in (from..total).zip(newest) {
+            c.accepted = keep(k);
         }
+        total
     }
 
     /// Every loop-closure constraint, in the order found: whether the graph uses it, and how
