@@ -96,7 +96,6 @@ pub struct Sweep {
     pub datasets: Vec<DatasetAxis>,
     /// Swept parameters; runs take their cross product (a grid).
     pub params: Vec<ParamAxis>,
-    pub seeds: Vec<u64>,
     /// RPE delta, metres of travel.
     pub rpe_delta: f64,
 }
@@ -462,7 +461,6 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
         pipelines,
         datasets,
         params,
-        seeds: seed_list,
         rpe_delta,
     })
 }
@@ -493,7 +491,7 @@ mod tests {
         assert_eq!(s.pipelines[0].trajectories, vec![Trajectory::Offline]);
         assert_eq!(s.datasets[0].name, "office");
         assert_eq!(s.datasets[0].max_scans, Some(10));
-        assert_eq!(s.seeds, vec![1, 2]);
+        assert_eq!(s.pipelines[0].seeds, vec![1, 2]);
         assert_eq!(s.params.len(), 2);
         assert_eq!(s.params[1].values, vec!["0.05", "0.1"]);
         // 2 × 2 parameter grid × 2 seeds.
