@@ -152,11 +152,15 @@ fn every_hybrid_maps_the_simulated_office() {
 #[test]
 fn the_hybrid_sweeps_list_their_runs() {
     slam_core::datasets::require_dataset("relations/aces.relations");
-    let (ok, text) = run(slam()
-        .arg("sweep")
-        .arg(repo().join("pipelines/sweeps/hybrids.toml"))
-        .arg("--list"));
-    assert!(ok, "{text}");
+    let list = |file: &str| {
+        run_ok(
+            slam()
+                .arg("sweep")
+                .arg(repo().join("pipelines/sweeps").join(file))
+                .arg("--list"),
+        )
+    };
+    let text = list("hybrids.toml");
     // 5 pipelines × 3 logs × 5 seeds, and 3 without a random stage × 3 logs × 1 seed; the
     // four with a back end report both trajectories.
     assert!(text.contains(": 84 runs"), "{text}");
@@ -179,20 +183,12 @@ fn the_hybrid_sweeps_list_their_runs() {
         );
     }
 
-    let (ok, text) = run(slam()
-        .arg("sweep")
-        .arg(repo().join("pipelines/sweeps/hybrids-bounded.toml"))
-        .arg("--list"));
-    assert!(ok, "{text}");
+    let text = list("hybrids-bounded.toml");
     // The same pipelines on 2000-scan slices of two logs × 2 seeds.
     assert!(text.contains(": 28 runs"), "{text}");
 
     // The three reference pipelines on FR079 with its odometry direction repaired.
-    let (ok, text) = run(slam()
-        .arg("sweep")
-        .arg(repo().join("pipelines/sweeps/fr079-twist.toml"))
-        .arg("--list"));
-    assert!(ok, "{text}");
+    let text = list("fr079-twist.toml");
     assert!(text.contains(": 11 runs"), "{text}");
 }
 
