@@ -10,7 +10,7 @@ use slam_core::stages::{CellModel, MatchContext, ScanMatcher};
 use slam_core::{Pose2, Scan};
 use slam_eval::{RelationsOptions, RelationsVariant, evaluate_relations, read_relations};
 use slam_io::{ReadOptions, read_log};
-use slam_tests::{ate_rmse, in_pool, pipeline, run, same_bits, simulate};
+use slam_tests::{ate_rmse, in_pool, pipeline, run, same_bits, simulate, store_stat};
 
 fn scans_of(log: &slam_io::Log) -> Vec<Scan> {
     (0..log.scans.len()).map(|k| log.scan(k).0).collect()
@@ -69,13 +69,7 @@ fn gmapping_beats_odometry_on_the_simulated_office() {
         ate_rmse(&gt, &slam.trajectory),
         ate_rmse(&gt, &odom.trajectory),
     );
-    let stat = |k: &str| {
-        slam.store_stats
-            .iter()
-            .find(|(n, _)| n == k)
-            .map(|(_, v)| *v)
-            .unwrap()
-    };
+    let stat = |k: &str| store_stat(&slam, k);
     eprintln!(
         "office: GMapping ATE RMSE {e_slam:.4} m, odometry {e_odom:.4} m; {} processed, {} resamplings, tiles {} distinct of {}",
         slam.processed_scans,
