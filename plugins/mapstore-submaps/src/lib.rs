@@ -17,8 +17,9 @@ submap against every node not in it; each pair within `max_constraint_distance` 
 submap's fixed-ratio sampler (`sampling_ratio`), then the fast correlative branch-and-bound
 matcher ([`branch_and_bound`], 7 m / 30°, depth 7, `min_score`) and a least-squares refinement
 (the constraint builder's weights 20 / 10 / 1) give an inter-submap (loop-closure) constraint
-with a Huber loss. The pairs are matched in parallel on the rayon pool, and the results kept in
-the order the pairs were sampled, so the outcome does not depend on threads or timing.
+with a Huber loss. The pairs are matched on a background pool while local SLAM goes on
+([`background`]) and joined before the next pose graph is built, their constraints kept in the
+order the pairs were sampled, so the outcome does not depend on threads or timing.
 Every `optimize_every_n_nodes` nodes, and after `finish`, `pose_graph` hands out the graph:
 submap poses and node poses (the first submap fixed), intra- and inter-submap constraints, and
 between consecutive nodes their local-SLAM relative pose and their odometry.
@@ -32,12 +33,13 @@ transform, `trajectory` every processed scan hung from its node at the optimised
 and `output_grid` the submaps composed at their optimised poses.
 */
 
+mod background;
 pub mod branch_and_bound;
 
 use std::sync::Arc;
 
 use matcher_least_squares::filter::{AdaptiveVoxel, Point, adaptive_voxel_filter};
-use matcher_least_squares::solver::{LsOptions, LsWeights, match_least_squares};
+use matcher_least_squares::solver::{LsOptions, LsWeights};
 use rayon::prelude::*;
 use slam_core::grid::{GridView, TileKey, TiledGrid};
 use slam_core::stages::{
@@ -46,7 +48,8 @@ use slam_core::stages::{
 };
 use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory, normalize_angle};
 
-use crate::branch_and_bound::{BnbOptions, PrecomputationStack, match_bnb};
+use crate::background::{Batch, PairTask};
+use crate::branch_and_bound::{BnbOptions, PrecomputationStack};
 
 slam_core::params! {
     /// Parameters of the `submap_graph` store (Cartographer 2D defaults).
@@ -155,6 +158,8 @@ struct Submap {
     finished: bool,
     nodes: Vec<usize>,
     stack: Option<Arc<PrecomputationStack>>,
+    /// The grid once finished, shared with the background matches.
+    frozen: Option<Arc<TiledGrid>>,
     sampler: FixedRatioSampler,
 }
 
@@ -223,9 +228,18 @@ pub struct SubmapGraphStore {
     /// Graph index → (is submap, index), for `apply_optimization`.
     graph_nodes: Option<(usize, usize)>,
     output: Option<TiledGrid>,
+    /// Constraint searches still running: each with the length `constraints` had when it was
+    /// sampled, where its constraints belong.
+    pending: Vec<(usize, Arc<Batch>)>,
     pairs_matched: u64,
     bnb_evaluations: u64,
     optimizations: u32,
+}
+
+impl std::fmt::Debug for Batch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Batch")
+    }
 }
 
 impl SubmapGraphStore {
@@ -249,6 +263,7 @@ impl SubmapGraphStore {
             want_graph: false,
             graph_nodes: None,
             output: None,
+            pending: Vec::new(),
             pairs_matched: 0,
             bnb_evaluations: 0,
             optimizations: 0,
@@ -301,6 +316,7 @@ impl SubmapGraphStore {
                 finished: false,
                 nodes: Vec::new(),
                 stack: None,
+                frozen: None,
                 sampler: FixedRatioSampler::default(),
             });
             self.active.push(self.submaps.len() - 1);
@@ -404,7 +420,8 @@ impl SubmapGraphStore {
         pairs
     }
 
-    /// Matches the sampled pairs (in parallel, results in pair order) and adds the constraints.
+    /// Starts matching the sampled pairs in the background ([`background`]); `join_constraints`
+    /// adds their constraints.
     fn compute_constraints(&mut self, pairs: &[(usize, usize)]) {
         if pairs.is_empty() {
             return;
@@ -423,7 +440,10 @@ impl SubmapGraphStore {
             .map(|&s| PrecomputationStack::new(&self.submaps[s].grid.view(), unknown, depth))
             .collect();
         for (s, st) in need.into_iter().zip(stacks) {
-            self.submaps[s].stack = Some(Arc::new(st));
+            let sm = &mut self.submaps[s];
+            sm.stack = Some(Arc::new(st));
+            // Finished: the grid is not written again, so the copy shares every tile.
+            sm.frozen = Some(Arc::new(sm.grid.clone()));
         }
         let bnb = BnbOptions {
             linear_search_window: self.p.linear_search_window,
@@ -439,41 +459,53 @@ impl SubmapGraphStore {
             max_iterations: self.p.constraint_max_iterations,
             unknown_probability: unknown,
         };
-        let this = &*self;
-        let results: Vec<Option<(Constraint, u64)>> = pairs
-            .par_iter()
+        let tasks = pairs
+            .iter()
             .map(|&(node, s)| {
-                let sm = &this.submaps[s];
-                let nd = &this.nodes[node];
-                let stack = sm.stack.as_ref().expect("built above");
-                // Initial pose in the submap grid's (local) frame.
-                let initial = sm.local.compose(&sm.global.between(&nd.global));
-                let m = match_bnb(stack, &nd.points, &initial, &bnb)?;
-                let refined = match_least_squares(
-                    &nd.points,
-                    &sm.grid.view(),
-                    (m.pose.x, m.pose.y),
-                    &m.pose,
-                    &ls,
-                );
-                Some((
-                    Constraint {
-                        submap: s,
-                        node,
-                        relative: sm.local.between(&refined.pose),
-                        kind: Kind::Inter,
-                        accepted: true,
-                    },
-                    m.evaluations,
-                ))
+                let sm = &self.submaps[s];
+                let nd = &self.nodes[node];
+                PairTask {
+                    node,
+                    submap: s,
+                    stack: Arc::clone(sm.stack.as_ref().expect("built above")),
+                    grid: Arc::clone(sm.frozen.as_ref().expect("set with the stack")),
+                    points: Arc::clone(&nd.points),
+                    submap_local: sm.local,
+                    initial: sm.local.compose(&sm.global.between(&nd.global)),
+                }
             })
             .collect();
         self.pairs_matched += pairs.len() as u64;
-        for (c, e) in results.into_iter().flatten() {
-            self.bnb_evaluations += e;
-            self.constraints.push(c);
-            self.loop_closures += 1;
+        self.pending
+            .push((self.constraints.len(), Batch::spawn(tasks, bnb, ls)));
+    }
+
+    /// Waits for the background searches and puts their constraints where matching in place
+    /// would have: after the constraints that existed when their pairs were sampled.
+    fn join_constraints(&mut self) {
+        if self.pending.is_empty() {
+            return;
         }
+        let old = std::mem::take(&mut self.constraints);
+        let mut merged = Vec::with_capacity(old.len());
+        let mut taken = 0;
+        for (at, batch) in std::mem::take(&mut self.pending) {
+            merged.extend_from_slice(&old[taken..at]);
+            taken = at;
+            for m in batch.wait() {
+                self.bnb_evaluations += m.evaluations;
+                self.loop_closures += 1;
+                merged.push(Constraint {
+                    submap: m.submap,
+                    node: m.node,
+                    relative: m.relative,
+                    kind: Kind::Inter,
+                    accepted: true,
+                });
+            }
+        }
+        merged.extend_from_slice(&old[taken..]);
+        self.constraints = merged;
     }
 
     fn info(t: f64, r: f64) -> [f64; 6] {
@@ -574,6 +606,7 @@ impl SubmapGraphStore {
         from: usize,
         mut keep: impl FnMut(usize) -> bool,
     ) -> usize {
+        self.join_constraints();
         let total = self.loop_closures;
         let mut newest: Vec<&mut Constraint> = self
             .constraints
@@ -591,17 +624,25 @@ impl SubmapGraphStore {
 
     /// Every loop-closure constraint, in the order found: whether the graph uses it, and how
     /// far the current global poses are from it (measurement⁻¹ ⊕ current relative pose).
+    /// Searches still running are waited for; they come last, being the newest.
     pub fn loop_closure_errors(&self) -> Vec<(bool, Pose2)> {
-        self.constraints
+        let error = |submap: usize, node: usize, relative: &Pose2| {
+            let now = self.submaps[submap]
+                .global
+                .between(&self.nodes[node].global);
+            relative.between(&now)
+        };
+        let settled = self
+            .constraints
             .iter()
             .filter(|c| c.kind == Kind::Inter)
-            .map(|c| {
-                let now = self.submaps[c.submap]
-                    .global
-                    .between(&self.nodes[c.node].global);
-                (c.accepted, c.relative.between(&now))
-            })
-            .collect()
+            .map(|c| (c.accepted, error(c.submap, c.node, &c.relative)));
+        let running = self
+            .pending
+            .iter()
+            .flat_map(|(_, b)| b.wait())
+            .map(|m| (true, error(m.submap, m.node, &m.relative)));
+        settled.chain(running).collect()
     }
 
     /// Number of nodes and submaps.
@@ -847,6 +888,7 @@ impl MapStore for SubmapGraphStore {
         if !self.want_graph || self.nodes.is_empty() {
             return None;
         }
+        self.join_constraints();
         self.want_graph = false;
         self.nodes_since_optimization = 0;
         self.graph_nodes = Some((self.submaps.len(), self.nodes.len()));
@@ -882,6 +924,7 @@ impl MapStore for SubmapGraphStore {
     }
 
     fn finish(&mut self) -> Result<()> {
+        self.join_constraints();
         self.want_graph = !self.nodes.is_empty();
         Ok(())
     }
@@ -910,6 +953,13 @@ impl MapStore for SubmapGraphStore {
 
     fn stats(&self) -> Vec<(String, f64)> {
         let (n, ok) = self.loop_closure_precision();
+        let bnb_evaluations = self.bnb_evaluations
+            + self
+                .pending
+                .iter()
+                .flat_map(|(_, b)| b.wait())
+                .map(|m| m.evaluations)
+                .sum::<u64>();
         let stack_bytes: usize = self
             .submaps
             .iter()
@@ -928,7 +978,7 @@ impl MapStore for SubmapGraphStore {
             ("loop_closure_constraints".into(), n as f64),
             ("loop_closure_true_positives".into(), ok as f64),
             ("candidate_pairs_matched".into(), self.pairs_matched as f64),
-            ("bnb_candidates_scored".into(), self.bnb_evaluations as f64),
+            ("bnb_candidates_scored".into(), bnb_evaluations as f64),
             ("precomputation_bytes".into(), stack_bytes as f64),
             ("optimizations".into(), self.optimizations as f64),
         ];

@@ -1,5 +1,6 @@
 use super::*;
-use crate::branch_and_bound::match_exhaustive;
+use crate::background::{Batch, PairMatch, PairTask, match_pair};
+use crate::branch_and_bound::{match_bnb, match_exhaustive};
 use slam_core::grid::TiledGrid;
 use slam_core::params::ParamValues;
 use slam_core::rng::{stream, uniform01};
@@ -207,4 +208,105 @@ fn bad_input_is_an_error() {
         f.create(&ParamValues::defaults(&info.params), 0).unwrap(),
         Stage::MapStore(_)
     ));
+}
+
+/// Pair tasks on random grids (two submaps, twelve node clouds).
+fn pair_tasks() -> (Vec<PairTask>, BnbOptions, LsOptions) {
+    let grids: Vec<Arc<TiledGrid>> = (0..2).map(|s| Arc::new(random_grid(20 + s))).collect();
+    let stacks: Vec<Arc<PrecomputationStack>> = grids
+        .iter()
+        .map(|g| Arc::new(PrecomputationStack::new(&g.view(), 0.1, 3)))
+        .collect();
+    let tasks = (0..12)
+        .map(|k| {
+            let mut rng = stream(k as u64, &[3]);
+            let points: Vec<Point> = (0..30)
+                .map(|_| {
+                    (
+                        3.0 * uniform01(&mut rng) - 1.5,
+                        3.0 * uniform01(&mut rng) - 1.5,
+                    )
+                })
+                .collect();
+            PairTask {
+                node: k,
+                submap: k % 2,
+                stack: Arc::clone(&stacks[k % 2]),
+                grid: Arc::clone(&grids[k % 2]),
+                points: Arc::new(points),
+                submap_local: Pose2::new(0.2, -0.1, 0.0),
+                initial: Pose2::new(0.05 * k as f64, -0.1, 0.02 * k as f64),
+            }
+        })
+        .collect();
+    let bnb = BnbOptions {
+        linear_search_window: 0.3,
+        angular_search_window: 0.1,
+        min_score: 0.3,
+    };
+    let ls = LsOptions {
+        weights: LsWeights {
+            occupied_space: 20.0,
+            translation: 10.0,
+            rotation: 1.0,
+        },
+        max_iterations: 10,
+        unknown_probability: 0.1,
+    };
+    (tasks, bnb, ls)
+}
+
+fn same_matches(a: &[PairMatch], b: &[PairMatch]) -> bool {
+    a.len() == b.len()
+        && a.iter().zip(b).all(|(x, y)| {
+            (x.node, x.submap, x.evaluations) == (y.node, y.submap, y.evaluations)
+                && x.relative == y.relative
+        })
+}
+
+#[test]
+fn background_matches_equal_matching_in_place_in_pair_order() {
+    let (tasks, bnb, ls) = pair_tasks();
+    let in_place: Vec<PairMatch> = tasks
+        .iter()
+        .filter_map(|t| match_pair(t, &bnb, &ls))
+        .collect();
+    assert!(
+        in_place.len() >= 3,
+        "too few matches to compare: {}",
+        in_place.len()
+    );
+    // Joined at once (the joining thread matches most pairs itself) and after the pool had
+    // time to match them all: the same matches in the same order.
+    let (tasks_b, ..) = pair_tasks();
+    let now = Batch::spawn(tasks_b, bnb, ls).wait();
+    let (tasks_c, ..) = pair_tasks();
+    let later = Batch::spawn(tasks_c, bnb, ls);
+    std::thread::sleep(std::time::Duration::from_millis(200));
+    let later = later.wait();
+    assert!(same_matches(&in_place, &now));
+    assert!(same_matches(&in_place, &later));
+    // Joining from the only thread of a rayon pool does not wait on queued work.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let (tasks_d, ..) = pair_tasks();
+    let inside = pool.install(|| Batch::spawn(tasks_d, bnb, ls).wait());
+    assert!(same_matches(&in_place, &inside));
+}
+
+#[test]
+fn a_panic_in_a_background_match_is_raised_at_the_join() {
+    fn explode(t: &PairTask, bnb: &BnbOptions, ls: &LsOptions) -> Option<PairMatch> {
+        if t.node == 7 {
+            panic!("pair 7 exploded");
+        }
+        match_pair(t, bnb, ls)
+    }
+    let (tasks, bnb, ls) = pair_tasks();
+    let batch = Batch::spawn_with(tasks, bnb, ls, explode);
+    let err = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| batch.wait()))
+        .expect_err("the join must fail");
+    assert_eq!(slam_core::error::panic_message(&*err), "pair 7 exploded");
 }

@@ -1,0 +1,167 @@
+//! Background constraint search (Cartographer's `ConstraintBuilder2D` thread pool), kept
+//! deterministic.
+//!
+//! A step's candidate pairs are sampled on the caller's thread, then handed to a shared
+//! background pool as a [`Batch`] that owns everything a match reads (the submap's
+//! precomputation stack and grid, the node's cloud, the initial pose as known at that step).
+//! Local SLAM goes on while the pool matches. Nothing reads a loop closure before the next
+//! pose graph is built, so the store joins its batches there ([`Batch::wait`]), in the order they
+//! were sampled, and places their constraints where the synchronous search would have put
+//! them: the outcome is bit-identical to matching in place, whatever the threads or timing.
+//!
+//! The joining thread matches the pairs no worker has claimed yet itself, so a join never waits
+//! on queued work, only on matches already running elsewhere: no deadlock on a one-thread pool.
+
+use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex, OnceLock};
+
+use matcher_least_squares::filter::Point;
+use matcher_least_squares::solver::{LsOptions, match_least_squares};
+use slam_core::Pose2;
+use slam_core::grid::TiledGrid;
+
+use crate::branch_and_bound::{BnbOptions, PrecomputationStack, match_bnb};
+
+/// One candidate pair, with owned (shared) inputs.
+pub(crate) struct PairTask {
+    pub node: usize,
+    pub submap: usize,
+    pub stack: Arc<PrecomputationStack>,
+    /// The finished submap's grid, for the least-squares refinement.
+    pub grid: Arc<TiledGrid>,
+    pub points: Arc<Vec<Point>>,
+    /// The submap frame in the local frame (the grid's frame).
+    pub submap_local: Pose2,
+    /// Initial node pose in the grid's frame, from the global poses at sampling time.
+    pub initial: Pose2,
+}
+
+/// A match that passed `min_score`: the node pose in the submap frame, and how many
+/// branch-and-bound candidates were scored.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct PairMatch {
+    pub node: usize,
+    pub submap: usize,
+    pub relative: Pose2,
+    pub evaluations: u64,
+}
+
+/// A match's outcome, or the message of a panic inside it.
+type Outcome = Result<Option<PairMatch>, String>;
+
+/// How a pair is matched: [`match_pair`], or a stand-in in tests.
+pub(crate) type MatchFn = fn(&PairTask, &BnbOptions, &LsOptions) -> Option<PairMatch>;
+
+/// The pairs of one step, matched by whichever thread claims them first.
+pub(crate) struct Batch {
+    tasks: Vec<PairTask>,
+    bnb: BnbOptions,
+    ls: LsOptions,
+    run: MatchFn,
+    next: AtomicUsize,
+    results: Vec<OnceLock<Outcome>>,
+    /// Matches not finished yet, and the signal when none are left.
+    unfinished: Mutex<usize>,
+    all_done: Condvar,
+}
+
+impl Batch {
+    /// Queues the pairs on the background pool and returns at once.
+    pub fn spawn(tasks: Vec<PairTask>, bnb: BnbOptions, ls: LsOptions) -> Arc<Batch> {
+        Self::spawn_with(tasks, bnb, ls, match_pair)
+    }
+
+    pub(crate) fn spawn_with(
+        tasks: Vec<PairTask>,
+        bnb: BnbOptions,
+        ls: LsOptions,
+        run: MatchFn,
+    ) -> Arc<Batch> {
+        let n = tasks.len();
+        let batch = Arc::new(Batch {
+            tasks,
+            bnb,
+            ls,
+            run,
+            next: AtomicUsize::new(0),
+            results: (0..n).map(|_| OnceLock::new()).collect(),
+            unfinished: Mutex::new(n),
+            all_done: Condvar::new(),
+        });
+        let pool = pool();
+        // One small job per pair: a worker is never tied to a batch for long.
+        for _ in 0..n {
+            let b = Arc::clone(&batch);
+            pool.spawn(move || {
+                b.run_one();
+            });
+        }
+        batch
+    }
+
+    /// Claims and matches one pair; false when every pair has been claimed.
+    fn run_one(&self) -> bool {
+        let i = self.next.fetch_add(1, Ordering::Relaxed);
+        let Some(task) = self.tasks.get(i) else {
+            return false;
+        };
+        // A panic is kept and raised again on the joining thread, where the engine reports it
+        // as the plugin's error; a panic on a pool thread would abort the process.
+        let outcome = catch_unwind(AssertUnwindSafe(|| (self.run)(task, &self.bnb, &self.ls)))
+            .map_err(|p| slam_core::error::panic_message(&*p));
+        if self.results[i].set(outcome).is_err() {
+            unreachable!("pair {i} claimed twice");
+        }
+        let mut left = self.unfinished.lock().unwrap_or_else(|e| e.into_inner());
+        *left -= 1;
+        if *left == 0 {
+            self.all_done.notify_all();
+        }
+        true
+    }
+
+    /// Matches the unclaimed pairs here, waits for the rest, and returns the matches in pair
+    /// order. A panic inside a match is raised again here.
+    pub fn wait(&self) -> Vec<PairMatch> {
+        while self.run_one() {}
+        let mut left = self.unfinished.lock().unwrap_or_else(|e| e.into_inner());
+        while *left > 0 {
+            left = self.all_done.wait(left).unwrap_or_else(|e| e.into_inner());
+        }
+        drop(left);
+        let mut out = Vec::new();
+        for r in &self.results {
+            match r.get().expect("every pair finished") {
+                Ok(m) => out.extend(*m),
+                Err(msg) => resume_unwind(Box::new(msg.clone())),
+            }
+        }
+        out
+    }
+}
+
+/// Branch and bound, then least squares, as `ConstraintBuilder2D::ComputeConstraint`.
+pub(crate) fn match_pair(t: &PairTask, bnb: &BnbOptions, ls: &LsOptions) -> Option<PairMatch> {
+    let m = match_bnb(&t.stack, &t.points, &t.initial, bnb)?;
+    let refined = match_least_squares(&t.points, &t.grid.view(), (m.pose.x, m.pose.y), &m.pose, ls);
+    Some(PairMatch {
+        node: t.node,
+        submap: t.submap,
+        relative: t.submap_local.between(&refined.pose),
+        evaluations: m.evaluations,
+    })
+}
+
+/// The pool shared by every submap graph of the process, as many threads as the rayon pool
+/// of the first caller (so a run limited to N threads keeps N background threads).
+fn pool() -> &'static rayon::ThreadPool {
+    static POOL: OnceLock<rayon::ThreadPool> = OnceLock::new();
+    POOL.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(rayon::current_num_threads())
+            .thread_name(|i| format!("submap-constraints-{i}"))
+            .build()
+            .expect("the constraint-search thread pool could not start")
+    })
+}
