@@ -190,6 +190,21 @@ fn the_hybrid_sweeps_list_their_runs() {
     // The three reference pipelines on FR079 with its odometry direction repaired.
     let text = list("fr079-twist.toml");
     assert!(text.contains(": 11 runs"), "{text}");
+
+    // A partial file runs some of the whole sweep's runs: the same ids, so its results land
+    // in the same output directory.
+    let ids = |text: &str| -> Vec<String> {
+        text.lines()
+            .filter(|l| l.contains('\t') && !l.starts_with("run_id"))
+            .map(|l| l.split('\t').next().unwrap_or_default().to_owned())
+            .collect()
+    };
+    let whole = ids(&list("hybrids.toml"));
+    let rest = ids(&list("hybrids-tinyslam-loops-rest.toml"));
+    assert_eq!(rest.len(), 8, "{rest:?}");
+    for id in &rest {
+        assert!(whole.contains(id), "{id} is not a run of hybrids.toml");
+    }
 }
 
 /// The pipelines that `hybrids.toml` runs with one seed have no random stage: two seeds give
