@@ -141,6 +141,12 @@ impl Batch {
     }
 }
 
+impl std::fmt::Debug for Batch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Batch of {} pairs", self.tasks.len())
+    }
+}
+
 /// Branch and bound, then least squares, as `ConstraintBuilder2D::ComputeConstraint`.
 pub(crate) fn match_pair(t: &PairTask, bnb: &BnbOptions, ls: &LsOptions) -> Option<PairMatch> {
     let m = match_bnb(&t.stack, &t.points, &t.initial, bnb)?;

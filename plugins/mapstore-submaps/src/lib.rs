@@ -236,12 +236,6 @@ pub struct SubmapGraphStore {
     optimizations: u32,
 }
 
-impl std::fmt::Debug for Batch {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("Batch")
-    }
-}
-
 impl SubmapGraphStore {
     pub fn new(p: SubmapParams) -> Self {
         SubmapGraphStore {
