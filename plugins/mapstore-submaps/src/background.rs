@@ -160,14 +160,31 @@ pub(crate) fn match_pair(t: &PairTask, bnb: &BnbOptions, ls: &LsOptions) -> Opti
 }
 
 /// The pool shared by every submap graph of the process, as many threads as the rayon pool
-/// of the first caller (so a run limited to N threads keeps N background threads).
+/// of the first caller (so a run limited to N threads keeps N background threads). Its threads
+/// run at a lower priority: where local SLAM is the longer path (ACES) the engine's thread
+/// keeps its core, and where the search is (FR079, Intel) it gets every cycle left over.
 fn pool() -> &'static rayon::ThreadPool {
     static POOL: OnceLock<rayon::ThreadPool> = OnceLock::new();
     POOL.get_or_init(|| {
         rayon::ThreadPoolBuilder::new()
             .num_threads(rayon::current_num_threads())
             .thread_name(|i| format!("submap-constraints-{i}"))
+            .start_handler(|_| lower_priority())
             .build()
             .expect("the constraint-search thread pool could not start")
     })
+}
+
+/// Lowers the calling thread's scheduling priority (nice +5). Linux schedules threads
+/// individually, so this touches no other thread; elsewhere it does nothing. Only timing
+/// depends on it, never a result.
+fn lower_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: plain system calls on the calling thread's own id; a failure only leaves the
+    // priority as it was.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        let now = libc::getpriority(libc::PRIO_PROCESS, tid);
+        libc::setpriority(libc::PRIO_PROCESS, tid, (now + 5).min(19));
+    }
 }
