@@ -157,9 +157,9 @@ struct Submap {
     num_range_data: u32,
     finished: bool,
     nodes: Vec<usize>,
-    stack: Option<Arc<PrecomputationStack>>,
-    /// The grid once finished, shared with the background matches.
-    frozen: Option<Arc<TiledGrid>>,
+    /// Once finished and first matched against: its precomputation stack and its grid, both
+    /// shared with the background matches.
+    search: Option<(Arc<PrecomputationStack>, Arc<TiledGrid>)>,
     sampler: FixedRatioSampler,
 }
 
@@ -309,8 +309,7 @@ impl SubmapGraphStore {
                 num_range_data: 0,
                 finished: false,
                 nodes: Vec::new(),
-                stack: None,
-                frozen: None,
+                search: None,
                 sampler: FixedRatioSampler::default(),
             });
             self.active.push(self.submaps.len() - 1);
@@ -425,7 +424,7 @@ impl SubmapGraphStore {
         let mut need: Vec<usize> = pairs
             .iter()
             .map(|&(_, s)| s)
-            .filter(|&s| self.submaps[s].stack.is_none())
+            .filter(|&s| self.submaps[s].search.is_none())
             .collect();
         need.sort_unstable();
         need.dedup();
@@ -435,9 +434,8 @@ impl SubmapGraphStore {
             .collect();
         for (s, st) in need.into_iter().zip(stacks) {
             let sm = &mut self.submaps[s];
-            sm.stack = Some(Arc::new(st));
             // Finished: the grid is not written again, so the copy shares every tile.
-            sm.frozen = Some(Arc::new(sm.grid.clone()));
+            sm.search = Some((Arc::new(st), Arc::new(sm.grid.clone())));
         }
         let bnb = BnbOptions {
             linear_search_window: self.p.linear_search_window,
@@ -458,11 +456,12 @@ impl SubmapGraphStore {
             .map(|&(node, s)| {
                 let sm = &self.submaps[s];
                 let nd = &self.nodes[node];
+                let (stack, grid) = sm.search.as_ref().expect("built above");
                 PairTask {
                     node,
                     submap: s,
-                    stack: Arc::clone(sm.stack.as_ref().expect("built above")),
-                    grid: Arc::clone(sm.frozen.as_ref().expect("set with the stack")),
+                    stack: Arc::clone(stack),
+                    grid: Arc::clone(grid),
                     points: Arc::clone(&nd.points),
                     submap_local: sm.local,
                     initial: sm.local.compose(&sm.global.between(&nd.global)),
@@ -957,7 +956,7 @@ impl MapStore for SubmapGraphStore {
         let stack_bytes: usize = self
             .submaps
             .iter()
-            .filter_map(|s| s.stack.as_ref())
+            .filter_map(|s| s.search.as_ref().map(|(stack, _)| stack))
             .map(|s| s.bytes())
             .sum();
         let intra = self
