@@ -200,8 +200,8 @@ fn the_hybrid_sweeps_list_their_runs() {
             .collect()
     };
     let whole = ids(&list("hybrids.toml"));
-    let rest = ids(&list("hybrids-tinyslam-loops-rest.toml"));
-    assert_eq!(rest.len(), 8, "{rest:?}");
+    let rest = ids(&list("hybrids-particle-graphs.toml"));
+    assert_eq!(rest.len(), 15, "{rest:?}");
     for id in &rest {
         assert!(whole.contains(id), "{id} is not a run of hybrids.toml");
     }

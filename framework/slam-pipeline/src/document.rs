@@ -373,6 +373,27 @@ impl PipelineDoc {
         }
     }
 
+    /// What the pipeline computes, as text: every stage's plugin, library and parameters after
+    /// `extends` and overrides are merged, in a fixed order, without comments, layout or the
+    /// places values were written. Two documents that set the same values give the same text,
+    /// so a run can be recognised by it (sweeps hash it into run ids).
+    pub fn settings_text(&self) -> String {
+        let mut out = String::new();
+        for (kind, table) in &self.stages {
+            out.push_str(&format!("[{}]\n", kind.table()));
+            if let Some(p) = &table.plugin {
+                out.push_str(&format!("plugin = {}\n", p.value));
+            }
+            if let Some(l) = &table.library {
+                out.push_str(&format!("library = {}\n", l.value));
+            }
+            for (key, setting) in &table.params {
+                out.push_str(&format!("{key} = {}\n", setting.value));
+            }
+        }
+        out
+    }
+
     /// Applies `stage.key=value` (value in TOML syntax; a bare word is taken as a string).
     pub fn apply_override(&mut self, arg: &str) -> Result<(), String> {
         let (path, raw) = arg
@@ -475,6 +496,36 @@ mod tests {
         assert_eq!(t.plugin.as_ref().unwrap().value.as_str(), Some("u"));
         assert!(t.params.is_empty());
         assert_eq!(doc.files.len(), 2);
+    }
+
+    #[test]
+    fn settings_text_is_what_the_merged_pipeline_sets_and_nothing_else() {
+        let dir = tempfile::tempdir().unwrap();
+        let base = "[tracker]\nplugin = \"t\"\nmin_travel = 0.2\n[scan_matcher]\nplugin = \"m\"\n";
+        write(dir.path(), "base.toml", base);
+        let child = write(
+            dir.path(),
+            "child.toml",
+            "extends = \"base.toml\"\n[tracker]\nmin_travel = 0.0\n",
+        );
+        let text = PipelineDoc::load(&child).unwrap().settings_text();
+        assert_eq!(
+            text,
+            "[tracker]\nplugin = \"t\"\nmin_travel = 0.0\n[scan_matcher]\nplugin = \"m\"\n"
+        );
+        // Comments, layout and the order of keys do not enter it; values and parents do.
+        let relaid = write(
+            dir.path(),
+            "relaid.toml",
+            "# a comment\n[scan_matcher]\nplugin = \"m\"\n\n[tracker]\nmin_travel = 0.0\nplugin = \"t\"\n",
+        );
+        assert_eq!(PipelineDoc::load(&relaid).unwrap().settings_text(), text);
+        write(dir.path(), "base.toml", &base.replace("\"m\"", "\"n\""));
+        assert_ne!(PipelineDoc::load(&child).unwrap().settings_text(), text);
+        let mut doc = PipelineDoc::load(&child).unwrap();
+        let before = doc.settings_text();
+        doc.apply_override("tracker.min_travel=0.1").unwrap();
+        assert_ne!(doc.settings_text(), before);
     }
 
     #[test]

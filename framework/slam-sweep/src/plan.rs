@@ -66,18 +66,22 @@ fn slug(s: &str) -> String {
 }
 
 /// The id of a run. Everything that changes what the run computes enters the hash: the
-/// pipeline file as named in the sweep file, the overrides, the dataset's input, ground
-/// truth and slice, and the seed. The label and dataset name are only the readable part.
+/// pipeline file as named in the sweep file and what it sets (its settings text, with
+/// everything it extends, so a changed file or parent makes new runs instead of reusing
+/// stale ones), the overrides, the dataset's input, ground truth and slice, and the seed.
+/// The label and dataset name are only the readable part. The plugins' code is not in it:
+/// a rebuilt plugin that computes something else needs a new output directory.
 pub fn run_id(
     label: &str,
     pipeline_file: &str,
+    pipeline_settings: &str,
     overrides: &[String],
     dataset_name: &str,
     dataset_key: &str,
     seed: u64,
 ) -> String {
     let key = format!(
-        "pipeline={pipeline_file}\noverrides={}\ndataset={dataset_key}\nseed={seed}\n",
+        "pipeline={pipeline_file}\nsettings={pipeline_settings}\noverrides={}\ndataset={dataset_key}\nseed={seed}\n",
         overrides.join("\u{1f}")
     );
     format!(
@@ -116,6 +120,7 @@ pub fn plan(sweep: &Sweep) -> Vec<RunSpec> {
                         id: run_id(
                             &p.label,
                             &p.file_spec,
+                            &p.settings,
                             &overrides,
                             &d.name,
                             dataset_key,
@@ -178,27 +183,72 @@ mod tests {
 
     #[test]
     fn ids_depend_on_content_only() {
-        let a = run_id("tinySLAM", "../t.toml", &["a.b=1".into()], "office", "k", 3);
+        let a = run_id(
+            "tinySLAM",
+            "../t.toml",
+            "s",
+            &["a.b=1".into()],
+            "office",
+            "k",
+            3,
+        );
         assert_eq!(
             a,
-            run_id("tinySLAM", "../t.toml", &["a.b=1".into()], "office", "k", 3)
-        );
-        assert_ne!(
-            a,
-            run_id("tinySLAM", "../t.toml", &["a.b=2".into()], "office", "k", 3)
-        );
-        assert_ne!(
-            a,
-            run_id("tinySLAM", "../t.toml", &["a.b=1".into()], "office", "k", 4)
+            run_id(
+                "tinySLAM",
+                "../t.toml",
+                "s",
+                &["a.b=1".into()],
+                "office",
+                "k",
+                3
+            )
         );
         assert_ne!(
             a,
             run_id(
                 "tinySLAM",
                 "../t.toml",
+                "s",
+                &["a.b=2".into()],
+                "office",
+                "k",
+                3
+            )
+        );
+        assert_ne!(
+            a,
+            run_id(
+                "tinySLAM",
+                "../t.toml",
+                "s",
+                &["a.b=1".into()],
+                "office",
+                "k",
+                4
+            )
+        );
+        assert_ne!(
+            a,
+            run_id(
+                "tinySLAM",
+                "../t.toml",
+                "s",
                 &["a.b=1".into()],
                 "office",
                 "k2",
+                3
+            )
+        );
+        assert_ne!(
+            a,
+            run_id(
+                "tinySLAM",
+                "../t.toml",
+                "s2",
+                &["a.b=1".into()],
+                "office",
+                "k",
                 3
             )
         );

@@ -48,6 +48,9 @@ pub struct PipelineAxis {
     pub file_spec: String,
     /// The pipeline file, resolved against the sweep file's directory.
     pub file: PathBuf,
+    /// What the file sets, with everything it extends
+    /// ([`slam_pipeline::PipelineDoc::settings_text`]; enters the run id).
+    pub settings: String,
     /// Fixed `stage.key=value` overrides of this pipeline.
     pub set: Vec<String>,
     /// Trajectories evaluated for this pipeline.
@@ -285,6 +288,9 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
     for p in &raw.pipeline {
         let r = p.get_ref();
         let file = loc.path(&r.file)?;
+        let settings = slam_pipeline::PipelineDoc::load(&file)
+            .map_err(|e| e.to_string())?
+            .settings_text();
         let label = r.label.clone().unwrap_or_else(|| {
             Path::new(r.file.get_ref())
                 .file_stem()
@@ -308,6 +314,7 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
             label,
             file_spec: r.file.get_ref().clone(),
             file,
+            settings,
             set: r.set.iter().map(|s| s.get_ref().clone()).collect(),
             trajectories,
             seeds: Vec::new(),
@@ -496,6 +503,46 @@ mod tests {
         assert_eq!(s.params[1].values, vec!["0.05", "0.1"]);
         // 2 × 2 parameter grid × 2 seeds.
         assert_eq!(crate::plan::plan(&s).len(), 8);
+    }
+
+    #[test]
+    fn a_changed_pipeline_file_or_parent_gives_new_run_ids() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.toml");
+        let ids = |base: &str, child: &str| {
+            std::fs::write(dir.path().join("base.toml"), base).unwrap();
+            std::fs::write(dir.path().join("p.toml"), child).unwrap();
+            let s = parse_sweep(&path, BASE).unwrap();
+            crate::plan::plan(&s)
+                .into_iter()
+                .map(|r| r.id)
+                .collect::<Vec<_>>()
+        };
+        let child = "extends = \"base.toml\"\n[tracker]\nmin_travel = 0.2\n";
+        let first = ids("[tracker]\nplugin = \"odometry\"\n", child);
+        // A comment is not a change; a value, here or in the parent, is.
+        assert_eq!(
+            first,
+            ids(
+                "[tracker]\nplugin = \"odometry\"\n",
+                &format!("# note\n{child}")
+            )
+        );
+        let changed = ids(
+            "[tracker]\nplugin = \"odometry\"\n",
+            &child.replace("0.2", "0.0"),
+        );
+        let parent = ids("[tracker]\nplugin = \"sampled\"\n", child);
+        for other in [&changed, &parent] {
+            assert!(
+                first.iter().all(|id| !other.contains(id)),
+                "{first:?} {other:?}"
+            );
+        }
+        // A file that cannot be read is the sweep file's error.
+        std::fs::write(dir.path().join("p.toml"), "trackr = 1\n").unwrap();
+        let e = parse_sweep(&path, BASE).unwrap_err();
+        assert!(e.contains("p.toml:1:1") && e.contains("trackr"), "{e}");
     }
 
     #[test]
