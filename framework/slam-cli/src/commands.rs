@@ -1,11 +1,11 @@
 //! The subcommands.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use slam_core::StageKind;
+use slam_core::{Pose2, StageKind};
 use slam_host::Registry;
 use slam_io::ReadOptions;
 
@@ -101,7 +101,7 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
     // Evaluation against whatever ground truth is at hand.
     let mut evaluation = Evaluation::default();
     if let Some(r) = &a.relations {
-        evaluation.add_relations(&output.trajectory, r, true, true)?;
+        evaluation.add_relations(&output.trajectory, r, true, true, input.log.laser_offset)?;
     }
     let gt = match (&a.ground_truth, &input.ground_truth) {
         (Some(p), _) => Some(slam_io::read_tum(p).map_err(|e| e.to_string())?),
@@ -247,9 +247,43 @@ pub struct EvalArgs {
     /// RPE delta in metres of travel.
     #[arg(long, default_value_t = 1.0)]
     pub rpe_delta: f64,
+    /// The laser's pose on the robot base, `X,Y,THETA` (m, m, rad): relations are motions of
+    /// the laser, the trajectory's poses are of the base. Default: the `input.laser_offset`
+    /// of the `run.json` beside the trajectory, else none.
+    #[arg(long, value_name = "X,Y,THETA", value_parser = parse_pose)]
+    pub laser_offset: Option<Pose2>,
     /// Machine-readable output.
     #[arg(long)]
     pub json: bool,
+}
+
+fn parse_pose(s: &str) -> Result<Pose2, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("`{s}`: {e}; expected X,Y,THETA"))?;
+    match v[..] {
+        [x, y, theta] if v.iter().all(|x| x.is_finite()) => Ok(Pose2::new(x, y, theta)),
+        _ => Err(format!("`{s}`: expected three finite numbers X,Y,THETA")),
+    }
+}
+
+/// The laser offset a run recorded in the `run.json` beside `trajectory`, if there is one.
+pub fn recorded_laser_offset(trajectory: &Path) -> Result<Option<Pose2>, String> {
+    let json = trajectory.with_file_name("run.json");
+    let Ok(text) = std::fs::read_to_string(&json) else {
+        return Ok(None);
+    };
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", json.display()))?;
+    let o = &v["input"]["laser_offset"];
+    if o.is_null() {
+        return Ok(None);
+    }
+    serde_json::from_value(o.clone())
+        .map(Some)
+        .map_err(|e| format!("{}: input.laser_offset: {e}", json.display()))
 }
 
 pub fn eval(a: &EvalArgs) -> Result<(), String> {
@@ -258,7 +292,11 @@ pub fn eval(a: &EvalArgs) -> Result<(), String> {
     if let Some(r) = &a.relations {
         let freiburg = matches!(a.variant, VariantArg::Freiburg | VariantArg::Both);
         let cartographer = matches!(a.variant, VariantArg::Cartographer | VariantArg::Both);
-        ev.add_relations(&traj, r, freiburg, cartographer)?;
+        let offset = match a.laser_offset {
+            Some(o) => o,
+            None => recorded_laser_offset(&a.trajectory)?.unwrap_or_default(),
+        };
+        ev.add_relations(&traj, r, freiburg, cartographer, offset)?;
     }
     if let Some(g) = &a.ground_truth {
         let gt = slam_io::read_tum(g).map_err(|e| e.to_string())?;

@@ -31,16 +31,22 @@ pub struct Evaluation {
 }
 
 impl Evaluation {
-    /// Both (or one) relations-metric variants against a relations file.
+    /// Both (or one) relations-metric variants against a relations file. The relations are
+    /// motions of the laser: `laser_offset` (the log's mounting of the laser on the base)
+    /// moves the trajectory's base poses there (docs/evaluation.md, "Which frame").
     pub fn add_relations(
         &mut self,
         traj: &[StampedPose],
         file: &Path,
         freiburg: bool,
         cartographer: bool,
+        laser_offset: Pose2,
     ) -> Result<(), String> {
         let rels = read_relations(file).map_err(|e| e.to_string())?;
-        let opts = RelationsOptions::default();
+        let opts = RelationsOptions {
+            sensor_offset: laser_offset,
+            ..RelationsOptions::default()
+        };
         self.relations_file = Some(file.display().to_string());
         if freiburg {
             self.relations_freiburg = Some(evaluate_relations(

@@ -489,14 +489,16 @@ fn evaluate_into(
     let mut ev = Evaluation::default();
     let mut errors = String::from("# time distance error (m)\n");
     if let Some(r) = &run.relations {
-        ev.add_relations(&traj, Path::new(r), true, true)?;
+        // The run's own record of its input's laser mounting (every `slam run` writes it).
+        let offset = crate::commands::recorded_laser_offset(&dir.join(t.file()))?
+            .ok_or_else(|| format!("{}: no input.laser_offset", dir.join("run.json").display()))?;
+        ev.add_relations(&traj, Path::new(r), true, true, offset)?;
         let rels = read_relations(r).map_err(|e| e.to_string())?;
-        for e in relation_errors(
-            &traj,
-            &rels,
-            RelationsVariant::Freiburg,
-            &RelationsOptions::default(),
-        ) {
+        let opts = RelationsOptions {
+            sensor_offset: offset,
+            ..RelationsOptions::default()
+        };
+        for e in relation_errors(&traj, &rels, RelationsVariant::Freiburg, &opts) {
             if e.matched {
                 errors += &format!("{} nan {}\n", e.t1, e.translational);
             }

@@ -316,3 +316,72 @@ fn optimizer_fallback_replaces_an_uncertified_result_and_says_so() {
         "{e}"
     );
 }
+
+/// Relations are motions of the laser: `slam run` moves the base poses of its trajectory by
+/// the input's laser offset (FR079: 0.04 m ahead of the base) before comparing, and `slam
+/// eval` does the same from the `run.json` beside the trajectory, unless told otherwise.
+#[test]
+fn relations_are_evaluated_at_the_laser_the_input_declares() {
+    let bag = slam_core::datasets::require_dataset("bags/benchmark/fr079.orig.bag");
+    let rels = slam_core::datasets::require_dataset("relations/fr079.relations");
+    let dir = tempfile::tempdir().unwrap();
+    run_ok(
+        slam()
+            .arg("run")
+            .arg(repo().join("pipelines/odometry.toml"))
+            .arg("--input")
+            .arg(&bag)
+            .arg("--relations")
+            .arg(&rels)
+            .args(["--max-scans", "600", "--quiet", "--out"])
+            .arg(dir.path()),
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("run.json")).unwrap())
+            .unwrap();
+    let f = &json["evaluation"]["relations_freiburg"];
+    assert_eq!(
+        f["options"]["sensor_offset"]["x"].as_f64(),
+        Some(0.04),
+        "{f}"
+    );
+    let stats = |v: &serde_json::Value| {
+        let t = &v["translation_abs"];
+        (t["mean"].as_f64().unwrap(), t["max"].as_f64().unwrap())
+    };
+    let in_run = stats(f);
+    let eval = |extra: &[&str]| {
+        let (out, _) = run_ok(
+            slam()
+                .arg("eval")
+                .arg("--trajectory")
+                .arg(dir.path().join("trajectory.tum"))
+                .arg("--relations")
+                .arg(&rels)
+                .args(["--variant", "freiburg", "--json"])
+                .args(extra),
+        );
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        stats(&v["relations_freiburg"])
+    };
+    // trajectory.tum holds 9 decimals; the run evaluated the poses in memory.
+    let same = |a: (f64, f64)| (a.0 - in_run.0).abs() < 1e-8 && (a.1 - in_run.1).abs() < 1e-8;
+    assert!(same(eval(&[])), "{in_run:?}");
+    assert!(same(eval(&["--laser-offset", "0.04,0,0"])), "{in_run:?}");
+    // At the base, the relation with the largest error (a turn) is 2 mm off.
+    let at_base = eval(&["--laser-offset", "0,0,0"]);
+    assert!(
+        (at_base.1 - in_run.1).abs() > 1e-3,
+        "{at_base:?} {in_run:?}"
+    );
+    let e = run_err(
+        slam()
+            .arg("eval")
+            .arg("--trajectory")
+            .arg(dir.path().join("trajectory.tum"))
+            .arg("--relations")
+            .arg(&rels)
+            .args(["--laser-offset", "0.04,nan,0"]),
+    );
+    assert!(e.contains("X,Y,THETA"), "{e}");
+}

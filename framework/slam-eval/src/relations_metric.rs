@@ -15,6 +15,9 @@
 //! Aggregation (both): every relation weighs the same; abs and squared translational (m, m²)
 //! and rotational (deg, deg²) errors, each as mean ± sample std (n − 1), min, max.
 //!
+//! With a `sensor_offset` o (the laser's mounting on the robot), p1 and p2 are first moved
+//! to the laser, p·o: the relations are motions of the laser, trajectories of the base.
+//!
 //! Endpoints without a pose "near" them are *unmatched*: for Freiburg, no pose within
 //! `max_time_diff`; for Cartographer, a stamp more than `max_time_diff` outside the
 //! trajectory's time span (inside it the tool interpolates across any gap). Both tools use
@@ -77,6 +80,12 @@ pub struct RelationsOptions {
     /// Seconds; Cartographer variant only (see the module doc). Default 1e-5.
     pub snap_tolerance: f64,
     pub unmatched: UnmatchedPolicy,
+    /// The frame the relations are motions of, relative to the trajectory's frame: each
+    /// looked-up pose p is evaluated as p·`sensor_offset`. The benchmark's relations are
+    /// motions of the laser (its logs' laser poses), trajectories are of the robot base, so
+    /// this is the log's laser mounting offset. Identity by default.
+    #[serde(default)]
+    pub sensor_offset: Pose2,
 }
 
 impl Default for RelationsOptions {
@@ -85,6 +94,7 @@ impl Default for RelationsOptions {
             max_time_diff: 0.1,
             snap_tolerance: 1e-5,
             unmatched: UnmatchedPolicy::Skip,
+            sensor_offset: Pose2::default(),
         }
     }
 }
@@ -253,7 +263,9 @@ fn errors_impl(
                     odometry_corrected: false,
                 };
             };
-            let estimated = p1.between(&p2);
+            let estimated = p1
+                .compose(&opts.sensor_offset)
+                .between(&p2.compose(&opts.sensor_offset));
             let (translational, rotational) = match variant {
                 RelationsVariant::Freiburg => {
                     // getAngles() yields yaw = atan2(m10, m00), i.e. wrapped, for both
@@ -360,6 +372,14 @@ impl fmt::Display for RelationsReport {
                 String::new()
             }
         )?;
+        let o = self.options.sensor_offset;
+        if o != Pose2::default() {
+            writeln!(
+                f,
+                "poses moved to the laser: p * ({}, {}, {} rad)",
+                o.x, o.y, o.theta
+            )?;
+        }
         writeln!(
             f,
             "{:<26}{:>14}{:>14}{:>14}{:>14}",

@@ -181,3 +181,44 @@ fn fr079_odometry_baseline() {
     // Scan-time odometry prints 6.50, a hundredth below the README's figure.
     assert!(prints_as(r.scan_freiburg.translation_abs.mean, "6.50"));
 }
+
+/// Which frame the relations are motions of. FR079's laser sits 0.04 m ahead of the base
+/// (`/tf_static`). Over the short relations (< 3 s) in which the robot turns by more than
+/// 0.2 rad, where the two frames differ most, the odometry (a base-frame measurement,
+/// independent of any SLAM result) agrees with the relations better once moved to the laser
+/// than left at the base: the relations are motions of the laser. Measured, Freiburg variant,
+/// mean over 450 relations: 0.0646 m at the base, 0.0602 m at the laser, 0.0748 m 0.04 m
+/// behind the base.
+#[test]
+fn fr079_relations_are_motions_of_the_laser() {
+    let log = read_log("fr079");
+    let rels: Vec<_> = read_relations(require_dataset("relations/fr079.relations"))
+        .unwrap()
+        .into_iter()
+        .filter(|r| (r.t2 - r.t1).abs() < 3.0 && r.motion.theta.abs() > 0.2)
+        .collect();
+    assert_eq!(rels.len(), 450);
+    let scan_traj: Vec<StampedPose> = log
+        .scan_stamps
+        .iter()
+        .map(|&t| StampedPose {
+            stamp: t,
+            pose: odom_at(&log.odom, t),
+        })
+        .collect();
+    let error_at = |x: f64| {
+        let o = RelationsOptions {
+            sensor_offset: Pose2::new(x, 0.0, 0.0),
+            ..RelationsOptions::default()
+        };
+        evaluate_relations(&scan_traj, &rels, RelationsVariant::Freiburg, &o)
+            .translation_abs
+            .mean
+    };
+    let (behind, base, laser) = (error_at(-0.04), error_at(0.0), error_at(0.04));
+    println!("behind {behind:.4}, base {base:.4}, laser {laser:.4}");
+    assert!(
+        laser < 0.95 * base && base < behind,
+        "{behind} {base} {laser}"
+    );
+}

@@ -49,6 +49,37 @@ fn angle_wraps_around_pi() {
 }
 
 #[test]
+fn sensor_offset_evaluates_the_motion_of_the_laser() {
+    // The base turns 90° on the spot; a laser 0.1 m ahead of it moves from (0.1, 0) to
+    // (0, 0.1): in its first frame, (−0.1, 0.1) and 90°.
+    let traj = [sp(1.0, 0.0, 0.0, 0.0), sp(2.0, 0.0, 0.0, 90.0)];
+    let r = rels(&format!("1 2 -0.1 0.1 0 0 0 {}\n", 90f64.to_radians()));
+    let laser = RelationsOptions {
+        sensor_offset: Pose2::new(0.1, 0.0, 0.0),
+        ..RelationsOptions::default()
+    };
+    for v in [Freiburg, Cartographer] {
+        let at_laser = evaluate_relations(&traj, &r, v, &laser);
+        assert!(
+            close(at_laser.translation_abs.mean, 0.0, 1e-12),
+            "{at_laser}"
+        );
+        assert!(close(at_laser.rotation_abs.mean, 0.0, 1e-9));
+        let at_base = evaluate_relations(&traj, &r, v, &RelationsOptions::default());
+        assert!(
+            close(at_base.translation_abs.mean, 0.02f64.sqrt(), 1e-12),
+            "{at_base}"
+        );
+    }
+    // The report says where the poses were moved.
+    let text = evaluate_relations(&traj, &r, Freiburg, &laser).to_string();
+    assert!(
+        text.contains("poses moved to the laser: p * (0.1, 0, 0 rad)"),
+        "{text}"
+    );
+}
+
+#[test]
 fn relation_with_t1_after_t2_is_read_as_written() {
     // Pose at t=10 looks along +y; the pose at t=5 is 1 m ahead of it: A⁻¹·B = (1, 0, 0).
     let traj = [sp(5.0, 0.0, 1.0, 90.0), sp(10.0, 0.0, 0.0, 90.0)];
