@@ -35,10 +35,32 @@ struct Level {
     y0: i32,
     w: i32,
     h: i32,
+    /// The bytes, row by row; empty once `quads` holds them.
     cells: Vec<u8>,
+    /// On the levels where most children are scored (see [`QUAD_LEVELS`]): at each cell, the
+    /// bytes of the four children's cells, (x, y), (x, y + half), (x + half, y) and
+    /// (x + half, y + half) with half = 2^level, packed little-endian, so that a point costs
+    /// one load for all four children instead of two cache lines.
+    quads: Vec<u32>,
 }
 
+/// The levels that carry [`Level::quads`]. Measured on FR079 (first 2500 scans), children
+/// scored per level 0..=5: 0.07, 0.8, 13, 43, 36, 17 million. Levels 0 and 1 are not worth
+/// their memory (each level with quads holds four times its bytes).
+const QUAD_LEVELS: std::ops::Range<usize> = 2..usize::MAX;
+
 impl Level {
+    fn empty() -> Self {
+        Level {
+            x0: 0,
+            y0: 0,
+            w: 0,
+            h: 0,
+            cells: Vec::new(),
+            quads: Vec::new(),
+        }
+    }
+
     /// Byte sum of the cells at `cells` shifted by (dx, dy); `outside` beyond the level.
     /// Stops early, returning some sum ≤ `limit`, once the points left (at 255 each) could
     /// not lift the sum above `limit`: such a candidate is pruned whatever its exact sum.
@@ -53,7 +75,7 @@ impl Level {
             for &(x, y) in chunk {
                 let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
                 sum += if lx < w && ly < h {
-                    self.cells[(ly * w + lx) as usize]
+                    self.byte((ly * w + lx) as usize)
                 } else {
                     outside
                 } as u32;
@@ -66,11 +88,144 @@ impl Level {
         sum
     }
 
+    /// The byte sums of a candidate's four children, the cells shifted by (dx, dy),
+    /// (dx, dy + half), (dx + half, dy) and (dx + half, dy + half), in one pass over the
+    /// points with one load of [`Level::quads`] each (half must be this level's 2^level). A
+    /// child not in `wanted` may hold any value. Stops early, as [`Level::sum`], once no
+    /// wanted child can exceed `limit` (each such sum is then ≤ `limit`); the sums of the
+    /// children still above it are exact.
+    #[inline]
+    fn sum4(
+        &self,
+        cells: &[(i32, i32)],
+        (dx, dy): (i32, i32),
+        half: i32,
+        wanted: [bool; 4],
+        outside: u8,
+        limit: u64,
+    ) -> [u32; 4] {
+        // 16 points of at most 255 fit the 16-bit lanes of the packed sums.
+        const CHUNK: usize = 16;
+        const LANES: u32 = 0x00FF_00FF;
+        let (ox, oy) = (dx - self.x0, dy - self.y0);
+        let (w, h) = (self.w as u32, self.h as u32);
+        let hu = half as u32;
+        let at = |lx: u32, ly: u32| -> u32 {
+            if lx < w && ly < h {
+                self.byte((ly * w + lx) as usize) as u32
+            } else {
+                outside as u32
+            }
+        };
+        if self.quads.is_empty() {
+            return self.sum4_cells(cells, (ox, oy), hu, wanted, outside, limit);
+        }
+        let mut s = [0u32; 4];
+        let mut left = cells.len() as u64;
+        for chunk in cells.chunks(CHUNK) {
+            // Children 0 and 2 in the even bytes, 1 and 3 in the odd ones.
+            let (mut even, mut odd) = (0u32, 0u32);
+            for &(x, y) in chunk {
+                let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
+                if lx < w && ly < h {
+                    let q = self.quads[(ly * w + lx) as usize];
+                    even += q & LANES;
+                    odd += (q >> 8) & LANES;
+                } else {
+                    let (lxh, lyh) = (lx.wrapping_add(hu), ly.wrapping_add(hu));
+                    s[0] += at(lx, ly);
+                    s[1] += at(lx, lyh);
+                    s[2] += at(lxh, ly);
+                    s[3] += at(lxh, lyh);
+                }
+            }
+            s[0] += even & 0xFFFF;
+            s[2] += even >> 16;
+            s[1] += odd & 0xFFFF;
+            s[3] += odd >> 16;
+            left -= chunk.len() as u64;
+            let bound = 255 * left;
+            if (0..4).all(|c| !wanted[c] || s[c] as u64 + bound <= limit) {
+                return s;
+            }
+        }
+        s
+    }
+
+    /// [`Level::sum4`] on a level without quads: the four cells of a point by index.
+    fn sum4_cells(
+        &self,
+        cells: &[(i32, i32)],
+        (ox, oy): (i32, i32),
+        hu: u32,
+        wanted: [bool; 4],
+        outside: u8,
+        limit: u64,
+    ) -> [u32; 4] {
+        const CHUNK: usize = 16;
+        let (w, h) = (self.w as u32, self.h as u32);
+        let at = |lx: u32, ly: u32| -> u32 {
+            if lx < w && ly < h {
+                self.cells[(ly * w + lx) as usize] as u32
+            } else {
+                outside as u32
+            }
+        };
+        let mut s = [0u32; 4];
+        let mut left = cells.len() as u64;
+        for chunk in cells.chunks(CHUNK) {
+            for &(x, y) in chunk {
+                let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
+                let (lxh, lyh) = (lx.wrapping_add(hu), ly.wrapping_add(hu));
+                s[0] += at(lx, ly);
+                s[1] += at(lx, lyh);
+                s[2] += at(lxh, ly);
+                s[3] += at(lxh, lyh);
+            }
+            left -= chunk.len() as u64;
+            let bound = 255 * left;
+            if (0..4).all(|c| !wanted[c] || s[c] as u64 + bound <= limit) {
+                return s;
+            }
+        }
+        s
+    }
+
+    /// The byte at a raster index, from whichever layout holds it.
+    #[inline]
+    fn byte(&self, i: usize) -> u8 {
+        if self.quads.is_empty() {
+            self.cells[i]
+        } else {
+            self.quads[i] as u8
+        }
+    }
+
+    /// Moves the bytes into [`Level::quads`] for children half = 2^level apart.
+    fn with_quads(mut self, half: i32, outside: u8) -> Self {
+        let (x0, y0) = (self.x0, self.y0);
+        let mut quads = Vec::with_capacity(self.cells.len());
+        for y in 0..self.h {
+            for x in 0..self.w {
+                let (ix, iy) = (x0 + x, y0 + y);
+                quads.push(u32::from_le_bytes([
+                    self.get(ix, iy, outside),
+                    self.get(ix, iy + half, outside),
+                    self.get(ix + half, iy, outside),
+                    self.get(ix + half, iy + half, outside),
+                ]));
+            }
+        }
+        self.quads = quads;
+        self.cells = Vec::new();
+        self
+    }
+
     #[inline]
     fn get(&self, ix: i32, iy: i32, outside: u8) -> u8 {
         let (x, y) = ((ix - self.x0) as u32, (iy - self.y0) as u32);
         if x < self.w as u32 && y < self.h as u32 {
-            self.cells[(y * self.w as u32 + x) as usize]
+            self.byte((y * self.w as u32 + x) as usize)
         } else {
             outside
         }
@@ -110,6 +265,7 @@ impl PrecomputationStack {
             w,
             h,
             cells,
+            quads: Vec::new(),
         }];
         for i in 1..depth.max(1) {
             let prev = levels.last().expect("level 0 exists");
@@ -133,7 +289,15 @@ impl PrecomputationStack {
                 w,
                 h,
                 cells,
+                quads: Vec::new(),
             });
+        }
+        // Children are scored on every level but the top.
+        let below_top = levels.len() - 1;
+        for (i, level) in levels.iter_mut().enumerate().take(below_top) {
+            if QUAD_LEVELS.contains(&i) {
+                *level = std::mem::replace(level, Level::empty()).with_quads(1 << i, outside);
+            }
         }
         PrecomputationStack {
             levels,
@@ -148,13 +312,30 @@ impl PrecomputationStack {
 
     /// Bytes held, for the run report.
     pub fn bytes(&self) -> usize {
-        self.levels.iter().map(|l| l.cells.len()).sum()
+        self.levels
+            .iter()
+            .map(|l| l.cells.len() + 4 * l.quads.len())
+            .sum()
     }
 
     /// A candidate's byte sum on `level`, exact when it exceeds `limit` (see [`Level::sum`]).
     #[inline]
     fn sum(&self, level: usize, cells: &[(i32, i32)], dx: i32, dy: i32, limit: u64) -> u64 {
         self.levels[level].sum(cells, dx, dy, self.outside, limit) as u64
+    }
+
+    /// The four children's byte sums on `level` (see [`Level::sum4`]).
+    #[inline]
+    fn sum4(
+        &self,
+        level: usize,
+        cells: &[(i32, i32)],
+        at: (i32, i32),
+        half: i32,
+        wanted: [bool; 4],
+        limit: u64,
+    ) -> [u32; 4] {
+        self.levels[level].sum4(cells, at, half, wanted, self.outside, limit)
     }
 }
 
@@ -305,22 +486,22 @@ fn branch(
             break;
         }
         let half = 1i32 << (depth - 1);
+        // The children inside the window, in (dx, dy) order as Cartographer generates them.
+        let (x_in, y_in) = (c.dx + half <= s.n_lin, c.dy + half <= s.n_lin);
+        let wanted = [true, y_in, x_in, x_in && y_in];
+        let sums = stack.sum4(depth - 1, &s.scans[c.scan], (c.dx, c.dy), half, wanted, bar);
         let mut children = [c; 4];
         let mut k = 0;
-        for ox in [0, half] {
-            if c.dx + ox > s.n_lin {
-                break;
-            }
-            for oy in [0, half] {
-                if c.dy + oy > s.n_lin {
-                    break;
-                }
-                let (dx, dy) = (c.dx + ox, c.dy + oy);
+        for (i, (ox, oy)) in [(0, 0), (0, half), (half, 0), (half, half)]
+            .into_iter()
+            .enumerate()
+        {
+            if wanted[i] {
                 children[k] = Candidate {
                     scan: c.scan,
-                    dx,
-                    dy,
-                    sum: stack.sum(depth - 1, &s.scans[c.scan], dx, dy, bar),
+                    dx: c.dx + ox,
+                    dy: c.dy + oy,
+                    sum: sums[i] as u64,
                 };
                 k += 1;
             }
