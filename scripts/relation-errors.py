@@ -1,11 +1,13 @@
 #!/usr/bin/env python3
 """Where along a log a trajectory goes wrong, from the relations of Kümmerle et al. 2009.
 
-  relation-errors.py TRAJ.tum LOG.relations [--worst N] [--block S]
+  relation-errors.py TRAJ.tum LOG.relations [--worst N] [--block S] [--laser-offset X]
       Short relations (|t2 - t1| < 5 s): mean / median errors and the N worst by rotation.
       Long relations (loop closures, |t2 - t1| > 30 s): mean errors grouped by the S-second
       blocks of t1 and t2 (seconds from the first pose), so that two parts of a log that are
       rotated against each other show up as the blocks with a large rotation error.
+      --laser-offset X moves each pose X metres forward first, to the laser (FR079: 0.04),
+      as `slam eval` does from the run's `run.json` (docs/evaluation.md).
 
   relation-errors.py --odom-lag CARMEN.log[.gz] LOG.relations
       Error of the log's odometry, interpolated at each relation's stamps shifted by tau,
@@ -55,14 +57,17 @@ def errors(pose_at, relations):
     return rows
 
 
-def load_tum(path):
+def load_tum(path, forward=0.0):
     poses = []
     for line in open(path):
         if line.startswith("#") or not line.strip():
             continue
         f = line.split()
         qz, qw = float(f[6]), float(f[7])
-        poses.append((float(f[0]), float(f[1]), float(f[2]), 2 * math.atan2(qz, qw)))
+        th = 2 * math.atan2(qz, qw)
+        x = float(f[1]) + forward * math.cos(th)
+        y = float(f[2]) + forward * math.sin(th)
+        poses.append((float(f[0]), x, y, th))
     poses.sort()
     stamps = [p[0] for p in poses]
 
@@ -88,8 +93,8 @@ def summary(name, rows):
     )
 
 
-def trajectory_report(traj, rel, worst, block):
-    poses, at = load_tum(traj)
+def trajectory_report(traj, rel, worst, block, forward):
+    poses, at = load_tum(traj, forward)
     t0 = poses[0][0]
     rows = errors(at, load_relations(rel))
     summary("all relations", rows)
@@ -143,17 +148,19 @@ def main(argv):
     if len(argv) < 2:
         print(__doc__)
         return 2
-    worst, block = 10, 50.0
+    worst, block, forward = 10, 50.0, 0.0
     rest = argv[2:]
     while rest:
         if rest[0] == "--worst" and len(rest) > 1:
             worst, rest = int(rest[1]), rest[2:]
         elif rest[0] == "--block" and len(rest) > 1:
             block, rest = float(rest[1]), rest[2:]
+        elif rest[0] == "--laser-offset" and len(rest) > 1:
+            forward, rest = float(rest[1]), rest[2:]
         else:
             print(f"unknown argument {rest[0]}", file=sys.stderr)
             return 2
-    trajectory_report(argv[0], argv[1], worst, block)
+    trajectory_report(argv[0], argv[1], worst, block, forward)
     return 0
 
 

@@ -21,7 +21,7 @@ use matcher_least_squares::solver::{LsOptions, match_least_squares};
 use slam_core::Pose2;
 use slam_core::grid::TiledGrid;
 
-use crate::branch_and_bound::{BnbOptions, PrecomputationStack, match_bnb};
+use crate::branch_and_bound::{BnbOptions, PrecomputationStack, search_bnb};
 
 /// One candidate pair, with owned (shared) inputs.
 pub(crate) struct PairTask {
@@ -37,21 +37,21 @@ pub(crate) struct PairTask {
     pub initial: Pose2,
 }
 
-/// A match that passed `min_score`: the node pose in the submap frame, and how many
-/// branch-and-bound candidates were scored.
+/// The outcome of matching a pair: the node pose in the submap frame when a pose passed
+/// `min_score`, and how many branch-and-bound candidates were scored either way.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct PairMatch {
     pub node: usize,
     pub submap: usize,
-    pub relative: Pose2,
+    pub relative: Option<Pose2>,
     pub evaluations: u64,
 }
 
 /// A match's outcome, or the message of a panic inside it.
-type Outcome = Result<Option<PairMatch>, String>;
+type Outcome = Result<PairMatch, String>;
 
 /// How a pair is matched: [`match_pair`], or a stand-in in tests.
-pub(crate) type MatchFn = fn(&PairTask, &BnbOptions, &LsOptions) -> Option<PairMatch>;
+pub(crate) type MatchFn = fn(&PairTask, &BnbOptions, &LsOptions) -> PairMatch;
 
 /// The pairs of one step, matched by whichever thread claims them first.
 pub(crate) struct Batch {
@@ -121,8 +121,8 @@ impl Batch {
         true
     }
 
-    /// Matches the unclaimed pairs here, waits for the rest, and returns the matches in pair
-    /// order. A panic inside a match is raised again here.
+    /// Matches the unclaimed pairs here, waits for the rest, and returns every pair's outcome
+    /// in pair order. A panic inside a match is raised again here.
     pub fn wait(&self) -> Vec<PairMatch> {
         while self.run_one() {}
         let mut left = self.unfinished.lock().unwrap_or_else(|e| e.into_inner());
@@ -133,7 +133,7 @@ impl Batch {
         let mut out = Vec::new();
         for r in &self.results {
             match r.get().expect("every pair finished") {
-                Ok(m) => out.extend(*m),
+                Ok(m) => out.push(*m),
                 Err(msg) => resume_unwind(Box::new(msg.clone())),
             }
         }
@@ -148,15 +148,19 @@ impl std::fmt::Debug for Batch {
 }
 
 /// Branch and bound, then least squares, as `ConstraintBuilder2D::ComputeConstraint`.
-pub(crate) fn match_pair(t: &PairTask, bnb: &BnbOptions, ls: &LsOptions) -> Option<PairMatch> {
-    let m = match_bnb(&t.stack, &t.points, &t.initial, bnb)?;
-    let refined = match_least_squares(&t.points, &t.grid.view(), (m.pose.x, m.pose.y), &m.pose, ls);
-    Some(PairMatch {
+pub(crate) fn match_pair(t: &PairTask, bnb: &BnbOptions, ls: &LsOptions) -> PairMatch {
+    let (found, evaluations) = search_bnb(&t.stack, &t.points, &t.initial, bnb);
+    let relative = found.map(|m| {
+        let refined =
+            match_least_squares(&t.points, &t.grid.view(), (m.pose.x, m.pose.y), &m.pose, ls);
+        t.submap_local.between(&refined.pose)
+    });
+    PairMatch {
         node: t.node,
         submap: t.submap,
-        relative: t.submap_local.between(&refined.pose),
-        evaluations: m.evaluations,
-    })
+        relative,
+        evaluations,
+    }
 }
 
 /// The pool shared by every submap graph of the process, as many threads as the rayon pool

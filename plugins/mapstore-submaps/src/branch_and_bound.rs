@@ -430,8 +430,18 @@ pub fn match_bnb(
     initial: &Pose2,
     o: &BnbOptions,
 ) -> Option<BnbMatch> {
+    search_bnb(stack, points, initial, o).0
+}
+
+/// [`match_bnb`], and how many candidates it scored, also when none exceeded `min_score`.
+pub fn search_bnb(
+    stack: &PrecomputationStack,
+    points: &[Point],
+    initial: &Pose2,
+    o: &BnbOptions,
+) -> (Option<BnbMatch>, u64) {
     if points.is_empty() || stack.depth() == 0 {
-        return None;
+        return (None, 0);
     }
     let s = discretize(stack, points, initial, o);
     let n = points.len();
@@ -460,12 +470,13 @@ pub fn match_bnb(
         }
     }
     sort_candidates(&mut candidates);
-    let best = branch(stack, &s, &candidates, top, min_sum, &mut evaluations)?;
-    Some(BnbMatch {
+    let best = branch(stack, &s, &candidates, top, min_sum, &mut evaluations);
+    let found = best.map(|best| BnbMatch {
         pose: to_pose(&s, initial, stack.resolution, &best),
         score: to_score(best.sum, n),
         evaluations,
-    })
+    });
+    (found, evaluations)
 }
 
 fn branch(

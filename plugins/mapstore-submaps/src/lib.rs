@@ -487,11 +487,14 @@ impl SubmapGraphStore {
             taken = at;
             for m in batch.wait() {
                 self.bnb_evaluations += m.evaluations;
+                let Some(relative) = m.relative else {
+                    continue;
+                };
                 self.loop_closures += 1;
                 merged.push(Constraint {
                     submap: m.submap,
                     node: m.node,
-                    relative: m.relative,
+                    relative,
                     kind: Kind::Inter,
                     accepted: true,
                 });
@@ -634,7 +637,7 @@ impl SubmapGraphStore {
             .pending
             .iter()
             .flat_map(|(_, b)| b.wait())
-            .map(|m| (true, error(m.submap, m.node, &m.relative)));
+            .filter_map(|m| Some((true, error(m.submap, m.node, &m.relative?))));
         settled.chain(running).collect()
     }
 

@@ -267,15 +267,14 @@ fn same_matches(a: &[PairMatch], b: &[PairMatch]) -> bool {
 #[test]
 fn background_matches_equal_matching_in_place_in_pair_order() {
     let (tasks, bnb, ls) = pair_tasks();
-    let in_place: Vec<PairMatch> = tasks
-        .iter()
-        .filter_map(|t| match_pair(t, &bnb, &ls))
-        .collect();
+    let in_place: Vec<PairMatch> = tasks.iter().map(|t| match_pair(t, &bnb, &ls)).collect();
     assert!(
-        in_place.len() >= 3,
+        in_place.iter().filter(|m| m.relative.is_some()).count() >= 3,
         "too few matches to compare: {}",
         in_place.len()
     );
+    // Rejected pairs count their scored candidates too.
+    assert!(in_place.iter().all(|m| m.evaluations > 0));
     // Joined at once (the joining thread matches most pairs itself) and after the pool had
     // time to match them all: the same matches in the same order.
     let (tasks_b, ..) = pair_tasks();
@@ -298,7 +297,7 @@ fn background_matches_equal_matching_in_place_in_pair_order() {
 
 #[test]
 fn a_panic_in_a_background_match_is_raised_at_the_join() {
-    fn explode(t: &PairTask, bnb: &BnbOptions, ls: &LsOptions) -> Option<PairMatch> {
+    fn explode(t: &PairTask, bnb: &BnbOptions, ls: &LsOptions) -> PairMatch {
         if t.node == 7 {
             panic!("pair 7 exploded");
         }
