@@ -2,7 +2,6 @@
 //! window, every candidate scored by the mean cell probability of its points and penalised
 //! for its distance from the guess.
 
-use rayon::prelude::*;
 use slam_core::grid::GridView;
 use slam_core::{Pose2, normalize_angle};
 
@@ -72,6 +71,9 @@ pub fn correlative_search(
         (x1, y1) = (x0, y0);
     }
     let window = DenseWindow::new(grid, o.unknown_probability, x0, y0, x1, y1);
+    let mut best = (*initial, f64::NEG_INFINITY);
+    let mut evaluations = 0u32;
+    let mut sums = vec![0.0f32; side * side];
     // Translation part of the penalty, per offset.
     let translation_penalty: Vec<f64> = (-n_lin..=n_lin)
         .flat_map(|dy| {
@@ -80,52 +82,37 @@ pub fn correlative_search(
             })
         })
         .collect();
-    // The angles are scored in parallel. Each keeps its first best offset, and the best of
-    // all is the highest score, the earliest (angle, dy, dx) on a tie: the candidate the
-    // sequential scan in that order keeps, whatever the thread count.
-    let best_of_angle = |sums: &mut Vec<f32>, scan: usize| -> (f64, usize, usize) {
+    for (scan, k) in (-n_ang..=n_ang).enumerate() {
+        let dth = k as f64 * step;
         let scan_cells = &cells[scan * points.len()..(scan + 1) * points.len()];
         match side {
-            1 => offset_sums::<1>(&window, scan_cells, sums),
-            3 => offset_sums::<3>(&window, scan_cells, sums),
-            5 => offset_sums::<5>(&window, scan_cells, sums),
-            7 => offset_sums::<7>(&window, scan_cells, sums),
-            _ => offset_sums_any(&window, scan_cells, side, sums),
+            1 => offset_sums::<1>(&window, scan_cells, &mut sums),
+            3 => offset_sums::<3>(&window, scan_cells, &mut sums),
+            5 => offset_sums::<5>(&window, scan_cells, &mut sums),
+            7 => offset_sums::<7>(&window, scan_cells, &mut sums),
+            _ => offset_sums_any(&window, scan_cells, side, &mut sums),
         }
-        let dth = (scan as i32 - n_ang) as f64 * step;
         let rotation_penalty = dth.abs() * o.rotation_delta_cost_weight;
-        let mut best = (f64::NEG_INFINITY, usize::MAX, 0);
-        for (offset, (&sum, &t)) in sums.iter().zip(&translation_penalty).enumerate() {
-            let penalty = (t + rotation_penalty).powi(2);
-            let score = sum as f64 / points.len() as f64 * (-penalty).exp();
-            if score > best.0 {
-                best = (score, scan, offset);
+        for (j, dy) in (-n_lin..=n_lin).enumerate() {
+            for (i, dx) in (-n_lin..=n_lin).enumerate() {
+                evaluations += 1;
+                let (tx, ty) = (dx as f64 * res, dy as f64 * res);
+                let penalty = (translation_penalty[j * side + i] + rotation_penalty).powi(2);
+                let score = sums[j * side + i] as f64 / points.len() as f64 * (-penalty).exp();
+                if score > best.1 {
+                    best = (
+                        Pose2::new(
+                            initial.x + tx,
+                            initial.y + ty,
+                            normalize_angle(initial.theta + dth),
+                        ),
+                        score,
+                    );
+                }
             }
         }
-        best
-    };
-    let earlier_on_tie = |a: (f64, usize, usize), b: (f64, usize, usize)| {
-        if b.0 > a.0 || (b.0 == a.0 && (b.1, b.2) < (a.1, a.2)) {
-            b
-        } else {
-            a
-        }
-    };
-    let (score, scan, offset) = (0..n_scans)
-        .into_par_iter()
-        .map_init(|| vec![0.0f32; side * side], best_of_angle)
-        .reduce(|| (f64::NEG_INFINITY, usize::MAX, 0), earlier_on_tie);
-    let evaluations = (n_scans * side * side) as u32;
-    if scan == usize::MAX {
-        return (*initial, f64::NEG_INFINITY, evaluations);
     }
-    let (i, j) = (offset % side, offset / side);
-    let pose = Pose2::new(
-        initial.x + (i as i32 - n_lin) as f64 * res,
-        initial.y + (j as i32 - n_lin) as f64 * res,
-        normalize_angle(initial.theta + (scan as i32 - n_ang) as f64 * step),
-    );
-    (pose, score, evaluations)
+    (best.0, best.1, evaluations)
 }
 
 /// Sums over the points of the window at every offset of an `S` × `S` square whose corner
