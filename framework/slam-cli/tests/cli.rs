@@ -16,6 +16,13 @@ fn run_ok(cmd: &mut Command) -> (String, String) {
     (so, se)
 }
 
+/// `slam eval --trajectory TRAJECTORY`, to be completed.
+fn eval_of(trajectory: &Path) -> Command {
+    let mut cmd = slam();
+    cmd.arg("eval").arg("--trajectory").arg(trajectory);
+    cmd
+}
+
 fn run_err(cmd: &mut Command) -> String {
     let out = cmd.output().expect("slam runs");
     assert!(!out.status.success(), "slam should have failed");
@@ -176,10 +183,7 @@ fn eval_prints_both_relations_variants() {
             .arg(dir.path()),
     );
     let (out, _) = run_ok(
-        slam()
-            .arg("eval")
-            .arg("--trajectory")
-            .arg(dir.path().join("trajectory.tum"))
+        eval_of(&dir.path().join("trajectory.tum"))
             .arg("--ground-truth")
             .arg(dir.path().join("ground_truth.tum")),
     );
@@ -352,10 +356,7 @@ fn relations_are_evaluated_at_the_laser_the_input_declares() {
     let in_run = stats(f);
     let eval = |extra: &[&str]| {
         let (out, _) = run_ok(
-            slam()
-                .arg("eval")
-                .arg("--trajectory")
-                .arg(dir.path().join("trajectory.tum"))
+            eval_of(&dir.path().join("trajectory.tum"))
                 .arg("--relations")
                 .arg(&rels)
                 .args(["--variant", "freiburg", "--json"])
@@ -375,10 +376,7 @@ fn relations_are_evaluated_at_the_laser_the_input_declares() {
         "{at_base:?} {in_run:?}"
     );
     let e = run_err(
-        slam()
-            .arg("eval")
-            .arg("--trajectory")
-            .arg(dir.path().join("trajectory.tum"))
+        eval_of(&dir.path().join("trajectory.tum"))
             .arg("--relations")
             .arg(&rels)
             .args(["--laser-offset", "0.04,nan,0"]),

@@ -82,6 +82,17 @@ fn odom_at(odom: &[StampedPose], t: f64) -> Pose2 {
     )
 }
 
+/// One odometry pose per scan, at the scan's stamp.
+fn scan_time_odometry(log: &Log) -> Vec<StampedPose> {
+    log.scan_stamps
+        .iter()
+        .map(|&t| StampedPose {
+            stamp: t,
+            pose: odom_at(&log.odom, t),
+        })
+        .collect()
+}
+
 struct Result3 {
     scan_freiburg: RelationsReport,
     scan_cartographer: RelationsReport,
@@ -92,14 +103,7 @@ fn evaluate(name: &str, n_relations: usize) -> Result3 {
     let log = read_log(name);
     let rels = read_relations(require_dataset(&format!("relations/{name}.relations"))).unwrap();
     assert_eq!(rels.len(), n_relations);
-    let scan_traj: Vec<StampedPose> = log
-        .scan_stamps
-        .iter()
-        .map(|&t| StampedPose {
-            stamp: t,
-            pose: odom_at(&log.odom, t),
-        })
-        .collect();
+    let scan_traj = scan_time_odometry(&log);
     let o = RelationsOptions::default();
     let scan_freiburg = evaluate_relations(&scan_traj, &rels, RelationsVariant::Freiburg, &o);
     let scan_cartographer =
@@ -198,14 +202,7 @@ fn fr079_relations_are_motions_of_the_laser() {
         .filter(|r| (r.t2 - r.t1).abs() < 3.0 && r.motion.theta.abs() > 0.2)
         .collect();
     assert_eq!(rels.len(), 450);
-    let scan_traj: Vec<StampedPose> = log
-        .scan_stamps
-        .iter()
-        .map(|&t| StampedPose {
-            stamp: t,
-            pose: odom_at(&log.odom, t),
-        })
-        .collect();
+    let scan_traj = scan_time_odometry(&log);
     let error_at = |x: f64| {
         let o = RelationsOptions {
             sensor_offset: Pose2::new(x, 0.0, 0.0),

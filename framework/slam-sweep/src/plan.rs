@@ -183,75 +183,27 @@ mod tests {
 
     #[test]
     fn ids_depend_on_content_only() {
-        let a = run_id(
-            "tinySLAM",
-            "../t.toml",
-            "s",
-            &["a.b=1".into()],
-            "office",
-            "k",
-            3,
-        );
-        assert_eq!(
-            a,
+        let id = |settings: &str, set: &str, key: &str, seed: u64| {
             run_id(
                 "tinySLAM",
                 "../t.toml",
-                "s",
-                &["a.b=1".into()],
+                settings,
+                &[set.into()],
                 "office",
-                "k",
-                3
+                key,
+                seed,
             )
-        );
-        assert_ne!(
-            a,
-            run_id(
-                "tinySLAM",
-                "../t.toml",
-                "s",
-                &["a.b=2".into()],
-                "office",
-                "k",
-                3
-            )
-        );
-        assert_ne!(
-            a,
-            run_id(
-                "tinySLAM",
-                "../t.toml",
-                "s",
-                &["a.b=1".into()],
-                "office",
-                "k",
-                4
-            )
-        );
-        assert_ne!(
-            a,
-            run_id(
-                "tinySLAM",
-                "../t.toml",
-                "s",
-                &["a.b=1".into()],
-                "office",
-                "k2",
-                3
-            )
-        );
-        assert_ne!(
-            a,
-            run_id(
-                "tinySLAM",
-                "../t.toml",
-                "s2",
-                &["a.b=1".into()],
-                "office",
-                "k",
-                3
-            )
-        );
+        };
+        let a = id("s", "a.b=1", "k", 3);
+        assert_eq!(a, id("s", "a.b=1", "k", 3));
+        for other in [
+            id("s2", "a.b=1", "k", 3),
+            id("s", "a.b=2", "k", 3),
+            id("s", "a.b=1", "k2", 3),
+            id("s", "a.b=1", "k", 4),
+        ] {
+            assert_ne!(a, other);
+        }
         assert!(a.starts_with("tinySLAM--office--s3--"));
     }
 

@@ -117,9 +117,8 @@ impl Level {
                 outside as u32
             }
         };
-        if self.quads.is_empty() {
-            return self.sum4_cells(cells, (ox, oy), hu, wanted, outside, limit);
-        }
+        // Levels without quads take the per-cell path for every point.
+        let packed = !self.quads.is_empty();
         let mut s = [0u32; 4];
         let mut left = cells.len() as u64;
         for chunk in cells.chunks(CHUNK) {
@@ -127,7 +126,7 @@ impl Level {
             let (mut even, mut odd) = (0u32, 0u32);
             for &(x, y) in chunk {
                 let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
-                if lx < w && ly < h {
+                if packed && lx < w && ly < h {
                     let q = self.quads[(ly * w + lx) as usize];
                     even += q & LANES;
                     odd += (q >> 8) & LANES;
@@ -143,45 +142,6 @@ impl Level {
             s[2] += even >> 16;
             s[1] += odd & 0xFFFF;
             s[3] += odd >> 16;
-            left -= chunk.len() as u64;
-            let bound = 255 * left;
-            if (0..4).all(|c| !wanted[c] || s[c] as u64 + bound <= limit) {
-                return s;
-            }
-        }
-        s
-    }
-
-    /// [`Level::sum4`] on a level without quads: the four cells of a point by index.
-    fn sum4_cells(
-        &self,
-        cells: &[(i32, i32)],
-        (ox, oy): (i32, i32),
-        hu: u32,
-        wanted: [bool; 4],
-        outside: u8,
-        limit: u64,
-    ) -> [u32; 4] {
-        const CHUNK: usize = 16;
-        let (w, h) = (self.w as u32, self.h as u32);
-        let at = |lx: u32, ly: u32| -> u32 {
-            if lx < w && ly < h {
-                self.cells[(ly * w + lx) as usize] as u32
-            } else {
-                outside as u32
-            }
-        };
-        let mut s = [0u32; 4];
-        let mut left = cells.len() as u64;
-        for chunk in cells.chunks(CHUNK) {
-            for &(x, y) in chunk {
-                let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
-                let (lxh, lyh) = (lx.wrapping_add(hu), ly.wrapping_add(hu));
-                s[0] += at(lx, ly);
-                s[1] += at(lx, lyh);
-                s[2] += at(lxh, ly);
-                s[3] += at(lxh, lyh);
-            }
             left -= chunk.len() as u64;
             let bound = 255 * left;
             if (0..4).all(|c| !wanted[c] || s[c] as u64 + bound <= limit) {
