@@ -519,3 +519,28 @@ pub fn match_exhaustive(
     let score = to_score(best_sum, points.len());
     (score > o.min_score).then_some((best, score))
 }
+
+#[cfg(test)]
+impl PrecomputationStack {
+    /// Test access to the children sums and the single-candidate sum of a level.
+    pub(crate) fn children_sums_for_test(
+        &self,
+        level: usize,
+        cells: &[(i32, i32)],
+        at: (i32, i32),
+        wanted: [bool; 4],
+        limit: u64,
+    ) -> [u32; 4] {
+        self.sum4(level, cells, at, 1 << level, wanted, limit)
+    }
+
+    pub(crate) fn candidate_sum_for_test(
+        &self,
+        level: usize,
+        cells: &[(i32, i32)],
+        (dx, dy): (i32, i32),
+        limit: u64,
+    ) -> u64 {
+        self.sum(level, cells, dx, dy, limit)
+    }
+}

@@ -309,3 +309,39 @@ fn a_panic_in_a_background_match_is_raised_at_the_join() {
         .expect_err("the join must fail");
     assert_eq!(slam_core::error::panic_message(&*err), "pair 7 exploded");
 }
+
+/// The four children scored in one pass (packed cells on levels 2 and up, cell by cell below)
+/// give the sums of scoring each child alone, also for points beyond the grid; with a bar,
+/// a child's sum is exact when it beats the bar and at most the bar otherwise.
+#[test]
+fn children_scored_together_equal_children_scored_alone() {
+    let stack = PrecomputationStack::new(&random_grid(7).view(), 0.1, 6);
+    let mut rng = stream(9, &[2]);
+    let mut draw = |lo: i32, hi: i32| lo + ((hi - lo) as f64 * uniform01(&mut rng)) as i32;
+    for level in 0..5 {
+        let half = 1 << level;
+        for _ in 0..40 {
+            // 37 points, some beyond the 128 × 128 cells of the grid.
+            let cells: Vec<(i32, i32)> = (0..37).map(|_| (draw(-90, 90), draw(-90, 90))).collect();
+            let at = (draw(-20, 20), draw(-20, 20));
+            let alone: Vec<u64> = [(0, 0), (0, half), (half, 0), (half, half)]
+                .iter()
+                .map(|&(ox, oy)| {
+                    stack.candidate_sum_for_test(level, &cells, (at.0 + ox, at.1 + oy), 0)
+                })
+                .collect();
+            let all = [true; 4];
+            let together = stack.children_sums_for_test(level, &cells, at, all, 0);
+            assert_eq!(together.map(u64::from).to_vec(), alone, "level {level}");
+            let bar = alone.iter().sum::<u64>() / 4;
+            let pruned = stack.children_sums_for_test(level, &cells, at, all, bar);
+            for (c, &exact) in alone.iter().enumerate() {
+                if exact > bar {
+                    assert_eq!(pruned[c] as u64, exact);
+                } else {
+                    assert!(pruned[c] as u64 <= bar);
+                }
+            }
+        }
+    }
+}
