@@ -40,6 +40,11 @@ pub struct RunArgs {
     /// forward (FR079's odometry loses the direction of travel; docs/cartographer.md).
     #[arg(long)]
     pub odometry_direction_from_twist: bool,
+    /// The laser's pose on the robot base, `X,Y,THETA` (m, m, rad), instead of what the input
+    /// declares: for a log that does not say where its laser sits (Intel's laser is about
+    /// 0.07 m ahead of its wheels; docs/cartographer.md). A note in run.json says so.
+    #[arg(long, value_name = "X,Y,THETA", value_parser = parse_pose)]
+    pub laser_offset: Option<Pose2>,
     /// Evaluate against a relations file (Kümmerle et al. 2009), stored in run.json.
     #[arg(long)]
     pub relations: Option<PathBuf>,
@@ -61,7 +66,15 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
         max_scans: a.max_scans,
         direction_from_twist: a.odometry_direction_from_twist,
     };
-    let input = crate::input::load(a.input.as_deref(), &read, a.seed)?;
+    let mut input = crate::input::load(a.input.as_deref(), &read, a.seed)?;
+    if let Some(o) = a.laser_offset {
+        let was = input.log.laser_offset;
+        input.log.notes.push(format!(
+            "laser offset ({}, {}, {} rad) from --laser-offset; the input declared ({}, {}, {} rad)",
+            o.x, o.y, o.theta, was.x, was.y, was.theta
+        ));
+        input.log.laser_offset = o;
+    }
     for note in &input.log.notes {
         if !a.quiet {
             eprintln!("note: {note}");

@@ -382,4 +382,36 @@ fn relations_are_evaluated_at_the_laser_the_input_declares() {
             .args(["--laser-offset", "0.04,nan,0"]),
     );
     assert!(e.contains("X,Y,THETA"), "{e}");
+    // `slam run --laser-offset` declares the mounting instead of the input; the note and the
+    // relations evaluation follow it.
+    let declared = tempfile::tempdir().unwrap();
+    run_ok(
+        slam()
+            .arg("run")
+            .arg(repo().join("pipelines/odometry.toml"))
+            .arg("--input")
+            .arg(&bag)
+            .arg("--relations")
+            .arg(&rels)
+            .args([
+                "--laser-offset",
+                "0.1,0,0",
+                "--max-scans",
+                "600",
+                "--quiet",
+                "--out",
+            ])
+            .arg(declared.path()),
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(declared.path().join("run.json")).unwrap())
+            .unwrap();
+    assert_eq!(json["input"]["laser_offset"]["x"].as_f64(), Some(0.1));
+    let notes = json["input"]["notes"].to_string();
+    assert!(
+        notes.contains("from --laser-offset; the input declared (0.04, 0, 0 rad)"),
+        "{notes}"
+    );
+    let f = &json["evaluation"]["relations_freiburg"]["options"]["sensor_offset"];
+    assert_eq!(f["x"].as_f64(), Some(0.1), "{f}");
 }
