@@ -328,21 +328,26 @@ fn optimizer_fallback_replaces_an_uncertified_result_and_says_so() {
 fn relations_are_evaluated_at_the_laser_the_input_declares() {
     let bag = slam_core::datasets::require_dataset("bags/benchmark/fr079.orig.bag");
     let rels = slam_core::datasets::require_dataset("relations/fr079.relations");
-    let dir = tempfile::tempdir().unwrap();
-    run_ok(
-        slam()
-            .arg("run")
-            .arg(repo().join("pipelines/odometry.toml"))
-            .arg("--input")
-            .arg(&bag)
-            .arg("--relations")
-            .arg(&rels)
-            .args(["--max-scans", "600", "--quiet", "--out"])
-            .arg(dir.path()),
-    );
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("run.json")).unwrap())
-            .unwrap();
+    // The odometry pipeline on the first 600 scans: its output directory and run.json.
+    let odometry_run = |extra: &[&str]| {
+        let dir = tempfile::tempdir().unwrap();
+        run_ok(
+            slam()
+                .arg("run")
+                .arg(repo().join("pipelines/odometry.toml"))
+                .arg("--input")
+                .arg(&bag)
+                .arg("--relations")
+                .arg(&rels)
+                .args(extra)
+                .args(["--max-scans", "600", "--quiet", "--out"])
+                .arg(dir.path()),
+        );
+        let text = std::fs::read_to_string(dir.path().join("run.json")).unwrap();
+        let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+        (dir, json)
+    };
+    let (dir, json) = odometry_run(&[]);
     let f = &json["evaluation"]["relations_freiburg"];
     assert_eq!(
         f["options"]["sensor_offset"]["x"].as_f64(),
@@ -384,28 +389,7 @@ fn relations_are_evaluated_at_the_laser_the_input_declares() {
     assert!(e.contains("X,Y,THETA"), "{e}");
     // `slam run --laser-offset` declares the mounting instead of the input; the note and the
     // relations evaluation follow it.
-    let declared = tempfile::tempdir().unwrap();
-    run_ok(
-        slam()
-            .arg("run")
-            .arg(repo().join("pipelines/odometry.toml"))
-            .arg("--input")
-            .arg(&bag)
-            .arg("--relations")
-            .arg(&rels)
-            .args([
-                "--laser-offset",
-                "0.1,0,0",
-                "--max-scans",
-                "600",
-                "--quiet",
-                "--out",
-            ])
-            .arg(declared.path()),
-    );
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(declared.path().join("run.json")).unwrap())
-            .unwrap();
+    let (_declared, json) = odometry_run(&["--laser-offset", "0.1,0,0"]);
     assert_eq!(json["input"]["laser_offset"]["x"].as_f64(), Some(0.1));
     let notes = json["input"]["notes"].to_string();
     assert!(
