@@ -283,20 +283,25 @@ fn parse_pose(s: &str) -> Result<Pose2, String> {
 }
 
 /// The laser offset a run recorded in the `run.json` beside `trajectory`, if there is one.
-pub fn recorded_laser_offset(trajectory: &Path) -> Result<Option<Pose2>, String> {
+fn recorded_laser_offset(trajectory: &Path) -> Result<Option<Pose2>, String> {
     let json = trajectory.with_file_name("run.json");
     let Ok(text) = std::fs::read_to_string(&json) else {
         return Ok(None);
     };
     let v: serde_json::Value =
         serde_json::from_str(&text).map_err(|e| format!("{}: {e}", json.display()))?;
-    let o = &v["input"]["laser_offset"];
+    laser_offset_in(&v, &json)
+}
+
+/// `input.laser_offset` of a parsed `run.json` (read from `path`), if it has one.
+pub fn laser_offset_in(run_json: &serde_json::Value, path: &Path) -> Result<Option<Pose2>, String> {
+    let o = &run_json["input"]["laser_offset"];
     if o.is_null() {
         return Ok(None);
     }
     serde_json::from_value(o.clone())
         .map(Some)
-        .map_err(|e| format!("{}: input.laser_offset: {e}", json.display()))
+        .map_err(|e| format!("{}: input.laser_offset: {e}", path.display()))
 }
 
 pub fn eval(a: &EvalArgs) -> Result<(), String> {

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use clap::Args;
-use slam_core::StampedPose;
+use slam_core::{Pose2, StampedPose};
 use slam_eval::{RelationsOptions, RelationsVariant, read_relations, relation_errors};
 use slam_sweep::record::{self, Started};
 use slam_sweep::{PlanFile, RunRecord, RunSpec, Shard, Status, Trajectory, TrajectoryResult};
@@ -390,6 +390,8 @@ fn run_child(
     rec.seconds_per_scan = json["seconds_per_processed_scan"].as_f64();
     rec.peak_memory_mib = json["peak_memory_mib"].as_f64();
     rec.scans = json["scans"].as_u64().map(|n| n as usize);
+    // The run's own record of its input's laser mounting (every `slam run` writes it).
+    let laser_offset = crate::commands::laser_offset_in(&json, &json_path)?;
     let gt_path = match &run.ground_truth {
         Some(g) => Some(PathBuf::from(g)),
         None => Some(dir.join("ground_truth.tum")).filter(|p| p.exists()),
@@ -398,8 +400,14 @@ fn run_child(
         .map(|p| slam_io::read_tum(&p).map_err(|e| e.to_string()))
         .transpose()?;
     for t in run.trajectories() {
-        rec.results
-            .push(evaluate(&dir, t, run, gt.as_deref(), rpe_delta));
+        rec.results.push(evaluate(
+            &dir,
+            t,
+            run,
+            gt.as_deref(),
+            laser_offset,
+            rpe_delta,
+        ));
     }
     Ok(())
 }
@@ -462,6 +470,7 @@ fn evaluate(
     t: Trajectory,
     run: &RunSpec,
     gt: Option<&[StampedPose]>,
+    laser_offset: Option<Pose2>,
     rpe_delta: f64,
 ) -> TrajectoryResult {
     let mut res = TrajectoryResult {
@@ -469,7 +478,7 @@ fn evaluate(
         metrics: Default::default(),
         error: None,
     };
-    if let Err(e) = evaluate_into(dir, t, run, gt, rpe_delta, &mut res) {
+    if let Err(e) = evaluate_into(dir, t, run, gt, laser_offset, rpe_delta, &mut res) {
         res.error = Some(e);
     }
     res
@@ -480,6 +489,7 @@ fn evaluate_into(
     t: Trajectory,
     run: &RunSpec,
     gt: Option<&[StampedPose]>,
+    laser_offset: Option<Pose2>,
     rpe_delta: f64,
     res: &mut TrajectoryResult,
 ) -> Result<(), String> {
@@ -489,8 +499,7 @@ fn evaluate_into(
     let mut ev = Evaluation::default();
     let mut errors = String::from("# time distance error (m)\n");
     if let Some(r) = &run.relations {
-        // The run's own record of its input's laser mounting (every `slam run` writes it).
-        let offset = crate::commands::recorded_laser_offset(&dir.join(t.file()))?
+        let offset = laser_offset
             .ok_or_else(|| format!("{}: no input.laser_offset", dir.join("run.json").display()))?;
         ev.add_relations(&traj, Path::new(r), true, true, offset)?;
         let rels = read_relations(r).map_err(|e| e.to_string())?;
