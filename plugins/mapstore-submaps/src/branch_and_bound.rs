@@ -29,7 +29,7 @@ fn to_score(sum: u64, n: usize) -> f64 {
 }
 
 /// One level: a dense byte raster over cells [x0, x0 + w) × [y0, y0 + h).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 struct Level {
     x0: i32,
     y0: i32,
@@ -37,30 +37,20 @@ struct Level {
     h: i32,
     /// The bytes, row by row; empty once `quads` holds them.
     cells: Vec<u8>,
-    /// On the levels where most children are scored (see [`QUAD_LEVELS`]): at each cell, the
+    /// On the levels where most children are scored (see [`FIRST_QUAD_LEVEL`]): at each cell, the
     /// bytes of the four children's cells, (x, y), (x, y + half), (x + half, y) and
     /// (x + half, y + half) with half = 2^level, packed little-endian, so that a point costs
     /// one load for all four children instead of two cache lines.
     quads: Vec<u32>,
 }
 
-/// The levels that carry [`Level::quads`]. Measured on FR079 (first 2500 scans), children
-/// scored per level 0..=5: 0.07, 0.8, 13, 43, 36, 17 million. Levels 0 and 1 are not worth
-/// their memory (each level with quads holds four times its bytes).
-const QUAD_LEVELS: std::ops::Range<usize> = 2..usize::MAX;
+/// The first level that carries [`Level::quads`] (every level from it up to the top's child).
+/// Measured on FR079 (first 2500 scans), children scored per level 0..=5: 0.07, 0.8, 13, 43,
+/// 36, 17 million. Levels 0 and 1 are not worth their memory (each level with quads holds four
+/// times its bytes).
+const FIRST_QUAD_LEVEL: usize = 2;
 
 impl Level {
-    fn empty() -> Self {
-        Level {
-            x0: 0,
-            y0: 0,
-            w: 0,
-            h: 0,
-            cells: Vec::new(),
-            quads: Vec::new(),
-        }
-    }
-
     /// Byte sum of the cells at `cells` shifted by (dx, dy); `outside` beyond the level.
     /// Stops early, returning some sum ≤ `limit`, once the points left (at 255 each) could
     /// not lift the sum above `limit`: such a candidate is pruned whatever its exact sum.
@@ -254,10 +244,13 @@ impl PrecomputationStack {
         }
         // Children are scored on every level but the top.
         let below_top = levels.len() - 1;
-        for (i, level) in levels.iter_mut().enumerate().take(below_top) {
-            if QUAD_LEVELS.contains(&i) {
-                *level = std::mem::replace(level, Level::empty()).with_quads(1 << i, outside);
-            }
+        for (i, level) in levels
+            .iter_mut()
+            .enumerate()
+            .take(below_top)
+            .skip(FIRST_QUAD_LEVEL)
+        {
+            *level = std::mem::take(level).with_quads(1 << i, outside);
         }
         PrecomputationStack {
             levels,
@@ -365,12 +358,11 @@ fn sort_candidates(c: &mut [Candidate]) {
     });
 }
 
-/// The result of a match: the pose, its score and how many candidates were scored.
+/// The result of a match: the pose and its score.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BnbMatch {
     pub pose: Pose2,
     pub score: f64,
-    pub evaluations: u64,
 }
 
 fn to_pose(s: &Search, initial: &Pose2, res: f64, c: &Candidate) -> Pose2 {
@@ -434,7 +426,6 @@ pub fn search_bnb(
     let found = best.map(|best| BnbMatch {
         pose: to_pose(&s, initial, stack.resolution, &best),
         score: to_score(best.sum, n),
-        evaluations,
     });
     (found, evaluations)
 }

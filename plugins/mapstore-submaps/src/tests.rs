@@ -1,6 +1,6 @@
 use super::*;
 use crate::background::{Batch, PairMatch, PairTask, match_pair};
-use crate::branch_and_bound::{match_bnb, match_exhaustive};
+use crate::branch_and_bound::{match_bnb, match_exhaustive, search_bnb};
 use slam_core::grid::TiledGrid;
 use slam_core::params::ParamValues;
 use slam_core::rng::{stream, uniform01};
@@ -50,7 +50,8 @@ fn branch_and_bound_finds_the_exhaustive_optimum() {
             min_score: 0.2,
         };
         let initial = Pose2::new(0.1, -0.2, 0.3);
-        let bnb = match_bnb(&stack, &points, &initial, &o).expect("a match above 0.2");
+        let (found, evaluations) = search_bnb(&stack, &points, &initial, &o);
+        let bnb = found.expect("a match above 0.2");
         let (best, score) = match_exhaustive(&stack, &points, &initial, &o).expect("exists");
         assert!(
             (bnb.score - score).abs() < 1e-12,
@@ -58,7 +59,7 @@ fn branch_and_bound_finds_the_exhaustive_optimum() {
             bnb.score
         );
         assert!(best.contains(&bnb.pose), "seed {seed}: {:?}", bnb.pose);
-        assert!(bnb.evaluations > 0);
+        assert!(evaluations > 0);
     }
 }
 
