@@ -37,11 +37,25 @@ struct Level {
     h: i32,
     /// The bytes, row by row; empty once `quads` holds them.
     cells: Vec<u8>,
-    /// On the levels where most children are scored (see [`FIRST_QUAD_LEVEL`]): at each cell, the
-    /// bytes of the four children's cells, (x, y), (x, y + half), (x + half, y) and
-    /// (x + half, y + half) with half = 2^level, packed little-endian, so that a point costs
-    /// one load for all four children instead of two cache lines.
-    quads: Vec<u32>,
+    /// On the levels where most children are scored (see [`FIRST_QUAD_LEVEL`]), the bytes
+    /// packed for scoring four children at once (see [`Quads`]).
+    quads: Option<Quads>,
+}
+
+/// At each cell (x, y), the bytes of the four children's cells (x, y), (x, y + half),
+/// (x + half, y) and (x + half, y + half), half = 2^level, packed little-endian, so that a
+/// point costs one load for all four children instead of two cache lines. The raster reaches
+/// `half` cells below the level's on both axes, so that a point outside it has all four
+/// children outside the level, where each reads the outside byte.
+#[derive(Clone, Debug, Default)]
+struct Quads {
+    x0: i32,
+    y0: i32,
+    w: i32,
+    h: i32,
+    packed: Vec<u32>,
+    /// Four outside bytes: the quad of every point beyond the raster.
+    outside: u32,
 }
 
 /// The first level that carries [`Level::quads`] (every level from it up to the top's child).
@@ -50,13 +64,20 @@ struct Level {
 /// times its bytes).
 const FIRST_QUAD_LEVEL: usize = 2;
 
+/// Points summed between two checks of the early stop; 16 points of at most 255 also fit the
+/// 16-bit lanes of the packed sums.
+const CHUNK: usize = 16;
+
 impl Level {
     /// Byte sum of the cells at `cells` shifted by (dx, dy); `outside` beyond the level.
     /// Stops early, returning some sum ≤ `limit`, once the points left (at 255 each) could
     /// not lift the sum above `limit`: such a candidate is pruned whatever its exact sum.
     #[inline]
     fn sum(&self, cells: &[(i32, i32)], dx: i32, dy: i32, outside: u8, limit: u64) -> u32 {
-        const CHUNK: usize = 16;
+        if self.cells.is_empty() {
+            // A packed level (only children are scored there, except in tests).
+            return self.sum_by_cell(cells, dx, dy, outside, limit);
+        }
         let (ox, oy) = (dx - self.x0, dy - self.y0);
         let (w, h) = (self.w as u32, self.h as u32);
         let mut sum = 0u32;
@@ -65,7 +86,7 @@ impl Level {
             for &(x, y) in chunk {
                 let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
                 sum += if lx < w && ly < h {
-                    self.byte((ly * w + lx) as usize)
+                    self.cells[(ly * w + lx) as usize]
                 } else {
                     outside
                 } as u32;
@@ -78,14 +99,45 @@ impl Level {
         sum
     }
 
+    /// [`Level::sum`] through [`Level::get`], for either layout.
+    fn sum_by_cell(&self, cells: &[(i32, i32)], dx: i32, dy: i32, outside: u8, limit: u64) -> u32 {
+        let mut sum = 0u32;
+        let mut left = cells.len() as u64;
+        for chunk in cells.chunks(CHUNK) {
+            for &(x, y) in chunk {
+                sum += self.get(x + dx, y + dy, outside) as u32;
+            }
+            left -= chunk.len() as u64;
+            if sum as u64 + 255 * left <= limit {
+                return sum;
+            }
+        }
+        sum
+    }
+
     /// The byte sums of a candidate's four children, the cells shifted by (dx, dy),
     /// (dx, dy + half), (dx + half, dy) and (dx + half, dy + half), in one pass over the
-    /// points with one load of [`Level::quads`] each (half must be this level's 2^level). A
-    /// child not in `wanted` may hold any value. Stops early, as [`Level::sum`], once no
-    /// wanted child can exceed `limit` (each such sum is then ≤ `limit`); the sums of the
-    /// children still above it are exact.
+    /// points (half must be this level's 2^level). A child not in `wanted` may hold any
+    /// value. Stops early, as [`Level::sum`], once no wanted child can exceed `limit` (each
+    /// such sum is then ≤ `limit`); the sums of the children still above it are exact.
     #[inline]
     fn sum4(
+        &self,
+        cells: &[(i32, i32)],
+        at: (i32, i32),
+        half: i32,
+        wanted: [bool; 4],
+        outside: u8,
+        limit: u64,
+    ) -> [u32; 4] {
+        match &self.quads {
+            Some(q) => q.sum4(cells, at, wanted, limit),
+            None => self.sum4_by_cell(cells, at, half, wanted, outside, limit),
+        }
+    }
+
+    /// [`Level::sum4`] on a level without quads: four lookups per point.
+    fn sum4_by_cell(
         &self,
         cells: &[(i32, i32)],
         (dx, dy): (i32, i32),
@@ -94,71 +146,42 @@ impl Level {
         outside: u8,
         limit: u64,
     ) -> [u32; 4] {
-        // 16 points of at most 255 fit the 16-bit lanes of the packed sums.
-        const CHUNK: usize = 16;
-        const LANES: u32 = 0x00FF_00FF;
         let (ox, oy) = (dx - self.x0, dy - self.y0);
         let (w, h) = (self.w as u32, self.h as u32);
         let hu = half as u32;
         let at = |lx: u32, ly: u32| -> u32 {
             if lx < w && ly < h {
-                self.byte((ly * w + lx) as usize) as u32
+                self.cells[(ly * w + lx) as usize] as u32
             } else {
                 outside as u32
             }
         };
-        // Levels without quads take the per-cell path for every point.
-        let packed = !self.quads.is_empty();
         let mut s = [0u32; 4];
         let mut left = cells.len() as u64;
         for chunk in cells.chunks(CHUNK) {
-            // Children 0 and 2 in the even bytes, 1 and 3 in the odd ones.
-            let (mut even, mut odd) = (0u32, 0u32);
             for &(x, y) in chunk {
                 let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
-                if packed && lx < w && ly < h {
-                    let q = self.quads[(ly * w + lx) as usize];
-                    even += q & LANES;
-                    odd += (q >> 8) & LANES;
-                } else {
-                    let (lxh, lyh) = (lx.wrapping_add(hu), ly.wrapping_add(hu));
-                    s[0] += at(lx, ly);
-                    s[1] += at(lx, lyh);
-                    s[2] += at(lxh, ly);
-                    s[3] += at(lxh, lyh);
-                }
+                let (lxh, lyh) = (lx.wrapping_add(hu), ly.wrapping_add(hu));
+                s[0] += at(lx, ly);
+                s[1] += at(lx, lyh);
+                s[2] += at(lxh, ly);
+                s[3] += at(lxh, lyh);
             }
-            s[0] += even & 0xFFFF;
-            s[2] += even >> 16;
-            s[1] += odd & 0xFFFF;
-            s[3] += odd >> 16;
             left -= chunk.len() as u64;
-            let bound = 255 * left;
-            if (0..4).all(|c| !wanted[c] || s[c] as u64 + bound <= limit) {
+            if stop_early(&s, wanted, 255 * left, limit) {
                 return s;
             }
         }
         s
     }
 
-    /// The byte at a raster index, from whichever layout holds it.
-    #[inline]
-    fn byte(&self, i: usize) -> u8 {
-        if self.quads.is_empty() {
-            self.cells[i]
-        } else {
-            self.quads[i] as u8
-        }
-    }
-
-    /// Moves the bytes into [`Level::quads`] for children half = 2^level apart.
+    /// Packs the bytes into [`Level::quads`] for children half = 2^level apart.
     fn with_quads(mut self, half: i32, outside: u8) -> Self {
-        let (x0, y0) = (self.x0, self.y0);
-        let mut quads = Vec::with_capacity(self.cells.len());
-        for y in 0..self.h {
-            for x in 0..self.w {
-                let (ix, iy) = (x0 + x, y0 + y);
-                quads.push(u32::from_le_bytes([
+        let (x0, y0, w, h) = (self.x0 - half, self.y0 - half, self.w + half, self.h + half);
+        let mut packed = Vec::with_capacity((w * h) as usize);
+        for iy in y0..y0 + h {
+            for ix in x0..x0 + w {
+                packed.push(u32::from_le_bytes([
                     self.get(ix, iy, outside),
                     self.get(ix, iy + half, outside),
                     self.get(ix + half, iy, outside),
@@ -166,20 +189,79 @@ impl Level {
                 ]));
             }
         }
-        self.quads = quads;
+        self.quads = Some(Quads {
+            x0,
+            y0,
+            w,
+            h,
+            packed,
+            outside: u32::from_le_bytes([outside; 4]),
+        });
         self.cells = Vec::new();
         self
     }
 
+    /// The byte of cell (ix, iy), from whichever layout holds it.
     #[inline]
     fn get(&self, ix: i32, iy: i32, outside: u8) -> u8 {
         let (x, y) = ((ix - self.x0) as u32, (iy - self.y0) as u32);
-        if x < self.w as u32 && y < self.h as u32 {
-            self.byte((y * self.w as u32 + x) as usize)
-        } else {
-            outside
+        if x >= self.w as u32 || y >= self.h as u32 {
+            return outside;
+        }
+        match &self.quads {
+            None => self.cells[(y * self.w as u32 + x) as usize],
+            // The level lies inside the quads' raster; a cell is its quad's first byte.
+            Some(q) => q.packed[((iy - q.y0) * q.w + (ix - q.x0)) as usize] as u8,
         }
     }
+}
+
+impl Quads {
+    /// [`Level::sum4`] with one load per point. The children's sums run in two registers,
+    /// 0 and 2 in the even bytes' 16-bit lanes, 1 and 3 in the odd ones', and are added to
+    /// the totals after each chunk.
+    #[inline]
+    fn sum4(
+        &self,
+        cells: &[(i32, i32)],
+        (dx, dy): (i32, i32),
+        wanted: [bool; 4],
+        limit: u64,
+    ) -> [u32; 4] {
+        const LANES: u32 = 0x00FF_00FF;
+        let (ox, oy) = (dx - self.x0, dy - self.y0);
+        let (w, h) = (self.w as u32, self.h as u32);
+        let mut s = [0u32; 4];
+        let mut left = cells.len() as u64;
+        for chunk in cells.chunks(CHUNK) {
+            let (mut even, mut odd) = (0u32, 0u32);
+            for &(x, y) in chunk {
+                let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
+                let q = if lx < w && ly < h {
+                    self.packed[(ly * w + lx) as usize]
+                } else {
+                    self.outside
+                };
+                even += q & LANES;
+                odd += (q >> 8) & LANES;
+            }
+            s[0] += even & 0xFFFF;
+            s[2] += even >> 16;
+            s[1] += odd & 0xFFFF;
+            s[3] += odd >> 16;
+            left -= chunk.len() as u64;
+            if stop_early(&s, wanted, 255 * left, limit) {
+                return s;
+            }
+        }
+        s
+    }
+}
+
+/// Whether no wanted child can exceed `limit` with at most `bound` more.
+#[inline]
+fn stop_early(s: &[u32; 4], wanted: [bool; 4], bound: u64, limit: u64) -> bool {
+    (0..4).all(|c| !wanted[c] || s[c] as u64 + bound <= limit)
 }
 
 /// The precomputation grids of one submap.
@@ -215,7 +297,7 @@ impl PrecomputationStack {
             w,
             h,
             cells,
-            quads: Vec::new(),
+            quads: None,
         }];
         for i in 1..depth.max(1) {
             let prev = levels.last().expect("level 0 exists");
@@ -239,7 +321,7 @@ impl PrecomputationStack {
                 w,
                 h,
                 cells,
-                quads: Vec::new(),
+                quads: None,
             });
         }
         // Children are scored on every level but the top.
@@ -267,7 +349,7 @@ impl PrecomputationStack {
     pub fn bytes(&self) -> usize {
         self.levels
             .iter()
-            .map(|l| l.cells.len() + 4 * l.quads.len())
+            .map(|l| l.cells.len() + l.quads.as_ref().map_or(0, |q| 4 * q.packed.len()))
             .sum()
     }
 
