@@ -72,25 +72,37 @@ impl Level {
     /// Byte sum of the cells at `cells` shifted by (dx, dy); `outside` beyond the level.
     /// Stops early, returning some sum ≤ `limit`, once the points left (at 255 each) could
     /// not lift the sum above `limit`: such a candidate is pruned whatever its exact sum.
+    /// Writes the sum of each [`CHUNK`] of points into `chunks` (complete when the sum is
+    /// exact): the bound its children are scored against.
     #[inline]
-    fn sum(&self, cells: &[(i32, i32)], dx: i32, dy: i32, outside: u8, limit: u64) -> u32 {
+    fn sum(
+        &self,
+        cells: &[(i32, i32)],
+        (dx, dy): (i32, i32),
+        outside: u8,
+        limit: u64,
+        chunks: &mut [u32],
+    ) -> u32 {
         if self.cells.is_empty() {
             // A packed level (only children are scored there, except in tests).
-            return self.sum_by_cell(cells, dx, dy, outside, limit);
+            return self.sum_by_cell(cells, (dx, dy), outside, limit, chunks);
         }
         let (ox, oy) = (dx - self.x0, dy - self.y0);
         let (w, h) = (self.w as u32, self.h as u32);
         let mut sum = 0u32;
         let mut left = cells.len() as u64;
-        for chunk in cells.chunks(CHUNK) {
+        for (chunk, out) in cells.chunks(CHUNK).zip(chunks.iter_mut()) {
+            let mut part = 0u32;
             for &(x, y) in chunk {
                 let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
-                sum += if lx < w && ly < h {
+                part += if lx < w && ly < h {
                     self.cells[(ly * w + lx) as usize]
                 } else {
                     outside
                 } as u32;
             }
+            *out = part;
+            sum += part;
             left -= chunk.len() as u64;
             if sum as u64 + 255 * left <= limit {
                 return sum;
@@ -100,13 +112,22 @@ impl Level {
     }
 
     /// [`Level::sum`] through [`Level::get`], for either layout.
-    fn sum_by_cell(&self, cells: &[(i32, i32)], dx: i32, dy: i32, outside: u8, limit: u64) -> u32 {
+    fn sum_by_cell(
+        &self,
+        cells: &[(i32, i32)],
+        (dx, dy): (i32, i32),
+        outside: u8,
+        limit: u64,
+        chunks: &mut [u32],
+    ) -> u32 {
         let mut sum = 0u32;
         let mut left = cells.len() as u64;
-        for chunk in cells.chunks(CHUNK) {
-            for &(x, y) in chunk {
-                sum += self.get(x + dx, y + dy, outside) as u32;
-            }
+        for (chunk, out) in cells.chunks(CHUNK).zip(chunks.iter_mut()) {
+            *out = chunk
+                .iter()
+                .map(|&(x, y)| self.get(x + dx, y + dy, outside) as u32)
+                .sum();
+            sum += *out;
             left -= chunk.len() as u64;
             if sum as u64 + 255 * left <= limit {
                 return sum;
@@ -118,8 +139,15 @@ impl Level {
     /// The byte sums of a candidate's four children, the cells shifted by (dx, dy),
     /// (dx, dy + half), (dx + half, dy) and (dx + half, dy + half), in one pass over the
     /// points (half must be this level's 2^level). A child not in `wanted` may hold any
-    /// value. Stops early, as [`Level::sum`], once no wanted child can exceed `limit` (each
-    /// such sum is then ≤ `limit`); the sums of the children still above it are exact.
+    /// value. Child c's chunk sums go to `out[c * n .. (c + 1) * n]`, n the number of
+    /// chunks.
+    ///
+    /// Stops early once no wanted child can exceed `limit` (each such sum is then ≤
+    /// `limit`); the sums of the children still above it are exact. The bound is the
+    /// parent's: a point's byte on the parent's level is the maximum over a window that
+    /// holds the child's, so a child's sum over the chunks not yet read is at most the
+    /// parent's sum over them.
+    #[allow(clippy::too_many_arguments)]
     #[inline]
     fn sum4(
         &self,
@@ -129,14 +157,17 @@ impl Level {
         wanted: [bool; 4],
         outside: u8,
         limit: u64,
+        parent: Parent<'_>,
+        out: &mut [u32],
     ) -> [u32; 4] {
         match &self.quads {
-            Some(q) => q.sum4(cells, at, wanted, limit),
-            None => self.sum4_by_cell(cells, at, half, wanted, outside, limit),
+            Some(q) => q.sum4(cells, at, wanted, limit, parent, out),
+            None => self.sum4_by_cell(cells, at, half, wanted, outside, limit, parent, out),
         }
     }
 
     /// [`Level::sum4`] on a level without quads: four lookups per point.
+    #[allow(clippy::too_many_arguments)]
     fn sum4_by_cell(
         &self,
         cells: &[(i32, i32)],
@@ -145,6 +176,8 @@ impl Level {
         wanted: [bool; 4],
         outside: u8,
         limit: u64,
+        parent: Parent<'_>,
+        out: &mut [u32],
     ) -> [u32; 4] {
         let (ox, oy) = (dx - self.x0, dy - self.y0);
         let (w, h) = (self.w as u32, self.h as u32);
@@ -156,19 +189,25 @@ impl Level {
                 outside as u32
             }
         };
+        let n = parent.chunks.len();
         let mut s = [0u32; 4];
-        let mut left = cells.len() as u64;
-        for chunk in cells.chunks(CHUNK) {
+        let mut rest = parent.sum;
+        for (j, chunk) in cells.chunks(CHUNK).enumerate() {
+            let mut part = [0u32; 4];
             for &(x, y) in chunk {
                 let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
                 let (lxh, lyh) = (lx.wrapping_add(hu), ly.wrapping_add(hu));
-                s[0] += at(lx, ly);
-                s[1] += at(lx, lyh);
-                s[2] += at(lxh, ly);
-                s[3] += at(lxh, lyh);
+                part[0] += at(lx, ly);
+                part[1] += at(lx, lyh);
+                part[2] += at(lxh, ly);
+                part[3] += at(lxh, lyh);
             }
-            left -= chunk.len() as u64;
-            if stop_early(&s, wanted, 255 * left, limit) {
+            for c in 0..4 {
+                out[c * n + j] = part[c];
+                s[c] += part[c];
+            }
+            rest -= parent.chunks[j] as u64;
+            if stop_early(&s, wanted, rest, limit) {
                 return s;
             }
         }
@@ -227,13 +266,16 @@ impl Quads {
         (dx, dy): (i32, i32),
         wanted: [bool; 4],
         limit: u64,
+        parent: Parent<'_>,
+        out: &mut [u32],
     ) -> [u32; 4] {
         const LANES: u32 = 0x00FF_00FF;
         let (ox, oy) = (dx - self.x0, dy - self.y0);
         let (w, h) = (self.w as u32, self.h as u32);
+        let n = parent.chunks.len();
         let mut s = [0u32; 4];
-        let mut left = cells.len() as u64;
-        for chunk in cells.chunks(CHUNK) {
+        let mut rest = parent.sum;
+        for (j, chunk) in cells.chunks(CHUNK).enumerate() {
             let (mut even, mut odd) = (0u32, 0u32);
             for &(x, y) in chunk {
                 let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
@@ -245,17 +287,25 @@ impl Quads {
                 even += q & LANES;
                 odd += (q >> 8) & LANES;
             }
-            s[0] += even & 0xFFFF;
-            s[2] += even >> 16;
-            s[1] += odd & 0xFFFF;
-            s[3] += odd >> 16;
-            left -= chunk.len() as u64;
-            if stop_early(&s, wanted, 255 * left, limit) {
+            let part = [even & 0xFFFF, odd & 0xFFFF, even >> 16, odd >> 16];
+            for c in 0..4 {
+                out[c * n + j] = part[c];
+                s[c] += part[c];
+            }
+            rest -= parent.chunks[j] as u64;
+            if stop_early(&s, wanted, rest, limit) {
                 return s;
             }
         }
         s
     }
+}
+
+/// The candidate whose children are scored: its exact byte sum and its chunk sums.
+#[derive(Clone, Copy, Debug)]
+struct Parent<'a> {
+    sum: u64,
+    chunks: &'a [u32],
 }
 
 /// Whether no wanted child can exceed `limit` with at most `bound` more.
@@ -353,13 +403,22 @@ impl PrecomputationStack {
             .sum()
     }
 
-    /// A candidate's byte sum on `level`, exact when it exceeds `limit` (see [`Level::sum`]).
+    /// A candidate's byte sum on `level`, exact when it exceeds `limit`, and its chunk sums
+    /// (see [`Level::sum`]).
     #[inline]
-    fn sum(&self, level: usize, cells: &[(i32, i32)], dx: i32, dy: i32, limit: u64) -> u64 {
-        self.levels[level].sum(cells, dx, dy, self.outside, limit) as u64
+    fn sum(
+        &self,
+        level: usize,
+        cells: &[(i32, i32)],
+        at: (i32, i32),
+        limit: u64,
+        chunks: &mut [u32],
+    ) -> u64 {
+        self.levels[level].sum(cells, at, self.outside, limit, chunks) as u64
     }
 
     /// The four children's byte sums on `level` (see [`Level::sum4`]).
+    #[allow(clippy::too_many_arguments)]
     #[inline]
     fn sum4(
         &self,
@@ -369,8 +428,10 @@ impl PrecomputationStack {
         half: i32,
         wanted: [bool; 4],
         limit: u64,
+        parent: Parent<'_>,
+        out: &mut [u32],
     ) -> [u32; 4] {
-        self.levels[level].sum4(cells, at, half, wanted, self.outside, limit)
+        self.levels[level].sum4(cells, at, half, wanted, self.outside, limit, parent, out)
     }
 }
 
@@ -427,6 +488,17 @@ struct Candidate {
     dx: i32,
     dy: i32,
     sum: u64,
+    /// Where its chunk sums start in the search's [`Chunks`] (valid while its parent's
+    /// children are searched).
+    chunks: usize,
+}
+
+/// The chunk sums of the candidates a search holds, as a stack: the top level's first, then
+/// four children's per level of the branch being searched.
+struct Chunks {
+    /// Chunks per candidate.
+    n: usize,
+    sums: Vec<u32>,
 }
 
 /// Sorts by score, best first; ties in (scan, dx, dy) order so the search is deterministic.
@@ -487,16 +559,28 @@ pub fn search_bnb(
         .floor() as u64;
     let mut evaluations = 0u64;
     let mut candidates = Vec::new();
+    let mut chunks = Chunks {
+        n: n.div_ceil(CHUNK),
+        sums: Vec::new(),
+    };
+    let mut scratch = vec![0u32; chunks.n];
     for (scan, cells) in s.scans.iter().enumerate() {
         let mut dx = -s.n_lin;
         while dx <= s.n_lin {
             let mut dy = -s.n_lin;
             while dy <= s.n_lin {
                 evaluations += 1;
-                let sum = stack.sum(top, cells, dx, dy, min_sum);
+                let sum = stack.sum(top, cells, (dx, dy), min_sum, &mut scratch);
                 // Candidates at or below min_score are never expanded.
                 if sum > min_sum {
-                    candidates.push(Candidate { scan, dx, dy, sum });
+                    candidates.push(Candidate {
+                        scan,
+                        dx,
+                        dy,
+                        sum,
+                        chunks: chunks.sums.len(),
+                    });
+                    chunks.sums.extend_from_slice(&scratch);
                 }
                 dy += stride;
             }
@@ -504,7 +588,15 @@ pub fn search_bnb(
         }
     }
     sort_candidates(&mut candidates);
-    let best = branch(stack, &s, &candidates, top, min_sum, &mut evaluations);
+    let best = branch(
+        stack,
+        &s,
+        &candidates,
+        top,
+        min_sum,
+        &mut chunks,
+        &mut evaluations,
+    );
     let found = best.map(|best| BnbMatch {
         pose: to_pose(&s, initial, stack.resolution, &best),
         score: to_score(best.sum, n),
@@ -518,6 +610,7 @@ fn branch(
     candidates: &[Candidate],
     depth: usize,
     min_sum: u64,
+    chunks: &mut Chunks,
     evaluations: &mut u64,
 ) -> Option<Candidate> {
     if depth == 0 {
@@ -533,7 +626,27 @@ fn branch(
         // The children inside the window, in (dx, dy) order as Cartographer generates them.
         let (x_in, y_in) = (c.dx + half <= s.n_lin, c.dy + half <= s.n_lin);
         let wanted = [true, y_in, x_in, x_in && y_in];
-        let sums = stack.sum4(depth - 1, &s.scans[c.scan], (c.dx, c.dy), half, wanted, bar);
+        let n = chunks.n;
+        let base = chunks.sums.len();
+        chunks.sums.resize(base + 4 * n, 0);
+        let (held, out) = chunks.sums.split_at_mut(base);
+        let parent = Parent {
+            sum: c.sum,
+            chunks: &held[c.chunks..c.chunks + n],
+        };
+        let cells = &s.scans[c.scan];
+        let sums = stack.sum4(
+            depth - 1,
+            cells,
+            (c.dx, c.dy),
+            half,
+            wanted,
+            bar,
+            parent,
+            out,
+        );
+        // Only the children above the bar are searched (a pruned one could not win), so only
+        // they are kept and sorted.
         let mut children = [c; 4];
         let mut k = 0;
         for (i, (ox, oy)) in [(0, 0), (0, half), (half, 0), (half, half)]
@@ -541,19 +654,24 @@ fn branch(
             .enumerate()
         {
             if wanted[i] {
-                children[k] = Candidate {
-                    scan: c.scan,
-                    dx: c.dx + ox,
-                    dy: c.dy + oy,
-                    sum: sums[i] as u64,
-                };
-                k += 1;
+                *evaluations += 1;
+                if sums[i] as u64 > bar {
+                    children[k] = Candidate {
+                        scan: c.scan,
+                        dx: c.dx + ox,
+                        dy: c.dy + oy,
+                        sum: sums[i] as u64,
+                        chunks: base + i * n,
+                    };
+                    k += 1;
+                }
             }
         }
-        *evaluations += k as u64;
         let children = &mut children[..k];
         sort_candidates(children);
-        if let Some(b) = branch(stack, s, children, depth - 1, bar, evaluations) {
+        let found = branch(stack, s, children, depth - 1, bar, chunks, evaluations);
+        chunks.sums.truncate(base);
+        if let Some(b) = found {
             bar = b.sum;
             best = Some(b);
         }
@@ -572,13 +690,20 @@ pub fn match_exhaustive(
         return None;
     }
     let s = discretize(stack, points, initial, o);
+    let mut scratch = vec![0u32; points.len().div_ceil(CHUNK)];
     let mut best_sum = 0u64;
     let mut best: Vec<Pose2> = Vec::new();
     for (scan, cells) in s.scans.iter().enumerate() {
         for dx in -s.n_lin..=s.n_lin {
             for dy in -s.n_lin..=s.n_lin {
-                let sum = stack.sum(0, cells, dx, dy, 0);
-                let c = Candidate { scan, dx, dy, sum };
+                let sum = stack.sum(0, cells, (dx, dy), 0, &mut scratch);
+                let c = Candidate {
+                    scan,
+                    dx,
+                    dy,
+                    sum,
+                    chunks: 0,
+                };
                 if sum > best_sum {
                     best_sum = sum;
                     best.clear();
@@ -595,7 +720,8 @@ pub fn match_exhaustive(
 
 #[cfg(test)]
 impl PrecomputationStack {
-    /// Test access to the children sums and the single-candidate sum of a level.
+    /// Test access to the children sums of a level, scored against their parent on the level
+    /// above, with the children's chunk sums.
     pub(crate) fn children_sums_for_test(
         &self,
         level: usize,
@@ -603,17 +729,37 @@ impl PrecomputationStack {
         at: (i32, i32),
         wanted: [bool; 4],
         limit: u64,
-    ) -> [u32; 4] {
-        self.sum4(level, cells, at, 1 << level, wanted, limit)
+    ) -> ([u32; 4], Vec<u32>) {
+        let n = cells.len().div_ceil(CHUNK);
+        let mut chunks = vec![0; n];
+        let sum = self.sum(level + 1, cells, at, 0, &mut chunks);
+        let parent = Parent {
+            sum,
+            chunks: &chunks,
+        };
+        let mut out = vec![0; 4 * n];
+        let sums = self.sum4(
+            level,
+            cells,
+            at,
+            1 << level,
+            wanted,
+            limit,
+            parent,
+            &mut out,
+        );
+        (sums, out)
     }
 
+    /// Test access to a single candidate's sum on a level.
     pub(crate) fn candidate_sum_for_test(
         &self,
         level: usize,
         cells: &[(i32, i32)],
-        (dx, dy): (i32, i32),
+        at: (i32, i32),
         limit: u64,
     ) -> u64 {
-        self.sum(level, cells, dx, dy, limit)
+        let mut chunks = vec![0; cells.len().div_ceil(CHUNK)];
+        self.sum(level, cells, at, limit, &mut chunks)
     }
 }

@@ -332,10 +332,17 @@ fn children_scored_together_equal_children_scored_alone() {
                 })
                 .collect();
             let all = [true; 4];
-            let together = stack.children_sums_for_test(level, &cells, at, all, 0);
+            let (together, chunks) = stack.children_sums_for_test(level, &cells, at, all, 0);
             assert_eq!(together.map(u64::from).to_vec(), alone, "level {level}");
+            // Each child's chunk sums add up to its sum: what its own children are bounded by.
+            for (c, chunk) in chunks.chunks(chunks.len() / 4).enumerate() {
+                assert_eq!(chunk.iter().map(|&v| v as u64).sum::<u64>(), alone[c]);
+            }
+            // A child never scores above its parent on the level above.
+            let parent = stack.candidate_sum_for_test(level + 1, &cells, at, 0);
+            assert!(alone.iter().all(|&c| c <= parent), "level {level}");
             let bar = alone.iter().sum::<u64>() / 4;
-            let pruned = stack.children_sums_for_test(level, &cells, at, all, bar);
+            let (pruned, _) = stack.children_sums_for_test(level, &cells, at, all, bar);
             for (c, &exact) in alone.iter().enumerate() {
                 if exact > bar {
                     assert_eq!(pruned[c] as u64, exact);
