@@ -7,8 +7,9 @@ use serde::Serialize;
 use slam_core::{Pose2, StampedPose};
 use slam_engine::RunOutput;
 use slam_eval::{
-    AteOptions, AteReport, DeltaUnit, RelationsOptions, RelationsReport, RelationsVariant,
-    RpeOptions, RpeReport, evaluate_ate, evaluate_relations, evaluate_rpe, read_relations,
+    AteOptions, AteReport, DeltaUnit, Relation, RelationsOptions, RelationsReport,
+    RelationsVariant, RpeOptions, RpeReport, evaluate_ate, evaluate_relations, evaluate_rpe,
+    read_relations,
 };
 use slam_host::Registry;
 use slam_io::{OccupancyImage, atomic_write, write_map_png, write_map_server, write_tum};
@@ -43,6 +44,20 @@ impl Evaluation {
         laser_offset: Pose2,
     ) -> Result<(), String> {
         let rels = read_relations(file).map_err(|e| e.to_string())?;
+        self.add_read_relations(traj, &rels, file, freiburg, cartographer, laser_offset);
+        Ok(())
+    }
+
+    /// [`Evaluation::add_relations`] with the relations already read from `file`.
+    pub fn add_read_relations(
+        &mut self,
+        traj: &[StampedPose],
+        rels: &[Relation],
+        file: &Path,
+        freiburg: bool,
+        cartographer: bool,
+        laser_offset: Pose2,
+    ) {
         let opts = RelationsOptions {
             sensor_offset: laser_offset,
             ..RelationsOptions::default()
@@ -51,7 +66,7 @@ impl Evaluation {
         if freiburg {
             self.relations_freiburg = Some(evaluate_relations(
                 traj,
-                &rels,
+                rels,
                 RelationsVariant::Freiburg,
                 &opts,
             ));
@@ -59,12 +74,11 @@ impl Evaluation {
         if cartographer {
             self.relations_cartographer = Some(evaluate_relations(
                 traj,
-                &rels,
+                rels,
                 RelationsVariant::Cartographer,
                 &opts,
             ));
         }
-        Ok(())
     }
 
     /// ATE, then RPE over `rpe_delta` metres of travel, against a ground-truth trajectory.

@@ -501,8 +501,8 @@ fn evaluate_into(
     if let Some(r) = &run.relations {
         let offset = laser_offset
             .ok_or_else(|| format!("{}: no input.laser_offset", dir.join("run.json").display()))?;
-        ev.add_relations(&traj, Path::new(r), true, true, offset)?;
         let rels = read_relations(r).map_err(|e| e.to_string())?;
+        ev.add_read_relations(&traj, &rels, Path::new(r), true, true, offset);
         let opts = RelationsOptions {
             sensor_offset: offset,
             ..RelationsOptions::default()
