@@ -89,9 +89,7 @@ impl Level {
         }
         let (ox, oy) = (dx - self.x0, dy - self.y0);
         let (w, h) = (self.w as u32, self.h as u32);
-        let mut sum = 0u32;
-        let mut left = cells.len() as u64;
-        for (chunk, out) in cells.chunks(CHUNK).zip(chunks.iter_mut()) {
+        sum_chunks(cells, limit, chunks, |chunk| {
             let mut part = 0u32;
             for &(x, y) in chunk {
                 let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
@@ -101,14 +99,8 @@ impl Level {
                     outside
                 } as u32;
             }
-            *out = part;
-            sum += part;
-            left -= chunk.len() as u64;
-            if sum as u64 + 255 * left <= limit {
-                return sum;
-            }
-        }
-        sum
+            part
+        })
     }
 
     /// [`Level::sum`] through [`Level::get`], for either layout.
@@ -120,20 +112,12 @@ impl Level {
         limit: u64,
         chunks: &mut [u32],
     ) -> u32 {
-        let mut sum = 0u32;
-        let mut left = cells.len() as u64;
-        for (chunk, out) in cells.chunks(CHUNK).zip(chunks.iter_mut()) {
-            *out = chunk
+        sum_chunks(cells, limit, chunks, |chunk| {
+            chunk
                 .iter()
                 .map(|&(x, y)| self.get(x + dx, y + dy, outside) as u32)
-                .sum();
-            sum += *out;
-            left -= chunk.len() as u64;
-            if sum as u64 + 255 * left <= limit {
-                return sum;
-            }
-        }
-        sum
+                .sum()
+        })
     }
 
     /// The byte sums of a candidate's four children, the cells shifted by (dx, dy),
@@ -189,10 +173,7 @@ impl Level {
                 outside as u32
             }
         };
-        let n = parent.chunks.len();
-        let mut s = [0u32; 4];
-        let mut rest = parent.sum;
-        for (j, chunk) in cells.chunks(CHUNK).enumerate() {
+        sum4_chunks(cells, wanted, limit, parent, out, |chunk| {
             let mut part = [0u32; 4];
             for &(x, y) in chunk {
                 let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
@@ -202,16 +183,8 @@ impl Level {
                 part[2] += at(lxh, ly);
                 part[3] += at(lxh, lyh);
             }
-            for c in 0..4 {
-                out[c * n + j] = part[c];
-                s[c] += part[c];
-            }
-            rest -= parent.chunks[j] as u64;
-            if stop_early(&s, wanted, rest, limit) {
-                return s;
-            }
-        }
-        s
+            part
+        })
     }
 
     /// Packs the bytes into [`Level::quads`] for children half = 2^level apart.
@@ -272,10 +245,7 @@ impl Quads {
         const LANES: u32 = 0x00FF_00FF;
         let (ox, oy) = (dx - self.x0, dy - self.y0);
         let (w, h) = (self.w as u32, self.h as u32);
-        let n = parent.chunks.len();
-        let mut s = [0u32; 4];
-        let mut rest = parent.sum;
-        for (j, chunk) in cells.chunks(CHUNK).enumerate() {
+        sum4_chunks(cells, wanted, limit, parent, out, |chunk| {
             let (mut even, mut odd) = (0u32, 0u32);
             for &(x, y) in chunk {
                 let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
@@ -287,18 +257,58 @@ impl Quads {
                 even += q & LANES;
                 odd += (q >> 8) & LANES;
             }
-            let part = [even & 0xFFFF, odd & 0xFFFF, even >> 16, odd >> 16];
-            for c in 0..4 {
-                out[c * n + j] = part[c];
-                s[c] += part[c];
-            }
-            rest -= parent.chunks[j] as u64;
-            if stop_early(&s, wanted, rest, limit) {
-                return s;
-            }
-        }
-        s
+            [even & 0xFFFF, odd & 0xFFFF, even >> 16, odd >> 16]
+        })
     }
+}
+
+/// The chunk loop of [`Level::sum`]: `part` sums one chunk; the stop is at 255 per point left.
+#[inline(always)]
+fn sum_chunks(
+    cells: &[(i32, i32)],
+    limit: u64,
+    chunks: &mut [u32],
+    mut part: impl FnMut(&[(i32, i32)]) -> u32,
+) -> u32 {
+    let mut sum = 0u32;
+    let mut left = cells.len() as u64;
+    for (chunk, out) in cells.chunks(CHUNK).zip(chunks.iter_mut()) {
+        *out = part(chunk);
+        sum += *out;
+        left -= chunk.len() as u64;
+        if sum as u64 + 255 * left <= limit {
+            return sum;
+        }
+    }
+    sum
+}
+
+/// The chunk loop of [`Level::sum4`]: `part` sums one chunk for the four children; the stop
+/// is at the parent's sum over the chunks left.
+#[inline(always)]
+fn sum4_chunks(
+    cells: &[(i32, i32)],
+    wanted: [bool; 4],
+    limit: u64,
+    parent: Parent<'_>,
+    out: &mut [u32],
+    mut part: impl FnMut(&[(i32, i32)]) -> [u32; 4],
+) -> [u32; 4] {
+    let n = parent.chunks.len();
+    let mut s = [0u32; 4];
+    let mut rest = parent.sum;
+    for (j, chunk) in cells.chunks(CHUNK).enumerate() {
+        let p = part(chunk);
+        for c in 0..4 {
+            out[c * n + j] = p[c];
+            s[c] += p[c];
+        }
+        rest -= parent.chunks[j] as u64;
+        if (0..4).all(|c| !wanted[c] || s[c] as u64 + rest <= limit) {
+            return s;
+        }
+    }
+    s
 }
 
 /// The candidate whose children are scored: its exact byte sum and its chunk sums.
@@ -306,12 +316,6 @@ impl Quads {
 struct Parent<'a> {
     sum: u64,
     chunks: &'a [u32],
-}
-
-/// Whether no wanted child can exceed `limit` with at most `bound` more.
-#[inline]
-fn stop_early(s: &[u32; 4], wanted: [bool; 4], bound: u64, limit: u64) -> bool {
-    (0..4).all(|c| !wanted[c] || s[c] as u64 + bound <= limit)
 }
 
 /// The precomputation grids of one submap.
