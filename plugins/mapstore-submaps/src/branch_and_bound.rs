@@ -6,6 +6,11 @@
 //! up, as one byte (probability [0.1, 0.9] ↦ 0..=255, as `PrecomputationGrid2D`). A candidate
 //! at depth d covers the 2ᵈ × 2ᵈ offsets from its own, so its score on level d bounds every
 //! offset below it; level 0 is the grid itself.
+//!
+//! The sums stop early when they cannot matter: a top-level candidate once the points left,
+//! at 255 each, could not lift it above the bar, and a child once its parent's sum over the
+//! points left could not (a child's byte never exceeds its parent's). Either way the stopped
+//! candidate would have been pruned, so the search finds what the exhaustive one finds.
 
 use matcher_least_squares::correlative::angular_step;
 use matcher_least_squares::dense::{DenseWindow, floor_i32};
