@@ -93,16 +93,10 @@ impl Level {
             return self.sum_by_cell(cells, (dx, dy), outside, limit, chunks);
         }
         let (ox, oy) = (dx - self.x0, dy - self.y0);
-        let (w, h) = (self.w as u32, self.h as u32);
         sum_chunks(cells, limit, chunks, |chunk| {
             let mut part = 0u32;
             for &(x, y) in chunk {
-                let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
-                part += if lx < w && ly < h {
-                    self.cells[(ly * w + lx) as usize]
-                } else {
-                    outside
-                } as u32;
+                part += self.cell((x + ox) as u32, (y + oy) as u32, outside) as u32;
             }
             part
         })
@@ -169,15 +163,8 @@ impl Level {
         out: &mut [u32],
     ) -> [u32; 4] {
         let (ox, oy) = (dx - self.x0, dy - self.y0);
-        let (w, h) = (self.w as u32, self.h as u32);
         let hu = half as u32;
-        let at = |lx: u32, ly: u32| -> u32 {
-            if lx < w && ly < h {
-                self.cells[(ly * w + lx) as usize] as u32
-            } else {
-                outside as u32
-            }
-        };
+        let at = |lx: u32, ly: u32| self.cell(lx, ly, outside) as u32;
         sum4_chunks(cells, wanted, limit, parent, out, |chunk| {
             let mut part = [0u32; 4];
             for &(x, y) in chunk {
@@ -218,15 +205,25 @@ impl Level {
         self
     }
 
+    /// The byte at (lx, ly) counted from the level's corner, in the `cells` layout;
+    /// `outside` beyond the level (negative coordinates wrap to large ones).
+    #[inline]
+    fn cell(&self, lx: u32, ly: u32, outside: u8) -> u8 {
+        let (w, h) = (self.w as u32, self.h as u32);
+        if lx < w && ly < h {
+            self.cells[(ly * w + lx) as usize]
+        } else {
+            outside
+        }
+    }
+
     /// The byte of cell (ix, iy), from whichever layout holds it.
     #[inline]
     fn get(&self, ix: i32, iy: i32, outside: u8) -> u8 {
         let (x, y) = ((ix - self.x0) as u32, (iy - self.y0) as u32);
-        if x >= self.w as u32 || y >= self.h as u32 {
-            return outside;
-        }
         match &self.quads {
-            None => self.cells[(y * self.w as u32 + x) as usize],
+            None => self.cell(x, y, outside),
+            Some(_) if x >= self.w as u32 || y >= self.h as u32 => outside,
             // The level lies inside the quads' raster; a cell is its quad's first byte.
             Some(q) => q.packed[((iy - q.y0) * q.w + (ix - q.x0)) as usize] as u8,
         }
