@@ -152,3 +152,100 @@ fn fr079_odometry_direction_from_twist_agrees_better_with_the_relations() {
         aces.notes
     );
 }
+
+/// Intel's stamps are CARMEN IPC delivery times: 631 scans are stamped later than the scan
+/// recorded after them (ROS1 `header.seq`), by up to 0.9 s. Read in acquisition order, scans
+/// and odometry follow the recording order and are timed at most at their stamps, so the
+/// odometry read at a delayed scan is where the robot was when the scan was taken: odometry
+/// alone then agrees better with the relations over short spans, and the trajectory still
+/// names every scan by its own stamp, in stamp order.
+#[test]
+fn intel_in_acquisition_order_agrees_better_with_the_relations() {
+    let bag = require_dataset("bags/benchmark/intel.orig.bag");
+    let rels = read_relations(require_dataset("relations/intel.relations")).unwrap();
+    let short: Vec<_> = rels
+        .iter()
+        .filter(|r| (r.t2 - r.t1).abs() < 5.0)
+        .cloned()
+        .collect();
+    let read = |acquisition_order: bool| {
+        read_log(
+            &bag,
+            &ReadOptions {
+                acquisition_order,
+                ..Default::default()
+            },
+        )
+        .unwrap()
+    };
+    let odometry_error = |log: &slam_io::Log| {
+        let out = run(&pipeline("odometry.toml"), &[], log, 1).unwrap();
+        let stamps: Vec<f64> = out.trajectory.iter().map(|p| p.stamp).collect();
+        assert!(
+            stamps.windows(2).all(|w| w[0] <= w[1]),
+            "trajectory in stamp order"
+        );
+        let mut recorded: Vec<f64> = log.scans.iter().map(|s| s.stamp).collect();
+        recorded.sort_by(f64::total_cmp);
+        assert_eq!(
+            stamps, recorded,
+            "one pose per scan, under the scan's own stamp"
+        );
+        evaluate_relations(
+            &out.trajectory,
+            &short,
+            RelationsVariant::Freiburg,
+            &RelationsOptions::default(),
+        )
+        .translation_abs
+        .mean
+    };
+    let (by_stamp, ordered) = (read(false), read(true));
+    let note = ordered.notes.join("\n");
+    assert!(note.contains("999 of 13631 scans"), "{note}");
+    assert!(
+        ordered
+            .scans
+            .windows(2)
+            .all(|w| w[0].acquired <= w[1].acquired)
+    );
+    assert!(ordered.scans.iter().all(|s| s.acquired <= s.stamp));
+    assert!(
+        ordered
+            .odometry
+            .windows(2)
+            .all(|w| w[0].stamp <= w[1].stamp)
+    );
+    let (raw, repaired) = (odometry_error(&by_stamp), odometry_error(&ordered));
+    eprintln!(
+        "Intel odometry, short relations: {raw:.4} m by stamp, {repaired:.4} m in acquisition order"
+    );
+    assert!(repaired < 0.9 * raw, "{repaired} vs {raw}");
+    // ACES's scans were recorded in stamp order (one odometry sample of 7375 was not).
+    let aces = read_log(
+        &require_dataset("bags/benchmark/aces.orig.bag"),
+        &ReadOptions {
+            acquisition_order: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(
+        aces.notes
+            .iter()
+            .any(|n| n.contains(", 0 of 7374 scans and 1 of 7375")),
+        "{:?}",
+        aces.notes
+    );
+    // ROS2 messages carry no recording order: a clear error, not a silent stamp sort.
+    let err = read_log(
+        &require_dataset("bags/derived/aces_ros2"),
+        &ReadOptions {
+            acquisition_order: true,
+            ..Default::default()
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("header.seq"), "{err}");
+}

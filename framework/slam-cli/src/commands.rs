@@ -40,6 +40,12 @@ pub struct RunArgs {
     /// forward (FR079's odometry loses the direction of travel; docs/cartographer.md).
     #[arg(long)]
     pub odometry_direction_from_twist: bool,
+    /// Process scans and odometry in the order they were recorded (ROS1 header.seq, CARMEN
+    /// file order), timed from their stamps read as delivery times, instead of sorted by
+    /// stamp; outputs keep the scans' stamps (Intel's stamps are IPC delivery times;
+    /// docs/evaluation.md).
+    #[arg(long)]
+    pub acquisition_order: bool,
     /// The laser's pose on the robot base, `X,Y,THETA` (m, m, rad), instead of what the input
     /// declares: for a log that does not say where its laser sits (Intel's laser is about
     /// 0.07 m ahead of its wheels; docs/cartographer.md). A note in run.json says so.
@@ -65,6 +71,7 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
         odom_topic: a.odom_topic.clone(),
         max_scans: a.max_scans,
         direction_from_twist: a.odometry_direction_from_twist,
+        acquisition_order: a.acquisition_order,
     };
     let mut input = crate::input::load(a.input.as_deref(), &read, a.seed)?;
     if let Some(o) = a.laser_offset {

@@ -292,7 +292,7 @@ impl RunReport {
             .collect();
         let log = &input.log;
         let duration = match (log.scans.first(), log.scans.last()) {
-            (Some(a), Some(b)) => b.stamp - a.stamp,
+            (Some(a), Some(b)) => b.acquired - a.acquired,
             _ => 0.0,
         };
         RunReport {

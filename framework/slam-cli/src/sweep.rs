@@ -357,6 +357,9 @@ fn run_child(
     if run.odometry_direction_from_twist {
         cmd.arg("--odometry-direction-from-twist");
     }
+    if run.acquisition_order {
+        cmd.arg("--acquisition-order");
+    }
     for s in &run.overrides {
         cmd.arg("--set").arg(s);
     }

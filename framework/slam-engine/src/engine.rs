@@ -254,7 +254,7 @@ pub fn run(
     // The map frame is the odometry frame at the first scan, so that a pipeline that never
     // corrects (prediction-only fusion) reproduces raw odometry exactly.
     let odom_at = |stamp: f64| odom.at(stamp).unwrap_or(Pose2::IDENTITY);
-    let start = odom_at(log.scans[0].stamp);
+    let start = odom_at(log.scans[0].acquired);
     guarded(label(StageKind::MapStore), || {
         stages.map_store.init(&layout, &start)
     })?;
@@ -263,7 +263,7 @@ pub fn run(
     let mut anchor_of_scan: Vec<usize> = Vec::with_capacity(log.scans.len());
     let mut online: Vec<StampedPose> = Vec::with_capacity(log.scans.len());
     let mut last_odom = start;
-    let mut last_stamp = log.scans[0].stamp;
+    let mut last_stamp = log.scans[0].acquired;
     let mut last_best = start;
     // The best hypothesis' pose in the map frame, for the online trajectory.
     let mut last_best_map = start;
@@ -276,11 +276,12 @@ pub fn run(
         let (scan, counts) = log.scan(k);
         out.beams_invalid += counts.invalid;
         out.beams_no_return += counts.no_returns;
-        let odom_now = odom_at(raw.stamp);
+        // Odometry and time steps at the time the scan was taken; outputs name it by its stamp.
+        let odom_now = odom_at(raw.acquired);
         let motion = MotionInput {
             step,
-            stamp: raw.stamp,
-            dt: raw.stamp - last_stamp,
+            stamp: raw.acquired,
+            dt: raw.acquired - last_stamp,
             odometry: last_odom.between(&odom_now),
             has_odometry: !odom.is_empty(),
             previous_motion,
@@ -381,7 +382,7 @@ pub fn run(
         let info = StepInfo {
             step,
             scan_index: k as u64,
-            stamp: raw.stamp,
+            stamp: raw.acquired,
         };
         let store = &mut stages.map_store;
         timed(&mut out.timings.map_store, || {
@@ -434,10 +435,10 @@ pub fn run(
         })?;
         previous_motion = last_best.between(&best_pose);
         last_best_map = best_map_pose;
-        previous_dt = raw.stamp - last_stamp;
+        previous_dt = raw.acquired - last_stamp;
         last_best = best_pose;
         last_odom = odom_now;
-        last_stamp = raw.stamp;
+        last_stamp = raw.acquired;
         last_anchor = k;
         anchor_of_scan.push(k);
         online.push(StampedPose {
@@ -480,13 +481,16 @@ pub fn run(
         let pose = if a == k {
             anchor_pose
         } else {
-            anchor_pose.compose(&odom_at(log.scans[a].stamp).between(&odom_at(raw.stamp)))
+            anchor_pose.compose(&odom_at(log.scans[a].acquired).between(&odom_at(raw.acquired)))
         };
         trajectory.push(StampedPose {
             stamp: raw.stamp,
             pose,
         });
     }
+    // Scans processed in acquisition order need not be in stamp order; trajectory files are.
+    trajectory.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
+    online.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
     out.trajectory = trajectory;
     out.trajectory_online = online;
 

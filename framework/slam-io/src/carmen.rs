@@ -150,6 +150,7 @@ fn parse_flaser(l: &Line<'_>, range_max: f32) -> Result<LaserLine, IoError> {
     Ok(LaserLine {
         scan: LaserScan {
             stamp: l.stamp()?,
+            acquired: l.stamp()?,
             angle_min: -FRAC_PI_2,
             angle_increment: PI / (n - 1) as f64,
             range_min: 0.0,
@@ -200,6 +201,7 @@ fn parse_laser_common(l: &Line<'_>) -> Result<(LaserScan, usize), IoError> {
     }
     let scan = LaserScan {
         stamp: 0.0,
+        acquired: 0.0,
         angle_min: start_angle,
         angle_increment: res,
         range_min: 0.0,
@@ -216,6 +218,7 @@ fn parse_rawlaser(l: &Line<'_>) -> Result<LaserLine, IoError> {
         format!("declares {n} readings and {} remissions", after - 10 - n)
     })?;
     scan.stamp = l.stamp()?;
+    scan.acquired = scan.stamp;
     Ok(LaserLine {
         scan,
         odom: None,
@@ -236,6 +239,7 @@ fn parse_robotlaser(l: &Line<'_>) -> Result<LaserLine, IoError> {
         l.f64(i, "velocity/safety field")?;
     }
     scan.stamp = l.stamp()?;
+    scan.acquired = scan.stamp;
     Ok(LaserLine {
         scan,
         odom: Some(robot),
@@ -448,10 +452,20 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
     }
 
     let mut scans: Vec<LaserScan> = laser.into_iter().map(|l| l.scan).collect();
-    // Stable sorts: the corrected logs have coarse or repeated stamps, so file order must
-    // survive for equal stamps.
-    scans.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
-    odometry.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
+    if opts.acquisition_order {
+        // A CARMEN logger writes messages as they arrive: file order is the recording order.
+        let (s, o, note) = crate::log::in_acquisition_order(
+            (0..).zip(std::mem::take(&mut scans)).collect(),
+            (0..).zip(std::mem::take(&mut odometry)).collect(),
+        );
+        (scans, odometry) = (s, o);
+        notes.push(note);
+    } else {
+        // Stable sorts: the corrected logs have coarse or repeated stamps, so file order must
+        // survive for equal stamps.
+        scans.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
+        odometry.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
+    }
     let mut log = Log {
         source: format!(
             "CARMEN log {} (scans {laser_type}, odometry {odom_source})",

@@ -32,7 +32,7 @@ mod tum;
 
 pub use atomic::atomic_write;
 pub use error::IoError;
-pub use log::{LaserScan, Log, Odometry};
+pub use log::{LaserScan, Log, Odometry, acquisition_times};
 pub use map::{OccupancyImage, write_map_png, write_map_server};
 pub use rosmsg::yaw_from_quaternion;
 pub use tum::{read_tum, write_tum};
@@ -59,6 +59,11 @@ pub struct ReadOptions {
     /// Reverse the odometry increments during which the reported speed says the robot drove
     /// backwards while the pose moved forward ([`Log::direction_from_twist`]; FR079).
     pub direction_from_twist: bool,
+    /// Process scans and odometry in the order they were recorded (ROS1 `header.seq`, CARMEN
+    /// file order) at times estimated from their stamps read as delivery times
+    /// ([`acquisition_times`]), instead of sorted by stamp; outputs keep the scans' stamps.
+    /// Intel's stamps are IPC delivery times, 631 scans stamped after the next scan recorded.
+    pub acquisition_order: bool,
 }
 
 /// The formats [`read_log`] understands.
@@ -219,7 +224,7 @@ pub(crate) fn truncate(log: &mut Log, max_scans: Option<usize>) {
     let keep = match log.scans.last() {
         None => 0,
         Some(last) => {
-            let upto = log.odometry.partition_point(|o| o.stamp <= last.stamp);
+            let upto = log.odometry.partition_point(|o| o.stamp <= last.acquired);
             (upto + 1).min(log.odometry.len())
         }
     };

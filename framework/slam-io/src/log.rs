@@ -5,8 +5,12 @@ use slam_core::Pose2;
 /// which mean "no return", and any inf/NaN a ROS driver wrote, see REP 117).
 #[derive(Clone, Debug, PartialEq)]
 pub struct LaserScan {
-    /// Seconds; for the benchmark logs the CARMEN `ipc_timestamp`.
+    /// Seconds; for the benchmark logs the CARMEN `ipc_timestamp`. Outputs name the scan by it.
     pub stamp: f64,
+    /// When the scan was taken, seconds: the time odometry is interpolated at and the order
+    /// scans are processed in. The stamp itself unless the log was read in acquisition order
+    /// ([`acquisition_times`]).
+    pub acquired: f64,
     pub angle_min: f64,
     pub angle_increment: f64,
     pub range_min: f32,
@@ -35,6 +39,81 @@ pub struct Log {
     pub laser_offset: Pose2,
     /// Things the reader noticed and worked around, shown to the user (never silently dropped).
     pub notes: Vec<String>,
+}
+
+/// Acquisition times of messages given in the order they were recorded, from stamps that are
+/// delivery times: a message is taken no later than its stamp and before every later
+/// message's, so its time is at most the smallest stamp from it on (the lower monotone
+/// envelope). Messages that share an envelope value (a run of delayed ones followed by the
+/// one that bounds them) are spread evenly between the previous time and that value.
+/// Intel's scans and odometry carry CARMEN IPC stamps of this kind: 631 scans are stamped
+/// later than the next scan recorded, by up to 0.9 s (docs/evaluation.md). Stamps already in
+/// order come back unchanged.
+pub fn acquisition_times(stamps: &[f64]) -> Vec<f64> {
+    let n = stamps.len();
+    let mut envelope = stamps.to_vec();
+    for i in (0..n.saturating_sub(1)).rev() {
+        envelope[i] = envelope[i].min(envelope[i + 1]);
+    }
+    let mut times = envelope.clone();
+    let mut i = 0;
+    while i < n {
+        let mut j = i;
+        while j + 1 < n && envelope[j + 1] == envelope[i] {
+            j += 1;
+        }
+        let k = j - i + 1;
+        // A run at the very start has no previous time: it keeps the envelope value.
+        if k > 1 && i > 0 {
+            let previous = times[i - 1];
+            for m in 0..k {
+                times[i + m] = previous + (envelope[i] - previous) * (m + 1) as f64 / k as f64;
+            }
+        }
+        i = j + 1;
+    }
+    times
+}
+
+/// Scans and odometry in the order they were recorded (`rank`: ROS1 `header.seq`, CARMEN file
+/// order), timed by [`acquisition_times`]: each scan's `acquired` and each odometry sample's
+/// `stamp` become the estimate; scan stamps stay as recorded. Also returns a note saying how
+/// many of each were re-timed.
+pub(crate) fn in_acquisition_order(
+    mut scans: Vec<(u64, LaserScan)>,
+    mut odometry: Vec<(u64, Odometry)>,
+) -> (Vec<LaserScan>, Vec<Odometry>, String) {
+    scans.sort_by_key(|(rank, _)| *rank);
+    odometry.sort_by_key(|(rank, _)| *rank);
+    let scan_times = acquisition_times(&scans.iter().map(|(_, s)| s.stamp).collect::<Vec<_>>());
+    let odom_times = acquisition_times(&odometry.iter().map(|(_, o)| o.stamp).collect::<Vec<_>>());
+    let moved = |times: &[f64], stamps: &mut dyn Iterator<Item = f64>| {
+        times.iter().zip(stamps).filter(|(t, s)| *t != s).count()
+    };
+    let scans_moved = moved(&scan_times, &mut scans.iter().map(|(_, s)| s.stamp));
+    let odom_moved = moved(&odom_times, &mut odometry.iter().map(|(_, o)| o.stamp));
+    let note = format!(
+        "acquisition order: scans and odometry in recording order, {scans_moved} of {} scans and {odom_moved} of {} odometry samples timed before their stamp (a later-recorded message has an earlier stamp); outputs keep the scans' stamps",
+        scans.len(),
+        odometry.len()
+    );
+    let scans = scans
+        .into_iter()
+        .zip(scan_times)
+        .map(|((_, mut s), t)| {
+            s.acquired = t;
+            s
+        })
+        .collect();
+    let odometry = odometry
+        .into_iter()
+        .zip(odom_times)
+        .map(|((_, mut o), t)| {
+            o.stamp = t;
+            o
+        })
+        .collect();
+    (scans, odometry, note)
 }
 
 impl Log {
@@ -99,6 +178,67 @@ mod tests {
             pose: Pose2::new(x, 0.0, theta),
             speed,
         }
+    }
+
+    #[test]
+    fn acquisition_times_bound_delayed_stamps_by_later_ones() {
+        // In order: unchanged.
+        assert_eq!(acquisition_times(&[0.0, 0.2, 0.4]), vec![0.0, 0.2, 0.4]);
+        // Message 1 was delivered late (stamp 0.9 after message 2's 0.6): it sits between its
+        // neighbours, message 2 keeps its stamp.
+        assert_eq!(
+            acquisition_times(&[0.0, 0.9, 0.6, 0.8]),
+            vec![0.0, 0.3, 0.6, 0.8]
+        );
+        // A run of two delayed messages and the one bounding them share the span evenly.
+        let t = acquisition_times(&[1.0, 2.5, 2.4, 1.6, 2.0]);
+        let want = [1.0, 1.2, 1.4, 1.6, 2.0];
+        assert!(
+            t.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12),
+            "{t:?}"
+        );
+        // A delayed first message takes the first later stamp.
+        assert_eq!(acquisition_times(&[0.5, 0.1, 0.3]), vec![0.1, 0.1, 0.3]);
+        assert!(acquisition_times(&[]).is_empty());
+        // Always non-decreasing and never after the stamp.
+        let stamps = [3.0, 1.0, 2.0, 2.0, 5.0, 4.0, 4.5, 6.0];
+        let t = acquisition_times(&stamps);
+        assert!(t.windows(2).all(|w| w[0] <= w[1]), "{t:?}");
+        assert!(t.iter().zip(stamps).all(|(a, s)| *a <= s));
+    }
+
+    #[test]
+    fn acquisition_order_follows_the_recording_rank_and_keeps_scan_stamps() {
+        let scan = |stamp: f64| LaserScan {
+            stamp,
+            acquired: stamp,
+            angle_min: 0.0,
+            angle_increment: 0.1,
+            range_min: 0.0,
+            range_max: 10.0,
+            ranges: vec![1.0, 1.0],
+        };
+        // Sorted by stamp the delayed scan (rank 1, stamp 0.9) would come last.
+        let scans = vec![
+            (0, scan(0.0)),
+            (2, scan(0.6)),
+            (3, scan(0.8)),
+            (1, scan(0.9)),
+        ];
+        let odometry = vec![
+            (1, sample(0.5, 0.1, 0.0, None)),
+            (0, sample(0.0, 0.0, 0.0, None)),
+            (2, sample(0.4, 0.2, 0.0, None)),
+        ];
+        let (s, o, note) = in_acquisition_order(scans, odometry);
+        let stamps: Vec<f64> = s.iter().map(|s| s.stamp).collect();
+        let acquired: Vec<f64> = s.iter().map(|s| s.acquired).collect();
+        assert_eq!(stamps, vec![0.0, 0.9, 0.6, 0.8]);
+        assert_eq!(acquired, vec![0.0, 0.3, 0.6, 0.8]);
+        let ox: Vec<f64> = o.iter().map(|o| o.pose.x).collect();
+        assert_eq!(ox, vec![0.0, 0.1, 0.2]);
+        assert!((o[1].stamp - 0.2).abs() < 1e-12 && o[2].stamp == 0.4);
+        assert!(note.contains("1 of 4 scans and 1 of 3 odometry"), "{note}");
     }
 
     #[test]

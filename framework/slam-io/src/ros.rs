@@ -32,7 +32,7 @@ pub(crate) struct Topic {
     pub type_name: String,
     pub kind: Option<Kind>,
     pub count: usize,
-    scans: Vec<(String, LaserScan)>,
+    scans: Vec<rosmsg::ScanMsg>,
     odoms: Vec<OdomMsg>,
     tfs: Vec<TfMsg>,
     /// First decoding failure; only fatal if the topic is used.
@@ -77,7 +77,7 @@ impl Collector {
             Wire::Cdr { .. } => MsgReader::cdr(data),
         };
         let res = reader.and_then(|mut r| match kind {
-            Kind::Scan => rosmsg::decode_scan(&mut r).map(|m| t.scans.push((m.frame_id, m.scan))),
+            Kind::Scan => rosmsg::decode_scan(&mut r).map(|m| t.scans.push(m)),
             Kind::Odom => rosmsg::decode_odom(&mut r).map(|m| t.odoms.push(m)),
             Kind::Tf => rosmsg::decode_tf(&mut r).map(|v| t.tfs.extend(v)),
         });
@@ -218,7 +218,7 @@ pub(crate) fn assemble(
     let scan_name = col.topics[scan_i].name.clone();
     // Moved out, not cloned: a long log's scans are the bulk of the memory.
     let raw_scans = std::mem::take(&mut col.topics[scan_i].scans);
-    let Some((laser_frame, _)) = raw_scans.first() else {
+    let Some(laser_frame) = raw_scans.first().map(|m| &m.frame_id) else {
         return Err(IoError::format(
             path,
             format!("scan topic {scan_name} has no messages"),
@@ -227,7 +227,7 @@ pub(crate) fn assemble(
     let laser_frame = laser_frame.clone();
     let other_frames: HashSet<&str> = raw_scans
         .iter()
-        .map(|(f, _)| f.as_str())
+        .map(|m| m.frame_id.as_str())
         .filter(|f| *f != laser_frame)
         .collect();
     if !other_frames.is_empty() {
@@ -239,9 +239,8 @@ pub(crate) fn assemble(
             v.join(", ")
         ));
     }
-    let mut scans: Vec<LaserScan> = raw_scans.into_iter().map(|(_, s)| s).collect();
-    // Stable: equal stamps keep container order.
-    scans.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
+    let scan_seqs: Vec<Option<u32>> = raw_scans.iter().map(|m| m.seq).collect();
+    let mut scans: Vec<LaserScan> = raw_scans.into_iter().map(|m| m.scan).collect();
 
     // tf links, child → parent. /tf_static wins over /tf for the same child.
     let mut links: HashMap<String, Link> = HashMap::new();
@@ -294,6 +293,8 @@ pub(crate) fn assemble(
     }
 
     let mut odom_source = String::new();
+    // The odometry samples' ROS1 header.seq, when they come from an Odometry topic.
+    let mut odom_seqs: Option<Vec<Option<u32>>> = None;
     let (mut odometry, base_frame): (Vec<Odometry>, Option<String>) = match odom_i {
         Some(i) => {
             let t = col.checked(path, i)?;
@@ -306,6 +307,7 @@ pub(crate) fn assemble(
                 .first()
                 .map(|o| o.child_frame_id.clone())
                 .filter(|s| !s.is_empty());
+            odom_seqs = Some(t.odoms.iter().map(|o| o.seq).collect());
             (
                 t.odoms
                     .iter()
@@ -343,7 +345,39 @@ pub(crate) fn assemble(
             }
         },
     };
-    odometry.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
+    if opts.acquisition_order {
+        let missing = |what: &str| {
+            IoError::format(
+                path,
+                format!(
+                    "acquisition order needs the recording order of the {what} (ROS1 header.seq); {format} {what} have none"
+                ),
+            )
+        };
+        let scans_ranked = scan_seqs
+            .iter()
+            .zip(std::mem::take(&mut scans))
+            .map(|(q, s)| q.map(|q| (u64::from(q), s)))
+            .collect::<Option<Vec<_>>>()
+            .ok_or_else(|| missing("scans"))?;
+        let odom_ranked = match &odom_seqs {
+            Some(q) => q
+                .iter()
+                .zip(std::mem::take(&mut odometry))
+                .map(|(q, o)| q.map(|q| (u64::from(q), o)))
+                .collect::<Option<Vec<_>>>()
+                .ok_or_else(|| missing("odometry messages"))?,
+            None if odometry.is_empty() => Vec::new(),
+            None => return Err(missing("odometry transforms (/tf)")),
+        };
+        let (s, o, note) = crate::log::in_acquisition_order(scans_ranked, odom_ranked);
+        (scans, odometry) = (s, o);
+        notes.push(note);
+    } else {
+        // Stable: equal stamps keep container order.
+        scans.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
+        odometry.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
+    }
 
     let laser_offset = match &base_frame {
         Some(base) => match chain_pose(&links, &laser_frame, base) {

@@ -139,18 +139,18 @@ impl<'a> MsgReader<'a> {
             .collect())
     }
 
-    /// `std_msgs/Header` → (stamp in seconds, frame_id). ROS1 has a `seq` and an unsigned
-    /// `sec`; ROS2 (`builtin_interfaces/Time`) has no `seq` and a signed `sec`.
-    pub fn header(&mut self) -> Result<(f64, String), String> {
-        let (sec, nsec) = match self.wire {
+    /// `std_msgs/Header` → (stamp in seconds, frame_id, seq). ROS1 has a `seq` and an
+    /// unsigned `sec`; ROS2 (`builtin_interfaces/Time`) has no `seq` and a signed `sec`.
+    pub fn header(&mut self) -> Result<(f64, String, Option<u32>), String> {
+        let (seq, sec, nsec) = match self.wire {
             Wire::Ros1 => {
-                let _seq = self.u32()?;
-                (f64::from(self.u32()?), self.u32()?)
+                let seq = self.u32()?;
+                (Some(seq), f64::from(self.u32()?), self.u32()?)
             }
-            Wire::Cdr { .. } => (f64::from(self.i32()?), self.u32()?),
+            Wire::Cdr { .. } => (None, f64::from(self.i32()?), self.u32()?),
         };
         let frame = self.string()?;
-        Ok((sec + f64::from(nsec) * 1e-9, frame))
+        Ok((sec + f64::from(nsec) * 1e-9, frame, seq))
     }
 
     /// `geometry_msgs/Pose` or `Transform` (translation + quaternion) projected to the plane.
@@ -180,12 +180,16 @@ pub(crate) fn frame_name(s: &str) -> String {
 #[derive(Clone)]
 pub(crate) struct ScanMsg {
     pub frame_id: String,
+    /// ROS1 `header.seq`: the order the publisher sent the messages in.
+    pub seq: Option<u32>,
     pub scan: LaserScan,
 }
 
 #[derive(Clone)]
 pub(crate) struct OdomMsg {
     pub stamp: f64,
+    /// ROS1 `header.seq`.
+    pub seq: Option<u32>,
     pub frame_id: String,
     pub child_frame_id: String,
     pub pose: Pose2,
@@ -205,7 +209,7 @@ pub(crate) struct TfMsg {
 /// `sensor_msgs/LaserScan`. Intensities are not read: they are unused, and a recorder that
 /// truncated them should not cost the ranges.
 pub(crate) fn decode_scan(r: &mut MsgReader<'_>) -> Result<ScanMsg, String> {
-    let (stamp, frame) = r.header()?;
+    let (stamp, frame, seq) = r.header()?;
     let angle_min = r.f32()?;
     let _angle_max = r.f32()?;
     let angle_increment = r.f32()?;
@@ -216,8 +220,10 @@ pub(crate) fn decode_scan(r: &mut MsgReader<'_>) -> Result<ScanMsg, String> {
     let ranges = r.f32_seq()?;
     Ok(ScanMsg {
         frame_id: frame_name(&frame),
+        seq,
         scan: LaserScan {
             stamp,
+            acquired: stamp,
             angle_min: f64::from(angle_min),
             angle_increment: f64::from(angle_increment),
             range_min,
@@ -230,7 +236,7 @@ pub(crate) fn decode_scan(r: &mut MsgReader<'_>) -> Result<ScanMsg, String> {
 /// `nav_msgs/Odometry`: header, child_frame_id, pose.pose, and twist.twist.linear.x (the
 /// covariances are not needed).
 pub(crate) fn decode_odom(r: &mut MsgReader<'_>) -> Result<OdomMsg, String> {
-    let (stamp, frame) = r.header()?;
+    let (stamp, frame, seq) = r.header()?;
     let child = r.string()?;
     let pose = r.pose3_as_pose2()?;
     for _ in 0..36 {
@@ -239,6 +245,7 @@ pub(crate) fn decode_odom(r: &mut MsgReader<'_>) -> Result<OdomMsg, String> {
     let speed = r.f64()?;
     Ok(OdomMsg {
         stamp,
+        seq,
         frame_id: frame_name(&frame),
         child_frame_id: frame_name(&child),
         pose,
@@ -251,7 +258,7 @@ pub(crate) fn decode_tf(r: &mut MsgReader<'_>) -> Result<Vec<TfMsg>, String> {
     let n = r.u32()? as usize;
     let mut out = Vec::with_capacity(n.min(64));
     for _ in 0..n {
-        let (stamp, parent) = r.header()?;
+        let (stamp, parent, _) = r.header()?;
         let child = r.string()?;
         let pose = r.pose3_as_pose2()?;
         out.push(TfMsg {
@@ -290,7 +297,7 @@ mod tests {
         b.push(0);
         b.extend(1.25f64.to_le_bytes());
         let mut r = MsgReader::cdr(&b).unwrap();
-        let (stamp, frame) = r.header().unwrap();
+        let (stamp, frame, _) = r.header().unwrap();
         assert_eq!(stamp, 5.5);
         assert_eq!(frame, "ab");
         assert_eq!(r.f64().unwrap(), 1.25);

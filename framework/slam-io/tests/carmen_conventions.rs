@@ -70,6 +70,39 @@ fn odom_lines_win_and_equal_stamps_keep_file_order() {
 }
 
 #[test]
+fn acquisition_order_keeps_file_order_and_times_delayed_lines_earlier() {
+    // The second scan line was delivered late: stamp 3.0 after the third line's 2.0.
+    let text = "ODOM 0 0 0 0 0 0 0.0 h 0.0\nFLASER 2 1 1 0 0 0 9 9 9 1.0 h 1.0\n\
+                ODOM 1 0 0 0 0 0 1.5 h 1.5\nFLASER 2 2 2 0 0 0 9 9 9 3.0 h 3.0\n\
+                FLASER 2 3 3 0 0 0 9 9 9 2.0 h 2.0\nODOM 2 0 0 0 0 0 2.5 h 2.5\n";
+    let by_stamp = read(text, &ReadOptions::default());
+    let ranges = |log: &slam_io::Log| log.scans.iter().map(|s| s.ranges[0]).collect::<Vec<_>>();
+    assert_eq!(ranges(&by_stamp), vec![1.0, 3.0, 2.0]);
+    let ordered = read(
+        text,
+        &ReadOptions {
+            acquisition_order: true,
+            ..Default::default()
+        },
+    );
+    assert_eq!(ranges(&ordered), vec![1.0, 2.0, 3.0]);
+    let stamps: Vec<f64> = ordered.scans.iter().map(|s| s.stamp).collect();
+    let acquired: Vec<f64> = ordered.scans.iter().map(|s| s.acquired).collect();
+    assert_eq!(stamps, vec![1.0, 3.0, 2.0], "stamps as recorded");
+    assert_eq!(
+        acquired,
+        vec![1.0, 1.5, 2.0],
+        "between its neighbours, before its stamp"
+    );
+    assert!(
+        ordered
+            .notes
+            .iter()
+            .any(|n| n.contains("1 of 3 scans and 0 of 3 odometry"))
+    );
+}
+
+#[test]
 fn robotlaser1_gives_laser_offset_and_robot_pose() {
     // Robot at (1, 2, π/2); laser 0.1 m ahead of it → laser at (1, 2.1, π/2).
     let line = "ROBOTLASER1 0 -1.57 3.14 0.0174 40 0.01 0 2 3.5 4.5 1 0.7 1 2.1 1.5707963267948966 1 2 1.5707963267948966 0 0 0.5 0.3 0 5.5 h 5.5\n";

@@ -278,6 +278,7 @@ fn topic_options_are_checked() {
         odom_topic: None,
         max_scans: Some(3),
         direction_from_twist: false,
+        acquisition_order: false,
     };
     assert_eq!(read_log(&p, &opts).unwrap().scans.len(), 3);
 }

@@ -74,6 +74,7 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimOutput, SimError> {
         );
         scans.push(LaserScan {
             stamp,
+            acquired: stamp,
             angle_min: laser.angle_min,
             angle_increment: laser.angle_increment,
             range_min: laser.range_min,

@@ -21,6 +21,8 @@ pub struct RunSpec {
     pub max_scans: Option<usize>,
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub odometry_direction_from_twist: bool,
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub acquisition_order: bool,
     /// The swept parameters' values, `(stage.key, value)`, in the sweep file's order.
     pub params: Vec<(String, String)>,
     /// Every `--set` of the run: the pipeline's fixed ones, then the swept ones.
@@ -134,6 +136,7 @@ pub fn plan(sweep: &Sweep) -> Vec<RunSpec> {
                         ground_truth: d.ground_truth.as_ref().map(|p| p.display().to_string()),
                         max_scans: d.max_scans,
                         odometry_direction_from_twist: d.odometry_direction_from_twist,
+                        acquisition_order: d.acquisition_order,
                         params: combo.clone(),
                         overrides: overrides.clone(),
                         seed,

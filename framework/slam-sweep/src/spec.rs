@@ -71,6 +71,8 @@ pub struct DatasetAxis {
     pub max_scans: Option<usize>,
     /// Read with `--odometry-direction-from-twist` (FR079's odometry loses reversing).
     pub odometry_direction_from_twist: bool,
+    /// Read with `--acquisition-order` (Intel's stamps are delivery times).
+    pub acquisition_order: bool,
     /// What defines the dataset as written in the sweep file (enters the run id, so that
     /// machines with different dataset roots agree on ids).
     pub key: String,
@@ -141,6 +143,8 @@ struct RawDataset {
     max_scans: Option<Spanned<i64>>,
     #[serde(default)]
     odometry_direction_from_twist: bool,
+    #[serde(default)]
+    acquisition_order: bool,
 }
 
 /// Reads and validates a sweep file. Errors are one line: `file:line:column: message`.
@@ -396,6 +400,10 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
             "\nodometry_direction_from_twist=true"
         } else {
             ""
+        } + if r.acquisition_order {
+            "\nacquisition_order=true"
+        } else {
+            ""
         };
         datasets.push(DatasetAxis {
             key,
@@ -405,6 +413,7 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
             ground_truth,
             max_scans,
             odometry_direction_from_twist: r.odometry_direction_from_twist,
+            acquisition_order: r.acquisition_order,
         });
     }
     let Some(seeds) = &raw.seeds else {
@@ -587,6 +596,21 @@ mod tests {
         let (a, b) = (crate::plan::plan(&plain), crate::plan::plan(&twist));
         assert_ne!(a[0].id, b[0].id);
         assert!(b[0].odometry_direction_from_twist);
+    }
+
+    #[test]
+    fn acquisition_order_is_part_of_the_dataset() {
+        let plain = parse(BASE).unwrap();
+        let ordered = parse(&BASE.replace(
+            "max_scans = 10\n",
+            "max_scans = 10\nacquisition_order = true\n",
+        ))
+        .unwrap();
+        assert!(!plain.datasets[0].acquisition_order && ordered.datasets[0].acquisition_order);
+        assert!(!plain.datasets[0].key.contains("acquisition"));
+        let (a, b) = (crate::plan::plan(&plain), crate::plan::plan(&ordered));
+        assert_ne!(a[0].id, b[0].id);
+        assert!(b[0].acquisition_order);
     }
 
     fn error_at(text: &str, line: usize, needle: &str) {
