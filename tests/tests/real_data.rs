@@ -201,6 +201,15 @@ fn intel_in_acquisition_order_agrees_better_with_the_relations() {
         .mean
     };
     let (by_stamp, ordered) = (read(false), read(true));
+    // Read by stamp, the reader says what it noticed.
+    assert!(
+        by_stamp
+            .notes
+            .iter()
+            .any(|n| n.starts_with("631 of 13631 scans are stamped later")),
+        "{:?}",
+        by_stamp.notes
+    );
     let note = ordered.notes.join("\n");
     assert!(note.contains("999 of 13631 scans"), "{note}");
     assert!(

@@ -461,6 +461,8 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
         (scans, odometry) = (s, o);
         notes.push(note);
     } else {
+        let mut ranked: Vec<(u64, f64)> = (0..).zip(scans.iter().map(|s| s.stamp)).collect();
+        notes.extend(crate::log::recording_order_note(&mut ranked));
         // Stable sorts: the corrected logs have coarse or repeated stamps, so file order must
         // survive for equal stamps.
         scans.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));

@@ -116,6 +116,19 @@ pub(crate) fn in_acquisition_order(
     (scans, odometry, note)
 }
 
+/// A note for a log read sorted by stamp whose scans, in recording order (`rank`), are not
+/// in stamp order: how many are stamped later than the scan recorded after them.
+pub(crate) fn recording_order_note(ranked_stamps: &mut [(u64, f64)]) -> Option<String> {
+    ranked_stamps.sort_by_key(|(rank, _)| *rank);
+    let late = ranked_stamps.windows(2).filter(|w| w[0].1 > w[1].1).count();
+    (late > 0).then(|| {
+        format!(
+            "{late} of {} scans are stamped later than the scan recorded after them, so sorted by stamp they are processed out of recording order (--acquisition-order keeps it)",
+            ranked_stamps.len()
+        )
+    })
+}
+
 impl Log {
     /// Repairs odometry that loses the direction of travel: an increment between two samples
     /// whose pose moves forward while both samples' reported speed is negative (the robot was

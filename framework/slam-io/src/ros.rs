@@ -374,6 +374,14 @@ pub(crate) fn assemble(
         (scans, odometry) = (s, o);
         notes.push(note);
     } else {
+        let mut ranked: Vec<(u64, f64)> = scan_seqs
+            .iter()
+            .zip(&scans)
+            .filter_map(|(q, s)| q.map(|q| (u64::from(q), s.stamp)))
+            .collect();
+        if ranked.len() == scans.len() {
+            notes.extend(crate::log::recording_order_note(&mut ranked));
+        }
         // Stable: equal stamps keep container order.
         scans.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
         odometry.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));

@@ -78,6 +78,12 @@ fn acquisition_order_keeps_file_order_and_times_delayed_lines_earlier() {
     let by_stamp = read(text, &ReadOptions::default());
     let ranges = |log: &slam_io::Log| log.scans.iter().map(|s| s.ranges[0]).collect::<Vec<_>>();
     assert_eq!(ranges(&by_stamp), vec![1.0, 3.0, 2.0]);
+    assert!(
+        by_stamp
+            .notes
+            .iter()
+            .any(|n| n.starts_with("1 of 3 scans are stamped later"))
+    );
     let ordered = read(
         text,
         &ReadOptions {
