@@ -490,6 +490,20 @@ mod tests {
             "{:?}",
             from_tf.notes
         );
+        // /tf odometry carries no recording order: acquisition order refuses it clearly.
+        let (mut col, notes) = crate::ros1::walk(&p, &bytes).unwrap();
+        col.remove_topic("/odom");
+        let ordered = ReadOptions {
+            acquisition_order: true,
+            ..Default::default()
+        };
+        let err = assemble(&p, "ROS1 bag", col, &ordered, notes)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("odometry transforms (/tf)") && err.contains("header.seq"),
+            "{err}"
+        );
     }
 
     fn tf(stamp: f64, parent: &str, child: &str, x: f64) -> TfMsg {
