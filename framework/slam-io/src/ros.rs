@@ -354,6 +354,26 @@ pub(crate) fn assemble(
                 ),
             )
         };
+        // Several publishers on one topic, or a restarted driver, repeat seq numbers: the
+        // recording order is then unknown.
+        let repeated = |what: &str, seqs: &[Option<u32>]| {
+            let mut v: Vec<u32> = seqs.iter().flatten().copied().collect();
+            v.sort_unstable();
+            let n = v.windows(2).filter(|w| w[0] == w[1]).count();
+            if n == 0 {
+                return Ok(());
+            }
+            Err(IoError::format(
+                path,
+                format!(
+                    "acquisition order needs the recording order of the {what}, but {n} of them repeat another's header.seq (several publishers, or a restarted driver?)"
+                ),
+            ))
+        };
+        repeated("scans", &scan_seqs)?;
+        if let Some(q) = &odom_seqs {
+            repeated("odometry messages", q)?;
+        }
         let scans_ranked = scan_seqs
             .iter()
             .zip(std::mem::take(&mut scans))
@@ -490,6 +510,12 @@ mod tests {
             "{:?}",
             from_tf.notes
         );
+    }
+
+    #[test]
+    fn acquisition_order_refuses_an_unknown_recording_order() {
+        let p = slam_core::datasets::require_dataset("bags/benchmark/fr079.orig.bag");
+        let bytes = std::fs::read(&p).unwrap();
         // /tf odometry carries no recording order: acquisition order refuses it clearly.
         let (mut col, notes) = crate::ros1::walk(&p, &bytes).unwrap();
         col.remove_topic("/odom");
@@ -504,6 +530,19 @@ mod tests {
             err.contains("odometry transforms (/tf)") && err.contains("header.seq"),
             "{err}"
         );
+        // Two scans with one seq number: the recording order is unknown, so refused.
+        let (mut col, notes) = crate::ros1::walk(&p, &bytes).unwrap();
+        let scans = &mut col.topics[col.by_name["/scan"]].scans;
+        scans[5].seq = scans[4].seq;
+        let err = assemble(&p, "ROS1 bag", col.clone(), &ordered, notes.clone())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("1 of them repeat another's header.seq"),
+            "{err}"
+        );
+        // Read by stamp, the same log is fine.
+        assert!(assemble(&p, "ROS1 bag", col, &ReadOptions::default(), notes).is_ok());
     }
 
     fn tf(stamp: f64, parent: &str, child: &str, x: f64) -> TfMsg {
