@@ -7,9 +7,9 @@ use serde::Serialize;
 use slam_core::{Pose2, StampedPose};
 use slam_engine::RunOutput;
 use slam_eval::{
-    AteOptions, AteReport, DeltaUnit, Relation, RelationsOptions, RelationsReport,
-    RelationsVariant, RpeOptions, RpeReport, evaluate_ate, evaluate_relations, evaluate_rpe,
-    read_relations,
+    AteOptions, AteReport, DeltaUnit, Relation, RelationError, RelationsOptions, RelationsReport,
+    RelationsVariant, RpeOptions, RpeReport, aggregate, evaluate_ate, evaluate_relations,
+    evaluate_rpe, read_relations, relation_errors,
 };
 use slam_host::Registry;
 use slam_io::{OccupancyImage, atomic_write, write_map_png, write_map_server, write_tum};
@@ -48,7 +48,8 @@ impl Evaluation {
         Ok(())
     }
 
-    /// [`Evaluation::add_relations`] with the relations already read from `file`.
+    /// [`Evaluation::add_relations`] with the relations already read from `file`. Returns the
+    /// Freiburg variant's per-relation errors the report aggregates (empty without it).
     pub fn add_read_relations(
         &mut self,
         traj: &[StampedPose],
@@ -57,16 +58,17 @@ impl Evaluation {
         freiburg: bool,
         cartographer: bool,
         laser_offset: Pose2,
-    ) {
+    ) -> Vec<RelationError> {
         let opts = RelationsOptions {
             sensor_offset: laser_offset,
             ..RelationsOptions::default()
         };
         self.relations_file = Some(file.display().to_string());
+        let mut freiburg_errors = Vec::new();
         if freiburg {
-            self.relations_freiburg = Some(evaluate_relations(
-                traj,
-                rels,
+            freiburg_errors = relation_errors(traj, rels, RelationsVariant::Freiburg, &opts);
+            self.relations_freiburg = Some(aggregate(
+                &freiburg_errors,
                 RelationsVariant::Freiburg,
                 &opts,
             ));
@@ -79,6 +81,7 @@ impl Evaluation {
                 &opts,
             ));
         }
+        freiburg_errors
     }
 
     /// ATE, then RPE over `rpe_delta` metres of travel, against a ground-truth trajectory.

@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use clap::Args;
 use slam_core::{Pose2, StampedPose};
-use slam_eval::{RelationsOptions, RelationsVariant, read_relations, relation_errors};
+use slam_eval::read_relations;
 use slam_sweep::record::{self, Started};
 use slam_sweep::{PlanFile, RunRecord, RunSpec, Shard, Status, Trajectory, TrajectoryResult};
 
@@ -505,12 +505,7 @@ fn evaluate_into(
         let offset = laser_offset
             .ok_or_else(|| format!("{}: no input.laser_offset", dir.join("run.json").display()))?;
         let rels = read_relations(r).map_err(|e| e.to_string())?;
-        ev.add_read_relations(&traj, &rels, Path::new(r), true, true, offset);
-        let opts = RelationsOptions {
-            sensor_offset: offset,
-            ..RelationsOptions::default()
-        };
-        for e in relation_errors(&traj, &rels, RelationsVariant::Freiburg, &opts) {
+        for e in ev.add_read_relations(&traj, &rels, Path::new(r), true, true, offset) {
             if e.matched {
                 errors += &format!("{} nan {}\n", e.t1, e.translational);
             }
