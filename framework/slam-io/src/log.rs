@@ -87,20 +87,13 @@ pub(crate) fn in_acquisition_order(
     odometry.sort_by_key(|(rank, _)| *rank);
     let scan_times = acquisition_times(&scans.iter().map(|(_, s)| s.stamp).collect::<Vec<_>>());
     let odom_times = acquisition_times(&odometry.iter().map(|(_, o)| o.stamp).collect::<Vec<_>>());
-    let moved = |times: &[f64], stamps: &mut dyn Iterator<Item = f64>| {
-        times.iter().zip(stamps).filter(|(t, s)| *t != s).count()
-    };
-    let scans_moved = moved(&scan_times, &mut scans.iter().map(|(_, s)| s.stamp));
-    let odom_moved = moved(&odom_times, &mut odometry.iter().map(|(_, o)| o.stamp));
-    let note = format!(
-        "acquisition order: scans and odometry in recording order, {scans_moved} of {} scans and {odom_moved} of {} odometry samples timed before their stamp (a later-recorded message has an earlier stamp); outputs keep the scans' stamps",
-        scans.len(),
-        odometry.len()
-    );
+    let (n_scans, n_odom) = (scans.len(), odometry.len());
+    let (mut scans_moved, mut odom_moved) = (0, 0);
     let scans = scans
         .into_iter()
         .zip(scan_times)
         .map(|((_, mut s), t)| {
+            scans_moved += usize::from(t != s.stamp);
             s.acquired = t;
             s
         })
@@ -109,10 +102,14 @@ pub(crate) fn in_acquisition_order(
         .into_iter()
         .zip(odom_times)
         .map(|((_, mut o), t)| {
+            odom_moved += usize::from(t != o.stamp);
             o.stamp = t;
             o
         })
         .collect();
+    let note = format!(
+        "acquisition order: scans and odometry in recording order, {scans_moved} of {n_scans} scans and {odom_moved} of {n_odom} odometry samples timed before their stamp (a later-recorded message has an earlier stamp); outputs keep the scans' stamps"
+    );
     (scans, odometry, note)
 }
 
