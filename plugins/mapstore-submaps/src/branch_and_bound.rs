@@ -11,6 +11,12 @@
 //! at 255 each, could not lift it above the bar, and a child once its parent's sum over the
 //! points left could not (a child's byte never exceeds its parent's). Either way the stopped
 //! candidate would have been pruned, so the search finds what the exhaustive one finds.
+//!
+//! Before Cartographer's search, a branch and bound over rotations as well ([`grouped_max`])
+//! finds the best sum, or that nothing beats `min_score`: consecutive rotations move each
+//! cell by at most one, so one sum on a level whose windows are widened by k cells bounds
+//! 2k + 1 rotations at once. Cartographer's search then only has to find the pose it would
+//! have returned among those with that sum; the answer is the same, bit for bit.
 
 use matcher_least_squares::correlative::angular_step;
 use matcher_least_squares::dense::{DenseWindow, floor_i32};
@@ -68,6 +74,18 @@ struct Quads {
 /// 36, 17 million. Levels 0 and 1 are not worth their memory (each level with quads holds four
 /// times its bytes).
 const FIRST_QUAD_LEVEL: usize = 2;
+
+/// How many angular steps a node of the grouped search covers on either side of its middle
+/// rotation on level i: 2ⁱ / 4, so that the widened windows are half as wide again as the
+/// level's own (level 6: 33 rotations under a 96-cell window; level 2: 3 under 6; levels 1
+/// and 0: one). Measured on the first 2500 FR079 scans, candidates scored: 2ⁱ / 8, 431 M;
+/// 2ⁱ / 4, 408 M; 2ⁱ / 2, 481 M; the search over offsets alone 463 M (before the plain search
+/// stopped at the best sum, which cut the 2ⁱ / 4 figure to 338 M).
+const GROUP_SHIFT: u32 = 2;
+
+fn group_spread(level: usize) -> i32 {
+    (1i32 << level) >> GROUP_SHIFT
+}
 
 /// Points summed between two checks of the early stop; 16 points of at most 255 also fit the
 /// 16-bit lanes of the packed sums.
@@ -177,6 +195,32 @@ impl Level {
             }
             part
         })
+    }
+
+    /// This level with each window widened by `g` cells on every side: the maximum of the
+    /// bytes at (x ± g, y ± g). A window [x, x + 2ⁱ) widened is [x − g, x + 2ⁱ + g), the
+    /// union of the windows from x − g and from x + g (for 2g ≤ 2ⁱ).
+    fn widened(&self, g: i32, outside: u8) -> Level {
+        let (x0, y0, w, h) = (self.x0 - g, self.y0 - g, self.w + 2 * g, self.h + 2 * g);
+        let mut cells = vec![0u8; (w * h) as usize];
+        for y in 0..h {
+            for x in 0..w {
+                let (ix, iy) = (x0 + x, y0 + y);
+                cells[(y * w + x) as usize] = self
+                    .get(ix - g, iy - g, outside)
+                    .max(self.get(ix + g, iy - g, outside))
+                    .max(self.get(ix - g, iy + g, outside))
+                    .max(self.get(ix + g, iy + g, outside));
+            }
+        }
+        Level {
+            x0,
+            y0,
+            w,
+            h,
+            cells,
+            quads: None,
+        }
     }
 
     /// Packs the bytes into [`Level::quads`] for children half = 2^level apart.
@@ -324,6 +368,10 @@ struct Parent<'a> {
 #[derive(Clone, Debug)]
 pub struct PrecomputationStack {
     levels: Vec<Level>,
+    /// Level i with each window widened by [`group_spread`]`(i)` cells on every side (empty
+    /// where that is 0): at a rotation's cells it bounds the rotations within that many
+    /// angular steps of it (see [`grouped_max`]).
+    widened: Vec<Level>,
     resolution: f64,
     /// Byte of cells outside the grid (the unknown probability).
     outside: u8,
@@ -337,6 +385,7 @@ impl PrecomputationStack {
         let Some((bx0, by0, bx1, by1)) = grid.written_bounds() else {
             return PrecomputationStack {
                 levels: Vec::new(),
+                widened: Vec::new(),
                 resolution,
                 outside,
             };
@@ -380,18 +429,28 @@ impl PrecomputationStack {
                 quads: None,
             });
         }
+        let top = levels.len() - 1;
+        let widened = levels
+            .iter()
+            .enumerate()
+            .map(|(i, level)| match group_spread(i) {
+                0 => Level::default(),
+                g if i == top => level.widened(g, outside),
+                g => level.widened(g, outside).with_quads(1 << i, outside),
+            })
+            .collect();
         // Children are scored on every level but the top.
-        let below_top = levels.len() - 1;
         for (i, level) in levels
             .iter_mut()
             .enumerate()
-            .take(below_top)
+            .take(top)
             .skip(FIRST_QUAD_LEVEL)
         {
             *level = std::mem::take(level).with_quads(1 << i, outside);
         }
         PrecomputationStack {
             levels,
+            widened,
             resolution,
             outside,
         }
@@ -405,6 +464,7 @@ impl PrecomputationStack {
     pub fn bytes(&self) -> usize {
         self.levels
             .iter()
+            .chain(&self.widened)
             .map(|l| l.cells.len() + l.quads.as_ref().map_or(0, |q| 4 * q.packed.len()))
             .sum()
     }
@@ -455,6 +515,11 @@ struct Search {
     n_ang: i32,
     n_lin: i32,
     scans: Vec<Vec<(i32, i32)>>,
+    /// Whether no point's cell moves by more than one on either axis from one rotation to
+    /// the next, so that rotations k steps apart lie within k cells of each other: what the
+    /// grouped search relies on. The angular step makes it so (the farthest point moves by
+    /// less than a cell); it is measured, not assumed.
+    steps_within_a_cell: bool,
 }
 
 fn discretize(
@@ -467,7 +532,7 @@ fn discretize(
     let step = angular_step(points, res);
     let n_ang = (o.angular_search_window / step).ceil() as i32;
     let n_lin = (o.linear_search_window / res).ceil() as i32;
-    let scans = (-n_ang..=n_ang)
+    let scans: Vec<Vec<(i32, i32)>> = (-n_ang..=n_ang)
         .map(|k| {
             let p = Pose2::new(initial.x, initial.y, initial.theta + k as f64 * step);
             points
@@ -479,11 +544,17 @@ fn discretize(
                 .collect()
         })
         .collect();
+    let steps_within_a_cell = scans.windows(2).all(|w| {
+        w[0].iter()
+            .zip(&w[1])
+            .all(|(a, b)| (a.0 - b.0).abs() <= 1 && (a.1 - b.1).abs() <= 1)
+    });
     Search {
         step,
         n_ang,
         n_lin,
         scans,
+        steps_within_a_cell,
     }
 }
 
@@ -552,6 +623,25 @@ pub fn search_bnb(
     initial: &Pose2,
     o: &BnbOptions,
 ) -> (Option<BnbMatch>, u64) {
+    search(stack, points, initial, o, Rotations::Grouped)
+}
+
+/// Whether branch and bound also bounds groups of rotations ([`grouped_max`]) before the
+/// search over offsets alone that Cartographer runs; the second is kept for tests.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Rotations {
+    Grouped,
+    #[cfg_attr(not(test), allow(dead_code))]
+    OneByOne,
+}
+
+fn search(
+    stack: &PrecomputationStack,
+    points: &[Point],
+    initial: &Pose2,
+    o: &BnbOptions,
+    rotations: Rotations,
+) -> (Option<BnbMatch>, u64) {
     if points.is_empty() || stack.depth() == 0 {
         return (None, 0);
     }
@@ -569,6 +659,17 @@ pub fn search_bnb(
         n: n.div_ceil(CHUNK),
         sums: Vec::new(),
     };
+    // The grouped search finds the best sum; the search below then finds, among the poses
+    // with that sum, the one Cartographer's search returns (see `grouped_max`).
+    let (min_sum, best_sum) = if rotations == Rotations::Grouped && s.steps_within_a_cell {
+        match grouped_max(stack, &s, min_sum, &mut chunks, &mut evaluations) {
+            Some(best) => (best - 1, best),
+            None => return (None, evaluations),
+        }
+    } else {
+        (min_sum, u64::MAX)
+    };
+    chunks.sums.clear();
     let mut scratch = vec![0u32; chunks.n];
     for (scan, cells) in s.scans.iter().enumerate() {
         let mut dx = -s.n_lin;
@@ -600,6 +701,7 @@ pub fn search_bnb(
         &candidates,
         top,
         min_sum,
+        best_sum,
         &mut chunks,
         &mut evaluations,
     );
@@ -610,12 +712,220 @@ pub fn search_bnb(
     (found, evaluations)
 }
 
+/// A node of the grouped search: the rotated scans lo..=hi (each within `mid`'s spread on
+/// its level, see [`group_spread`]) at the offsets of a level's window from (dx, dy), and
+/// its bound: the byte sum of `mid`'s cells on the widened level (or, for one scan, on the
+/// level itself).
+#[derive(Clone, Copy, Debug)]
+struct GroupNode {
+    lo: usize,
+    hi: usize,
+    mid: usize,
+    dx: i32,
+    dy: i32,
+    sum: u64,
+    chunks: usize,
+}
+
+fn sort_group_nodes(c: &mut [GroupNode]) {
+    c.sort_unstable_by(|a, b| {
+        b.sum
+            .cmp(&a.sum)
+            .then(a.mid.cmp(&b.mid))
+            .then(a.dx.cmp(&b.dx))
+            .then(a.dy.cmp(&b.dy))
+    });
+}
+
+/// The best byte sum above `min_sum` of the whole window, or None: branch and bound over
+/// rotations as well as offsets. A node covers up to 2 · spread + 1 rotations; rotations k
+/// steps apart lie within k cells of each other ([`Search::steps_within_a_cell`]), so the
+/// middle rotation's sum on the level widened by the spread bounds them all. A node's
+/// children halve its rotations and its offsets. Every child's region per point lies inside
+/// its parent's, so children stop early against their parent's chunks as in [`branch`].
+///
+/// Only the best sum is taken from here: the search order differs from Cartographer's, and
+/// so could the pose among equal sums. Cartographer's search ([`branch`]) returns the first
+/// pose with the best sum in an order fixed by the bounds alone; run afterwards with the bar
+/// just below that sum, it visits the same candidates in the same order, minus those that
+/// cannot reach it, and stops at that pose: the same answer, for less work. Searches where
+/// nothing beats `min_score` (most of them on FR079 and Intel) end here.
+fn grouped_max(
+    stack: &PrecomputationStack,
+    s: &Search,
+    min_sum: u64,
+    chunks: &mut Chunks,
+    evaluations: &mut u64,
+) -> Option<u64> {
+    let top = stack.depth() - 1;
+    let stride = 1i32 << top;
+    let g = group_spread(top) as usize;
+    let last = s.scans.len() - 1;
+    let mut scratch = vec![0u32; chunks.n];
+    let mut nodes = Vec::new();
+    let mut lo = 0;
+    while lo <= last {
+        let hi = (lo + 2 * g).min(last);
+        let mid = (lo + g).min(hi);
+        let level = if lo == hi {
+            &stack.levels[top]
+        } else {
+            &stack.widened[top]
+        };
+        let mut dx = -s.n_lin;
+        while dx <= s.n_lin {
+            let mut dy = -s.n_lin;
+            while dy <= s.n_lin {
+                *evaluations += 1;
+                let sum = level.sum(
+                    &s.scans[mid],
+                    (dx, dy),
+                    stack.outside,
+                    min_sum,
+                    &mut scratch,
+                ) as u64;
+                if sum > min_sum {
+                    nodes.push(GroupNode {
+                        lo,
+                        hi,
+                        mid,
+                        dx,
+                        dy,
+                        sum,
+                        chunks: chunks.sums.len(),
+                    });
+                    chunks.sums.extend_from_slice(&scratch);
+                }
+                dy += stride;
+            }
+            dx += stride;
+        }
+        lo = hi + 1;
+    }
+    sort_group_nodes(&mut nodes);
+    let mut best = min_sum;
+    grouped_branch(stack, s, &nodes, top, &mut best, chunks, evaluations);
+    (best > min_sum).then_some(best)
+}
+
+/// The rotation groups of a node's children, one level down (spread `g` there): its two
+/// halves, each with the middle nearest its parent's that keeps the half within `g`; or,
+/// where `g` is 0, its single rotations (at most three: the spread halves level by level).
+fn split_rotations(c: &GroupNode, g: i32) -> ([(usize, usize, usize); 3], usize) {
+    let mut parts = [(c.lo, c.lo, c.lo); 3];
+    if c.lo == c.hi {
+        return (parts, 1);
+    }
+    if g == 0 {
+        let n = c.hi - c.lo + 1;
+        assert!(n <= 3, "a group of {n} rotations split into single ones");
+        for (k, part) in parts.iter_mut().enumerate().take(n) {
+            *part = (c.lo + k, c.lo + k, c.lo + k);
+        }
+        return (parts, n);
+    }
+    let g = g as usize;
+    let mut k = 0;
+    if c.mid > c.lo {
+        parts[k] = (
+            c.lo,
+            c.mid - 1,
+            c.mid.saturating_sub(g).clamp(c.lo, c.mid - 1),
+        );
+        k += 1;
+    }
+    parts[k] = (c.mid, c.hi, (c.mid + g).min(c.hi));
+    (parts, k + 1)
+}
+
+fn grouped_branch(
+    stack: &PrecomputationStack,
+    s: &Search,
+    nodes: &[GroupNode],
+    depth: usize,
+    best: &mut u64,
+    chunks: &mut Chunks,
+    evaluations: &mut u64,
+) {
+    for &c in nodes {
+        if c.sum <= *best {
+            break;
+        }
+        if depth == 0 {
+            // A single rotation on level 0: the exact sum.
+            *best = c.sum;
+            continue;
+        }
+        let half = 1i32 << (depth - 1);
+        let (x_in, y_in) = (c.dx + half <= s.n_lin, c.dy + half <= s.n_lin);
+        let wanted = [true, y_in, x_in, x_in && y_in];
+        let n = chunks.n;
+        let base = chunks.sums.len();
+        let (parts, n_parts) = split_rotations(&c, group_spread(depth - 1));
+        chunks.sums.resize(base + n_parts * 4 * n, 0);
+        let mut children = [c; 12];
+        let mut k = 0;
+        for (p, &(lo, hi, mid)) in parts[..n_parts].iter().enumerate() {
+            let at = base + p * 4 * n;
+            let (held, out) = chunks.sums.split_at_mut(at);
+            let parent = Parent {
+                sum: c.sum,
+                chunks: &held[c.chunks..c.chunks + n],
+            };
+            let level = if lo == hi {
+                &stack.levels[depth - 1]
+            } else {
+                &stack.widened[depth - 1]
+            };
+            let sums = level.sum4(
+                &s.scans[mid],
+                (c.dx, c.dy),
+                half,
+                wanted,
+                stack.outside,
+                *best,
+                parent,
+                &mut out[..4 * n],
+            );
+            for (i, (ox, oy)) in [(0, 0), (0, half), (half, 0), (half, half)]
+                .into_iter()
+                .enumerate()
+            {
+                if wanted[i] {
+                    *evaluations += 1;
+                    if sums[i] as u64 > *best {
+                        children[k] = GroupNode {
+                            lo,
+                            hi,
+                            mid,
+                            dx: c.dx + ox,
+                            dy: c.dy + oy,
+                            sum: sums[i] as u64,
+                            chunks: at + i * n,
+                        };
+                        k += 1;
+                    }
+                }
+            }
+        }
+        let children = &mut children[..k];
+        sort_group_nodes(children);
+        grouped_branch(stack, s, children, depth - 1, best, chunks, evaluations);
+        chunks.sums.truncate(base);
+    }
+}
+
+/// Cartographer's depth-first search over offsets: the best candidate above `min_sum`,
+/// children in order of their bounds. With `best_sum` known (from [`grouped_max`]) it stops
+/// at the first candidate that reaches it; `u64::MAX` when unknown.
+#[allow(clippy::too_many_arguments)]
 fn branch(
     stack: &PrecomputationStack,
     s: &Search,
     candidates: &[Candidate],
     depth: usize,
     min_sum: u64,
+    best_sum: u64,
     chunks: &mut Chunks,
     evaluations: &mut u64,
 ) -> Option<Candidate> {
@@ -675,9 +985,22 @@ fn branch(
         }
         let children = &mut children[..k];
         sort_candidates(children);
-        let found = branch(stack, s, children, depth - 1, bar, chunks, evaluations);
+        let found = branch(
+            stack,
+            s,
+            children,
+            depth - 1,
+            bar,
+            best_sum,
+            chunks,
+            evaluations,
+        );
         chunks.sums.truncate(base);
         if let Some(b) = found {
+            // Nothing can beat the best sum: the first pose with it is the answer.
+            if b.sum >= best_sum {
+                return Some(b);
+            }
             bar = b.sum;
             best = Some(b);
         }
@@ -768,4 +1091,26 @@ impl PrecomputationStack {
         let mut chunks = vec![0; cells.len().div_ceil(CHUNK)];
         self.sum(level, cells, at, limit, &mut chunks)
     }
+}
+
+#[cfg(test)]
+/// Test access to the search without rotation groups (Cartographer's), and to whether a
+/// search's consecutive rotations stay within a cell of each other.
+pub(crate) fn search_one_by_one_for_test(
+    stack: &PrecomputationStack,
+    points: &[Point],
+    initial: &Pose2,
+    o: &BnbOptions,
+) -> (Option<BnbMatch>, u64) {
+    search(stack, points, initial, o, Rotations::OneByOne)
+}
+
+#[cfg(test)]
+pub(crate) fn steps_within_a_cell_for_test(
+    stack: &PrecomputationStack,
+    points: &[Point],
+    initial: &Pose2,
+    o: &BnbOptions,
+) -> bool {
+    discretize(stack, points, initial, o).steps_within_a_cell
 }

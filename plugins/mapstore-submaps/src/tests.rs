@@ -63,6 +63,57 @@ fn branch_and_bound_finds_the_exhaustive_optimum() {
     }
 }
 
+/// Bounding groups of rotations first changes how much is scored, never the answer: the same
+/// pose and score as the search over offsets alone (Cartographer's), or the same rejection,
+/// on random grids, clouds up to 3 m, windows up to ±0.5 rad (up to about 60 rotations), every
+/// depth, and bars from easy to unreachable.
+#[test]
+fn grouped_rotations_give_the_answer_of_the_plain_search() {
+    let (mut matched, mut rejected, mut grouped_ran) = (0, 0, 0);
+    for seed in 0..24u64 {
+        let g = random_grid(seed);
+        let mut rng = stream(seed, &[3]);
+        let mut draw = |lo: f64, hi: f64| lo + (hi - lo) * uniform01(&mut rng);
+        let reach = draw(0.5, 3.0);
+        let points: Vec<Point> = (0..(10 + seed as usize * 7))
+            .map(|_| (draw(-reach, reach), draw(-reach, reach)))
+            .collect();
+        let depth = 1 + seed as u32 % 7;
+        let stack = PrecomputationStack::new(&g.view(), 0.1, depth);
+        let o = BnbOptions {
+            linear_search_window: draw(0.1, 1.2),
+            angular_search_window: draw(0.0, 0.5),
+            min_score: draw(0.3, 0.75),
+        };
+        let initial = Pose2::new(draw(-0.5, 0.5), draw(-0.5, 0.5), draw(-3.0, 3.0));
+        assert!(
+            branch_and_bound::steps_within_a_cell_for_test(&stack, &points, &initial, &o),
+            "seed {seed}: a rotation step moved a cell by more than one"
+        );
+        let (grouped, n_grouped) = search_bnb(&stack, &points, &initial, &o);
+        let (plain, n_plain) =
+            branch_and_bound::search_one_by_one_for_test(&stack, &points, &initial, &o);
+        assert_eq!(grouped, plain, "seed {seed} depth {depth} {o:?}");
+        match grouped {
+            Some(_) => matched += 1,
+            None => rejected += 1,
+        }
+        // Depths 1 and 2 have no groups (a level's spread is 2^level / 4).
+        if depth >= 3 && n_grouped != n_plain {
+            grouped_ran += 1;
+        }
+    }
+    // Both outcomes are exercised, and so are the groups.
+    assert!(
+        matched >= 4 && rejected >= 4,
+        "{matched} matched, {rejected} rejected"
+    );
+    assert!(
+        grouped_ran >= 12,
+        "the groups changed the work in {grouped_ran} searches"
+    );
+}
+
 #[test]
 fn branch_and_bound_rejects_below_min_score() {
     let g = random_grid(9);
