@@ -661,39 +661,54 @@ fn search(
     };
     // The grouped search finds the best sum; the search below then finds, among the poses
     // with that sum, the one Cartographer's search returns (see `grouped_max`).
-    let (min_sum, best_sum) = if rotations == Rotations::Grouped && s.steps_within_a_cell {
-        match grouped_max(stack, &s, min_sum, &mut chunks, &mut evaluations) {
-            Some(best) => (best - 1, best),
-            None => return (None, evaluations),
+    let mut scratch = vec![0u32; chunks.n];
+    let mut score_top = |scan: usize, dx: i32, dy: i32, limit: u64, chunks: &mut Chunks| {
+        evaluations += 1;
+        let sum = stack.sum(top, &s.scans[scan], (dx, dy), limit, &mut scratch);
+        // Candidates at or below the bar are never expanded.
+        if sum > limit {
+            candidates.push(Candidate {
+                scan,
+                dx,
+                dy,
+                sum,
+                chunks: chunks.sums.len(),
+            });
+            chunks.sums.extend_from_slice(&scratch);
         }
+    };
+    // The grouped search finds the best sum; the search below then finds, among the poses
+    // with that sum, the one Cartographer's search returns (see `grouped_max`). Its top-level
+    // candidates are those of the top groups that can reach the best sum: the others' bound
+    // their rotations below it.
+    let (min_sum, best_sum) = if rotations == Rotations::Grouped && s.steps_within_a_cell {
+        let mut grouped_evaluations = 0;
+        let found = grouped_max(stack, &s, min_sum, &mut chunks, &mut grouped_evaluations);
+        let Some((best, top_groups)) = found else {
+            return (None, grouped_evaluations);
+        };
+        chunks.sums.clear();
+        for g in top_groups {
+            for scan in g.lo..=g.hi {
+                score_top(scan, g.dx, g.dy, best - 1, &mut chunks);
+            }
+        }
+        evaluations += grouped_evaluations;
+        (best - 1, best)
     } else {
+        for scan in 0..s.scans.len() {
+            let mut dx = -s.n_lin;
+            while dx <= s.n_lin {
+                let mut dy = -s.n_lin;
+                while dy <= s.n_lin {
+                    score_top(scan, dx, dy, min_sum, &mut chunks);
+                    dy += stride;
+                }
+                dx += stride;
+            }
+        }
         (min_sum, u64::MAX)
     };
-    chunks.sums.clear();
-    let mut scratch = vec![0u32; chunks.n];
-    for (scan, cells) in s.scans.iter().enumerate() {
-        let mut dx = -s.n_lin;
-        while dx <= s.n_lin {
-            let mut dy = -s.n_lin;
-            while dy <= s.n_lin {
-                evaluations += 1;
-                let sum = stack.sum(top, cells, (dx, dy), min_sum, &mut scratch);
-                // Candidates at or below min_score are never expanded.
-                if sum > min_sum {
-                    candidates.push(Candidate {
-                        scan,
-                        dx,
-                        dy,
-                        sum,
-                        chunks: chunks.sums.len(),
-                    });
-                    chunks.sums.extend_from_slice(&scratch);
-                }
-                dy += stride;
-            }
-            dx += stride;
-        }
-    }
     sort_candidates(&mut candidates);
     let best = branch(
         stack,
@@ -737,7 +752,8 @@ fn sort_group_nodes(c: &mut [GroupNode]) {
     });
 }
 
-/// The best byte sum above `min_sum` of the whole window, or None: branch and bound over
+/// The best byte sum above `min_sum` of the whole window and the top-level nodes that reach
+/// it, or None: branch and bound over
 /// rotations as well as offsets. A node covers up to 2 · spread + 1 rotations; rotations k
 /// steps apart lie within k cells of each other ([`Search::steps_within_a_cell`]), so the
 /// middle rotation's sum on the level widened by the spread bounds them all. A node's
@@ -756,7 +772,7 @@ fn grouped_max(
     min_sum: u64,
     chunks: &mut Chunks,
     evaluations: &mut u64,
-) -> Option<u64> {
+) -> Option<(u64, Vec<GroupNode>)> {
     let top = stack.depth() - 1;
     let stride = 1i32 << top;
     let g = group_spread(top) as usize;
@@ -805,7 +821,8 @@ fn grouped_max(
     sort_group_nodes(&mut nodes);
     let mut best = min_sum;
     grouped_branch(stack, s, &nodes, top, &mut best, chunks, evaluations);
-    (best > min_sum).then_some(best)
+    nodes.retain(|c| c.sum >= best);
+    (best > min_sum).then_some((best, nodes))
 }
 
 /// The rotation groups of a node's children, one level down (spread `g` there): its two
