@@ -659,8 +659,6 @@ fn search(
         n: n.div_ceil(CHUNK),
         sums: Vec::new(),
     };
-    // The grouped search finds the best sum; the search below then finds, among the poses
-    // with that sum, the one Cartographer's search returns (see `grouped_max`).
     let mut scratch = vec![0u32; chunks.n];
     let mut score_top = |scan: usize, dx: i32, dy: i32, limit: u64, chunks: &mut Chunks| {
         evaluations += 1;
@@ -753,12 +751,12 @@ fn sort_group_nodes(c: &mut [GroupNode]) {
 }
 
 /// The best byte sum above `min_sum` of the whole window and the top-level nodes that reach
-/// it, or None: branch and bound over
-/// rotations as well as offsets. A node covers up to 2 · spread + 1 rotations; rotations k
-/// steps apart lie within k cells of each other ([`Search::steps_within_a_cell`]), so the
-/// middle rotation's sum on the level widened by the spread bounds them all. A node's
-/// children halve its rotations and its offsets. Every child's region per point lies inside
-/// its parent's, so children stop early against their parent's chunks as in [`branch`].
+/// it, or None: branch and bound over rotations as well as offsets. A node covers up to
+/// 2 · spread + 1 rotations; rotations k steps apart lie within k cells of each other
+/// ([`Search::steps_within_a_cell`]), so the middle rotation's sum on the level widened by
+/// the spread bounds them all. A node's children halve its rotations and its offsets. Every
+/// child's region per point lies inside its parent's, so children stop early against their
+/// parent's chunks as in [`branch`].
 ///
 /// Only the best sum is taken from here: the search order differs from Cartographer's, and
 /// so could the pose among equal sums. Cartographer's search ([`branch`]) returns the first
