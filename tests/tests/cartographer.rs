@@ -83,7 +83,7 @@ fn cartographer_on_an_aces_slice_stays_within_its_measured_bound() {
     assert!(online < BOUND_ONLINE, "online {online} m");
 }
 
-/// Measured on this slice with margin (docs/cartographer.md).
-/// Measured on this slice: offline 0.036 m and online 0.038 m on the first 1500 scans.
+/// Measured on this slice (docs/cartographer.md): offline 0.035 m, online 0.036 m; the bounds
+/// leave a margin.
 const BOUND_OFFLINE: f64 = 0.06;
 const BOUND_ONLINE: f64 = 0.07;
