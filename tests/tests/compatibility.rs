@@ -28,9 +28,10 @@ const ATE_BOUND: f64 = 0.2;
 /// 1.25× what they reach). Measured, listed in docs/compatibility.md, not yet explained: they are
 /// findings of this matrix, kept visible so that they neither regress nor pass unnoticed.
 const KNOWN_WEAK: [(&str, &str, &str, f64); 3] = [
-    // Monte-Carlo search on clamped odds cells of fresh submaps: 1.70 m in cartographer.toml's
-    // graph without odometry edges (0.83 m with them, which hold the drifting chain).
-    ("submap_graph", "monte_carlo", "probability_odds", 2.0),
+    // Monte-Carlo search on clamped odds cells of fresh submaps: 2.12 m in cartographer.toml's
+    // graph without odometry edges and no-return rays (1.70 m with the rays, 0.83 m with the
+    // odometry edges too, which hold the drifting chain).
+    ("submap_graph", "monte_carlo", "probability_odds", 2.65),
     // The same, in three particles that each carry such a graph: 1.38 m.
     (
         "particle_submap_graphs",
