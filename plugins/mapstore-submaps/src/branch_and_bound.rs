@@ -148,8 +148,11 @@ impl Level {
     /// parent's: a point's byte on the parent's level is the maximum over a window that
     /// holds the child's, so a child's sum over the chunks not yet read is at most the
     /// parent's sum over them.
+    ///
+    /// Forced inline: with two searches calling it, the compiler kept one out-of-line copy,
+    /// and FR079 took 10 % longer (four paired runs, 30.0–34.1 s against 26.4–30.5 s).
     #[allow(clippy::too_many_arguments)]
-    #[inline]
+    #[inline(always)]
     fn sum4(
         &self,
         cells: &[(i32, i32)],
@@ -278,7 +281,7 @@ impl Quads {
     /// [`Level::sum4`] with one load per point. The children's sums run in two registers,
     /// 0 and 2 in the even bytes' 16-bit lanes, 1 and 3 in the odd ones', and are added to
     /// the totals after each chunk.
-    #[inline]
+    #[inline(always)]
     fn sum4(
         &self,
         cells: &[(i32, i32)],
