@@ -485,23 +485,6 @@ impl PrecomputationStack {
     ) -> u64 {
         self.levels[level].sum(cells, at, self.outside, limit, chunks) as u64
     }
-
-    /// The four children's byte sums on `level` (see [`Level::sum4`]).
-    #[allow(clippy::too_many_arguments)]
-    #[inline]
-    fn sum4(
-        &self,
-        level: usize,
-        cells: &[(i32, i32)],
-        at: (i32, i32),
-        half: i32,
-        wanted: [bool; 4],
-        limit: u64,
-        parent: Parent<'_>,
-        out: &mut [u32],
-    ) -> [u32; 4] {
-        self.levels[level].sum4(cells, at, half, wanted, self.outside, limit, parent, out)
-    }
 }
 
 /// Search window and acceptance of a branch-and-bound match.
@@ -698,14 +681,8 @@ fn search(
         (best - 1, best)
     } else {
         for scan in 0..s.scans.len() {
-            let mut dx = -s.n_lin;
-            while dx <= s.n_lin {
-                let mut dy = -s.n_lin;
-                while dy <= s.n_lin {
-                    score_top(scan, dx, dy, min_sum, &mut chunks);
-                    dy += stride;
-                }
-                dx += stride;
+            for (dx, dy) in top_offsets(s.n_lin, stride) {
+                score_top(scan, dx, dy, min_sum, &mut chunks);
             }
         }
         (min_sum, u64::MAX)
@@ -726,6 +703,13 @@ fn search(
         score: to_score(best.sum, n),
     });
     (found, evaluations)
+}
+
+/// The top-level candidates' offsets of a search window: every `stride` cells from −n_lin up
+/// to n_lin on both axes, dy varying fastest, as Cartographer enumerates them.
+fn top_offsets(n_lin: i32, stride: i32) -> impl Iterator<Item = (i32, i32)> {
+    let axis = move || (-n_lin..=n_lin).step_by(stride as usize);
+    axis().flat_map(move |dx| axis().map(move |dy| (dx, dy)))
 }
 
 /// A node of the grouped search: the rotated scans lo..=hi (each within `mid`'s spread on
@@ -789,33 +773,27 @@ fn grouped_max(
         } else {
             &stack.widened[top]
         };
-        let mut dx = -s.n_lin;
-        while dx <= s.n_lin {
-            let mut dy = -s.n_lin;
-            while dy <= s.n_lin {
-                *evaluations += 1;
-                let sum = level.sum(
-                    &s.scans[mid],
-                    (dx, dy),
-                    stack.outside,
-                    min_sum,
-                    &mut scratch,
-                ) as u64;
-                if sum > min_sum {
-                    nodes.push(GroupNode {
-                        lo,
-                        hi,
-                        mid,
-                        dx,
-                        dy,
-                        sum,
-                        chunks: chunks.sums.len(),
-                    });
-                    chunks.sums.extend_from_slice(&scratch);
-                }
-                dy += stride;
+        for (dx, dy) in top_offsets(s.n_lin, stride) {
+            *evaluations += 1;
+            let sum = level.sum(
+                &s.scans[mid],
+                (dx, dy),
+                stack.outside,
+                min_sum,
+                &mut scratch,
+            ) as u64;
+            if sum > min_sum {
+                nodes.push(GroupNode {
+                    lo,
+                    hi,
+                    mid,
+                    dx,
+                    dy,
+                    sum,
+                    chunks: chunks.sums.len(),
+                });
+                chunks.sums.extend_from_slice(&scratch);
             }
-            dx += stride;
         }
         lo = hi + 1;
     }
@@ -856,6 +834,60 @@ fn split_rotations(c: &GroupNode, g: i32) -> ([(usize, usize, usize); 3], usize)
     (parts, k + 1)
 }
 
+/// Scores on `level` (one below the parent's) the children of a candidate at (dx, dy) with
+/// byte sum `sum` and chunk sums at `parent_chunks`, the cells of one rotated scan: the four
+/// offsets of half the parent's window inside the search window, in (dx, dy) order as
+/// Cartographer generates them. Their chunk sums are appended to `chunks`, and `keep(dx, dy,
+/// sum, chunk offset)` receives each child above `bar`. Shared by [`branch`] and
+/// [`grouped_branch`]; inlined into both, as the children's sums are.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn score_children(
+    stack: &PrecomputationStack,
+    level: &Level,
+    cells: &[(i32, i32)],
+    (dx, dy, sum, parent_chunks): (i32, i32, u64, usize),
+    depth: usize,
+    n_lin: i32,
+    bar: u64,
+    chunks: &mut Chunks,
+    evaluations: &mut u64,
+    mut keep: impl FnMut(i32, i32, u64, usize),
+) {
+    let half = 1i32 << (depth - 1);
+    let (x_in, y_in) = (dx + half <= n_lin, dy + half <= n_lin);
+    let wanted = [true, y_in, x_in, x_in && y_in];
+    let n = chunks.n;
+    let at = chunks.sums.len();
+    chunks.sums.resize(at + 4 * n, 0);
+    let (held, out) = chunks.sums.split_at_mut(at);
+    let parent = Parent {
+        sum,
+        chunks: &held[parent_chunks..parent_chunks + n],
+    };
+    let sums = level.sum4(
+        cells,
+        (dx, dy),
+        half,
+        wanted,
+        stack.outside,
+        bar,
+        parent,
+        out,
+    );
+    for (i, (ox, oy)) in [(0, 0), (0, half), (half, 0), (half, half)]
+        .into_iter()
+        .enumerate()
+    {
+        if wanted[i] {
+            *evaluations += 1;
+            if sums[i] as u64 > bar {
+                keep(dx + ox, dy + oy, sums[i] as u64, at + i * n);
+            }
+        }
+    }
+}
+
 fn grouped_branch(
     stack: &PrecomputationStack,
     s: &Search,
@@ -874,57 +906,40 @@ fn grouped_branch(
             *best = c.sum;
             continue;
         }
-        let half = 1i32 << (depth - 1);
-        let (x_in, y_in) = (c.dx + half <= s.n_lin, c.dy + half <= s.n_lin);
-        let wanted = [true, y_in, x_in, x_in && y_in];
-        let n = chunks.n;
         let base = chunks.sums.len();
         let (parts, n_parts) = split_rotations(&c, group_spread(depth - 1));
-        chunks.sums.resize(base + n_parts * 4 * n, 0);
         let mut children = [c; 12];
         let mut k = 0;
-        for (p, &(lo, hi, mid)) in parts[..n_parts].iter().enumerate() {
-            let at = base + p * 4 * n;
-            let (held, out) = chunks.sums.split_at_mut(at);
-            let parent = Parent {
-                sum: c.sum,
-                chunks: &held[c.chunks..c.chunks + n],
-            };
+        for &(lo, hi, mid) in &parts[..n_parts] {
             let level = if lo == hi {
                 &stack.levels[depth - 1]
             } else {
                 &stack.widened[depth - 1]
             };
-            let sums = level.sum4(
+            let parent = (c.dx, c.dy, c.sum, c.chunks);
+            score_children(
+                stack,
+                level,
                 &s.scans[mid],
-                (c.dx, c.dy),
-                half,
-                wanted,
-                stack.outside,
-                *best,
                 parent,
-                &mut out[..4 * n],
+                depth,
+                s.n_lin,
+                *best,
+                chunks,
+                evaluations,
+                |dx, dy, sum, at| {
+                    children[k] = GroupNode {
+                        lo,
+                        hi,
+                        mid,
+                        dx,
+                        dy,
+                        sum,
+                        chunks: at,
+                    };
+                    k += 1;
+                },
             );
-            for (i, (ox, oy)) in [(0, 0), (0, half), (half, 0), (half, half)]
-                .into_iter()
-                .enumerate()
-            {
-                if wanted[i] {
-                    *evaluations += 1;
-                    if sums[i] as u64 > *best {
-                        children[k] = GroupNode {
-                            lo,
-                            hi,
-                            mid,
-                            dx: c.dx + ox,
-                            dy: c.dy + oy,
-                            sum: sums[i] as u64,
-                            chunks: at + i * n,
-                        };
-                        k += 1;
-                    }
-                }
-            }
         }
         let children = &mut children[..k];
         sort_group_nodes(children);
@@ -956,51 +971,34 @@ fn branch(
         if c.sum <= bar {
             break;
         }
-        let half = 1i32 << (depth - 1);
-        // The children inside the window, in (dx, dy) order as Cartographer generates them.
-        let (x_in, y_in) = (c.dx + half <= s.n_lin, c.dy + half <= s.n_lin);
-        let wanted = [true, y_in, x_in, x_in && y_in];
-        let n = chunks.n;
         let base = chunks.sums.len();
-        chunks.sums.resize(base + 4 * n, 0);
-        let (held, out) = chunks.sums.split_at_mut(base);
-        let parent = Parent {
-            sum: c.sum,
-            chunks: &held[c.chunks..c.chunks + n],
-        };
-        let cells = &s.scans[c.scan];
-        let sums = stack.sum4(
-            depth - 1,
-            cells,
-            (c.dx, c.dy),
-            half,
-            wanted,
-            bar,
-            parent,
-            out,
-        );
         // Only the children above the bar are searched (a pruned one could not win), so only
         // they are kept and sorted.
         let mut children = [c; 4];
         let mut k = 0;
-        for (i, (ox, oy)) in [(0, 0), (0, half), (half, 0), (half, half)]
-            .into_iter()
-            .enumerate()
-        {
-            if wanted[i] {
-                *evaluations += 1;
-                if sums[i] as u64 > bar {
-                    children[k] = Candidate {
-                        scan: c.scan,
-                        dx: c.dx + ox,
-                        dy: c.dy + oy,
-                        sum: sums[i] as u64,
-                        chunks: base + i * n,
-                    };
-                    k += 1;
-                }
-            }
-        }
+        let parent = (c.dx, c.dy, c.sum, c.chunks);
+        let level = &stack.levels[depth - 1];
+        score_children(
+            stack,
+            level,
+            &s.scans[c.scan],
+            parent,
+            depth,
+            s.n_lin,
+            bar,
+            chunks,
+            evaluations,
+            |dx, dy, sum, at| {
+                children[k] = Candidate {
+                    scan: c.scan,
+                    dx,
+                    dy,
+                    sum,
+                    chunks: at,
+                };
+                k += 1;
+            },
+        );
         let children = &mut children[..k];
         sort_candidates(children);
         let found = branch(
@@ -1085,12 +1083,12 @@ impl PrecomputationStack {
             chunks: &chunks,
         };
         let mut out = vec![0; 4 * n];
-        let sums = self.sum4(
-            level,
+        let sums = self.levels[level].sum4(
             cells,
             at,
             1 << level,
             wanted,
+            self.outside,
             limit,
             parent,
             &mut out,
