@@ -1,9 +1,10 @@
 //! Background constraint search (Cartographer's `ConstraintBuilder2D` thread pool), kept
 //! deterministic.
 //!
-//! A step's candidate pairs are sampled on the caller's thread, then handed to a shared
-//! background pool as a [`Batch`] that owns everything a match reads (the submap's
-//! precomputation stack and grid, the node's cloud, the initial pose as known at that step).
+//! A step's candidate pairs are sampled on the caller's thread into a [`Batch`] that owns
+//! everything a match reads (the submap's precomputation stack and grid, the node's cloud, the
+//! initial pose as known at that step). The batches of several steps are handed to a shared
+//! background pool together ([`release`]), their pairs ordered by submap for the caches' sake.
 //! Local SLAM goes on while the pool matches. Nothing reads a loop closure before the next
 //! pose graph is built, so the store joins its batches there ([`Batch::wait`]), in the order they
 //! were sampled, and places their constraints where the synchronous search would have put
@@ -13,7 +14,7 @@
 //! on queued work, only on matches already running elsewhere: no deadlock on a one-thread pool.
 
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex, OnceLock};
 
 use matcher_least_squares::filter::Point;
@@ -59,7 +60,7 @@ pub(crate) struct Batch {
     bnb: BnbOptions,
     ls: LsOptions,
     run: MatchFn,
-    next: AtomicUsize,
+    claimed: Vec<AtomicBool>,
     results: Vec<OnceLock<Outcome>>,
     /// Matches not finished yet, and the signal when none are left.
     unfinished: Mutex<usize>,
@@ -67,45 +68,37 @@ pub(crate) struct Batch {
 }
 
 impl Batch {
-    /// Queues the pairs on the background pool and returns at once.
-    pub fn spawn(tasks: Vec<PairTask>, bnb: BnbOptions, ls: LsOptions) -> Arc<Batch> {
-        Self::spawn_with(tasks, bnb, ls, match_pair)
+    /// A batch no worker sees until [`release`]d; [`Batch::wait`] matches whatever is left.
+    pub fn new(tasks: Vec<PairTask>, bnb: BnbOptions, ls: LsOptions) -> Arc<Batch> {
+        Self::with_match(tasks, bnb, ls, match_pair)
     }
 
-    pub(crate) fn spawn_with(
+    /// [`Batch::new`] with another match function, for tests.
+    pub(crate) fn with_match(
         tasks: Vec<PairTask>,
         bnb: BnbOptions,
         ls: LsOptions,
         run: MatchFn,
     ) -> Arc<Batch> {
         let n = tasks.len();
-        let batch = Arc::new(Batch {
+        Arc::new(Batch {
             tasks,
             bnb,
             ls,
             run,
-            next: AtomicUsize::new(0),
+            claimed: (0..n).map(|_| AtomicBool::new(false)).collect(),
             results: (0..n).map(|_| OnceLock::new()).collect(),
             unfinished: Mutex::new(n),
             all_done: Condvar::new(),
-        });
-        let pool = pool();
-        // One small job per pair: a worker is never tied to a batch for long.
-        for _ in 0..n {
-            let b = Arc::clone(&batch);
-            pool.spawn(move || {
-                b.run_one();
-            });
-        }
-        batch
+        })
     }
 
-    /// Claims and matches one pair; false when every pair has been claimed.
-    fn run_one(&self) -> bool {
-        let i = self.next.fetch_add(1, Ordering::Relaxed);
-        let Some(task) = self.tasks.get(i) else {
+    /// Matches pair `i` unless another thread has claimed it; whether it ran here.
+    fn run_one(&self, i: usize) -> bool {
+        if self.claimed[i].swap(true, Ordering::Relaxed) {
             return false;
-        };
+        }
+        let task = &self.tasks[i];
         // A panic is kept and raised again on the joining thread, where the engine reports it
         // as the plugin's error; a panic on a pool thread would abort the process.
         let outcome = catch_unwind(AssertUnwindSafe(|| (self.run)(task, &self.bnb, &self.ls)))
@@ -124,7 +117,9 @@ impl Batch {
     /// Matches the unclaimed pairs here, waits for the rest, and returns every pair's outcome
     /// in pair order. A panic inside a match is raised again here.
     pub fn wait(&self) -> Vec<PairMatch> {
-        while self.run_one() {}
+        for i in 0..self.tasks.len() {
+            self.run_one(i);
+        }
         let mut left = self.unfinished.lock().unwrap_or_else(|e| e.into_inner());
         while *left > 0 {
             left = self.all_done.wait(left).unwrap_or_else(|e| e.into_inner());
@@ -144,6 +139,55 @@ impl Batch {
 impl std::fmt::Debug for Batch {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "Batch of {} pairs", self.tasks.len())
+    }
+}
+
+/// Hands the pairs of `batches` to the pool, ordered by submap and then node, so that a
+/// worker's consecutive matches read the same precomputation stack around nearby poses,
+/// which its caches still hold. Only the order of the matches changes, never a result: each
+/// pair's outcome lands in its batch's slot, and a batch is joined in pair order.
+pub(crate) fn release(batches: &[Arc<Batch>]) {
+    let mut order: Vec<(usize, usize)> = batches
+        .iter()
+        .enumerate()
+        .flat_map(|(b, batch)| (0..batch.tasks.len()).map(move |i| (b, i)))
+        .collect();
+    if order.is_empty() {
+        return;
+    }
+    order.sort_by_key(|&(b, i)| (batches[b].tasks[i].submap, batches[b].tasks[i].node));
+    let queue = Arc::new(Queue {
+        batches: batches.to_vec(),
+        order,
+        next: AtomicUsize::new(0),
+    });
+    let pool = pool();
+    // One small job per pair: a worker is never tied to a queue for long.
+    for _ in 0..queue.order.len() {
+        let q = Arc::clone(&queue);
+        pool.spawn(move || q.run_next());
+    }
+}
+
+/// Released pairs in the order workers take them.
+struct Queue {
+    batches: Vec<Arc<Batch>>,
+    order: Vec<(usize, usize)>,
+    next: AtomicUsize,
+}
+
+impl Queue {
+    /// Matches the next pair no thread has claimed (a joining thread may have taken some).
+    fn run_next(&self) {
+        loop {
+            let k = self.next.fetch_add(1, Ordering::Relaxed);
+            let Some(&(b, i)) = self.order.get(k) else {
+                return;
+            };
+            if self.batches[b].run_one(i) {
+                return;
+            }
+        }
     }
 }
 

@@ -231,10 +231,17 @@ pub struct SubmapGraphStore {
     /// Constraint searches still running: each with the length `constraints` had when it was
     /// sampled, where its constraints belong.
     pending: Vec<(usize, Arc<Batch>)>,
+    /// Pending batches not yet handed to the pool ([`RELEASE_EVERY`]).
+    unreleased: Vec<Arc<Batch>>,
     pairs_matched: u64,
     bnb_evaluations: u64,
     optimizations: u32,
 }
+
+/// Nodes whose pairs are handed to the pool together ([`background::release`]), ordered by
+/// submap: on FR079 every 30 nodes took 1–12 % less CPU time than every node (five paired
+/// runs), and 60 no less than 30. Only timing depends on it.
+const RELEASE_EVERY: usize = 30;
 
 impl SubmapGraphStore {
     pub fn new(p: SubmapParams) -> Self {
@@ -258,6 +265,7 @@ impl SubmapGraphStore {
             graph_nodes: None,
             output: None,
             pending: Vec::new(),
+            unreleased: Vec::new(),
             pairs_matched: 0,
             bnb_evaluations: 0,
             optimizations: 0,
@@ -469,8 +477,13 @@ impl SubmapGraphStore {
             })
             .collect();
         self.pairs_matched += pairs.len() as u64;
+        let batch = Batch::new(tasks, bnb, ls);
         self.pending
-            .push((self.constraints.len(), Batch::spawn(tasks, bnb, ls)));
+            .push((self.constraints.len(), Arc::clone(&batch)));
+        self.unreleased.push(batch);
+        if self.unreleased.len() >= RELEASE_EVERY {
+            background::release(&std::mem::take(&mut self.unreleased));
+        }
     }
 
     /// Waits for the background searches and puts their constraints where matching in place
@@ -479,6 +492,7 @@ impl SubmapGraphStore {
         if self.pending.is_empty() {
             return;
         }
+        background::release(&std::mem::take(&mut self.unreleased));
         let old = std::mem::take(&mut self.constraints);
         let mut merged = Vec::with_capacity(old.len());
         let mut taken = 0;

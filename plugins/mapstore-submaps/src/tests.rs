@@ -1,5 +1,5 @@
 use super::*;
-use crate::background::{Batch, PairMatch, PairTask, match_pair};
+use crate::background::{Batch, PairMatch, PairTask, match_pair, release};
 use crate::branch_and_bound::{match_bnb, match_exhaustive, search_bnb};
 use slam_core::grid::TiledGrid;
 use slam_core::params::ParamValues;
@@ -329,21 +329,46 @@ fn background_matches_equal_matching_in_place_in_pair_order() {
     assert!(in_place.iter().all(|m| m.evaluations > 0));
     // Joined at once (the joining thread matches most pairs itself) and after the pool had
     // time to match them all: the same matches in the same order.
+    let spawn = |tasks| {
+        let batch = Batch::new(tasks, bnb, ls);
+        release(std::slice::from_ref(&batch));
+        batch
+    };
     let (tasks_b, ..) = pair_tasks();
-    let now = Batch::spawn(tasks_b, bnb, ls).wait();
+    let now = spawn(tasks_b).wait();
     let (tasks_c, ..) = pair_tasks();
-    let later = Batch::spawn(tasks_c, bnb, ls);
+    let later = spawn(tasks_c);
     std::thread::sleep(std::time::Duration::from_millis(200));
     let later = later.wait();
     assert!(same_matches(&in_place, &now));
     assert!(same_matches(&in_place, &later));
+    // Never released: the join matches every pair itself.
+    let (tasks_e, ..) = pair_tasks();
+    assert!(same_matches(
+        &in_place,
+        &Batch::new(tasks_e, bnb, ls).wait()
+    ));
+    // Several batches released together, their pairs (alternating between two submaps) taken
+    // by submap: each batch still joins in its own pair order, now or after the pool ran.
+    for pause in [0, 200] {
+        let (mut tasks_f, ..) = pair_tasks();
+        let mut batches = Vec::new();
+        while !tasks_f.is_empty() {
+            let rest = tasks_f.split_off(tasks_f.len().min(5));
+            batches.push(Batch::new(std::mem::replace(&mut tasks_f, rest), bnb, ls));
+        }
+        release(&batches);
+        std::thread::sleep(std::time::Duration::from_millis(pause));
+        let joined: Vec<PairMatch> = batches.iter().flat_map(|b| b.wait()).collect();
+        assert!(same_matches(&in_place, &joined), "pause {pause} ms");
+    }
     // Joining from the only thread of a rayon pool does not wait on queued work.
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
         .unwrap();
     let (tasks_d, ..) = pair_tasks();
-    let inside = pool.install(|| Batch::spawn(tasks_d, bnb, ls).wait());
+    let inside = pool.install(|| spawn(tasks_d).wait());
     assert!(same_matches(&in_place, &inside));
 }
 
@@ -356,7 +381,8 @@ fn a_panic_in_a_background_match_is_raised_at_the_join() {
         match_pair(t, bnb, ls)
     }
     let (tasks, bnb, ls) = pair_tasks();
-    let batch = Batch::spawn_with(tasks, bnb, ls, explode);
+    let batch = Batch::with_match(tasks, bnb, ls, explode);
+    release(std::slice::from_ref(&batch));
     let err = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| batch.wait()))
         .expect_err("the join must fail");
     assert_eq!(slam_core::error::panic_message(&*err), "pair 7 exploded");
