@@ -204,16 +204,28 @@ impl Level {
     /// bytes at (x ± g, y ± g). A window [x, x + 2ⁱ) widened is [x − g, x + 2ⁱ + g), the
     /// union of the windows from x − g and from x + g (for 2g ≤ 2ⁱ).
     fn widened(&self, g: i32, outside: u8) -> Level {
-        let (x0, y0, w, h) = (self.x0 - g, self.y0 - g, self.w + 2 * g, self.h + 2 * g);
+        let extent = (self.x0 - g, self.y0 - g, self.w + 2 * g, self.h + 2 * g);
+        self.max_of_four(extent, (-g, g), outside)
+    }
+
+    /// Over the cells [x0, x0 + w) × [y0, y0 + h), the maximum of the four bytes at
+    /// (x + a, y + b) for a, b ∈ {lo, hi}: a window's maximum as that of four overlapping
+    /// windows. Both the stack's next level and the widened levels are built this way.
+    fn max_of_four(
+        &self,
+        (x0, y0, w, h): (i32, i32, i32, i32),
+        (lo, hi): (i32, i32),
+        outside: u8,
+    ) -> Level {
         let mut cells = vec![0u8; (w * h) as usize];
         for y in 0..h {
             for x in 0..w {
                 let (ix, iy) = (x0 + x, y0 + y);
                 cells[(y * w + x) as usize] = self
-                    .get(ix - g, iy - g, outside)
-                    .max(self.get(ix + g, iy - g, outside))
-                    .max(self.get(ix - g, iy + g, outside))
-                    .max(self.get(ix + g, iy + g, outside));
+                    .get(ix + lo, iy + lo, outside)
+                    .max(self.get(ix + hi, iy + lo, outside))
+                    .max(self.get(ix + lo, iy + hi, outside))
+                    .max(self.get(ix + hi, iy + hi, outside));
             }
         }
         Level {
@@ -411,26 +423,9 @@ impl PrecomputationStack {
             let prev = levels.last().expect("level 0 exists");
             let half = 1i32 << (i - 1);
             // Window [x, x + 2ⁱ) is two windows of 2ⁱ⁻¹: from x and from x + 2ⁱ⁻¹.
-            let (x0, y0, w, h) = (prev.x0 - half, prev.y0 - half, prev.w + half, prev.h + half);
-            let mut cells = vec![0u8; (w * h) as usize];
-            for y in 0..h {
-                for x in 0..w {
-                    let (ix, iy) = (x0 + x, y0 + y);
-                    cells[(y * w + x) as usize] = prev
-                        .get(ix, iy, outside)
-                        .max(prev.get(ix + half, iy, outside))
-                        .max(prev.get(ix, iy + half, outside))
-                        .max(prev.get(ix + half, iy + half, outside));
-                }
-            }
-            levels.push(Level {
-                x0,
-                y0,
-                w,
-                h,
-                cells,
-                quads: None,
-            });
+            let extent = (prev.x0 - half, prev.y0 - half, prev.w + half, prev.h + half);
+            let next = prev.max_of_four(extent, (0, half), outside);
+            levels.push(next);
         }
         let top = levels.len() - 1;
         let widened = levels
