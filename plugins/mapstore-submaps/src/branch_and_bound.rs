@@ -46,34 +46,41 @@ struct Level {
     y0: i32,
     w: i32,
     h: i32,
-    /// The bytes, row by row; empty once `quads` holds them.
+    /// The bytes, row by row; empty once `pairs` holds them.
     cells: Vec<u8>,
-    /// On the levels where most children are scored (see [`FIRST_QUAD_LEVEL`]), the bytes
-    /// packed for scoring four children at once (see [`Quads`]).
-    quads: Option<Quads>,
+    /// On the levels where most children are scored (see [`FIRST_PAIRED_LEVEL`]), the bytes
+    /// packed for scoring four children at once (see [`Pairs`]).
+    pairs: Option<Pairs>,
 }
 
-/// At each cell (x, y), the bytes of the four children's cells (x, y), (x, y + half),
-/// (x + half, y) and (x + half, y + half), half = 2^level, packed little-endian, so that a
-/// point costs one load for all four children instead of two cache lines. The raster reaches
-/// `half` cells below the level's on both axes, so that a point outside it has all four
-/// children outside the level, where each reads the outside byte.
+/// At each cell (x, y), the bytes of cells (x, y) and (x, y + half), half = 2^level, packed
+/// little-endian: a point's four children, (x, y), (x, y + half), (x + half, y) and
+/// (x + half, y + half), are two loads `half` apart in one row, one cache line or two,
+/// instead of four bytes on two rows. The raster reaches `half` cells below the level's on
+/// both axes and `half` beyond it on x, so that a point whose first pair is outside it has
+/// all four children outside the level, where each reads the outside byte.
+///
+/// Measured against packing all four children's bytes into one u32 per cell (one load per
+/// point, twice the memory: 308 against 175 MB of stacks on FR079), seven paired FR079 runs:
+/// 57.4 against 59.5 s CPU mean, six of seven faster; the plain rasters, four loads a point,
+/// 99 MB, took 30 % longer.
 #[derive(Clone, Debug, Default)]
-struct Quads {
+struct Pairs {
     x0: i32,
     y0: i32,
     w: i32,
     h: i32,
-    packed: Vec<u32>,
-    /// Four outside bytes: the quad of every point beyond the raster.
+    packed: Vec<u16>,
+    half: u32,
+    /// Four outside bytes: the children of every point beyond the raster.
     outside: u32,
 }
 
-/// The first level that carries [`Level::quads`] (every level from it up to the top's child).
+/// The first level that carries [`Level::pairs`] (every level from it up to the top's child).
 /// Measured on FR079 (first 2500 scans), children scored per level 0..=5: 0.07, 0.8, 13, 43,
-/// 36, 17 million. Levels 0 and 1 are not worth their memory (each level with quads holds four
-/// times its bytes).
-const FIRST_QUAD_LEVEL: usize = 2;
+/// 36, 17 million. Levels 0 and 1 are not worth their memory (each level with pairs holds
+/// twice its bytes; level 1 paired as well: no faster in three paired runs).
+const FIRST_PAIRED_LEVEL: usize = 2;
 
 /// How many angular steps a node of the grouped search covers on either side of its middle
 /// rotation on level i: 2ⁱ / 4, so that the widened windows are half as wide again as the
@@ -164,13 +171,13 @@ impl Level {
         parent: Parent<'_>,
         out: &mut [u32],
     ) -> [u32; 4] {
-        match &self.quads {
+        match &self.pairs {
             Some(q) => q.sum4(cells, at, wanted, limit, parent, out),
             None => self.sum4_by_cell(cells, at, half, wanted, outside, limit, parent, out),
         }
     }
 
-    /// [`Level::sum4`] on a level without quads: four lookups per point.
+    /// [`Level::sum4`] on a level without pairs: four lookups per point.
     #[allow(clippy::too_many_arguments)]
     fn sum4_by_cell(
         &self,
@@ -234,30 +241,30 @@ impl Level {
             w,
             h,
             cells,
-            quads: None,
+            pairs: None,
         }
     }
 
-    /// Packs the bytes into [`Level::quads`] for children half = 2^level apart.
-    fn with_quads(mut self, half: i32, outside: u8) -> Self {
-        let (x0, y0, w, h) = (self.x0 - half, self.y0 - half, self.w + half, self.h + half);
+    /// Packs the bytes into [`Level::pairs`] for children half = 2^level apart.
+    fn with_pairs(mut self, half: i32, outside: u8) -> Self {
+        let (x0, y0) = (self.x0 - half, self.y0 - half);
+        let (w, h) = (self.w + 2 * half, self.h + half);
         let mut packed = Vec::with_capacity((w * h) as usize);
         for iy in y0..y0 + h {
             for ix in x0..x0 + w {
-                packed.push(u32::from_le_bytes([
+                packed.push(u16::from_le_bytes([
                     self.get(ix, iy, outside),
                     self.get(ix, iy + half, outside),
-                    self.get(ix + half, iy, outside),
-                    self.get(ix + half, iy + half, outside),
                 ]));
             }
         }
-        self.quads = Some(Quads {
+        self.pairs = Some(Pairs {
             x0,
             y0,
             w,
             h,
             packed,
+            half: half as u32,
             outside: u32::from_le_bytes([outside; 4]),
         });
         self.cells = Vec::new();
@@ -280,19 +287,19 @@ impl Level {
     #[inline]
     fn get(&self, ix: i32, iy: i32, outside: u8) -> u8 {
         let (x, y) = ((ix - self.x0) as u32, (iy - self.y0) as u32);
-        match &self.quads {
+        match &self.pairs {
             None => self.cell(x, y, outside),
             Some(_) if x >= self.w as u32 || y >= self.h as u32 => outside,
-            // The level lies inside the quads' raster; a cell is its quad's first byte.
+            // The level lies inside the pairs' raster; a cell is its pair's first byte.
             Some(q) => q.packed[((iy - q.y0) * q.w + (ix - q.x0)) as usize] as u8,
         }
     }
 }
 
-impl Quads {
-    /// [`Level::sum4`] with one load per point. The children's sums run in two registers,
-    /// 0 and 2 in the even bytes' 16-bit lanes, 1 and 3 in the odd ones', and are added to
-    /// the totals after each chunk.
+impl Pairs {
+    /// [`Level::sum4`] with two loads per point, in one row. The children's sums run in two
+    /// registers, 0 and 2 in the even bytes' 16-bit lanes, 1 and 3 in the odd ones', and are
+    /// added to the totals after each chunk.
     #[inline(always)]
     fn sum4(
         &self,
@@ -306,12 +313,16 @@ impl Quads {
         const LANES: u32 = 0x00FF_00FF;
         let (ox, oy) = (dx - self.x0, dy - self.y0);
         let (w, h) = (self.w as u32, self.h as u32);
+        let half = self.half as usize;
+        // Where a point's first pair may lie: its second is `half` further along the row.
+        let first_w = w - self.half;
         sum4_chunks(cells, wanted, limit, parent, out, |chunk| {
             let (mut even, mut odd) = (0u32, 0u32);
             for &(x, y) in chunk {
                 let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
-                let q = if lx < w && ly < h {
-                    self.packed[(ly * w + lx) as usize]
+                let q = if lx < first_w && ly < h {
+                    let i = (ly * w + lx) as usize;
+                    self.packed[i] as u32 | (self.packed[i + half] as u32) << 16
                 } else {
                     self.outside
                 };
@@ -417,7 +428,7 @@ impl PrecomputationStack {
             w,
             h,
             cells,
-            quads: None,
+            pairs: None,
         }];
         for i in 1..depth.max(1) {
             let prev = levels.last().expect("level 0 exists");
@@ -434,7 +445,7 @@ impl PrecomputationStack {
             .map(|(i, level)| match group_spread(i) {
                 0 => Level::default(),
                 g if i == top => level.widened(g, outside),
-                g => level.widened(g, outside).with_quads(1 << i, outside),
+                g => level.widened(g, outside).with_pairs(1 << i, outside),
             })
             .collect();
         // Children are scored on every level but the top.
@@ -442,9 +453,9 @@ impl PrecomputationStack {
             .iter_mut()
             .enumerate()
             .take(top)
-            .skip(FIRST_QUAD_LEVEL)
+            .skip(FIRST_PAIRED_LEVEL)
         {
-            *level = std::mem::take(level).with_quads(1 << i, outside);
+            *level = std::mem::take(level).with_pairs(1 << i, outside);
         }
         PrecomputationStack {
             levels,
@@ -463,7 +474,7 @@ impl PrecomputationStack {
         self.levels
             .iter()
             .chain(&self.widened)
-            .map(|l| l.cells.len() + l.quads.as_ref().map_or(0, |q| 4 * q.packed.len()))
+            .map(|l| l.cells.len() + l.pairs.as_ref().map_or(0, |q| 2 * q.packed.len()))
             .sum()
     }
 
