@@ -12,11 +12,12 @@
 //! points left could not (a child's byte never exceeds its parent's). Either way the stopped
 //! candidate would have been pruned, so the search finds what the exhaustive one finds.
 //!
-//! Before Cartographer's search, a branch and bound over rotations as well ([`grouped_max`])
-//! finds the best sum, or that nothing beats `min_score`: consecutive rotations move each
-//! cell by at most one, so one sum on a level whose windows are widened by k cells bounds
-//! 2k + 1 rotations at once. Cartographer's search then only has to find the pose it would
-//! have returned among those with that sum; the answer is the same, bit for bit.
+//! Instead of Cartographer's search over offsets, one rotation at a time, the search runs a
+//! branch and bound over rotations as well ([`grouped_search`]): consecutive rotations move
+//! each cell by at most one, so one sum on a level whose windows are widened by k cells
+//! bounds 2k + 1 rotations at once. Both find the largest score above `min_score` and, among
+//! equal scores, the candidate first in (rotation, x, y) order ([`Best`]): the same answer
+//! as the exhaustive search, whatever the order the candidates are visited in.
 
 use matcher_least_squares::correlative::angular_step;
 use matcher_least_squares::dense::{DenseWindow, floor_i32};
@@ -396,7 +397,7 @@ pub struct PrecomputationStack {
     levels: Vec<Level>,
     /// Level i with each window widened by [`group_spread`]`(i)` cells on every side (empty
     /// where that is 0): at a rotation's cells it bounds the rotations within that many
-    /// angular steps of it (see [`grouped_max`]).
+    /// angular steps of it (see [`grouped_search`]).
     widened: Vec<Level>,
     resolution: f64,
     /// Byte of cells outside the grid (the unknown probability).
@@ -588,11 +589,11 @@ pub struct BnbMatch {
     pub score: f64,
 }
 
-fn to_pose(s: &Search, initial: &Pose2, res: f64, c: &Candidate) -> Pose2 {
-    let k = c.scan as i32 - s.n_ang;
+fn to_pose(s: &Search, initial: &Pose2, res: f64, scan: usize, dx: i32, dy: i32) -> Pose2 {
+    let k = scan as i32 - s.n_ang;
     Pose2::new(
-        initial.x + c.dx as f64 * res,
-        initial.y + c.dy as f64 * res,
+        initial.x + dx as f64 * res,
+        initial.y + dy as f64 * res,
         normalize_angle(initial.theta + k as f64 * s.step),
     )
 }
@@ -618,8 +619,9 @@ pub fn search_bnb(
     search(stack, points, initial, o, Rotations::Grouped)
 }
 
-/// Whether branch and bound also bounds groups of rotations ([`grouped_max`]) before the
-/// search over offsets alone that Cartographer runs; the second is kept for tests.
+/// Whether branch and bound bounds groups of rotations ([`grouped_search`]) or runs
+/// Cartographer's search over offsets alone ([`plain_search`]): the second where a rotation
+/// step moves a cell by more than one, and in tests.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Rotations {
     Grouped,
@@ -639,76 +641,110 @@ fn search(
     }
     let s = discretize(stack, points, initial, o);
     let n = points.len();
-    let top = stack.depth() - 1;
-    let stride = 1i32 << top;
     // min_score as a byte sum: a candidate must beat it strictly.
     let min_sum = (((o.min_score - MIN_P as f64) * 255.0 / (MAX_P - MIN_P) as f64) * n as f64)
         .max(0.0)
         .floor() as u64;
-    let mut evaluations = 0u64;
-    let mut candidates = Vec::new();
+    let mut best = Best {
+        sum: min_sum,
+        key: None,
+    };
     let mut chunks = Chunks {
         n: n.div_ceil(CHUNK),
         sums: Vec::new(),
     };
-    let mut scratch = vec![0u32; chunks.n];
-    let mut score_top = |scan: usize, dx: i32, dy: i32, limit: u64, chunks: &mut Chunks| {
-        evaluations += 1;
-        let sum = stack.sum(top, &s.scans[scan], (dx, dy), limit, &mut scratch);
-        // Candidates at or below the bar are never expanded.
-        if sum > limit {
-            candidates.push(Candidate {
-                scan,
-                dx,
-                dy,
-                sum,
-                chunks: chunks.sums.len(),
-            });
-            chunks.sums.extend_from_slice(&scratch);
-        }
-    };
-    // The grouped search finds the best sum; the search below then finds, among the poses
-    // with that sum, the one Cartographer's search returns (see `grouped_max`). Its top-level
-    // candidates are those of the top groups that can reach the best sum: the others' bound
-    // their rotations below it.
-    let (min_sum, best_sum) = if rotations == Rotations::Grouped && s.steps_within_a_cell {
-        let mut grouped_evaluations = 0;
-        let found = grouped_max(stack, &s, min_sum, &mut chunks, &mut grouped_evaluations);
-        let Some((best, top_groups)) = found else {
-            return (None, grouped_evaluations);
-        };
-        chunks.sums.clear();
-        for g in top_groups {
-            for scan in g.lo..=g.hi {
-                score_top(scan, g.dx, g.dy, best - 1, &mut chunks);
-            }
-        }
-        evaluations += grouped_evaluations;
-        (best - 1, best)
+    let mut evaluations = 0u64;
+    if rotations == Rotations::Grouped && s.steps_within_a_cell {
+        grouped_search(stack, &s, &mut best, &mut chunks, &mut evaluations);
     } else {
-        for scan in 0..s.scans.len() {
-            for (dx, dy) in top_offsets(s.n_lin, stride) {
-                score_top(scan, dx, dy, min_sum, &mut chunks);
-            }
-        }
-        (min_sum, u64::MAX)
-    };
-    sort_candidates(&mut candidates);
-    let best = branch(
-        stack,
-        &s,
-        &candidates,
-        top,
-        min_sum,
-        best_sum,
-        &mut chunks,
-        &mut evaluations,
-    );
-    let found = best.map(|best| BnbMatch {
-        pose: to_pose(&s, initial, stack.resolution, &best),
+        plain_search(stack, &s, &mut best, &mut chunks, &mut evaluations);
+    }
+    let found = best.key.map(|(scan, dx, dy)| BnbMatch {
+        pose: to_pose(&s, initial, stack.resolution, scan, dx, dy),
         score: to_score(best.sum, n),
     });
     (found, evaluations)
+}
+
+/// A candidate's place in the order that breaks ties: rotated scan index, then dx, then dy,
+/// the order [`match_exhaustive`] enumerates them in.
+type Key = (usize, i32, i32);
+
+/// The best candidate found so far: its byte sum and key, or `min_sum` and None.
+///
+/// Ties go to the smallest key. Cartographer returns the first candidate of equal score
+/// that its depth-first order reaches, an order that rests on an unstable sort and is
+/// therefore unspecified among ties; the smallest key is a rule that any search order
+/// reaches, the exhaustive one included. So a node whose bound only equals the best sum
+/// is still searched if the smallest key it covers is below the best's.
+#[derive(Clone, Copy, Debug)]
+struct Best {
+    sum: u64,
+    key: Option<Key>,
+}
+
+impl Best {
+    /// Whether a node with bound `sum`, covering keys from `first` up, may hold a better
+    /// candidate.
+    #[inline]
+    fn may_improve(&self, sum: u64, first: Key) -> bool {
+        sum > self.sum || (sum == self.sum && self.key.is_some_and(|k| first < k))
+    }
+
+    /// The bar children are scored against: a child at or below it cannot improve. Exact
+    /// sums are needed down to the best sum itself once a candidate is held (a tie with a
+    /// smaller key wins).
+    #[inline]
+    fn bar(&self) -> u64 {
+        match self.key {
+            Some(_) => self.sum - 1,
+            None => self.sum,
+        }
+    }
+
+    #[inline]
+    fn offer(&mut self, sum: u64, key: Key) {
+        if self.may_improve(sum, key) {
+            *self = Best {
+                sum,
+                key: Some(key),
+            };
+        }
+    }
+}
+
+/// Cartographer's search (`FastCorrelativeScanMatcher2D::BranchAndBound`): every rotation's
+/// top-level candidates, then depth first over offsets, children in order of their bounds.
+fn plain_search(
+    stack: &PrecomputationStack,
+    s: &Search,
+    best: &mut Best,
+    chunks: &mut Chunks,
+    evaluations: &mut u64,
+) {
+    let top = stack.depth() - 1;
+    let stride = 1i32 << top;
+    let mut scratch = vec![0u32; chunks.n];
+    let mut candidates = Vec::new();
+    for scan in 0..s.scans.len() {
+        for (dx, dy) in top_offsets(s.n_lin, stride) {
+            *evaluations += 1;
+            let sum = stack.sum(top, &s.scans[scan], (dx, dy), best.sum, &mut scratch);
+            // Candidates at or below the bar are never expanded.
+            if sum > best.sum {
+                candidates.push(Candidate {
+                    scan,
+                    dx,
+                    dy,
+                    sum,
+                    chunks: chunks.sums.len(),
+                });
+                chunks.sums.extend_from_slice(&scratch);
+            }
+        }
+    }
+    sort_candidates(&mut candidates);
+    branch(stack, s, &candidates, top, best, chunks, evaluations);
 }
 
 /// The top-level candidates' offsets of a search window: every `stride` cells from −n_lin up
@@ -737,33 +773,27 @@ fn sort_group_nodes(c: &mut [GroupNode]) {
     c.sort_unstable_by(|a, b| {
         b.sum
             .cmp(&a.sum)
-            .then(a.mid.cmp(&b.mid))
+            .then(a.lo.cmp(&b.lo))
             .then(a.dx.cmp(&b.dx))
             .then(a.dy.cmp(&b.dy))
     });
 }
 
-/// The best byte sum above `min_sum` of the whole window and the top-level nodes that reach
-/// it, or None: branch and bound over rotations as well as offsets. A node covers up to
-/// 2 · spread + 1 rotations; rotations k steps apart lie within k cells of each other
+/// Branch and bound over rotations as well as offsets. A node covers up to 2 · spread + 1
+/// rotations; rotations k steps apart lie within k cells of each other
 /// ([`Search::steps_within_a_cell`]), so the middle rotation's sum on the level widened by
 /// the spread bounds them all. A node's children halve its rotations and its offsets. Every
 /// child's region per point lies inside its parent's, so children stop early against their
-/// parent's chunks as in [`branch`].
-///
-/// Only the best sum is taken from here: the search order differs from Cartographer's, and
-/// so could the pose among equal sums. Cartographer's search ([`branch`]) returns the first
-/// pose with the best sum in an order fixed by the bounds alone; run afterwards with the bar
-/// just below that sum, it visits the same candidates in the same order, minus those that
-/// cannot reach it, and stops at that pose: the same answer, for less work. Searches where
-/// nothing beats `min_score` (most of them on FR079 and Intel) end here.
-fn grouped_max(
+/// parent's chunks as in [`branch`]. The answer is the plain search's: both find the largest
+/// sum and, among equal sums, the smallest key ([`Best`]). Searches where nothing beats
+/// `min_score` (most of them on FR079 and Intel) prune the most here.
+fn grouped_search(
     stack: &PrecomputationStack,
     s: &Search,
-    min_sum: u64,
+    best: &mut Best,
     chunks: &mut Chunks,
     evaluations: &mut u64,
-) -> Option<(u64, Vec<GroupNode>)> {
+) {
     let top = stack.depth() - 1;
     let stride = 1i32 << top;
     let g = group_spread(top) as usize;
@@ -785,10 +815,10 @@ fn grouped_max(
                 &s.scans[mid],
                 (dx, dy),
                 stack.outside,
-                min_sum,
+                best.sum,
                 &mut scratch,
             ) as u64;
-            if sum > min_sum {
+            if sum > best.sum {
                 nodes.push(GroupNode {
                     lo,
                     hi,
@@ -804,10 +834,7 @@ fn grouped_max(
         lo = hi + 1;
     }
     sort_group_nodes(&mut nodes);
-    let mut best = min_sum;
-    grouped_branch(stack, s, &nodes, top, &mut best, chunks, evaluations);
-    nodes.retain(|c| c.sum >= best);
-    (best > min_sum).then_some((best, nodes))
+    grouped_branch(stack, s, &nodes, top, best, chunks, evaluations);
 }
 
 /// The rotation groups of a node's children, one level down (spread `g` there): its two
@@ -899,17 +926,20 @@ fn grouped_branch(
     s: &Search,
     nodes: &[GroupNode],
     depth: usize,
-    best: &mut u64,
+    best: &mut Best,
     chunks: &mut Chunks,
     evaluations: &mut u64,
 ) {
     for &c in nodes {
-        if c.sum <= *best {
+        if c.sum < best.sum {
             break;
+        }
+        if !best.may_improve(c.sum, (c.lo, c.dx, c.dy)) {
+            continue;
         }
         if depth == 0 {
             // A single rotation on level 0: the exact sum.
-            *best = c.sum;
+            best.offer(c.sum, (c.lo, c.dx, c.dy));
             continue;
         }
         let base = chunks.sums.len();
@@ -930,7 +960,7 @@ fn grouped_branch(
                 parent,
                 depth,
                 s.n_lin,
-                *best,
+                best.bar(),
                 chunks,
                 evaluations,
                 |dx, dy, sum, at| {
@@ -954,28 +984,27 @@ fn grouped_branch(
     }
 }
 
-/// Cartographer's depth-first search over offsets: the best candidate above `min_sum`,
-/// children in order of their bounds. With `best_sum` known (from [`grouped_max`]) it stops
-/// at the first candidate that reaches it; `u64::MAX` when unknown.
-#[allow(clippy::too_many_arguments)]
+/// Cartographer's depth-first search over offsets, one rotated scan per candidate, children
+/// in order of their bounds.
 fn branch(
     stack: &PrecomputationStack,
     s: &Search,
     candidates: &[Candidate],
     depth: usize,
-    min_sum: u64,
-    best_sum: u64,
+    best: &mut Best,
     chunks: &mut Chunks,
     evaluations: &mut u64,
-) -> Option<Candidate> {
-    if depth == 0 {
-        return candidates.first().copied().filter(|c| c.sum > min_sum);
-    }
-    let mut best: Option<Candidate> = None;
-    let mut bar = min_sum;
+) {
     for &c in candidates {
-        if c.sum <= bar {
+        if c.sum < best.sum {
             break;
+        }
+        if !best.may_improve(c.sum, (c.scan, c.dx, c.dy)) {
+            continue;
+        }
+        if depth == 0 {
+            best.offer(c.sum, (c.scan, c.dx, c.dy));
+            continue;
         }
         let base = chunks.sums.len();
         // Only the children above the bar are searched (a pruned one could not win), so only
@@ -991,7 +1020,7 @@ fn branch(
             parent,
             depth,
             s.n_lin,
-            bar,
+            best.bar(),
             chunks,
             evaluations,
             |dx, dy, sum, at| {
@@ -1007,30 +1036,14 @@ fn branch(
         );
         let children = &mut children[..k];
         sort_candidates(children);
-        let found = branch(
-            stack,
-            s,
-            children,
-            depth - 1,
-            bar,
-            best_sum,
-            chunks,
-            evaluations,
-        );
+        branch(stack, s, children, depth - 1, best, chunks, evaluations);
         chunks.sums.truncate(base);
-        if let Some(b) = found {
-            // Nothing can beat the best sum: the first pose with it is the answer.
-            if b.sum >= best_sum {
-                return Some(b);
-            }
-            bar = b.sum;
-            best = Some(b);
-        }
     }
-    best
 }
 
 /// Scores every candidate of the window on level 0: what branch and bound must agree with.
+/// Returns every pose of the best score in the order of their keys ([`Key`]); the first is
+/// the one branch and bound returns.
 pub fn match_exhaustive(
     stack: &PrecomputationStack,
     points: &[Point],
@@ -1048,19 +1061,12 @@ pub fn match_exhaustive(
         for dx in -s.n_lin..=s.n_lin {
             for dy in -s.n_lin..=s.n_lin {
                 let sum = stack.sum(0, cells, (dx, dy), 0, &mut scratch);
-                let c = Candidate {
-                    scan,
-                    dx,
-                    dy,
-                    sum,
-                    chunks: 0,
-                };
                 if sum > best_sum {
                     best_sum = sum;
                     best.clear();
                 }
                 if sum == best_sum {
-                    best.push(to_pose(&s, initial, stack.resolution, &c));
+                    best.push(to_pose(&s, initial, stack.resolution, scan, dx, dy));
                 }
             }
         }

@@ -58,13 +58,48 @@ fn branch_and_bound_finds_the_exhaustive_optimum() {
             "seed {seed} depth {depth}: {} vs {score}",
             bnb.score
         );
-        assert!(best.contains(&bnb.pose), "seed {seed}: {:?}", bnb.pose);
+        assert_eq!(best[0], bnb.pose, "seed {seed}: {} poses tie", best.len());
         assert!(evaluations > 0);
     }
 }
 
-/// Bounding groups of rotations first changes how much is scored, never the answer: the same
-/// pose and score as the search over offsets alone (Cartographer's), or the same rejection,
+/// Where many poses score alike, both searches return the first in (rotation, x, y) order,
+/// as the exhaustive search does: here every pose of the window scores the same, on a grid
+/// of one probability.
+#[test]
+fn ties_go_to_the_first_rotation_and_offset() {
+    let mut g = TiledGrid::new(0.05, vec![0.5]);
+    let keys: Vec<TileKey> = (-2..2)
+        .flat_map(|tx| (-2..2).map(move |ty| TileKey { tx, ty }))
+        .collect();
+    let mut v = g.view_mut(&keys);
+    for iy in -64..64 {
+        for ix in -64..64 {
+            v.cell_mut(ix, iy).unwrap()[0] = 0.7;
+        }
+    }
+    let points: Vec<Point> = (0..30).map(|i| (0.02 * i as f64 - 0.3, 0.1)).collect();
+    let o = BnbOptions {
+        linear_search_window: 0.3,
+        angular_search_window: 0.1,
+        min_score: 0.5,
+    };
+    let initial = Pose2::new(0.05, -0.1, 0.2);
+    for depth in [1, 3, 5] {
+        let stack = PrecomputationStack::new(&g.view(), 0.1, depth);
+        let (best, _) = match_exhaustive(&stack, &points, &initial, &o).expect("0.7 > 0.5");
+        assert!(best.len() > 100, "{} poses tie", best.len());
+        let grouped = match_bnb(&stack, &points, &initial, &o).expect("a match");
+        let (plain, _) =
+            branch_and_bound::search_one_by_one_for_test(&stack, &points, &initial, &o);
+        assert_eq!(grouped.pose, best[0], "depth {depth}");
+        assert_eq!(plain.expect("a match").pose, best[0], "depth {depth}");
+    }
+}
+
+/// Bounding groups of rotations changes how much is scored, never the answer: the same
+/// pose and score as the search over offsets alone (Cartographer's) and the exhaustive
+/// search, or the same rejection,
 /// on random grids, clouds up to 3 m, windows up to ±0.5 rad (up to about 60 rotations), every
 /// depth, and bars from easy to unreachable.
 #[test]
@@ -94,6 +129,12 @@ fn grouped_rotations_give_the_answer_of_the_plain_search() {
         let (plain, n_plain) =
             branch_and_bound::search_one_by_one_for_test(&stack, &points, &initial, &o);
         assert_eq!(grouped, plain, "seed {seed} depth {depth} {o:?}");
+        let exhaustive = match_exhaustive(&stack, &points, &initial, &o);
+        assert_eq!(
+            grouped.map(|m| m.pose),
+            exhaustive.map(|(best, _)| best[0]),
+            "seed {seed} depth {depth} {o:?}"
+        );
         match grouped {
             Some(_) => matched += 1,
             None => rejected += 1,
