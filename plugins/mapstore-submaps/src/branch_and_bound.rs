@@ -87,8 +87,8 @@ const FIRST_PAIRED_LEVEL: usize = 2;
 /// rotation on level i: 2ⁱ / 4, so that the widened windows are half as wide again as the
 /// level's own (level 6: 33 rotations under a 96-cell window; level 2: 3 under 6; levels 1
 /// and 0: one). Measured on the first 2500 FR079 scans, candidates scored: 2ⁱ / 8, 431 M;
-/// 2ⁱ / 4, 408 M; 2ⁱ / 2, 481 M; the search over offsets alone 463 M (before the plain search
-/// stopped at the best sum, which cut the 2ⁱ / 4 figure to 338 M).
+/// 2ⁱ / 4, 408 M; 2ⁱ / 2, 481 M; the search over offsets alone 463 M (measured when the
+/// grouped search found only the best sum and Cartographer's search then ran again from it).
 const GROUP_SHIFT: u32 = 2;
 
 fn group_spread(level: usize) -> i32 {
