@@ -193,16 +193,33 @@ impl Level {
     ) -> [u32; 4] {
         let (ox, oy) = (dx - self.x0, dy - self.y0);
         let hu = half as u32;
+        let (w, h) = (self.w as u32, self.h as u32);
+        let bytes = self.cells.as_slice();
+        debug_assert_eq!(bytes.len(), (w * h) as usize);
         let at = |lx: u32, ly: u32| self.cell(lx, ly, outside) as u32;
         sum4_chunks(cells, wanted, limit, parent, out, |chunk| {
             let mut part = [0u32; 4];
             for &(x, y) in chunk {
                 let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
                 let (lxh, lyh) = (lx.wrapping_add(hu), ly.wrapping_add(hu));
-                part[0] += at(lx, ly);
-                part[1] += at(lx, lyh);
-                part[2] += at(lxh, ly);
-                part[3] += at(lxh, lyh);
+                if lxh < w && lyh < h && lx < lxh && ly < lyh {
+                    // All four inside (the usual case): one check for the four loads.
+                    let (i, j) = ((ly * w + lx) as usize, (lyh * w + lx) as usize);
+                    let hs = hu as usize;
+                    // SAFETY: lx < lx + half < w and ly < ly + half < h, so every index is
+                    // below w · h = bytes.len().
+                    unsafe {
+                        part[0] += *bytes.get_unchecked(i) as u32;
+                        part[1] += *bytes.get_unchecked(j) as u32;
+                        part[2] += *bytes.get_unchecked(i + hs) as u32;
+                        part[3] += *bytes.get_unchecked(j + hs) as u32;
+                    }
+                } else {
+                    part[0] += at(lx, ly);
+                    part[1] += at(lx, lyh);
+                    part[2] += at(lxh, ly);
+                    part[3] += at(lxh, lyh);
+                }
             }
             part
         })
@@ -317,13 +334,19 @@ impl Pairs {
         let half = self.half as usize;
         // Where a point's first pair may lie: its second is `half` further along the row.
         let first_w = w - self.half;
+        let packed = self.packed.as_slice();
+        debug_assert_eq!(packed.len(), (w * h) as usize);
+        // The pairs `half` cells along the row: a point's second load.
+        let upper = &packed[half.min(packed.len())..];
         sum4_chunks(cells, wanted, limit, parent, out, |chunk| {
             let (mut even, mut odd) = (0u32, 0u32);
             for &(x, y) in chunk {
                 let (lx, ly) = ((x + ox) as u32, (y + oy) as u32);
                 let q = if lx < first_w && ly < h {
                     let i = (ly * w + lx) as usize;
-                    self.packed[i] as u32 | (self.packed[i + half] as u32) << 16
+                    // SAFETY: lx + half < w and ly < h, so i + half < w · h = packed.len().
+                    let (a, b) = unsafe { (*packed.get_unchecked(i), *upper.get_unchecked(i)) };
+                    a as u32 | (b as u32) << 16
                 } else {
                     self.outside
                 };
