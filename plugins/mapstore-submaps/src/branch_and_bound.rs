@@ -78,10 +78,11 @@ struct Pairs {
 }
 
 /// The first level that carries [`Level::pairs`] (every level from it up to the top's child).
-/// Measured on FR079 (first 2500 scans), children scored per level 0..=5: 0.07, 0.8, 13, 43,
-/// 36, 17 million. Levels 0 and 1 are not worth their memory (each level with pairs holds
-/// twice its bytes; level 1 paired as well: no faster in three paired runs).
-const FIRST_PAIRED_LEVEL: usize = 2;
+/// Measured on the whole of FR079, children scored per level 0..=5: 0.8, 101, 354, 271, 75
+/// and 15 million. Level 1 paired too (its bytes read with one bounds check per point either
+/// way): 46.2 against 47.0 s CPU, mean of six paired FR079 runs, five of them faster, stacks
+/// 175 → 182 MB. Level 0's children are too few to pay for its memory.
+const FIRST_PAIRED_LEVEL: usize = 1;
 
 /// How many angular steps a node of the grouped search covers on either side of its middle
 /// rotation on level i: 2ⁱ / 4, so that the widened windows are half as wide again as the
