@@ -197,15 +197,20 @@ impl Drop for Cluster {
 
 /// A sweep over `pipelines` (file in pipelines/, label) × the office and corridor worlds
 /// (`max_scans` each) × seeds 1 and 2.
-fn sweep_file(dir: &Path, name: &str, pipelines: &[(&str, &str)], max_scans: u32) -> PathBuf {
+/// A sweep of `pipelines` (file, label, overrides as a TOML array or "") on both simulated
+/// worlds.
+fn sweep_file(dir: &Path, name: &str, pipelines: &[(&str, &str, &str)], max_scans: u32) -> PathBuf {
     let p = repo().join("pipelines");
     let path = dir.join(format!("{name}.toml"));
     let mut text = format!("name = \"{name}\"\nseeds = [1, 2]\n");
-    for (file, label) in pipelines {
+    for (file, label, set) in pipelines {
         text += &format!(
             "[[pipeline]]\nfile = \"{}\"\nlabel = \"{label}\"\n",
             p.join(file).display()
         );
+        if !set.is_empty() {
+            text += &format!("set = {set}\n");
+        }
     }
     for world in ["office", "corridor"] {
         text += &format!("[[dataset]]\ninput = \"sim:{world}\"\nmax_scans = {max_scans}\n");
@@ -293,7 +298,10 @@ fn a_sweep_as_a_slurm_job_array_matches_the_local_run_and_resubmitting_finishes_
     let sweep = sweep_file(
         tmp.path(),
         "slurm-sweep",
-        &[("tinyslam.toml", "tinySLAM"), ("odometry.toml", "odometry")],
+        &[
+            ("tinyslam.toml", "tinySLAM", ""),
+            ("odometry.toml", "odometry", ""),
+        ],
         50,
     );
     // The same sweep locally, in one process.
@@ -327,13 +335,15 @@ fn a_sweep_as_a_slurm_job_array_matches_the_local_run_and_resubmitting_finishes_
         "{script}"
     );
 
-    // A second array, one of whose tasks is cancelled while it runs: one tinySLAM run of a
-    // few seconds per task, so that the task is still running when scancel reaches it.
+    // A second array, one of whose tasks is cancelled while it runs: one GMapping run of
+    // 60 particles over a whole simulated world per task, 3–6 s, so that the task is still
+    // running when scancel reaches it (tinySLAM over 400 scans took 0.7 s, and the task had
+    // sometimes finished by then).
     let slow = sweep_file(
         tmp.path(),
         "slurm-slow",
-        &[("tinyslam.toml", "tinySLAM")],
-        400,
+        &[("gmapping.toml", "GMapping", "[\"map_store.particles=60\"]")],
+        1200,
     );
     let slow_local = tmp.path().join("slow-local");
     local_sweep(&slow, &slow_local);
