@@ -46,6 +46,11 @@ pub struct RunArgs {
     /// docs/evaluation.md).
     #[arg(long)]
     pub acquisition_order: bool,
+    /// Place 180- and 360-beam scans 1° (0.5°) apart from −90°, as CARMEN's front laser
+    /// records them, instead of the angles the log declares (the benchmark bags' converter
+    /// spread them π/(n − 1) apart; docs/evaluation.md).
+    #[arg(long)]
+    pub carmen_beam_angles: bool,
     /// The laser's pose on the robot base, `X,Y,THETA` (m, m, rad), instead of what the input
     /// declares: for a log that does not say where its laser sits (Intel's laser is about
     /// 0.07 m ahead of its wheels; docs/cartographer.md). A note in run.json says so.
@@ -72,6 +77,7 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
         max_scans: a.max_scans,
         direction_from_twist: a.odometry_direction_from_twist,
         acquisition_order: a.acquisition_order,
+        carmen_beam_angles: a.carmen_beam_angles,
     };
     let mut input = crate::input::load(a.input.as_deref(), &read, a.seed)?;
     if let Some(o) = a.laser_offset {

@@ -360,6 +360,9 @@ fn run_child(
     if run.acquisition_order {
         cmd.arg("--acquisition-order");
     }
+    if run.carmen_beam_angles {
+        cmd.arg("--carmen-beam-angles");
+    }
     for s in &run.overrides {
         cmd.arg("--set").arg(s);
     }

@@ -64,6 +64,10 @@ pub struct ReadOptions {
     /// ([`acquisition_times`]), instead of sorted by stamp; outputs keep the scans' stamps.
     /// Intel's stamps are IPC delivery times, 631 scans stamped after the next scan recorded.
     pub acquisition_order: bool,
+    /// Place 180- and 360-beam scans 1° (0.5°) apart from −90°, as CARMEN's front laser
+    /// records them, instead of the angles the log declares ([`Log::carmen_beam_angles`];
+    /// the benchmark bags' converter spread them π/(n − 1) apart).
+    pub carmen_beam_angles: bool,
 }
 
 /// The formats [`read_log`] understands.
@@ -81,6 +85,13 @@ const GZIP_MAGIC: &[u8] = &[0x1f, 0x8b];
 /// Reads a log of any supported format.
 pub fn read_log(path: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
     let mut log = read_format(path, opts)?;
+    if opts.carmen_beam_angles {
+        let n = log.carmen_beam_angles();
+        log.notes.push(format!(
+            "CARMEN beam angles: {n} of {} scans placed 1° (0.5° for 360 beams) apart from −90°",
+            log.scans.len()
+        ));
+    }
     if opts.direction_from_twist {
         let with_speed = log.odometry.iter().filter(|o| o.speed.is_some()).count();
         let n = log.direction_from_twist();

@@ -127,6 +127,30 @@ pub(crate) fn recording_order_note(ranked_stamps: &mut [(u64, f64)]) -> Option<S
 }
 
 impl Log {
+    /// Places the beams of 180- and 360-beam scans as CARMEN's front laser records them:
+    /// 1° (0.5°) apart from −90°, the last at +89° (+89.5°). The benchmark bags' converter had
+    /// no angles to go by (FLASER lines carry none) and spread the beams evenly over ±90°,
+    /// π/(n − 1) apart, which stretches a 180-beam fan by 0.56 % (its ends 1° off the 1°
+    /// grid). 181- and 361-beam scans are the same either way. Returns how many scans were
+    /// changed.
+    pub fn carmen_beam_angles(&mut self) -> usize {
+        let mut changed = 0;
+        for s in &mut self.scans {
+            let step = match s.ranges.len() {
+                180 | 181 => std::f64::consts::PI / 180.0,
+                360 | 361 => std::f64::consts::PI / 360.0,
+                _ => continue,
+            };
+            let min = -std::f64::consts::FRAC_PI_2;
+            if s.angle_min != min || s.angle_increment != step {
+                s.angle_min = min;
+                s.angle_increment = step;
+                changed += 1;
+            }
+        }
+        changed
+    }
+
     /// Repairs odometry that loses the direction of travel: an increment between two samples
     /// whose pose moves forward while both samples' reported speed is negative (the robot was
     /// reversing) gets its translation reversed, and the poses are chained again from the
@@ -181,6 +205,36 @@ impl Log {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn carmen_beam_angles_change_only_180_and_360_beam_scans() {
+        let scan = |n: usize| LaserScan {
+            stamp: 0.0,
+            acquired: 0.0,
+            angle_min: -std::f64::consts::FRAC_PI_2,
+            angle_increment: std::f64::consts::PI / (n - 1) as f64,
+            range_min: 0.0,
+            range_max: 10.0,
+            ranges: vec![1.0; n],
+        };
+        let mut log = Log {
+            scans: vec![scan(180), scan(181), scan(360), scan(361), scan(270)],
+            ..Default::default()
+        };
+        assert_eq!(log.carmen_beam_angles(), 2);
+        let deg = std::f64::consts::PI / 180.0;
+        let steps: Vec<f64> = log.scans.iter().map(|s| s.angle_increment / deg).collect();
+        for (got, want) in steps.iter().zip([1.0, 1.0, 0.5, 0.5, 180.0 / 269.0]) {
+            assert!((got - want).abs() < 1e-12, "{steps:?}");
+        }
+        // The last of 180 beams at +89°, of 360 at +89.5°.
+        let last =
+            |s: &LaserScan| (s.angle_min + (s.ranges.len() - 1) as f64 * s.angle_increment) / deg;
+        assert!(
+            (last(&log.scans[0]) - 89.0).abs() < 1e-9 && (last(&log.scans[2]) - 89.5).abs() < 1e-9
+        );
+        assert_eq!(log.carmen_beam_angles(), 0, "a second pass changes nothing");
+    }
 
     fn sample(stamp: f64, x: f64, theta: f64, speed: Option<f64>) -> Odometry {
         Odometry {

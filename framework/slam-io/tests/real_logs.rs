@@ -279,6 +279,33 @@ fn topic_options_are_checked() {
         max_scans: Some(3),
         direction_from_twist: false,
         acquisition_order: false,
+        carmen_beam_angles: false,
     };
     assert_eq!(read_log(&p, &opts).unwrap().scans.len(), 3);
+}
+
+/// The benchmark bags declare their 180 beams π/179 apart over ±90°; read with CARMEN's
+/// angles they are 1° apart from −90°, and nothing else changes.
+#[test]
+fn carmen_beam_angles_place_the_aces_beams_one_degree_apart() {
+    let recorded = aces_bag_log();
+    let s = &recorded.scans[0];
+    // The bag stores f32 angles.
+    assert!((s.angle_increment - std::f64::consts::PI / 179.0).abs() < 1e-7);
+    let opts = ReadOptions {
+        carmen_beam_angles: true,
+        max_scans: Some(50),
+        ..Default::default()
+    };
+    let carmen = read_log(&require_dataset("bags/benchmark/aces.orig.bag"), &opts).unwrap();
+    assert!(
+        carmen.notes.iter().any(|n| n.contains("50 of 50 scans")),
+        "{:?}",
+        carmen.notes
+    );
+    for (a, b) in carmen.scans.iter().zip(&recorded.scans) {
+        assert_eq!(a.angle_min, -std::f64::consts::FRAC_PI_2);
+        assert_eq!(a.angle_increment, std::f64::consts::PI / 180.0);
+        assert_eq!((a.stamp, &a.ranges), (b.stamp, &b.ranges));
+    }
 }

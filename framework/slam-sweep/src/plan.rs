@@ -23,6 +23,8 @@ pub struct RunSpec {
     pub odometry_direction_from_twist: bool,
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub acquisition_order: bool,
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub carmen_beam_angles: bool,
     /// The swept parameters' values, `(stage.key, value)`, in the sweep file's order.
     pub params: Vec<(String, String)>,
     /// Every `--set` of the run: the pipeline's fixed ones, then the swept ones.
@@ -137,6 +139,7 @@ pub fn plan(sweep: &Sweep) -> Vec<RunSpec> {
                         max_scans: d.max_scans,
                         odometry_direction_from_twist: d.odometry_direction_from_twist,
                         acquisition_order: d.acquisition_order,
+                        carmen_beam_angles: d.carmen_beam_angles,
                         params: combo.clone(),
                         overrides: overrides.clone(),
                         seed,

@@ -73,6 +73,8 @@ pub struct DatasetAxis {
     pub odometry_direction_from_twist: bool,
     /// Read with `--acquisition-order` (Intel's stamps are delivery times).
     pub acquisition_order: bool,
+    /// Read with `--carmen-beam-angles` (the benchmark bags' beams 1° apart from −90°).
+    pub carmen_beam_angles: bool,
     /// What defines the dataset as written in the sweep file (enters the run id, so that
     /// machines with different dataset roots agree on ids).
     pub key: String,
@@ -145,6 +147,8 @@ struct RawDataset {
     odometry_direction_from_twist: bool,
     #[serde(default)]
     acquisition_order: bool,
+    #[serde(default)]
+    carmen_beam_angles: bool,
 }
 
 /// Reads and validates a sweep file. Errors are one line: `file:line:column: message`.
@@ -404,6 +408,10 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
             "\nacquisition_order=true"
         } else {
             ""
+        } + if r.carmen_beam_angles {
+            "\ncarmen_beam_angles=true"
+        } else {
+            ""
         };
         datasets.push(DatasetAxis {
             key,
@@ -414,6 +422,7 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
             max_scans,
             odometry_direction_from_twist: r.odometry_direction_from_twist,
             acquisition_order: r.acquisition_order,
+            carmen_beam_angles: r.carmen_beam_angles,
         });
     }
     let Some(seeds) = &raw.seeds else {
