@@ -622,6 +622,21 @@ mod tests {
         assert!(b[0].acquisition_order);
     }
 
+    #[test]
+    fn carmen_beam_angles_are_part_of_the_dataset() {
+        let plain = parse(BASE).unwrap();
+        let carmen = parse(&BASE.replace(
+            "max_scans = 10\n",
+            "max_scans = 10\ncarmen_beam_angles = true\n",
+        ))
+        .unwrap();
+        assert!(!plain.datasets[0].carmen_beam_angles && carmen.datasets[0].carmen_beam_angles);
+        assert!(!plain.datasets[0].key.contains("carmen"));
+        let (a, b) = (crate::plan::plan(&plain), crate::plan::plan(&carmen));
+        assert_ne!(a[0].id, b[0].id);
+        assert!(b[0].carmen_beam_angles);
+    }
+
     fn error_at(text: &str, line: usize, needle: &str) {
         let e = parse(text).expect_err("invalid sweep");
         assert!(!e.contains('\n'), "one line: {e}");
