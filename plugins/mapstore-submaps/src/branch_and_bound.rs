@@ -593,6 +593,8 @@ struct Chunks {
     /// Chunks per candidate.
     n: usize,
     sums: Vec<u32>,
+    /// A top-level candidate's chunk sums while it is scored, before it is kept or dropped.
+    scratch: Vec<u32>,
 }
 
 /// Sorts by score, best first; ties in (scan, dx, dy) order so the search is deterministic.
@@ -676,6 +678,7 @@ fn search(
     let mut chunks = Chunks {
         n: n.div_ceil(CHUNK),
         sums: Vec::new(),
+        scratch: vec![0; n.div_ceil(CHUNK)],
     };
     let mut evaluations = 0u64;
     if rotations == Rotations::Grouped && s.steps_within_a_cell {
@@ -747,35 +750,63 @@ fn plain_search(
     evaluations: &mut u64,
 ) {
     let top = stack.depth() - 1;
-    let stride = 1i32 << top;
-    let mut scratch = vec![0u32; chunks.n];
     let mut candidates = Vec::new();
     for scan in 0..s.scans.len() {
-        for (dx, dy) in top_offsets(s.n_lin, stride) {
-            *evaluations += 1;
-            let sum = stack.sum(top, &s.scans[scan], (dx, dy), best.sum, &mut scratch);
-            // Candidates at or below the bar are never expanded.
-            if sum > best.sum {
+        let level = &stack.levels[top];
+        score_top(
+            stack,
+            level,
+            s,
+            scan,
+            best,
+            chunks,
+            evaluations,
+            |dx, dy, sum, at| {
                 candidates.push(Candidate {
                     scan,
                     dx,
                     dy,
                     sum,
-                    chunks: chunks.sums.len(),
-                });
-                chunks.sums.extend_from_slice(&scratch);
-            }
-        }
+                    chunks: at,
+                })
+            },
+        );
     }
     sort_candidates(&mut candidates);
     branch(stack, s, &candidates, top, best, chunks, evaluations);
 }
 
-/// The top-level candidates' offsets of a search window: every `stride` cells from −n_lin up
-/// to n_lin on both axes, dy varying fastest, as Cartographer enumerates them.
-fn top_offsets(n_lin: i32, stride: i32) -> impl Iterator<Item = (i32, i32)> {
-    let axis = move || (-n_lin..=n_lin).step_by(stride as usize);
-    axis().flat_map(move |dx| axis().map(move |dy| (dx, dy)))
+/// Scores on `level` (the top level, or the top widened) the cells of rotated scan `scan`
+/// at every top-level offset of the search window: every 2^top cells from −n_lin up to n_lin
+/// on both axes, dy varying fastest, as Cartographer enumerates them. Candidates at or below
+/// the best sum are never expanded; `keep(dx, dy, sum, chunk offset)` receives the others,
+/// their chunk sums pushed onto `chunks`. Shared by both searches, as [`score_children`] is.
+#[allow(clippy::too_many_arguments)]
+fn score_top(
+    stack: &PrecomputationStack,
+    level: &Level,
+    s: &Search,
+    scan: usize,
+    best: &Best,
+    chunks: &mut Chunks,
+    evaluations: &mut u64,
+    mut keep: impl FnMut(i32, i32, u64, usize),
+) {
+    let stride = 1usize << (stack.depth() - 1);
+    let axis = || (-s.n_lin..=s.n_lin).step_by(stride);
+    let cells = &s.scans[scan];
+    for dx in axis() {
+        for dy in axis() {
+            *evaluations += 1;
+            let limit = best.sum;
+            let sum = level.sum(cells, (dx, dy), stack.outside, limit, &mut chunks.scratch);
+            if sum as u64 > limit {
+                let at = chunks.sums.len();
+                chunks.sums.extend_from_slice(&chunks.scratch);
+                keep(dx, dy, sum as u64, at);
+            }
+        }
+    }
 }
 
 /// A node of the grouped search: the rotated scans lo..=hi (each within `mid`'s spread on
@@ -819,10 +850,8 @@ fn grouped_search(
     evaluations: &mut u64,
 ) {
     let top = stack.depth() - 1;
-    let stride = 1i32 << top;
     let g = group_spread(top) as usize;
     let last = s.scans.len() - 1;
-    let mut scratch = vec![0u32; chunks.n];
     let mut nodes = Vec::new();
     let mut lo = 0;
     while lo <= last {
@@ -833,16 +862,15 @@ fn grouped_search(
         } else {
             &stack.widened[top]
         };
-        for (dx, dy) in top_offsets(s.n_lin, stride) {
-            *evaluations += 1;
-            let sum = level.sum(
-                &s.scans[mid],
-                (dx, dy),
-                stack.outside,
-                best.sum,
-                &mut scratch,
-            ) as u64;
-            if sum > best.sum {
+        score_top(
+            stack,
+            level,
+            s,
+            mid,
+            best,
+            chunks,
+            evaluations,
+            |dx, dy, sum, at| {
                 nodes.push(GroupNode {
                     lo,
                     hi,
@@ -850,11 +878,10 @@ fn grouped_search(
                     dx,
                     dy,
                     sum,
-                    chunks: chunks.sums.len(),
-                });
-                chunks.sums.extend_from_slice(&scratch);
-            }
-        }
+                    chunks: at,
+                })
+            },
+        );
         lo = hi + 1;
     }
     sort_group_nodes(&mut nodes);
