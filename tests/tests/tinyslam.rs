@@ -73,8 +73,8 @@ fn results_do_not_depend_on_the_thread_count() {
 }
 
 #[test]
-fn skipped_scans_hang_from_their_processed_predecessor() {
-    let (log, _) = simulate("office", 4, Some(300));
+fn skipped_scans_are_placed_between_their_processed_neighbours() {
+    let (log, gt) = simulate("office", 4, Some(300));
     let out = run(
         &pipeline("tinyslam.toml"),
         &["tracker.min_travel=0.5", "tracker.min_rotation=0.3"],
@@ -89,4 +89,21 @@ fn skipped_scans_hang_from_their_processed_predecessor() {
         out.processed_scans
     );
     assert!(out.processed_scans > 5);
+    // One hypothesis and no back end: a processed scan's final pose is its online pose. A
+    // skipped scan's online pose hangs from the scan before it; its final pose also uses
+    // the scan after it, which spreads the matcher's correction over the interval.
+    let unchanged = out
+        .trajectory
+        .iter()
+        .zip(&out.trajectory_online)
+        .filter(|(f, o)| f.pose == o.pose)
+        .count();
+    assert!(unchanged >= out.processed_scans, "{unchanged} unchanged");
+    assert!(unchanged < log.scans.len() / 2, "{unchanged} unchanged");
+    let (e_final, e_online) = (
+        ate_rmse(&gt, &out.trajectory),
+        ate_rmse(&gt, &out.trajectory_online),
+    );
+    eprintln!("gated tinySLAM: ATE RMSE final {e_final:.4} m, online {e_online:.4} m");
+    assert!(e_final < e_online, "final {e_final} m, online {e_online} m");
 }

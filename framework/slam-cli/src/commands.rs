@@ -56,6 +56,11 @@ pub struct RunArgs {
     /// 0.07 m ahead of its wheels; docs/cartographer.md). A note in run.json says so.
     #[arg(long, value_name = "X,Y,THETA", value_parser = parse_pose)]
     pub laser_offset: Option<Pose2>,
+    /// Each scan was taken SECONDS before its stamp: odometry and time steps are read that
+    /// much earlier; outputs keep the stamps (the laser stamps of ACES and FR079 are late
+    /// against their odometry by about 0.1–0.15 s; docs/evaluation.md). A note in run.json says so.
+    #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
+    pub scan_delay: Option<f64>,
     /// Evaluate against a relations file (Kümmerle et al. 2009), stored in run.json.
     #[arg(long)]
     pub relations: Option<PathBuf>,
@@ -87,6 +92,17 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
             o.x, o.y, o.theta, was.x, was.y, was.theta
         ));
         input.log.laser_offset = o;
+    }
+    if let Some(d) = a.scan_delay {
+        if !d.is_finite() {
+            return Err(format!("--scan-delay {d}: not a finite number of seconds"));
+        }
+        for s in &mut input.log.scans {
+            s.acquired -= d;
+        }
+        input.log.notes.push(format!(
+            "scan delay {d} s from --scan-delay: odometry and time steps read {d} s before each scan's stamp"
+        ));
     }
     for note in &input.log.notes {
         if !a.quiet {

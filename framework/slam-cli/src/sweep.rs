@@ -363,6 +363,9 @@ fn run_child(
     if run.carmen_beam_angles {
         cmd.arg("--carmen-beam-angles");
     }
+    if let Some(d) = run.scan_delay {
+        cmd.arg(format!("--scan-delay={d}"));
+    }
     for s in &run.overrides {
         cmd.arg("--set").arg(s);
     }

@@ -324,29 +324,63 @@ fn optimizer_fallback_replaces_an_uncertified_result_and_says_so() {
 /// Relations are motions of the laser: `slam run` moves the base poses of its trajectory by
 /// the input's laser offset (FR079: 0.04 m ahead of the base) before comparing, and `slam
 /// eval` does the same from the `run.json` beside the trajectory, unless told otherwise.
-#[test]
-fn relations_are_evaluated_at_the_laser_the_input_declares() {
+/// The odometry pipeline on the first 600 scans of FR079, evaluated against its relations:
+/// the output directory and run.json.
+fn fr079_odometry_run(extra: &[&str]) -> (tempfile::TempDir, serde_json::Value) {
     let bag = slam_core::datasets::require_dataset("bags/benchmark/fr079.orig.bag");
     let rels = slam_core::datasets::require_dataset("relations/fr079.relations");
-    // The odometry pipeline on the first 600 scans: its output directory and run.json.
-    let odometry_run = |extra: &[&str]| {
-        let dir = tempfile::tempdir().unwrap();
-        run_ok(
-            slam()
-                .arg("run")
-                .arg(repo().join("pipelines/odometry.toml"))
-                .arg("--input")
-                .arg(&bag)
-                .arg("--relations")
-                .arg(&rels)
-                .args(extra)
-                .args(["--max-scans", "600", "--quiet", "--out"])
-                .arg(dir.path()),
-        );
-        let text = std::fs::read_to_string(dir.path().join("run.json")).unwrap();
-        let json: serde_json::Value = serde_json::from_str(&text).unwrap();
-        (dir, json)
+    let dir = tempfile::tempdir().unwrap();
+    run_ok(
+        slam()
+            .arg("run")
+            .arg(repo().join("pipelines/odometry.toml"))
+            .arg("--input")
+            .arg(&bag)
+            .arg("--relations")
+            .arg(&rels)
+            .args(extra)
+            .args(["--max-scans", "600", "--quiet", "--out"])
+            .arg(dir.path()),
+    );
+    let text = std::fs::read_to_string(dir.path().join("run.json")).unwrap();
+    let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    (dir, json)
+}
+
+#[test]
+fn a_scan_delay_reads_the_odometry_earlier() {
+    // FR079's laser stamps are late against its odometry by about 0.15 s (docs/evaluation.md):
+    // read that much earlier, the odometry's rotations agree better with the relations.
+    let rotation = |json: &serde_json::Value| {
+        json["evaluation"]["relations_freiburg"]["rotation_abs"]["mean"]
+            .as_f64()
+            .unwrap()
     };
+    let (_plain, plain) = fr079_odometry_run(&[]);
+    let (_delayed, delayed) = fr079_odometry_run(&["--scan-delay", "0.15"]);
+    let (a, b) = (rotation(&plain), rotation(&delayed));
+    assert!(
+        b < 0.8 * a,
+        "rotation error {b} with the delay, {a} without"
+    );
+    let notes = delayed["input"]["notes"].to_string();
+    assert!(notes.contains("scan delay 0.15 s"), "{notes}");
+    let e = run_err(
+        slam()
+            .arg("run")
+            .arg(repo().join("pipelines/odometry.toml"))
+            .args(["--scan-delay", "inf", "--quiet"]),
+    );
+    assert!(
+        e.trim().lines().count() == 1 && e.contains("--scan-delay"),
+        "{e}"
+    );
+}
+
+#[test]
+fn relations_are_evaluated_at_the_laser_the_input_declares() {
+    let rels = slam_core::datasets::require_dataset("relations/fr079.relations");
+    let odometry_run = fr079_odometry_run;
     let (dir, json) = odometry_run(&[]);
     let f = &json["evaluation"]["relations_freiburg"];
     assert_eq!(

@@ -11,6 +11,7 @@ use slam_core::stages::{
 use slam_core::{Pose2, SlamError, Stage, StageKind, StampedPose};
 use slam_io::Log;
 
+use crate::between::final_poses;
 use crate::odometry::OdometryTrack;
 use slam_posegraph::certificate::{Certificate, CertificateOptions, certify};
 use slam_posegraph::sesync::chordal_weights;
@@ -259,15 +260,14 @@ pub fn run(
         stages.map_store.init(&layout, &start)
     })?;
 
-    // Per scan: index of the processed scan it hangs from, and its online pose.
-    let mut anchor_of_scan: Vec<usize> = Vec::with_capacity(log.scans.len());
+    // Per scan: whether it was processed, and its online pose.
+    let mut was_processed: Vec<bool> = Vec::with_capacity(log.scans.len());
     let mut online: Vec<StampedPose> = Vec::with_capacity(log.scans.len());
     let mut last_odom = start;
     let mut last_stamp = log.scans[0].acquired;
     let mut last_best = start;
     // The best hypothesis' pose in the map frame, for the online trajectory.
     let mut last_best_map = start;
-    let mut last_anchor = 0usize;
     let mut previous_motion = Pose2::IDENTITY;
     let mut previous_dt = 0.0;
     let mut step: u64 = 0;
@@ -296,7 +296,7 @@ pub fn run(
             })?
         };
         if !process {
-            anchor_of_scan.push(last_anchor);
+            was_processed.push(false);
             online.push(StampedPose {
                 stamp: raw.stamp,
                 pose: last_best_map.compose(&motion.odometry),
@@ -439,8 +439,7 @@ pub fn run(
         last_best = best_pose;
         last_odom = odom_now;
         last_stamp = raw.acquired;
-        last_anchor = k;
-        anchor_of_scan.push(k);
+        was_processed.push(true);
         online.push(StampedPose {
             stamp: raw.stamp,
             pose: best_map_pose,
@@ -459,7 +458,7 @@ pub fn run(
     optimize_if_requested(stages, &label, &mut out)?;
 
     // Final trajectory: processed scans from the store (after any optimisation), the others
-    // hung from their processed predecessor by odometry.
+    // blended from their processed neighbours by odometry (`between.rs`).
     let store = &mut stages.map_store;
     let best = guarded(label(StageKind::MapStore), || Ok(store.best()))?;
     let points = guarded(label(StageKind::MapStore), || Ok(store.trajectory(best)))?;
@@ -469,25 +468,27 @@ pub fn run(
             *slot = Some(p.pose);
         }
     }
-    let mut trajectory = Vec::with_capacity(log.scans.len());
-    for (k, raw) in log.scans.iter().enumerate() {
-        let a = anchor_of_scan[k];
-        let anchor_pose = processed_pose[a].ok_or_else(|| {
-            EngineError(format!(
-                "{}: its trajectory has no pose for processed scan {a}",
+    for (k, &processed) in was_processed.iter().enumerate() {
+        if processed && processed_pose[k].is_none() {
+            return Err(EngineError(format!(
+                "{}: its trajectory has no pose for processed scan {k}",
                 label(StageKind::MapStore)
-            ))
-        })?;
-        let pose = if a == k {
-            anchor_pose
-        } else {
-            anchor_pose.compose(&odom_at(log.scans[a].acquired).between(&odom_at(raw.acquired)))
-        };
-        trajectory.push(StampedPose {
+            )));
+        }
+        if !processed {
+            // A pose the store reports for a scan it was never given is not used.
+            processed_pose[k] = None;
+        }
+    }
+    let odometry: Vec<Pose2> = log.scans.iter().map(|s| odom_at(s.acquired)).collect();
+    let mut trajectory: Vec<StampedPose> = final_poses(&processed_pose, &odometry)
+        .into_iter()
+        .zip(&log.scans)
+        .map(|(pose, raw)| StampedPose {
             stamp: raw.stamp,
             pose,
-        });
-    }
+        })
+        .collect();
     // Scans processed in acquisition order need not be in stamp order; trajectory files are.
     trajectory.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
     online.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));

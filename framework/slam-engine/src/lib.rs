@@ -10,6 +10,7 @@ Hypotheses are matched and maps updated in parallel with rayon; results are gath
 hypothesis order and all randomness is drawn from named streams, so a run is bit-identical
 whatever the thread count.
 */
+mod between;
 mod engine;
 mod odometry;
 

@@ -25,6 +25,8 @@ pub struct RunSpec {
     pub acquisition_order: bool,
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub carmen_beam_angles: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scan_delay: Option<f64>,
     /// The swept parameters' values, `(stage.key, value)`, in the sweep file's order.
     pub params: Vec<(String, String)>,
     /// Every `--set` of the run: the pipeline's fixed ones, then the swept ones.
@@ -140,6 +142,7 @@ pub fn plan(sweep: &Sweep) -> Vec<RunSpec> {
                         odometry_direction_from_twist: d.odometry_direction_from_twist,
                         acquisition_order: d.acquisition_order,
                         carmen_beam_angles: d.carmen_beam_angles,
+                        scan_delay: d.scan_delay,
                         params: combo.clone(),
                         overrides: overrides.clone(),
                         seed,

@@ -75,6 +75,8 @@ pub struct DatasetAxis {
     pub acquisition_order: bool,
     /// Read with `--carmen-beam-angles` (the benchmark bags' beams 1° apart from −90°).
     pub carmen_beam_angles: bool,
+    /// Read with `--scan-delay` (seconds each scan was taken before its stamp).
+    pub scan_delay: Option<f64>,
     /// What defines the dataset as written in the sweep file (enters the run id, so that
     /// machines with different dataset roots agree on ids).
     pub key: String,
@@ -149,6 +151,7 @@ struct RawDataset {
     acquisition_order: bool,
     #[serde(default)]
     carmen_beam_angles: bool,
+    scan_delay: Option<Spanned<f64>>,
 }
 
 /// Reads and validates a sweep file. Errors are one line: `file:line:column: message`.
@@ -365,6 +368,13 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
             Some(m) => Some(*m.get_ref() as usize),
             None => None,
         };
+        let scan_delay = match &r.scan_delay {
+            Some(d) if !d.get_ref().is_finite() => {
+                return Err(loc.err(d.span(), "`scan_delay` must be a finite number of seconds"));
+            }
+            Some(d) => Some(*d.get_ref()),
+            None => None,
+        };
         let name = match &r.name {
             Some(n) if n.get_ref().is_empty() || n.get_ref().contains(['/', ',']) => {
                 return Err(loc.err(n.span(), "dataset `name` must be non-empty, without / or ,"));
@@ -412,7 +422,9 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
             "\ncarmen_beam_angles=true"
         } else {
             ""
-        };
+        } + &scan_delay
+            .map(|d| format!("\nscan_delay={d}"))
+            .unwrap_or_default();
         datasets.push(DatasetAxis {
             key,
             name,
@@ -423,6 +435,7 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
             odometry_direction_from_twist: r.odometry_direction_from_twist,
             acquisition_order: r.acquisition_order,
             carmen_beam_angles: r.carmen_beam_angles,
+            scan_delay,
         });
     }
     let Some(seeds) = &raw.seeds else {
@@ -635,6 +648,25 @@ mod tests {
         let (a, b) = (crate::plan::plan(&plain), crate::plan::plan(&carmen));
         assert_ne!(a[0].id, b[0].id);
         assert!(b[0].carmen_beam_angles);
+    }
+
+    #[test]
+    fn a_scan_delay_is_part_of_the_dataset() {
+        let plain = parse(BASE).unwrap();
+        let delayed =
+            parse(&BASE.replace("max_scans = 10\n", "max_scans = 10\nscan_delay = 0.15\n"))
+                .unwrap();
+        assert_eq!(plain.datasets[0].scan_delay, None);
+        assert_eq!(delayed.datasets[0].scan_delay, Some(0.15));
+        assert!(!plain.datasets[0].key.contains("scan_delay"));
+        let (a, b) = (crate::plan::plan(&plain), crate::plan::plan(&delayed));
+        assert_ne!(a[0].id, b[0].id);
+        assert_eq!(b[0].scan_delay, Some(0.15));
+        error_at(
+            &BASE.replace("max_scans = 10\n", "max_scans = 10\nscan_delay = nan\n"),
+            7,
+            "scan_delay",
+        );
     }
 
     fn error_at(text: &str, line: usize, needle: &str) {
