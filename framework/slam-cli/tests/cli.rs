@@ -380,8 +380,7 @@ fn a_scan_delay_reads_the_odometry_earlier() {
 #[test]
 fn relations_are_evaluated_at_the_laser_the_input_declares() {
     let rels = slam_core::datasets::require_dataset("relations/fr079.relations");
-    let odometry_run = fr079_odometry_run;
-    let (dir, json) = odometry_run(&[]);
+    let (dir, json) = fr079_odometry_run(&[]);
     let f = &json["evaluation"]["relations_freiburg"];
     assert_eq!(
         f["options"]["sensor_offset"]["x"].as_f64(),
@@ -423,7 +422,7 @@ fn relations_are_evaluated_at_the_laser_the_input_declares() {
     assert!(e.contains("X,Y,THETA"), "{e}");
     // `slam run --laser-offset` declares the mounting instead of the input; the note and the
     // relations evaluation follow it.
-    let (_declared, json) = odometry_run(&["--laser-offset", "0.1,0,0"]);
+    let (_declared, json) = fr079_odometry_run(&["--laser-offset", "0.1,0,0"]);
     assert_eq!(json["input"]["laser_offset"]["x"].as_f64(), Some(0.1));
     let notes = json["input"]["notes"].to_string();
     assert!(

@@ -603,65 +603,60 @@ mod tests {
         );
     }
 
+    /// The sweep `BASE` as it is and with `line` added to its dataset, each with its first
+    /// planned run. Checks what every dataset option must keep: unset, the dataset key (and
+    /// so the ids of stored runs) is what it was before the option existed (`word` is not in
+    /// it); set, the run id changes.
+    fn without_and_with(
+        line: &str,
+        word: &str,
+    ) -> ((Sweep, crate::plan::RunSpec), (Sweep, crate::plan::RunSpec)) {
+        let plain = parse(BASE).unwrap();
+        let with =
+            parse(&BASE.replace("max_scans = 10\n", &format!("max_scans = 10\n{line}\n"))).unwrap();
+        assert!(
+            !plain.datasets[0].key.contains(word),
+            "{}",
+            plain.datasets[0].key
+        );
+        let (a, b) = (
+            crate::plan::plan(&plain).remove(0),
+            crate::plan::plan(&with).remove(0),
+        );
+        assert_ne!(a.id, b.id);
+        ((plain, a), (with, b))
+    }
+
     #[test]
     fn the_twist_direction_repair_is_part_of_the_dataset() {
-        let plain = parse(BASE).unwrap();
-        let twist = parse(&BASE.replace(
-            "max_scans = 10\n",
-            "max_scans = 10\nodometry_direction_from_twist = true\n",
-        ))
-        .unwrap();
+        let ((plain, _), (twist, run)) =
+            without_and_with("odometry_direction_from_twist = true", "twist");
         assert!(!plain.datasets[0].odometry_direction_from_twist);
         assert!(twist.datasets[0].odometry_direction_from_twist);
-        // Unset, the key is what it was before the option existed: stored runs keep their ids.
-        assert!(!plain.datasets[0].key.contains("twist"));
-        let (a, b) = (crate::plan::plan(&plain), crate::plan::plan(&twist));
-        assert_ne!(a[0].id, b[0].id);
-        assert!(b[0].odometry_direction_from_twist);
+        assert!(run.odometry_direction_from_twist);
     }
 
     #[test]
     fn acquisition_order_is_part_of_the_dataset() {
-        let plain = parse(BASE).unwrap();
-        let ordered = parse(&BASE.replace(
-            "max_scans = 10\n",
-            "max_scans = 10\nacquisition_order = true\n",
-        ))
-        .unwrap();
+        let ((plain, _), (ordered, run)) =
+            without_and_with("acquisition_order = true", "acquisition");
         assert!(!plain.datasets[0].acquisition_order && ordered.datasets[0].acquisition_order);
-        assert!(!plain.datasets[0].key.contains("acquisition"));
-        let (a, b) = (crate::plan::plan(&plain), crate::plan::plan(&ordered));
-        assert_ne!(a[0].id, b[0].id);
-        assert!(b[0].acquisition_order);
+        assert!(run.acquisition_order);
     }
 
     #[test]
     fn carmen_beam_angles_are_part_of_the_dataset() {
-        let plain = parse(BASE).unwrap();
-        let carmen = parse(&BASE.replace(
-            "max_scans = 10\n",
-            "max_scans = 10\ncarmen_beam_angles = true\n",
-        ))
-        .unwrap();
+        let ((plain, _), (carmen, run)) = without_and_with("carmen_beam_angles = true", "carmen");
         assert!(!plain.datasets[0].carmen_beam_angles && carmen.datasets[0].carmen_beam_angles);
-        assert!(!plain.datasets[0].key.contains("carmen"));
-        let (a, b) = (crate::plan::plan(&plain), crate::plan::plan(&carmen));
-        assert_ne!(a[0].id, b[0].id);
-        assert!(b[0].carmen_beam_angles);
+        assert!(run.carmen_beam_angles);
     }
 
     #[test]
     fn a_scan_delay_is_part_of_the_dataset() {
-        let plain = parse(BASE).unwrap();
-        let delayed =
-            parse(&BASE.replace("max_scans = 10\n", "max_scans = 10\nscan_delay = 0.15\n"))
-                .unwrap();
+        let ((plain, _), (delayed, run)) = without_and_with("scan_delay = 0.15", "scan_delay");
         assert_eq!(plain.datasets[0].scan_delay, None);
         assert_eq!(delayed.datasets[0].scan_delay, Some(0.15));
-        assert!(!plain.datasets[0].key.contains("scan_delay"));
-        let (a, b) = (crate::plan::plan(&plain), crate::plan::plan(&delayed));
-        assert_ne!(a[0].id, b[0].id);
-        assert_eq!(b[0].scan_delay, Some(0.15));
+        assert_eq!(run.scan_delay, Some(0.15));
         error_at(
             &BASE.replace("max_scans = 10\n", "max_scans = 10\nscan_delay = nan\n"),
             7,
