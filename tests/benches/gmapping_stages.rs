@@ -1,4 +1,5 @@
-//! Cost of GMapping's stages on a simulated office: one hill-climbing match, one insertion
+//! Cost of GMapping's stages on a simulated office: one hill-climbing match (and one with the
+//! heading recovery triggered), one insertion
 //! into a hit-mean grid, one particle-store update with and without resampling (30 particles),
 //! and a whole run of 300 scans. `cargo bench -p slam-tests --bench gmapping_stages`.
 
@@ -40,6 +41,24 @@ fn bench(c: &mut Criterion) {
                 .unwrap()
         })
     });
+    // The heading recovery of pipelines/gmapping-heading-recovery.toml, triggered: a guess
+    // 0.6 rad off, the climb, the heading search and the second climb.
+    let recovering = HillClimbMatcher::new(HillClimbParams {
+        recovery_score_ratio: 0.5,
+        presearch_rotation: 0.8,
+        ..Default::default()
+    });
+    let far = Pose2::new(truth.x + 0.05, truth.y - 0.05, truth.theta + 0.6);
+    c.bench_function(
+        "gmapping_hill_climb match with heading recovery, 0.6 rad off",
+        |b| {
+            b.iter(|| {
+                recovering
+                    .match_scan(&scan, &grid.view(), &far, &ctx)
+                    .unwrap()
+            })
+        },
+    );
     c.bench_function("hit_mean insert (footprint + integrate)", |b| {
         let mut g = grid.clone();
         b.iter(|| {

@@ -142,3 +142,41 @@ fn gmapping_on_an_intel_slice_beats_the_scan_matching_baseline() {
     assert!(r.n_used > 100);
     assert!(r.translation_abs.mean < 0.1, "{} m", r.translation_abs.mean);
 }
+
+/// The whole FR079 log with its odometry's direction taken from the twist: with seed 3,
+/// GMapping as slam_gmapping configures it breaks at ~1000 s (0.20 m), where the odometry
+/// misses 0.3–0.45 rad of turning and the greedy climb settles on a rotated pose. The heading
+/// recovery (`pipelines/gmapping-heading-recovery.toml`) finds the heading there and keeps
+/// the trajectory within the benchmark's GMapping figure (0.061 m ± a few mm).
+#[test]
+fn the_heading_recovery_keeps_fr079_unbroken() {
+    let log = read_log(
+        &require_dataset("bags/benchmark/fr079.orig.bag"),
+        &ReadOptions {
+            direction_from_twist: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let rels = read_relations(require_dataset("relations/fr079.relations")).unwrap();
+    let out = run(&pipeline("gmapping-heading-recovery.toml"), &[], &log, 3).unwrap();
+    let r = evaluate_relations(
+        &out.trajectory,
+        &rels,
+        RelationsVariant::Freiburg,
+        &RelationsOptions {
+            sensor_offset: log.laser_offset,
+            ..Default::default()
+        },
+    );
+    eprintln!(
+        "FR079, direction from twist, seed 3: heading recovery {:.4} m over {} relations",
+        r.translation_abs.mean, r.n_used
+    );
+    assert!(r.n_used > 1600);
+    assert!(
+        r.translation_abs.mean < 0.066,
+        "{} m",
+        r.translation_abs.mean
+    );
+}

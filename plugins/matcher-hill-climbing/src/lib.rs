@@ -18,6 +18,13 @@ stop when nothing improves and the steps were halved `iterations` times. If the 
 not above `min_score` the guess is kept (GMapping's `scanMatch`). `log_likelihood` is then
 taken at the returned pose, for the particle weights.
 
+**Recovery (off by default; not in GMapping).** A climb is greedy: started too far off in
+heading it settles on a wrong local maximum, with few beams matched. With
+`recovery_score_ratio` > 0, a climb whose score ends below that fraction of the used beams is
+followed by a heading search: the score at guess ± k·`presearch_step` within
+`presearch_rotation`, a second climb from the best of those headings, and the higher-scoring
+of the two climbs is the result. A climb that ends above the fraction is returned untouched.
+
 **Cells.** The matcher reads the layers of the `hit_mean` cell model (`hits`, `visits`,
 `hit_sum_x`, `hit_sum_y` relative to the cell centre) at the positions that model gives them,
 and declares them in `required_layers` so a pipeline with another cell model is refused.
@@ -66,6 +73,15 @@ slam_core::params! {
         /// Occupancy above which a cell is full, below which it is free. Default 0.1:
         /// GMapping's hard-coded `m_fullnessThreshold`.
         fullness_threshold: f64 = 0.1, range(0.0, 1.0);
+        /// Recovery: when the climb ends below this fraction of the used beams, the score is
+        /// taken at headings guess ± k·`presearch_step` within `presearch_rotation`, a second
+        /// climb starts from the best of them, and the higher of the two climbs is kept.
+        /// Default 0 (off): GMapping has no recovery.
+        recovery_score_ratio: f64 = 0.0, range(0.0, 1.0);
+        /// Half-width of the recovery's heading search, radians.
+        presearch_rotation: f64 = 0.4, range(0.0, 3.2);
+        /// Heading spacing of the pre-search, radians.
+        presearch_step: f64 = 0.05, range(1e-4, 1.0);
     }
 }
 
@@ -254,6 +270,72 @@ impl HillClimbMatcher {
     }
 }
 
+/// GMapping's `ScanMatcher::optimize`, move for move, from `start` (whose score is
+/// `start_score`): the pose reached, its score and the scores computed.
+fn climb(
+    score: &impl Fn(&Pose2) -> f64,
+    start: Pose2,
+    start_score: f64,
+    p: &HillClimbParams,
+) -> (Pose2, f64, u32) {
+    let mut evaluations = 0u32;
+    let mut current = start;
+    let mut current_score = start_score;
+    let mut best_score = -1.0;
+    let (mut ldelta, mut adelta) = (p.lstep, p.astep);
+    let mut refinement = 0u32;
+    // The pose the search last moved away from, with its score: the opposite move of the
+    // next round lands on it again, and its score need not be computed twice.
+    let mut previous: Option<(Pose2, f64)> = None;
+    let same = |a: &Pose2, b: &Pose2| {
+        a.x.to_bits() == b.x.to_bits()
+            && a.y.to_bits() == b.y.to_bits()
+            && a.theta.to_bits() == b.theta.to_bits()
+    };
+    loop {
+        if best_score >= current_score {
+            refinement += 1;
+            ldelta *= 0.5;
+            adelta *= 0.5;
+        }
+        best_score = current_score;
+        let mut best_local = current;
+        for (mx, my, mt) in [
+            (ldelta, 0.0, 0.0),
+            (-ldelta, 0.0, 0.0),
+            (0.0, -ldelta, 0.0),
+            (0.0, ldelta, 0.0),
+            (0.0, 0.0, adelta),
+            (0.0, 0.0, -adelta),
+        ] {
+            let local = Pose2 {
+                x: current.x + mx,
+                y: current.y + my,
+                theta: current.theta + mt,
+            };
+            let s = match previous {
+                Some((pose, s)) if same(&pose, &local) => s,
+                _ => {
+                    evaluations += 1;
+                    score(&local)
+                }
+            };
+            if s > current_score {
+                current_score = s;
+                best_local = local;
+            }
+        }
+        if !same(&best_local, &current) {
+            previous = Some((current, best_score));
+        }
+        current = best_local;
+        if !(current_score > best_score || refinement < p.iterations) {
+            break;
+        }
+    }
+    (current, best_score, evaluations)
+}
+
 impl ScanMatcher for HillClimbMatcher {
     fn required_layers(&self) -> Vec<String> {
         ["hits", "visits", "hit_sum_x", "hit_sum_y"]
@@ -284,61 +366,31 @@ impl ScanMatcher for HillClimbMatcher {
         let origin = (scan.origin_x as f64, scan.origin_y as f64);
         let score = |pose: &Pose2| self.evaluate(&beams, origin, map, pose).score;
 
-        // GMapping's `ScanMatcher::optimize`, move for move.
-        let mut evaluations = 1u32;
         let initial_score = score(guess);
-        let mut current = *guess;
-        let mut current_score = initial_score;
-        let mut best_score = -1.0;
-        let (mut ldelta, mut adelta) = (p.lstep, p.astep);
-        let mut refinement = 0u32;
-        // The pose the search last moved away from, with its score: the opposite move of the
-        // next round lands on it again, and its score need not be computed twice.
-        let mut previous: Option<(Pose2, f64)> = None;
-        let same = |a: &Pose2, b: &Pose2| {
-            a.x.to_bits() == b.x.to_bits()
-                && a.y.to_bits() == b.y.to_bits()
-                && a.theta.to_bits() == b.theta.to_bits()
-        };
-        loop {
-            if best_score >= current_score {
-                refinement += 1;
-                ldelta *= 0.5;
-                adelta *= 0.5;
-            }
-            best_score = current_score;
-            let mut best_local = current;
-            for (mx, my, mt) in [
-                (ldelta, 0.0, 0.0),
-                (-ldelta, 0.0, 0.0),
-                (0.0, -ldelta, 0.0),
-                (0.0, ldelta, 0.0),
-                (0.0, 0.0, adelta),
-                (0.0, 0.0, -adelta),
-            ] {
+        let (mut current, mut best_score, mut evaluations) =
+            climb(&score, *guess, initial_score, p);
+        evaluations += 1;
+        if p.recovery_score_ratio > 0.0 && best_score < p.recovery_score_ratio * beams.len() as f64
+        {
+            let steps = (p.presearch_rotation / p.presearch_step + 1e-9).floor() as i32;
+            let mut start: Option<(Pose2, f64)> = None;
+            for k in (-steps..=steps).filter(|&k| k != 0) {
                 let local = Pose2 {
-                    x: current.x + mx,
-                    y: current.y + my,
-                    theta: current.theta + mt,
+                    theta: guess.theta + k as f64 * p.presearch_step,
+                    ..*guess
                 };
-                let s = match previous {
-                    Some((pose, s)) if same(&pose, &local) => s,
-                    _ => {
-                        evaluations += 1;
-                        score(&local)
-                    }
-                };
-                if s > current_score {
-                    current_score = s;
-                    best_local = local;
+                evaluations += 1;
+                let s = score(&local);
+                if start.is_none_or(|(_, best)| s > best) {
+                    start = Some((local, s));
                 }
             }
-            if !same(&best_local, &current) {
-                previous = Some((current, best_score));
-            }
-            current = best_local;
-            if !(current_score > best_score || refinement < p.iterations) {
-                break;
+            if let Some((start, start_score)) = start {
+                let (pose, s, n) = climb(&score, start, start_score, p);
+                evaluations += n;
+                if s > best_score {
+                    (current, best_score) = (pose, s);
+                }
             }
         }
         let pose = if best_score > p.min_score {

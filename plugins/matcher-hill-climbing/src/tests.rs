@@ -4,24 +4,41 @@ use slam_core::grid::TiledGrid;
 use slam_core::scan::{Beam, Scan};
 use slam_core::stages::CellModel;
 
-/// A scan of a 6 m × 4 m room with a pillar, taken at `pose`, by ray casting.
+type Segment = ((f64, f64), (f64, f64));
+
+/// The four walls of a 6 m × 4 m room.
+const ROOM: [Segment; 4] = [
+    ((-3.0, -2.0), (3.0, -2.0)),
+    ((3.0, -2.0), (3.0, 2.0)),
+    ((3.0, 2.0), (-3.0, 2.0)),
+    ((-3.0, 2.0), (-3.0, -2.0)),
+];
+
+/// The four sides of a square pillar with its lower left corner at (x, y).
+fn pillar(x: f64, y: f64, side: f64) -> [Segment; 4] {
+    let (x2, y2) = (x + side, y + side);
+    [
+        ((x, y), (x2, y)),
+        ((x2, y), (x2, y2)),
+        ((x2, y2), (x, y2)),
+        ((x, y2), (x, y)),
+    ]
+}
+
+/// A scan of the room with one pillar, taken at `pose`, by ray casting.
 fn room_scan(pose: &Pose2) -> Scan {
-    let walls = [
-        ((-3.0, -2.0), (3.0, -2.0)),
-        ((3.0, -2.0), (3.0, 2.0)),
-        ((3.0, 2.0), (-3.0, 2.0)),
-        ((-3.0, 2.0), (-3.0, -2.0)),
-        ((1.0, 0.5), (1.4, 0.5)),
-        ((1.4, 0.5), (1.4, 0.9)),
-        ((1.4, 0.9), (1.0, 0.9)),
-        ((1.0, 0.9), (1.0, 0.5)),
-    ];
+    let walls: Vec<Segment> = ROOM.into_iter().chain(pillar(1.0, 0.5, 0.4)).collect();
+    cast(&walls, pose)
+}
+
+/// A scan of `walls` taken at `pose`, 360 beams, by ray casting.
+fn cast(walls: &[Segment], pose: &Pose2) -> Scan {
     let beams = (0..360)
         .map(|i| {
             let a = i as f64 * std::f64::consts::TAU / 360.0;
             let (wa_s, wa_c) = (pose.theta + a).sin_cos();
             let mut best = f64::INFINITY;
-            for &((x1, y1), (x2, y2)) in &walls {
+            for &((x1, y1), (x2, y2)) in walls {
                 // Ray (pose + t·d) against segment (p1 + u·(p2 − p1)).
                 let (ex, ey) = (x2 - x1, y2 - y1);
                 let den = wa_c * ey - wa_s * ex;
@@ -54,10 +71,15 @@ fn room_scan(pose: &Pose2) -> Scan {
 }
 
 fn room_map(poses: &[Pose2]) -> TiledGrid {
+    let scans: Vec<(Scan, Pose2)> = poses.iter().map(|p| (room_scan(p), *p)).collect();
+    map_of(&scans)
+}
+
+/// The map the `hit_mean` cell model builds of scans taken at known poses.
+fn map_of(scans: &[(Scan, Pose2)]) -> TiledGrid {
     let cells = HitMean::new(HitMeanParams::default());
     let mut g = TiledGrid::new(0.05, cells.layout().defaults);
-    for p in poses {
-        let s = room_scan(p);
+    for (s, p) in scans {
         let fp = cells.footprint(&s.view(), p, 0.05);
         cells
             .integrate(&mut g.view_mut(&fp), &s.view(), p, 1.0)
@@ -156,4 +178,78 @@ fn a_grid_without_the_hit_mean_layers_is_an_error() {
         m.required_layers(),
         ["hits", "visits", "hit_sum_x", "hit_sum_y"]
     );
+}
+
+/// The room with a dozen small pillars: a score with many local maxima in heading.
+fn cluttered() -> Vec<Segment> {
+    let mut walls = ROOM.to_vec();
+    for (x, y) in [
+        (-2.5, -1.5),
+        (-1.7, 1.2),
+        (-0.9, -0.8),
+        (-0.2, 1.4),
+        (0.6, -1.6),
+        (1.2, 0.4),
+        (2.1, -0.7),
+        (2.4, 1.3),
+        (-2.2, 0.1),
+        (0.3, -0.2),
+        (1.6, 1.6),
+        (-1.1, -1.7),
+    ] {
+        walls.extend(pillar(x, y, 0.15));
+    }
+    walls
+}
+
+#[test]
+fn recovery_finds_a_heading_the_climb_misses() {
+    let walls = cluttered();
+    let scans: Vec<(Scan, Pose2)> = [Pose2::new(0.0, 0.0, 0.0), Pose2::new(-1.0, -0.5, 0.3)]
+        .into_iter()
+        .map(|p| (cast(&walls, &p), p))
+        .collect();
+    let map = map_of(&scans);
+    let truth = Pose2::new(-0.4, 0.2, 0.1);
+    let scan = cast(&walls, &truth);
+    let plain = HillClimbMatcher::new(HillClimbParams::default());
+    let recovering = HillClimbMatcher::new(HillClimbParams {
+        recovery_score_ratio: 0.5,
+        presearch_rotation: 1.0,
+        ..Default::default()
+    });
+    let beams = scan.beams.len() as f64;
+    // A guess 0.5–0.7 rad off: the climb settles on a wrong heading with few beams matched,
+    // and the recovery's heading search brings it back.
+    for dt in [0.5, 0.6, 0.7, -0.5, -0.6, -0.7] {
+        let guess = Pose2::new(truth.x + 0.03, truth.y - 0.02, truth.theta + dt);
+        let p = plain
+            .match_scan(&scan.view(), &map.view(), &guess, &CTX)
+            .unwrap();
+        assert!(
+            normalize_angle(p.pose.theta - truth.theta).abs() > 0.1 && p.score < 0.5 * beams,
+            "the plain climb from {dt} rad off found the heading: {p:?}"
+        );
+        let r = recovering
+            .match_scan(&scan.view(), &map.view(), &guess, &CTX)
+            .unwrap();
+        let err = ((r.pose.x - truth.x).powi(2) + (r.pose.y - truth.y).powi(2)).sqrt();
+        assert!(
+            err < 0.02 && normalize_angle(r.pose.theta - truth.theta).abs() < 0.01,
+            "recovery from {dt} rad off: {r:?}"
+        );
+        assert!(r.score > 0.9 * beams && r.evaluations > p.evaluations);
+    }
+    // A climb that matches well is left alone, bit for bit.
+    for dt in [0.2, -0.3] {
+        let guess = Pose2::new(truth.x + 0.03, truth.y - 0.02, truth.theta + dt);
+        let p = plain
+            .match_scan(&scan.view(), &map.view(), &guess, &CTX)
+            .unwrap();
+        let r = recovering
+            .match_scan(&scan.view(), &map.view(), &guess, &CTX)
+            .unwrap();
+        assert!(p.score > 0.5 * beams);
+        assert_eq!(p, r);
+    }
 }
