@@ -45,7 +45,7 @@ fn bench(c: &mut Criterion) {
     // 0.6 rad off, the climb, the heading search and the second climb.
     let recovering = HillClimbMatcher::new(HillClimbParams {
         recovery_score_ratio: 0.5,
-        presearch_rotation: 0.8,
+        recovery_rotation: 0.8,
         ..Default::default()
     });
     let far = Pose2::new(truth.x + 0.05, truth.y - 0.05, truth.theta + 0.6);

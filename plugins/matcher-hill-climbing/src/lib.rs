@@ -21,8 +21,8 @@ taken at the returned pose, for the particle weights.
 **Recovery (off by default; not in GMapping).** A climb is greedy: started too far off in
 heading it settles on a wrong local maximum, with few beams matched. With
 `recovery_score_ratio` > 0, a climb whose score ends below that fraction of the used beams is
-followed by a heading search: the score at guess ± k·`presearch_step` within
-`presearch_rotation`, a second climb from the best of those headings, and the higher-scoring
+followed by a heading search: the score at guess ± k·`recovery_step` within
+`recovery_rotation`, a second climb from the best of those headings, and the higher-scoring
 of the two climbs is the result. A climb that ends above the fraction is returned untouched.
 
 **Cells.** The matcher reads the layers of the `hit_mean` cell model (`hits`, `visits`,
@@ -74,14 +74,14 @@ slam_core::params! {
         /// GMapping's hard-coded `m_fullnessThreshold`.
         fullness_threshold: f64 = 0.1, range(0.0, 1.0);
         /// Recovery: when the climb ends below this fraction of the used beams, the score is
-        /// taken at headings guess ± k·`presearch_step` within `presearch_rotation`, a second
+        /// taken at headings guess ± k·`recovery_step` within `recovery_rotation`, a second
         /// climb starts from the best of them, and the higher of the two climbs is kept.
         /// Default 0 (off): GMapping has no recovery.
         recovery_score_ratio: f64 = 0.0, range(0.0, 1.0);
         /// Half-width of the recovery's heading search, radians.
-        presearch_rotation: f64 = 0.4, range(0.0, 3.2);
-        /// Heading spacing of the pre-search, radians.
-        presearch_step: f64 = 0.05, range(1e-4, 1.0);
+        recovery_rotation: f64 = 0.4, range(0.0, 3.2);
+        /// Heading spacing of the recovery's search, radians.
+        recovery_step: f64 = 0.05, range(1e-4, 1.0);
     }
 }
 
@@ -367,16 +367,19 @@ impl ScanMatcher for HillClimbMatcher {
         let score = |pose: &Pose2| self.evaluate(&beams, origin, map, pose).score;
 
         let initial_score = score(guess);
+        // GMapping's search.
         let (mut current, mut best_score, mut evaluations) =
             climb(&score, *guess, initial_score, p);
         evaluations += 1;
+        // The recovery (not in GMapping): a climb that matched under the fraction of its
+        // beams settled on a wrong maximum; climb again from the best nearby heading.
         if p.recovery_score_ratio > 0.0 && best_score < p.recovery_score_ratio * beams.len() as f64
         {
-            let steps = (p.presearch_rotation / p.presearch_step + 1e-9).floor() as i32;
+            let steps = (p.recovery_rotation / p.recovery_step + 1e-9).floor() as i32;
             let mut start: Option<(Pose2, f64)> = None;
             for k in (-steps..=steps).filter(|&k| k != 0) {
                 let local = Pose2 {
-                    theta: guess.theta + k as f64 * p.presearch_step,
+                    theta: guess.theta + k as f64 * p.recovery_step,
                     ..*guess
                 };
                 evaluations += 1;

@@ -215,7 +215,7 @@ fn recovery_finds_a_heading_the_climb_misses() {
     let plain = HillClimbMatcher::new(HillClimbParams::default());
     let recovering = HillClimbMatcher::new(HillClimbParams {
         recovery_score_ratio: 0.5,
-        presearch_rotation: 1.0,
+        recovery_rotation: 1.0,
         ..Default::default()
     });
     let beams = scan.beams.len() as f64;
