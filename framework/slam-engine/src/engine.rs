@@ -260,8 +260,9 @@ pub fn run(
         stages.map_store.init(&layout, &start)
     })?;
 
-    // Per scan: whether it was processed, and its online pose.
+    // Per scan: whether it was processed, its odometry, and its online pose.
     let mut was_processed: Vec<bool> = Vec::with_capacity(log.scans.len());
+    let mut odometry: Vec<Pose2> = Vec::with_capacity(log.scans.len());
     let mut online: Vec<StampedPose> = Vec::with_capacity(log.scans.len());
     let mut last_odom = start;
     let mut last_stamp = log.scans[0].acquired;
@@ -278,6 +279,7 @@ pub fn run(
         out.beams_no_return += counts.no_returns;
         // Odometry and time steps at the time the scan was taken; outputs name it by its stamp.
         let odom_now = odom_at(raw.acquired);
+        odometry.push(odom_now);
         let motion = MotionInput {
             step,
             stamp: raw.acquired,
@@ -480,7 +482,6 @@ pub fn run(
             processed_pose[k] = None;
         }
     }
-    let odometry: Vec<Pose2> = log.scans.iter().map(|s| odom_at(s.acquired)).collect();
     let mut trajectory: Vec<StampedPose> = final_poses(&processed_pose, &odometry)
         .into_iter()
         .zip(&log.scans)

@@ -93,6 +93,18 @@ const CTX: MatchContext = MatchContext {
     hypothesis: 0,
 };
 
+/// `m`'s match of `scan` on `map` from `guess`.
+fn matched(m: &HillClimbMatcher, scan: &Scan, map: &TiledGrid, guess: &Pose2) -> MatchResult {
+    m.match_scan(&scan.view(), &map.view(), guess, &CTX)
+        .unwrap()
+}
+
+/// Within 2 cm and 0.01 rad of `truth`.
+fn near(pose: &Pose2, truth: &Pose2) -> bool {
+    let err = ((pose.x - truth.x).powi(2) + (pose.y - truth.y).powi(2)).sqrt();
+    err < 0.02 && normalize_angle(pose.theta - truth.theta).abs() < 0.01
+}
+
 #[test]
 fn converges_from_a_perturbed_start() {
     let map = room_map(&[Pose2::new(0.0, 0.0, 0.0), Pose2::new(-1.0, -0.5, 0.3)]);
@@ -101,15 +113,8 @@ fn converges_from_a_perturbed_start() {
     let m = HillClimbMatcher::new(HillClimbParams::default());
     for (dx, dy, dt) in [(0.08, -0.06, 0.05), (-0.1, 0.0, -0.06), (0.0, 0.1, 0.0)] {
         let guess = Pose2::new(truth.x + dx, truth.y + dy, truth.theta + dt);
-        let r = m
-            .match_scan(&scan.view(), &map.view(), &guess, &CTX)
-            .unwrap();
-        let err = ((r.pose.x - truth.x).powi(2) + (r.pose.y - truth.y).powi(2)).sqrt();
-        assert!(
-            err < 0.02 && normalize_angle(r.pose.theta - truth.theta).abs() < 0.01,
-            "from {guess:?}: {:?}",
-            r.pose
-        );
+        let r = matched(&m, &scan, &map, &guess);
+        assert!(near(&r.pose, &truth), "from {guess:?}: {:?}", r.pose);
         assert!(r.score > r.initial_score && r.evaluations > 6);
         // The likelihood at the corrected pose is higher than at the guess.
         let at_guess = m.evaluate_pose(&scan.view(), &map.view(), &guess);
@@ -138,9 +143,7 @@ fn an_empty_map_keeps_the_guess_with_the_null_likelihood() {
     let scan = room_scan(&Pose2::IDENTITY);
     let m = HillClimbMatcher::new(HillClimbParams::default());
     let guess = Pose2::new(1.0, 2.0, 0.5);
-    let r = m
-        .match_scan(&scan.view(), &map.view(), &guess, &CTX)
-        .unwrap();
+    let r = matched(&m, &scan, &map, &guess);
     assert_eq!(r.pose, guess, "score 0 is not above min_score");
     assert!((r.log_likelihood - 360.0 * -0.5 / 0.075).abs() < 1e-9);
 }
@@ -219,36 +222,23 @@ fn recovery_finds_a_heading_the_climb_misses() {
         ..Default::default()
     });
     let beams = scan.beams.len() as f64;
+    let guess_off = |dt: f64| Pose2::new(truth.x + 0.03, truth.y - 0.02, truth.theta + dt);
     // A guess 0.5–0.7 rad off: the climb settles on a wrong heading with few beams matched,
     // and the recovery's heading search brings it back.
     for dt in [0.5, 0.6, 0.7, -0.5, -0.6, -0.7] {
-        let guess = Pose2::new(truth.x + 0.03, truth.y - 0.02, truth.theta + dt);
-        let p = plain
-            .match_scan(&scan.view(), &map.view(), &guess, &CTX)
-            .unwrap();
+        let p = matched(&plain, &scan, &map, &guess_off(dt));
         assert!(
             normalize_angle(p.pose.theta - truth.theta).abs() > 0.1 && p.score < 0.5 * beams,
             "the plain climb from {dt} rad off found the heading: {p:?}"
         );
-        let r = recovering
-            .match_scan(&scan.view(), &map.view(), &guess, &CTX)
-            .unwrap();
-        let err = ((r.pose.x - truth.x).powi(2) + (r.pose.y - truth.y).powi(2)).sqrt();
-        assert!(
-            err < 0.02 && normalize_angle(r.pose.theta - truth.theta).abs() < 0.01,
-            "recovery from {dt} rad off: {r:?}"
-        );
+        let r = matched(&recovering, &scan, &map, &guess_off(dt));
+        assert!(near(&r.pose, &truth), "recovery from {dt} rad off: {r:?}");
         assert!(r.score > 0.9 * beams && r.evaluations > p.evaluations);
     }
     // A climb that matches well is left alone, bit for bit.
     for dt in [0.2, -0.3] {
-        let guess = Pose2::new(truth.x + 0.03, truth.y - 0.02, truth.theta + dt);
-        let p = plain
-            .match_scan(&scan.view(), &map.view(), &guess, &CTX)
-            .unwrap();
-        let r = recovering
-            .match_scan(&scan.view(), &map.view(), &guess, &CTX)
-            .unwrap();
+        let p = matched(&plain, &scan, &map, &guess_off(dt));
+        let r = matched(&recovering, &scan, &map, &guess_off(dt));
         assert!(p.score > 0.5 * beams);
         assert_eq!(p, r);
     }
