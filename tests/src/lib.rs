@@ -39,7 +39,10 @@ pub fn build(
 ) -> Result<Stages, String> {
     let stages = registry.build(p, seed).map_err(|e| e.to_string())?;
     let names = StageKind::ALL.map(|k| p.stage(k).plugin.clone());
-    Stages::assemble(stages.into_iter().map(wrap).collect(), names).map_err(|e| e.to_string())
+    let mut stages = Stages::assemble(stages.into_iter().map(wrap).collect(), names)
+        .map_err(|e| e.to_string())?;
+    stages.apply_scan_matcher_keys(&p.stage(StageKind::ScanMatcher).host)?;
+    Ok(stages)
 }
 
 /// Runs a pipeline file on a log, in process.

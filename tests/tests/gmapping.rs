@@ -9,7 +9,7 @@ use slam_core::grid::TiledGrid;
 use slam_core::stages::{CellModel, MatchContext, ScanMatcher};
 use slam_core::{Pose2, Scan};
 use slam_eval::{RelationsOptions, RelationsVariant, evaluate_relations, read_relations};
-use slam_io::{ReadOptions, read_log};
+use slam_io::{Detect, ReadOptions, read_log};
 use slam_tests::{ate_rmse, in_pool, pipeline, run, same_bits, simulate, store_stat};
 
 fn scans_of(log: &slam_io::Log) -> Vec<Scan> {
@@ -153,7 +153,7 @@ fn the_heading_recovery_keeps_fr079_unbroken() {
     let log = read_log(
         &require_dataset("bags/benchmark/fr079.orig.bag"),
         &ReadOptions {
-            direction_from_twist: true,
+            direction_from_twist: Detect::On,
             ..Default::default()
         },
     )

@@ -19,8 +19,10 @@ fn pipeline_files() -> Vec<std::path::PathBuf> {
     files
 }
 
+/// Sweep specs and fault files live under `pipelines/` too, but are not pipelines.
 fn is_sweep(p: &std::path::Path) -> bool {
-    p.components().any(|c| c.as_os_str() == "sweeps")
+    p.components()
+        .any(|c| c.as_os_str() == "sweeps" || c.as_os_str() == "faults")
 }
 
 #[test]

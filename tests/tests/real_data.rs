@@ -6,7 +6,7 @@
 
 use slam_core::datasets::require_dataset;
 use slam_eval::{RelationsOptions, RelationsVariant, evaluate_relations, read_relations};
-use slam_io::{ReadOptions, read_log};
+use slam_io::{Detect, ReadOptions, read_log};
 use slam_tests::{pipeline, run};
 
 /// Mean absolute translational relations error (m) and relations used, for a pipeline on the
@@ -113,7 +113,7 @@ fn improved_tinyslam_on_intel_beats_the_scan_matching_baseline() {
 fn fr079_odometry_direction_from_twist_agrees_better_with_the_relations() {
     let bag = require_dataset("bags/benchmark/fr079.orig.bag");
     let rels = read_relations(require_dataset("relations/fr079.relations")).unwrap();
-    let odometry_error = |direction_from_twist: bool| {
+    let odometry_error = |direction_from_twist: Detect| {
         let log = read_log(
             &bag,
             &ReadOptions {
@@ -132,15 +132,22 @@ fn fr079_odometry_direction_from_twist_agrees_better_with_the_relations() {
         );
         (r.translation_abs.mean, notes)
     };
-    let (raw, _) = odometry_error(false);
-    let (repaired, notes) = odometry_error(true);
+    let (raw, _) = odometry_error(Detect::Off);
+    let (repaired, notes) = odometry_error(Detect::On);
+    // The default detects the quirk from the odometry alone and repairs it the same way.
+    let (detected, detected_notes) = odometry_error(Detect::Auto);
+    assert_eq!(detected, repaired);
+    assert!(
+        detected_notes.contains("odometry_direction_from_twist (auto): applied — 366 of the 389"),
+        "{detected_notes}"
+    );
     eprintln!("FR079 odometry: {raw:.3} m as recorded, {repaired:.3} m repaired; {notes}");
     assert!(notes.contains("increments reversed"), "{notes}");
     assert!(repaired < 0.8 * raw, "{repaired} vs {raw}");
     let aces = read_log(
         &require_dataset("bags/benchmark/aces.orig.bag"),
         &ReadOptions {
-            direction_from_twist: true,
+            direction_from_twist: Detect::On,
             max_scans: Some(500),
             ..Default::default()
         },
@@ -150,6 +157,22 @@ fn fr079_odometry_direction_from_twist_agrees_better_with_the_relations() {
         aces.notes.iter().any(|n| n.contains(": 0 of")),
         "{:?}",
         aces.notes
+    );
+    // Detected, ACES's odometry (which never reports a negative speed) is left alone.
+    let aces = read_log(
+        &require_dataset("bags/benchmark/aces.orig.bag"),
+        &ReadOptions {
+            max_scans: Some(500),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(
+        aces.detections
+            .iter()
+            .any(|d| d.quirk == "odometry_direction_from_twist" && !d.applied),
+        "{:?}",
+        aces.detections
     );
 }
 
@@ -168,7 +191,7 @@ fn intel_in_acquisition_order_agrees_better_with_the_relations() {
         .filter(|r| (r.t2 - r.t1).abs() < 5.0)
         .cloned()
         .collect();
-    let read = |acquisition_order: bool| {
+    let read = |acquisition_order: Detect| {
         read_log(
             &bag,
             &ReadOptions {
@@ -200,15 +223,24 @@ fn intel_in_acquisition_order_agrees_better_with_the_relations() {
         .translation_abs
         .mean
     };
-    let (by_stamp, ordered) = (read(false), read(true));
+    let (by_stamp, ordered) = (read(Detect::Off), read(Detect::On));
     // Read by stamp, the reader says what it noticed.
     assert!(
         by_stamp
             .notes
             .iter()
-            .any(|n| n.starts_with("631 of 13631 scans are stamped later")),
+            .any(|n| n.contains("not applied — 631 of 13631 scans are stamped later")),
         "{:?}",
         by_stamp.notes
+    );
+    // By default the late stamps are detected and the log read in acquisition order.
+    let detected = read(Detect::Auto);
+    assert!(
+        detected
+            .scans
+            .iter()
+            .zip(&ordered.scans)
+            .all(|(a, b)| (a.stamp, a.acquired) == (b.stamp, b.acquired))
     );
     let note = ordered.notes.join("\n");
     assert!(note.contains("999 of 13631 scans"), "{note}");
@@ -234,7 +266,7 @@ fn intel_in_acquisition_order_agrees_better_with_the_relations() {
     let aces = read_log(
         &require_dataset("bags/benchmark/aces.orig.bag"),
         &ReadOptions {
-            acquisition_order: true,
+            acquisition_order: Detect::On,
             ..Default::default()
         },
     )
@@ -250,7 +282,7 @@ fn intel_in_acquisition_order_agrees_better_with_the_relations() {
     let err = read_log(
         &require_dataset("bags/derived/aces_ros2"),
         &ReadOptions {
-            acquisition_order: true,
+            acquisition_order: Detect::On,
             ..Default::default()
         },
     )

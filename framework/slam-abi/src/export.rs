@@ -51,6 +51,19 @@ impl TrackerAbi for FfiTracker {
                 .map_err(|e| e.0)
         })
     }
+    fn stats(&self) -> AbiResult<StatsAbi> {
+        guard(|| ok(stats_abi(self.0.stats())))
+    }
+    fn doubts(&self, motion: &MotionInput) -> AbiResult<bool> {
+        guard(|| ok(self.0.doubts(motion)))
+    }
+}
+
+fn stats_abi(stats: Vec<(String, f64)>) -> StatsAbi {
+    stats
+        .into_iter()
+        .map(|(k, v)| Tuple2(RString::from(k), v))
+        .collect()
 }
 
 pub struct FfiScanMatcher(pub Box<dyn ScanMatcher>);
@@ -166,14 +179,7 @@ impl MapStoreAbi for FfiMapStore {
         guard(|| ok(self.0.output_grid(hypothesis)))
     }
     fn stats(&self) -> AbiResult<StatsAbi> {
-        guard(|| {
-            ok(self
-                .0
-                .stats()
-                .into_iter()
-                .map(|(k, v)| Tuple2(RString::from(k), v))
-                .collect())
-        })
+        guard(|| ok(stats_abi(self.0.stats())))
     }
 }
 

@@ -15,6 +15,7 @@ use slam_core::{Pose2, Result, ScanView, SlamError, Stage};
 
 use crate::export::StageAbi;
 use crate::traits::*;
+use crate::types::StatsAbi;
 
 fn res<T>(r: RResult<T, RString>) -> Result<T> {
     r.into_result().map_err(|e| SlamError(e.into_string()))
@@ -35,6 +36,19 @@ impl Tracker for DynTracker {
     fn predict(&self, motion: &MotionInput, poses: &mut [Pose2]) -> Result<()> {
         res(self.0.predict(motion, RSliceMut::from_mut_slice(poses)))
     }
+    fn stats(&self) -> Vec<(String, f64)> {
+        from_stats_abi(val(self.0.stats()))
+    }
+    fn doubts(&self, motion: &MotionInput) -> bool {
+        val(self.0.doubts(motion))
+    }
+}
+
+fn from_stats_abi(stats: StatsAbi) -> Vec<(String, f64)> {
+    stats
+        .into_iter()
+        .map(|t| (t.0.into_string(), t.1))
+        .collect()
 }
 
 pub struct DynScanMatcher(pub ScanMatcherBox);
@@ -138,10 +152,7 @@ impl MapStore for DynMapStore {
         val(self.0.output_grid(hypothesis))
     }
     fn stats(&self) -> Vec<(String, f64)> {
-        val(self.0.stats())
-            .into_iter()
-            .map(|t| (t.0.into_string(), t.1))
-            .collect()
+        from_stats_abi(val(self.0.stats()))
     }
 }
 

@@ -20,8 +20,10 @@ pub type AbiResult<T> = RResult<T, RString>;
 #[sabi_trait]
 pub trait TrackerAbi: Send + Sync {
     fn should_process(&self, motion: &MotionInput) -> AbiResult<bool>;
-    #[sabi(last_prefix_field)]
     fn predict(&self, motion: &MotionInput, poses: RSliceMut<'_, Pose2>) -> AbiResult<()>;
+    fn stats(&self) -> AbiResult<StatsAbi>;
+    #[sabi(last_prefix_field)]
+    fn doubts(&self, motion: &MotionInput) -> AbiResult<bool>;
 }
 pub type TrackerBox = TrackerAbi_TO<'static, RBox<()>>;
 

@@ -26,6 +26,7 @@ pub fn build_stages(
     let stages = registry.build(p, seed).map_err(|e| e.to_string())?;
     let names = StageKind::ALL.map(|k| p.stage(k).plugin.clone());
     let mut stages = Stages::assemble(stages, names).map_err(|e| e.to_string())?;
+    stages.apply_scan_matcher_keys(&p.stage(StageKind::ScanMatcher).host)?;
     let host = &p.stage(StageKind::Optimizer).host;
     stages.certify = host.get::<bool>("certify", false)?;
     let fallback = host.get::<String>("fallback", String::new())?;

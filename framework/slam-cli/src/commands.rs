@@ -7,7 +7,7 @@ use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use slam_core::{Pose2, StageKind};
 use slam_host::Registry;
-use slam_io::ReadOptions;
+use slam_io::{BeamAngles, Detect, ReadOptions};
 
 use crate::PipelineArgs;
 use crate::assemble::{build_stages, resolve_pipeline};
@@ -37,30 +37,39 @@ pub struct RunArgs {
     #[arg(long)]
     pub max_scans: Option<usize>,
     /// Reverse odometry increments whose reported speed is negative while the pose moves
-    /// forward (FR079's odometry loses the direction of travel; docs/cartographer.md).
-    #[arg(long)]
-    pub odometry_direction_from_twist: bool,
+    /// forward (FR079's odometry loses the direction of travel; docs/evaluation.md). `auto`
+    /// (default): when most increments with a negative speed move forward; the flag alone
+    /// means `on`.
+    #[arg(long, value_name = "auto|on|off", default_value = "auto", num_args = 0..=1,
+          require_equals = true, default_missing_value = "on")]
+    pub odometry_direction_from_twist: Detect,
     /// Process scans and odometry in the order they were recorded (ROS1 header.seq, CARMEN
     /// file order), timed from their stamps read as delivery times, instead of sorted by
     /// stamp; outputs keep the scans' stamps (Intel's stamps are IPC delivery times;
-    /// docs/evaluation.md).
-    #[arg(long)]
-    pub acquisition_order: bool,
-    /// Place 180- and 360-beam scans 1° (0.5°) apart from −90°, as CARMEN's front laser
-    /// records them, instead of the angles the log declares (the benchmark bags' converter
-    /// spread them π/(n − 1) apart; docs/evaluation.md).
-    #[arg(long)]
-    pub carmen_beam_angles: bool,
+    /// docs/evaluation.md). `auto` (default): when a scan is stamped later than the scan
+    /// recorded after it; the flag alone means `on`.
+    #[arg(long, value_name = "auto|on|off", default_value = "auto", num_args = 0..=1,
+          require_equals = true, default_missing_value = "on")]
+    pub acquisition_order: Detect,
+    /// Where 180- and 360-beam scans point: `carmen` places them 1° (0.5°) apart from −90°
+    /// as CARMEN's front laser records them, `declared` as the log says; `auto` (default):
+    /// CARMEN's when the log declares a converter's π/(n − 1) spread over ±90°
+    /// (docs/evaluation.md).
+    #[arg(long, value_name = "auto|declared|carmen", default_value = "auto")]
+    pub beam_angles: BeamAngles,
     /// The laser's pose on the robot base, `X,Y,THETA` (m, m, rad), instead of what the input
     /// declares: for a log that does not say where its laser sits (Intel's laser is about
     /// 0.07 m ahead of its wheels; docs/cartographer.md). A note in run.json says so.
     #[arg(long, value_name = "X,Y,THETA", value_parser = parse_pose)]
     pub laser_offset: Option<Pose2>,
     /// Each scan was taken SECONDS before its stamp: odometry and time steps are read that
-    /// much earlier; outputs keep the stamps (the laser stamps of ACES and FR079 are late
-    /// against their odometry by about 0.1–0.15 s; docs/evaluation.md). A note in run.json says so.
-    #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
-    pub scan_delay: Option<f64>,
+    /// much earlier; outputs keep the stamps. `auto` (default): estimated from the log by
+    /// aligning the turns the scans see with the odometry's, and applied when at least 0.01 s
+    /// and twice its standard error (ACES and FR079: about 0.09 and 0.14 s;
+    /// docs/evaluation.md); 0 turns it off. run.json records the estimate.
+    #[arg(long, value_name = "auto|SECONDS", default_value = "auto", allow_negative_numbers = true,
+          value_parser = parse_scan_delay)]
+    pub scan_delay: ScanDelayArg,
     /// Evaluate against a relations file (Kümmerle et al. 2009), stored in run.json.
     #[arg(long)]
     pub relations: Option<PathBuf>,
@@ -71,6 +80,11 @@ pub struct RunArgs {
     /// No progress bar and no summary line.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Inject the faults of this file into the input (odometry stalls, dropped scans, ...;
+    /// docs/faults.md), seeded by --seed. Ground truth is left as it is; run.json notes say
+    /// what was done.
+    #[arg(long, value_name = "FILE.toml")]
+    pub faults: Option<PathBuf>,
 }
 
 pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
@@ -82,9 +96,14 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
         max_scans: a.max_scans,
         direction_from_twist: a.odometry_direction_from_twist,
         acquisition_order: a.acquisition_order,
-        carmen_beam_angles: a.carmen_beam_angles,
+        beam_angles: a.beam_angles,
+        scan_delay: a.scan_delay.0,
     };
-    let mut input = crate::input::load(a.input.as_deref(), &read, a.seed)?;
+    let faults = match &a.faults {
+        Some(f) => Some(slam_faults::FaultSpec::from_file(f).map_err(|e| e.to_string())?),
+        None => None,
+    };
+    let mut input = crate::input::load(a.input.as_deref(), &read, a.seed, faults.as_ref())?;
     if let Some(o) = a.laser_offset {
         let was = input.log.laser_offset;
         input.log.notes.push(format!(
@@ -92,17 +111,6 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
             o.x, o.y, o.theta, was.x, was.y, was.theta
         ));
         input.log.laser_offset = o;
-    }
-    if let Some(d) = a.scan_delay {
-        if !d.is_finite() {
-            return Err(format!("--scan-delay {d}: not a finite number of seconds"));
-        }
-        for s in &mut input.log.scans {
-            s.acquired -= d;
-        }
-        input.log.notes.push(format!(
-            "scan delay {d} s from --scan-delay: odometry and time steps read {d} s before each scan's stamp"
-        ));
     }
     for note in &input.log.notes {
         if !a.quiet {
@@ -297,6 +305,22 @@ pub struct EvalArgs {
     /// Machine-readable output.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--scan-delay`: `None` estimates it from the log.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScanDelayArg(pub Option<f64>);
+
+fn parse_scan_delay(s: &str) -> Result<ScanDelayArg, String> {
+    if s == "auto" {
+        return Ok(ScanDelayArg(None));
+    }
+    match s.parse::<f64>() {
+        Ok(d) if d.is_finite() => Ok(ScanDelayArg(Some(d))),
+        _ => Err(format!(
+            "`{s}`: expected auto or a finite number of seconds"
+        )),
+    }
 }
 
 fn parse_pose(s: &str) -> Result<Pose2, String> {

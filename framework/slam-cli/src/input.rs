@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use slam_core::StampedPose;
-use slam_io::{Log, ReadOptions, read_log};
+use slam_io::{Log, ReadOptions, prepare, read_raw};
 
 /// A loaded input, with ground truth when the simulator made it.
 pub struct Input {
@@ -15,9 +15,18 @@ pub struct Input {
 
 /// `None` or `sim` → the default simulated world; `sim:NAME` → a built-in world;
 /// `sim:FILE.toml` → a simulator configuration; anything else → a log file or directory.
-pub fn load(spec: Option<&str>, read: &ReadOptions, seed: u64) -> Result<Input, String> {
+///
+/// The log is read as recorded, `faults` (if any) are injected into it — they model the
+/// sensors — and then the reader's corrections run on what the pipeline would get
+/// ([`slam_io::prepare`]: the detections, which see the faults, and `max_scans`).
+pub fn load(
+    spec: Option<&str>,
+    read: &ReadOptions,
+    seed: u64,
+    faults: Option<&slam_faults::FaultSpec>,
+) -> Result<Input, String> {
     let spec = spec.unwrap_or("sim").to_owned();
-    if spec == "sim" || spec.starts_with("sim:") {
+    let (mut log, ground_truth) = if spec == "sim" || spec.starts_with("sim:") {
         let what = spec.strip_prefix("sim:").unwrap_or("office");
         let mut cfg = if what.ends_with(".toml") {
             slam_sim::SimConfig::from_toml_file(Path::new(what)).map_err(|e| e.to_string())?
@@ -35,26 +44,24 @@ pub fn load(spec: Option<&str>, read: &ReadOptions, seed: u64) -> Result<Input, 
         };
         cfg.seed = seed;
         let sim = slam_sim::simulate(&cfg).map_err(|e| e.to_string())?;
-        let mut log = sim.log;
-        if let Some(n) = read.max_scans {
-            let last = log.scans.get(n.saturating_sub(1)).map(|s| s.stamp);
-            log.scans.truncate(n);
-            if let Some(t) = last {
-                log.odometry.retain(|o| o.stamp <= t + 1.0);
-            }
-        }
-        let gt: Vec<StampedPose> = sim.ground_truth.into_iter().take(log.scans.len()).collect();
-        return Ok(Input {
-            log,
-            ground_truth: Some(gt),
-            spec,
-        });
+        (sim.log, Some(sim.ground_truth))
+    } else {
+        let log = read_raw(&PathBuf::from(&spec), read).map_err(|e| e.to_string())?;
+        (log, None)
+    };
+    if let Some(f) = faults {
+        slam_faults::apply(&mut log, f, seed).map_err(|e| e.to_string())?;
     }
-    let path = PathBuf::from(&spec);
-    let log = read_log(&path, read).map_err(|e| e.to_string())?;
+    prepare(&mut log, read).map_err(|e| e.to_string())?;
+    // Ground truth up to the last scan read (faults may have dropped scans; poses are paired
+    // by stamp).
+    let ground_truth = ground_truth.map(|gt: Vec<StampedPose>| {
+        let last = log.scans.last().map_or(f64::NEG_INFINITY, |s| s.stamp);
+        gt.into_iter().filter(|p| p.stamp <= last).collect()
+    });
     Ok(Input {
         log,
-        ground_truth: None,
+        ground_truth,
         spec,
     })
 }

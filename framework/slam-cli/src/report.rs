@@ -120,7 +120,31 @@ pub struct InputReport {
     pub odometry_samples: usize,
     pub duration_s: f64,
     pub laser_offset: Pose2,
+    /// Input quirks looked for in the log: what was found, whether it was corrected, and the
+    /// flag that overrides it (slam_io::detect).
+    pub detections: Vec<DetectionReport>,
     pub notes: Vec<String>,
+}
+
+#[derive(Serialize)]
+pub struct DetectionReport {
+    pub quirk: String,
+    pub mode: String,
+    pub applied: bool,
+    pub evidence: String,
+    pub flag: String,
+}
+
+impl From<&slam_io::Detection> for DetectionReport {
+    fn from(d: &slam_io::Detection) -> Self {
+        DetectionReport {
+            quirk: d.quirk.clone(),
+            mode: d.mode.to_string(),
+            applied: d.applied,
+            evidence: d.evidence.clone(),
+            flag: d.flag.clone(),
+        }
+    }
 }
 
 #[derive(Serialize)]
@@ -143,6 +167,13 @@ pub struct RunReport {
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub certificates: Vec<CertificateReport>,
     pub map_store_stats: serde_json::Map<String, serde_json::Value>,
+    /// The tracker's statistics, e.g. `odometry_clamped`: processed intervals whose odometry
+    /// implied an impossible change of speed and was clamped (slam-motion).
+    pub tracker_stats: serde_json::Map<String, serde_json::Value>,
+    /// Matches that scored far below the run's usual and were retried from other motion
+    /// guesses (`[scan_matcher] retry_below`): how many, how many found a better pose, how
+    /// many stayed low.
+    pub match_stats: serde_json::Map<String, serde_json::Value>,
     /// The engine's run over the log.
     pub run_seconds: f64,
     /// Everything, including reading the input and writing results.
@@ -313,6 +344,7 @@ impl RunReport {
                 odometry_samples: log.odometry.len(),
                 duration_s: duration,
                 laser_offset: log.laser_offset,
+                detections: log.detections.iter().map(Into::into).collect(),
                 notes: log.notes.clone(),
             },
             scans: out.scans,
@@ -321,11 +353,9 @@ impl RunReport {
             beams_no_return: out.beams_no_return,
             optimizations: out.optimizations.len(),
             certificates: out.certificates.iter().map(Into::into).collect(),
-            map_store_stats: out
-                .store_stats
-                .iter()
-                .map(|(k, v)| (k.clone(), serde_json::json!(v)))
-                .collect(),
+            map_store_stats: json_stats(&out.store_stats),
+            tracker_stats: json_stats(&out.tracker_stats),
+            match_stats: json_stats(&out.match_stats),
             run_seconds,
             wall_seconds: started.elapsed().as_secs_f64(),
             real_time_factor: if run_seconds > 0.0 {
@@ -339,6 +369,13 @@ impl RunReport {
             evaluation,
         }
     }
+}
+
+fn json_stats(stats: &[(String, f64)]) -> serde_json::Map<String, serde_json::Value> {
+    stats
+        .iter()
+        .map(|(k, v)| (k.clone(), serde_json::json!(v)))
+        .collect()
 }
 
 /// Writes trajectories and maps; returns the file names written. Every file is written

@@ -354,17 +354,24 @@ fn run_child(
     if let Some(n) = run.max_scans {
         cmd.arg("--max-scans").arg(n.to_string());
     }
-    if run.odometry_direction_from_twist {
-        cmd.arg("--odometry-direction-from-twist");
+    let on_off = |v: bool| if v { "on" } else { "off" };
+    if let Some(v) = run.odometry_direction_from_twist {
+        cmd.arg(format!("--odometry-direction-from-twist={}", on_off(v)));
     }
-    if run.acquisition_order {
-        cmd.arg("--acquisition-order");
+    if let Some(v) = run.acquisition_order {
+        cmd.arg(format!("--acquisition-order={}", on_off(v)));
     }
-    if run.carmen_beam_angles {
-        cmd.arg("--carmen-beam-angles");
+    if let Some(v) = run.carmen_beam_angles {
+        cmd.arg(format!(
+            "--beam-angles={}",
+            if v { "carmen" } else { "declared" }
+        ));
     }
     if let Some(d) = run.scan_delay {
         cmd.arg(format!("--scan-delay={d}"));
+    }
+    if let Some(f) = &run.faults {
+        cmd.arg("--faults").arg(f);
     }
     for s in &run.overrides {
         cmd.arg("--set").arg(s);

@@ -356,7 +356,7 @@ fn a_scan_delay_reads_the_odometry_earlier() {
             .as_f64()
             .unwrap()
     };
-    let (_plain, plain) = fr079_odometry_run(&[]);
+    let (_plain, plain) = fr079_odometry_run(&["--scan-delay", "0"]);
     let (_delayed, delayed) = fr079_odometry_run(&["--scan-delay", "0.15"]);
     let (a, b) = (rotation(&plain), rotation(&delayed));
     assert!(
@@ -365,6 +365,26 @@ fn a_scan_delay_reads_the_odometry_earlier() {
     );
     let notes = delayed["input"]["notes"].to_string();
     assert!(notes.contains("scan delay 0.15 s"), "{notes}");
+    // By default the delay is estimated from the log (0.14 s) and applied, and run.json says
+    // what was estimated.
+    let (_auto, auto) = fr079_odometry_run(&[]);
+    let c = rotation(&auto);
+    assert!(c < 0.8 * a, "rotation error {c} estimated, {a} without");
+    let d = &auto["input"]["detections"];
+    let delay = d
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|d| d["quirk"] == "scan_delay")
+        .unwrap();
+    assert_eq!(delay["applied"], true, "{delay}");
+    assert!(
+        delay["evidence"]
+            .as_str()
+            .unwrap()
+            .starts_with("estimated 0.14"),
+        "{delay}"
+    );
     let e = run_err(
         slam()
             .arg("run")
@@ -431,4 +451,99 @@ fn relations_are_evaluated_at_the_laser_the_input_declares() {
     );
     let f = &json["evaluation"]["relations_freiburg"]["options"]["sensor_offset"];
     assert_eq!(f["x"].as_f64(), Some(0.1), "{f}");
+}
+
+/// `slam run` of the odometry pipeline on 20 s (200 scans) of the simulated office with
+/// `extra` arguments. (A simulator config rather than `--max-scans`: faults act on the log
+/// as recorded, before it is sliced.)
+fn faulty_sim_run(dir: &Path, extra: &[&std::ffi::OsStr]) -> serde_json::Value {
+    let cfg = dir.with_extension("sim.toml");
+    std::fs::write(&cfg, "world = \"office\"\nduration_s = 20\n").unwrap();
+    let mut cmd = slam();
+    cmd.arg("run")
+        .arg(repo().join("pipelines/odometry.toml"))
+        .arg("--input")
+        .arg(format!("sim:{}", cfg.display()))
+        .args(["--seed", "3", "-q"])
+        .args(extra);
+    run_ok(cmd.arg("--out").arg(dir));
+    run_json(dir)
+}
+
+#[test]
+fn faults_are_injected_into_the_input_and_noted_in_run_json() {
+    let tmp = tempfile::tempdir().unwrap();
+    let faults = tmp.path().join("faults.toml");
+    std::fs::write(
+        &faults,
+        "[[fault]]\nkind = \"scan_decimation\"\nkeep_every = 4\n[[fault]]\nkind = \"odometry_stall\"\nat = 5\nduration = 1\n",
+    )
+    .unwrap();
+    let (clean_dir, faulty_dir) = (tmp.path().join("clean"), tmp.path().join("faulty"));
+    let clean = faulty_sim_run(&clean_dir, &[]);
+    let faulty = faulty_sim_run(&faulty_dir, &["--faults".as_ref(), faults.as_os_str()]);
+    let notes: Vec<&str> = faulty["input"]["notes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n.as_str().unwrap())
+        .collect();
+    let noted = |what: &str| {
+        notes
+            .iter()
+            .any(|n| n.contains("faults.toml") && n.contains(what))
+    };
+    assert!(
+        noted("scan_decimation: every 4th scan kept over the whole log: 50 of 200 scans left"),
+        "{notes:?}"
+    );
+    assert!(
+        noted("odometry_stall: odometry stalls at t = 5.0 s, 1 s each"),
+        "{notes:?}"
+    );
+    assert_eq!(
+        (clean["scans"].as_u64(), faulty["scans"].as_u64()),
+        (Some(200), Some(50))
+    );
+    // The ground truth is the simulator's, untouched (up to the last scan left); the 50
+    // poses left are evaluated against it, and the stall makes the odometry pipeline worse.
+    let gt = |d: &Path| std::fs::read_to_string(d.join("ground_truth.tum")).unwrap();
+    assert!(
+        gt(&clean_dir).starts_with(&gt(&faulty_dir)),
+        "ground truth changed"
+    );
+    assert!(lines(&faulty_dir.join("ground_truth.tum")) > 190);
+    assert_eq!(lines(&faulty_dir.join("trajectory.tum")), 50);
+    let ate = |j: &serde_json::Value| {
+        j["evaluation"]["ate"]["translation"]["rmse"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(
+        ate(&faulty) > ate(&clean),
+        "{} {}",
+        ate(&faulty),
+        ate(&clean)
+    );
+    // A bad fault file is a one-line error naming it and the key.
+    std::fs::write(
+        &faults,
+        "[[fault]]\nkind = \"odometry_stall\"\nkeep_every = 2\n",
+    )
+    .unwrap();
+    let e = run_err(
+        slam()
+            .arg("run")
+            .arg(repo().join("pipelines/odometry.toml"))
+            .args(["--input", "sim", "--max-scans", "20", "-q", "--faults"])
+            .arg(&faults)
+            .arg("--out")
+            .arg(tmp.path().join("bad")),
+    );
+    assert!(
+        e.contains("faults.toml:3:")
+            && e.contains("`keep_every` does not apply to odometry_stall")
+            && e.trim().lines().count() == 1,
+        "{e}"
+    );
 }

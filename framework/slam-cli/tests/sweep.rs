@@ -376,3 +376,73 @@ fn the_example_comparison_sweep_lists_its_runs() {
     assert!(text.contains(": 45 runs"), "{text}");
     assert_eq!(text.matches("online,offline").count(), 15, "{text}");
 }
+
+/// The fault sweeps name every fault file of pipelines/faults/ once, each against the clean
+/// office; `--list` parses every fault file and builds every pipeline without running.
+#[test]
+fn the_fault_sweeps_list_a_run_per_fault_and_seed() {
+    let faults: Vec<String> = std::fs::read_dir(repo().join("pipelines/faults"))
+        .unwrap()
+        .map(|e| {
+            e.unwrap()
+                .path()
+                .file_stem()
+                .unwrap()
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect();
+    assert_eq!(faults.len(), 9, "{faults:?}");
+    for (file, runs, seeds) in [("faults.toml", 117, 3), ("faults-ci.toml", 33, 1)] {
+        let (ok, text) = run(slam()
+            .arg("sweep")
+            .arg(repo().join("pipelines/sweeps").join(file))
+            .arg("--list"));
+        assert!(ok, "{text}");
+        assert!(text.contains(&format!(": {runs} runs")), "{text}");
+        for f in &faults {
+            // 3 pipelines × the seeds.
+            let rows = text.matches(&format!("\toffice+{f}\t")).count();
+            assert_eq!(rows, 3 * seeds, "{file}: {f}\n{text}");
+        }
+    }
+}
+
+/// The small fault sweep runs in CI: every fault at its documented strength on the first 55 s
+/// of the simulated office (and the fast-turn world), each default pipeline against its clean
+/// run. Every row must meet the fault target (within 1.5× of clean or +0.02 m; docs/faults.md).
+#[test]
+fn the_ci_fault_sweep_meets_the_fault_target_for_every_pipeline() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("faults-ci");
+    run_ok(
+        slam()
+            .arg("sweep")
+            .arg(repo().join("pipelines/sweeps/faults-ci.toml"))
+            .arg("--out")
+            .arg(&out)
+            .args(["--jobs", "2"]),
+    );
+    run_ok(slam().arg("report").arg(&out));
+    let csv = std::fs::read_to_string(out.join("fault_ratios.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    // 3 pipelines × (9 faults + the fast-turn world).
+    assert_eq!(rows.len(), 30, "{csv}");
+    let failed: Vec<String> = rows
+        .iter()
+        .filter(|r| r[col("pass")] != "true")
+        .map(|r| {
+            format!(
+                "{} on {}: {} m against {} m",
+                r[col("pipeline")],
+                r[col("dataset")],
+                r[col("faulty_mean")],
+                r[col("baseline_mean")]
+            )
+        })
+        .collect();
+    assert!(failed.is_empty(), "{}\n{csv}", failed.join("\n"));
+}

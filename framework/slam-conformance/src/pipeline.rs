@@ -92,8 +92,13 @@ fn run_on(
 ) -> PipelineOutcome {
     let built = registry.build(pipeline, seed).map_err(|e| e.to_string());
     let names = StageKind::ALL.map(|k| pipeline.stage(k).plugin.clone());
-    let mut stages = match built.and_then(|s| Stages::assemble(s, names).map_err(|e| e.to_string()))
-    {
+    let assembled = built
+        .and_then(|s| Stages::assemble(s, names).map_err(|e| e.to_string()))
+        .and_then(|mut s| {
+            s.apply_scan_matcher_keys(&pipeline.stage(StageKind::ScanMatcher).host)?;
+            Ok(s)
+        });
+    let mut stages = match assembled {
         Ok(s) => s,
         Err(e) => return PipelineOutcome::Failed(e),
     };

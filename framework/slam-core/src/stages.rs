@@ -48,6 +48,19 @@ pub trait Tracker: Send + Sync {
 
     /// Moves every hypothesis' pose (in: pose at the last processed scan; out: prediction).
     fn predict(&self, motion: &MotionInput, poses: &mut [Pose2]) -> Result<()>;
+
+    /// Named counts for the run report (e.g. odometry increments judged implausible).
+    fn stats(&self) -> Vec<(String, f64)> {
+        Vec::new()
+    }
+
+    /// Whether the tracker doubts this interval's odometry (it implies a motion the robot
+    /// cannot make). The engine then also matches from the other motion guesses it knows
+    /// (raw odometry, constant velocity, no motion) and keeps the best-scoring match, so a
+    /// wrong doubt costs time, not accuracy. Default: never.
+    fn doubts(&self, _motion: &MotionInput) -> bool {
+        false
+    }
 }
 
 // ---------------------------------------------------------------- scan matcher
@@ -73,6 +86,10 @@ pub struct MatchResult {
     /// Number of poses scored.
     pub evaluations: u32,
 }
+
+/// Default of the host's `[scan_matcher] retry_below` key: a match scoring below half the
+/// median of the run's recent best scores is retried from other motion guesses.
+pub const RETRY_BELOW_DEFAULT: f64 = 0.5;
 
 /// Corrects a predicted pose by matching a scan against a grid.
 pub trait ScanMatcher: Send + Sync {

@@ -4,6 +4,7 @@ use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
 use slam_core::grid::{Raster, TileKey, rasterize};
+use slam_core::params::ParamValues;
 use slam_core::stages::{
     CellLayout, CellModel, Fusion, HypothesisUpdate, MapStore, MatchContext, MatchResult,
     MotionInput, OptimizeReport, Optimizer, ScanMatcher, StepInfo, Tracker,
@@ -13,6 +14,7 @@ use slam_io::Log;
 
 use crate::between::final_poses;
 use crate::odometry::OdometryTrack;
+use crate::retry::{MatchHealth, other_guesses};
 use slam_posegraph::certificate::{Certificate, CertificateOptions, certify};
 use slam_posegraph::sesync::chordal_weights;
 
@@ -30,6 +32,9 @@ pub struct Stages {
     pub certify: bool,
     /// `[optimizer] fallback`: the plugin's name and instance, run when a result is not certified.
     pub fallback: Option<(String, Box<dyn Optimizer>)>,
+    /// `[scan_matcher] retry_below`: a match scoring below this fraction of the run's recent
+    /// median best score is retried from other motion guesses (`retry.rs`); 0 turns it off.
+    pub retry_below: f64,
 }
 
 impl Stages {
@@ -58,7 +63,16 @@ impl Stages {
             plugin_names,
             certify: false,
             fallback: None,
+            retry_below: slam_core::stages::RETRY_BELOW_DEFAULT,
         })
+    }
+
+    /// Applies the host's own keys of the `[scan_matcher]` table
+    /// (`slam_pipeline::host_keys`): `retry_below`.
+    pub fn apply_scan_matcher_keys(&mut self, host: &ParamValues) -> Result<(), String> {
+        self.retry_below =
+            host.get::<f64>("retry_below", slam_core::stages::RETRY_BELOW_DEFAULT)?;
+        Ok(())
     }
 
     /// Checks that the stages fit together: the cell layout starts with occupancy and has
@@ -164,6 +178,10 @@ pub struct RunOutput {
     pub certificates: Vec<OptimizationCertificate>,
     pub timings: StageTimings,
     pub store_stats: Vec<(String, f64)>,
+    /// The tracker's statistics (e.g. odometry increments it judged implausible).
+    pub tracker_stats: Vec<(String, f64)>,
+    /// Matches retried from other motion guesses because they scored far below the usual.
+    pub match_stats: Vec<(String, f64)>,
 }
 
 /// The optimality certificate of one optimisation's result
@@ -272,6 +290,7 @@ pub fn run(
     let mut previous_motion = Pose2::IDENTITY;
     let mut previous_dt = 0.0;
     let mut step: u64 = 0;
+    let mut health = MatchHealth::default();
 
     for (k, raw) in log.scans.iter().enumerate() {
         let (scan, counts) = log.scan(k);
@@ -315,8 +334,11 @@ pub fn run(
         let mut poses: Vec<Pose2> = guarded(label(StageKind::MapStore), || {
             Ok((0..n).map(|h| store.pose(h)).collect())
         })?;
+        let before = poses.clone();
+        let mut doubted = false;
         if k > 0 {
             let tracker = &stages.tracker;
+            doubted = guarded(label(StageKind::Tracker), || Ok(tracker.doubts(&motion)))?;
             timed(&mut out.timings.tracker, || {
                 guarded(label(StageKind::Tracker), || {
                     tracker.predict(&motion, &mut poses)
@@ -353,14 +375,67 @@ pub fn run(
                 })
                 .collect::<Result<Vec<_>, EngineError>>()
         })?;
-        for m in matches.iter().flatten() {
-            if !m.pose.is_finite() {
-                return Err(EngineError(format!(
+        let finite = |m: &MatchResult| {
+            if m.pose.is_finite() {
+                Ok(())
+            } else {
+                Err(EngineError(format!(
                     "{} returned a non-finite pose on scan {k}",
                     label(StageKind::ScanMatcher)
-                )));
+                )))
+            }
+        };
+        for m in matches.iter().flatten() {
+            finite(m)?;
+        }
+        let mut matches = matches;
+        // A match far below the usual, or every match of an interval whose odometry the
+        // tracker doubts, is retried from the other motion guesses (retry.rs).
+        let bar = health.bar(stages.retry_below);
+        health.doubted += u64::from(doubted);
+        if doubted || bar.is_some() {
+            let low: Vec<usize> = (0..matches.len())
+                .filter(|&h| {
+                    matches[h].is_some_and(|m| doubted || bar.is_some_and(|b| m.score < b))
+                })
+                .collect();
+            let retried: Vec<(usize, MatchResult, bool)> =
+                timed(&mut out.timings.scan_matcher, || {
+                    low.par_iter()
+                        .map(|&h| {
+                            let first = matches[h].expect("a low match is a match");
+                            let grid = guarded(label(StageKind::MapStore), || {
+                                Ok(store_ref.matching_grid(h))
+                            })?;
+                            let Some(grid) = grid else {
+                                return Ok((h, first, false));
+                            };
+                            let ctx = MatchContext {
+                                step,
+                                hypothesis: h as u32,
+                            };
+                            let mut best = first;
+                            for guess in other_guesses(&motion, &before[h], &poses[h]) {
+                                let m = guarded(label(StageKind::ScanMatcher), || {
+                                    matcher.match_scan(&view, &grid, &guess, &ctx)
+                                })?;
+                                finite(&m)?;
+                                if m.score > best.score {
+                                    best = m;
+                                }
+                            }
+                            Ok((h, best, best.score > first.score))
+                        })
+                        .collect::<Result<Vec<_>, EngineError>>()
+                })?;
+            for (h, best, improved) in retried {
+                health.retried += 1;
+                health.improved += u64::from(improved);
+                health.still_low += u64::from(bar.is_some_and(|b| best.score < b));
+                matches[h] = Some(best);
             }
         }
+        health.record(&matches);
 
         let fusion = &stages.fusion;
         let updates: Vec<HypothesisUpdate> = timed(&mut out.timings.fusion, || {
@@ -501,6 +576,9 @@ pub fn run(
     // A cell still holding every default was never observed.
     out.map = rasterize(&grid, |cell| cell == defaults.as_slice());
     out.store_stats = guarded(label(StageKind::MapStore), || Ok(store.stats()))?;
+    let tracker = &stages.tracker;
+    out.tracker_stats = guarded(label(StageKind::Tracker), || Ok(tracker.stats()))?;
+    out.match_stats = health.stats();
     Ok(out)
 }
 

@@ -13,6 +13,7 @@ whatever the thread count.
 mod between;
 mod engine;
 mod odometry;
+mod retry;
 
 pub use engine::{
     EngineError, FallbackOutcome, OptimizationCertificate, Progress, RunOutput, StageTimings,

@@ -19,7 +19,7 @@
 //! * Ranges are kept as written. `nan`/`inf` tokens are errors: the format gives them no
 //!   meaning, so they mean the file is damaged.
 
-use crate::{IoError, LaserScan, Log, Odometry, ReadOptions};
+use crate::{Detect, IoError, LaserScan, Log, Odometry, ReadOptions};
 use slam_core::Pose2;
 use std::collections::BTreeMap;
 use std::f64::consts::{FRAC_PI_2, PI};
@@ -452,23 +452,39 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
     }
 
     let mut scans: Vec<LaserScan> = laser.into_iter().map(|l| l.scan).collect();
-    if opts.acquisition_order {
-        // A CARMEN logger writes messages as they arrive: file order is the recording order.
+    // A CARMEN logger writes messages as they arrive: file order is the recording order.
+    let scan_ranks: Vec<u64> = (0..scans.len() as u64).collect();
+    let late = crate::log::late_in_recording_order(&scan_ranks, &scans);
+    let apply = match opts.acquisition_order {
+        Detect::Off => false,
+        Detect::On => true,
+        Detect::Auto => late > 0,
+    };
+    let detections = vec![crate::log::acquisition_order_detection(
+        opts.acquisition_order,
+        apply,
+        Some(late),
+        scans.len(),
+        None,
+    )];
+    if apply {
         let (s, o, note) = crate::log::in_acquisition_order(
-            (0..).zip(std::mem::take(&mut scans)).collect(),
+            scan_ranks
+                .into_iter()
+                .zip(std::mem::take(&mut scans))
+                .collect(),
             (0..).zip(std::mem::take(&mut odometry)).collect(),
         );
         (scans, odometry) = (s, o);
         notes.push(note);
     } else {
-        let mut ranked: Vec<(u64, f64)> = (0..).zip(scans.iter().map(|s| s.stamp)).collect();
-        notes.extend(crate::log::recording_order_note(&mut ranked));
         // Stable sorts: the corrected logs have coarse or repeated stamps, so file order must
         // survive for equal stamps.
         scans.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
         odometry.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
     }
-    let mut log = Log {
+    // `read_log` truncates to `max_scans` after the detections, which read the whole log.
+    Ok(Log {
         source: format!(
             "CARMEN log {} (scans {laser_type}, odometry {odom_source})",
             path.display()
@@ -477,7 +493,6 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
         odometry,
         laser_offset,
         notes,
-    };
-    crate::truncate(&mut log, opts.max_scans);
-    Ok(log)
+        detections,
+    })
 }

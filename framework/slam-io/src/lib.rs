@@ -21,6 +21,7 @@ text formats). Malformed input never panics.
 */
 mod atomic;
 pub mod carmen;
+pub mod detect;
 mod error;
 mod log;
 mod map;
@@ -28,9 +29,11 @@ mod ros;
 mod ros1;
 mod ros2;
 mod rosmsg;
+pub mod scan_delay;
 mod tum;
 
 pub use atomic::atomic_write;
+pub use detect::{BeamAngles, Detect, Detection};
 pub use error::IoError;
 pub use log::{LaserScan, Log, Odometry, acquisition_times};
 pub use map::{OccupancyImage, write_map_png, write_map_server};
@@ -45,7 +48,7 @@ use std::path::Path;
 
 /// What to read from a log. With no topics given, each is detected by message type and must
 /// be unambiguous.
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct ReadOptions {
     /// ROS: the `sensor_msgs/LaserScan` topic. CARMEN: the laser message type
     /// (`FLASER`, `ROBOTLASER1` or `RAWLASER1`).
@@ -57,17 +60,39 @@ pub struct ReadOptions {
     /// one more sample (so the last scan can still be interpolated).
     pub max_scans: Option<usize>,
     /// Reverse the odometry increments during which the reported speed says the robot drove
-    /// backwards while the pose moved forward ([`Log::direction_from_twist`]; FR079).
-    pub direction_from_twist: bool,
+    /// backwards while the pose moved forward ([`Log::direction_from_twist`]; FR079). `Auto`:
+    /// when most such increments move forward ([`detect::twist_detection`]).
+    pub direction_from_twist: Detect,
     /// Process scans and odometry in the order they were recorded (ROS1 `header.seq`, CARMEN
     /// file order) at times estimated from their stamps read as delivery times
     /// ([`acquisition_times`]), instead of sorted by stamp; outputs keep the scans' stamps.
     /// Intel's stamps are IPC delivery times, 631 scans stamped after the next scan recorded.
-    pub acquisition_order: bool,
-    /// Place 180- and 360-beam scans 1° (0.5°) apart from −90°, as CARMEN's front laser
-    /// records them, instead of the angles the log declares ([`Log::carmen_beam_angles`];
-    /// the benchmark bags' converter spread them π/(n − 1) apart).
-    pub carmen_beam_angles: bool,
+    /// `Auto`: when the recording order is known and some scan is stamped later than the scan
+    /// recorded after it.
+    pub acquisition_order: Detect,
+    /// `Carmen` places 180- and 360-beam scans 1° (0.5°) apart from −90°, as CARMEN's front
+    /// laser records them ([`Log::carmen_beam_angles`]), instead of the angles the log
+    /// declares. `Auto`: when every such scan declares a converter's π/(n − 1) spread
+    /// ([`detect::beam_angle_detection`]).
+    pub beam_angles: BeamAngles,
+    /// Seconds each scan was taken before its stamp: odometry and time steps are read that
+    /// much earlier ([`LaserScan::acquired`]); outputs keep the stamps. `None` (the default):
+    /// estimated from the log ([`detect::scan_delay_detection`]); `Some(0.0)` turns it off.
+    pub scan_delay: Option<f64>,
+}
+
+impl ReadOptions {
+    /// No correction at all: sorted by stamp, odometry and beam angles as declared, no scan
+    /// delay (what the log holds, for readers' tests and for comparisons with the detections).
+    pub fn as_recorded() -> ReadOptions {
+        ReadOptions {
+            direction_from_twist: Detect::Off,
+            acquisition_order: Detect::Off,
+            beam_angles: BeamAngles::Declared,
+            scan_delay: Some(0.0),
+            ..Default::default()
+        }
+    }
 }
 
 /// The formats [`read_log`] understands.
@@ -82,30 +107,66 @@ pub enum LogFormat {
 
 const GZIP_MAGIC: &[u8] = &[0x1f, 0x8b];
 
-/// Reads a log of any supported format.
+/// Reads a log of any supported format, with the input quirks it shows corrected
+/// ([`prepare`]).
 pub fn read_log(path: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
-    let mut log = read_format(path, opts)?;
-    if opts.carmen_beam_angles {
+    let mut log = read_raw(path, opts)?;
+    prepare(&mut log, opts)?;
+    Ok(log)
+}
+
+/// Reads a log as its format gives it: topics selected, in stamp order or (detected or asked
+/// for) in acquisition order, which needs the format's recording order. No other correction,
+/// and not truncated: what [`prepare`] then works on (fault injection goes in between).
+pub fn read_raw(path: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
+    read_format(path, opts)
+}
+
+/// The corrections every log gets, each recorded as a [`Detection`] and noted: CARMEN beam
+/// angles, the odometry direction, the laser-to-odometry stamp delay; then `max_scans`. The
+/// detections read the whole log. A non-finite `scan_delay` is refused.
+pub fn prepare(log: &mut Log, opts: &ReadOptions) -> Result<(), IoError> {
+    if let Some(d) = opts.scan_delay
+        && !d.is_finite()
+    {
+        return Err(IoError::format(
+            std::path::Path::new(&log.source),
+            format!("scan delay {d}: not a finite number of seconds"),
+        ));
+    }
+    let beams = detect::beam_angle_detection(log, opts.beam_angles);
+    if beams.applied {
         let n = log.carmen_beam_angles();
         log.notes.push(format!(
             "CARMEN beam angles: {n} of {} scans placed 1° (0.5° for 360 beams) apart from −90°",
             log.scans.len()
         ));
     }
-    if opts.direction_from_twist {
-        let with_speed = log.odometry.iter().filter(|o| o.speed.is_some()).count();
+    log.detections.push(beams);
+    let twist = detect::twist_detection(log, opts.direction_from_twist);
+    if twist.applied {
         let n = log.direction_from_twist();
         log.notes.push(format!(
-            "odometry direction from twist: {n} of {} increments reversed (the speed says the robot drove backwards){}",
+            "odometry direction from twist: {n} of {} increments reversed (the speed says the robot drove backwards)",
             log.odometry.len().saturating_sub(1),
-            if with_speed == 0 {
-                "; the odometry has no speed, so nothing could be checked"
-            } else {
-                ""
-            }
         ));
     }
-    Ok(log)
+    log.detections.push(twist);
+    let (delay, seconds) = detect::scan_delay_detection(log, opts.scan_delay);
+    if delay.applied {
+        for s in &mut log.scans {
+            s.acquired -= seconds;
+        }
+        log.notes.push(format!(
+            "scan delay {seconds} s: odometry and time steps read {seconds} s before each scan's stamp"
+        ));
+    }
+    log.detections.push(delay);
+    // Detections first, so the user reads what was decided before what followed from it.
+    let decided: Vec<String> = log.detections.iter().map(Detection::note).collect();
+    log.notes.splice(0..0, decided);
+    truncate(log, opts.max_scans);
+    Ok(())
 }
 
 fn read_format(path: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
@@ -226,7 +287,7 @@ fn looks_like_carmen(bytes: &[u8]) -> bool {
 }
 
 /// Applies [`ReadOptions::max_scans`] to a sorted log.
-pub(crate) fn truncate(log: &mut Log, max_scans: Option<usize>) {
+fn truncate(log: &mut Log, max_scans: Option<usize>) {
     let Some(n) = max_scans else { return };
     if log.scans.len() <= n {
         return;

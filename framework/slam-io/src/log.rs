@@ -1,5 +1,8 @@
 use slam_core::Pose2;
 
+use crate::Detect;
+use crate::detect::Detection;
+
 /// One laser scan as recorded. Beam `i` points at `angle_min + i * angle_increment` in the
 /// laser frame. Ranges are kept exactly as in the input (including values ≥ `range_max`,
 /// which mean "no return", and any inf/NaN a ROS driver wrote, see REP 117).
@@ -39,6 +42,8 @@ pub struct Log {
     pub laser_offset: Pose2,
     /// Things the reader noticed and worked around, shown to the user (never silently dropped).
     pub notes: Vec<String>,
+    /// Input quirks looked for, with what was found and done ([`crate::detect`]).
+    pub detections: Vec<Detection>,
 }
 
 /// Acquisition times of messages given in the order they were recorded, from stamps that are
@@ -113,17 +118,42 @@ pub(crate) fn in_acquisition_order(
     (scans, odometry, note)
 }
 
-/// A note for a log read sorted by stamp whose scans, in recording order (`rank`), are not
-/// in stamp order: how many are stamped later than the scan recorded after them.
-pub(crate) fn recording_order_note(ranked_stamps: &mut [(u64, f64)]) -> Option<String> {
-    ranked_stamps.sort_by_key(|(rank, _)| *rank);
-    let late = ranked_stamps.windows(2).filter(|w| w[0].1 > w[1].1).count();
-    (late > 0).then(|| {
-        format!(
-            "{late} of {} scans are stamped later than the scan recorded after them, so sorted by stamp they are processed out of recording order (--acquisition-order keeps it)",
-            ranked_stamps.len()
-        )
-    })
+/// How many scans, taken in recording order (`ranks[i]` is scan i's rank), carry a later stamp
+/// than the scan recorded after them.
+pub(crate) fn late_in_recording_order(ranks: &[u64], scans: &[LaserScan]) -> usize {
+    let mut ranked: Vec<(u64, f64)> = ranks
+        .iter()
+        .copied()
+        .zip(scans.iter().map(|s| s.stamp))
+        .collect();
+    ranked.sort_by_key(|(rank, _)| *rank);
+    ranked.windows(2).filter(|w| w[0].1 > w[1].1).count()
+}
+
+/// What the reader found and did about the recording order. `late`: scans stamped later than
+/// the next one recorded, when the recording order is known; `unknown`: why it is not.
+pub(crate) fn acquisition_order_detection(
+    mode: Detect,
+    applied: bool,
+    late: Option<usize>,
+    scans: usize,
+    unknown: Option<&str>,
+) -> Detection {
+    let evidence = match (late, unknown) {
+        (Some(0), _) => format!("all {scans} scans are in stamp order in their recording order"),
+        (Some(n), _) => format!(
+            "{n} of {scans} scans are stamped later than the scan recorded after them: the stamps are delivery times"
+        ),
+        (None, Some(why)) => format!("the recording order is unknown: {why}"),
+        (None, None) => "the recording order is unknown".to_owned(),
+    };
+    Detection {
+        quirk: "acquisition_order".into(),
+        mode,
+        applied,
+        evidence,
+        flag: "--acquisition-order=auto|on|off".into(),
+    }
 }
 
 impl Log {

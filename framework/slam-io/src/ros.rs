@@ -4,7 +4,7 @@
 //! `/tf`), and sorting. The container readers only feed [`Collector`].
 
 use crate::rosmsg::{self, MsgReader, OdomMsg, TfMsg, Wire};
-use crate::{IoError, LaserScan, Log, Odometry, ReadOptions};
+use crate::{Detect, IoError, LaserScan, Log, Odometry, ReadOptions};
 use slam_core::Pose2;
 use std::collections::{HashMap, HashSet};
 use std::path::Path;
@@ -191,6 +191,7 @@ pub(crate) fn assemble(
     opts: &ReadOptions,
     mut notes: Vec<String>,
 ) -> Result<Log, IoError> {
+    let mut detections = Vec::new();
     let scan_i = col
         .select(
             path,
@@ -345,66 +346,54 @@ pub(crate) fn assemble(
             }
         },
     };
-    if opts.acquisition_order {
-        let missing = |what: &str| {
-            IoError::format(
-                path,
-                format!(
-                    "acquisition order needs the recording order of the {what} (ROS1 header.seq); {format} {what} have none"
-                ),
-            )
-        };
-        // Several publishers on one topic, or a restarted driver, repeat seq numbers: the
-        // recording order is then unknown.
-        let repeated = |what: &str, seqs: &[Option<u32>]| {
-            let mut v: Vec<u32> = seqs.iter().flatten().copied().collect();
-            v.sort_unstable();
-            let n = v.windows(2).filter(|w| w[0] == w[1]).count();
-            if n == 0 {
-                return Ok(());
-            }
-            Err(IoError::format(
-                path,
-                format!(
-                    "acquisition order needs the recording order of the {what}, but {n} of them repeat another's header.seq (several publishers, or a restarted driver?)"
-                ),
-            ))
-        };
-        repeated("scans", &scan_seqs)?;
-        if let Some(q) = &odom_seqs {
-            repeated("odometry messages", q)?;
+    // The recording order (ROS1 header.seq) of every scan and odometry sample, or why it is
+    // unknown.
+    let ranks = recording_ranks(
+        &scan_seqs,
+        odom_seqs.as_deref(),
+        odometry.is_empty(),
+        format,
+    );
+    let late = ranks
+        .as_ref()
+        .ok()
+        .map(|(scan_ranks, _)| crate::log::late_in_recording_order(scan_ranks, &scans));
+    let apply = match (opts.acquisition_order, &ranks) {
+        (Detect::Off, _) => false,
+        (Detect::On, Err(why)) => {
+            return Err(IoError::format(path, format!("acquisition order: {why}")));
         }
-        let scans_ranked = scan_seqs
-            .iter()
-            .zip(std::mem::take(&mut scans))
-            .map(|(q, s)| q.map(|q| (u64::from(q), s)))
-            .collect::<Option<Vec<_>>>()
-            .ok_or_else(|| missing("scans"))?;
-        let odom_ranked = match &odom_seqs {
-            Some(q) => q
-                .iter()
-                .zip(std::mem::take(&mut odometry))
-                .map(|(q, o)| q.map(|q| (u64::from(q), o)))
-                .collect::<Option<Vec<_>>>()
-                .ok_or_else(|| missing("odometry messages"))?,
-            None if odometry.is_empty() => Vec::new(),
-            None => return Err(missing("odometry transforms (/tf)")),
-        };
-        let (s, o, note) = crate::log::in_acquisition_order(scans_ranked, odom_ranked);
-        (scans, odometry) = (s, o);
-        notes.push(note);
-    } else {
-        let mut ranked: Vec<(u64, f64)> = scan_seqs
-            .iter()
-            .zip(&scans)
-            .filter_map(|(q, s)| q.map(|q| (u64::from(q), s.stamp)))
-            .collect();
-        if ranked.len() == scans.len() {
-            notes.extend(crate::log::recording_order_note(&mut ranked));
+        (Detect::On, Ok(_)) => true,
+        (Detect::Auto, Err(_)) => false,
+        (Detect::Auto, Ok(_)) => late.is_some_and(|n| n > 0),
+    };
+    detections.push(crate::log::acquisition_order_detection(
+        opts.acquisition_order,
+        apply,
+        late,
+        scans.len(),
+        ranks.as_ref().err().map(String::as_str),
+    ));
+    match ranks {
+        Ok((scan_ranks, odom_ranks)) if apply => {
+            let (s, o, note) = crate::log::in_acquisition_order(
+                scan_ranks
+                    .into_iter()
+                    .zip(std::mem::take(&mut scans))
+                    .collect(),
+                odom_ranks
+                    .into_iter()
+                    .zip(std::mem::take(&mut odometry))
+                    .collect(),
+            );
+            (scans, odometry) = (s, o);
+            notes.push(note);
         }
-        // Stable: equal stamps keep container order.
-        scans.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
-        odometry.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
+        _ => {
+            // Stable: equal stamps keep container order.
+            scans.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
+            odometry.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
+        }
     }
 
     let laser_offset = match &base_frame {
@@ -430,15 +419,55 @@ pub(crate) fn assemble(
         source.push_str(&format!(", odometry {odom_source}"));
     }
     source.push(')');
-    let mut log = Log {
+    // `read_log` truncates to `max_scans` after the detections, which read the whole log.
+    Ok(Log {
         source,
         scans,
         odometry,
         laser_offset,
         notes,
+        detections,
+    })
+}
+
+/// The recording rank of every scan and odometry sample (ROS1 `header.seq`), or why the
+/// recording order is unknown: a format without sequence numbers, or numbers repeated by
+/// several publishers or a restarted driver.
+fn recording_ranks(
+    scan_seqs: &[Option<u32>],
+    odom_seqs: Option<&[Option<u32>]>,
+    no_odometry: bool,
+    format: &str,
+) -> Result<(Vec<u64>, Vec<u64>), String> {
+    let ranks = |what: &str, seqs: &[Option<u32>]| -> Result<Vec<u64>, String> {
+        let ranks: Vec<u64> = seqs
+            .iter()
+            .map(|q| q.map(u64::from))
+            .collect::<Option<_>>()
+            .ok_or_else(|| {
+                format!("it needs the recording order of the {what} (ROS1 header.seq); {format} {what} have none")
+            })?;
+        let mut sorted = ranks.clone();
+        sorted.sort_unstable();
+        let n = sorted.windows(2).filter(|w| w[0] == w[1]).count();
+        if n > 0 {
+            return Err(format!(
+                "it needs the recording order of the {what}, but {n} of them repeat another's header.seq (several publishers, or a restarted driver?)"
+            ));
+        }
+        Ok(ranks)
     };
-    crate::truncate(&mut log, opts.max_scans);
-    Ok(log)
+    let scan_ranks = ranks("scans", scan_seqs)?;
+    let odom_ranks = match odom_seqs {
+        Some(q) => ranks("odometry messages", q)?,
+        None if no_odometry => Vec::new(),
+        None => {
+            return Err(format!(
+                "it needs the recording order of the odometry (ROS1 header.seq); {format} odometry transforms (/tf) have none"
+            ));
+        }
+    };
+    Ok((scan_ranks, odom_ranks))
 }
 
 /// Walks up the tf tree from the laser frame to the first link that moves (or whose parent is
@@ -520,7 +549,7 @@ mod tests {
         let (mut col, notes) = crate::ros1::walk(&p, &bytes).unwrap();
         col.remove_topic("/odom");
         let ordered = ReadOptions {
-            acquisition_order: true,
+            acquisition_order: Detect::On,
             ..Default::default()
         };
         let err = assemble(&p, "ROS1 bag", col, &ordered, notes)
@@ -541,8 +570,13 @@ mod tests {
             err.contains("1 of them repeat another's header.seq"),
             "{err}"
         );
-        // Read by stamp, the same log is fine.
-        assert!(assemble(&p, "ROS1 bag", col, &ReadOptions::default(), notes).is_ok());
+        // Detected (the default), the unknown order is reported and the log read by stamp.
+        let log = assemble(&p, "ROS1 bag", col, &ReadOptions::default(), notes).unwrap();
+        let d = &log.detections[0];
+        assert!(
+            !d.applied && d.evidence.contains("repeat another's header.seq"),
+            "{d:?}"
+        );
     }
 
     fn tf(stamp: f64, parent: &str, child: &str, x: f64) -> TfMsg {

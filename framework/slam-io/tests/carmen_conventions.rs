@@ -1,6 +1,6 @@
 //! The CARMEN reader's documented conventions, on small hand-written logs.
 
-use slam_io::{ReadOptions, read_log};
+use slam_io::{Detect, ReadOptions, read_log};
 use std::f64::consts::{FRAC_PI_2, PI};
 
 fn read(text: &str, opts: &ReadOptions) -> slam_io::Log {
@@ -19,7 +19,7 @@ fn flaser_angles_range_max_and_odometry_fallback() {
          TRUEPOS 1 2 3 4 5 6 1.0 h 1.0\nSYNC x\nNEFF 3\n\
          PARAM robot_front_laser_max 30 nohost 0\n\
          FLASER 3 1 1 1 10 20 0.5 3 4 0.5 1.000000 h 1.0\n",
-        &ReadOptions::default(),
+        &ReadOptions::as_recorded(),
     );
     assert_eq!(log.scans.len(), 2);
     // Sorted by stamp: the second line (stamp 1.0) comes first.
@@ -75,21 +75,40 @@ fn acquisition_order_keeps_file_order_and_times_delayed_lines_earlier() {
     let text = "ODOM 0 0 0 0 0 0 0.0 h 0.0\nFLASER 2 1 1 0 0 0 9 9 9 1.0 h 1.0\n\
                 ODOM 1 0 0 0 0 0 1.5 h 1.5\nFLASER 2 2 2 0 0 0 9 9 9 3.0 h 3.0\n\
                 FLASER 2 3 3 0 0 0 9 9 9 2.0 h 2.0\nODOM 2 0 0 0 0 0 2.5 h 2.5\n";
-    let by_stamp = read(text, &ReadOptions::default());
-    let ranges = |log: &slam_io::Log| log.scans.iter().map(|s| s.ranges[0]).collect::<Vec<_>>();
-    assert_eq!(ranges(&by_stamp), vec![1.0, 3.0, 2.0]);
-    assert!(
-        by_stamp
-            .notes
-            .iter()
-            .any(|n| n.starts_with("1 of 3 scans are stamped later"))
-    );
-    let ordered = read(
+    let by_stamp = read(
         text,
         &ReadOptions {
-            acquisition_order: true,
+            acquisition_order: Detect::Off,
             ..Default::default()
         },
+    );
+    let ranges = |log: &slam_io::Log| log.scans.iter().map(|s| s.ranges[0]).collect::<Vec<_>>();
+    assert_eq!(ranges(&by_stamp), vec![1.0, 3.0, 2.0]);
+    // Read by stamp, the reader still says what it noticed.
+    assert!(
+        by_stamp.notes.iter().any(|n| n
+            .starts_with("acquisition_order (off): not applied — 1 of 3 scans are stamped later")),
+        "{:?}",
+        by_stamp.notes
+    );
+    // The default detects the late stamp and reads in file order, as `on` does.
+    let ordered = read(text, &ReadOptions::default());
+    assert!(
+        ordered
+            .detections
+            .iter()
+            .any(|d| d.quirk == "acquisition_order" && d.applied)
+    );
+    let forced = read(
+        text,
+        &ReadOptions {
+            acquisition_order: Detect::On,
+            ..Default::default()
+        },
+    );
+    assert_eq!(
+        forced.scans.iter().map(|s| s.acquired).collect::<Vec<_>>(),
+        ordered.scans.iter().map(|s| s.acquired).collect::<Vec<_>>()
     );
     assert_eq!(ranges(&ordered), vec![1.0, 2.0, 3.0]);
     let stamps: Vec<f64> = ordered.scans.iter().map(|s| s.stamp).collect();

@@ -2,7 +2,7 @@
 //! encodings of the ACES log (ROS1 bag, ROS2 MCAP, CARMEN export) agree.
 
 use slam_core::datasets::require_dataset;
-use slam_io::{Log, ReadOptions, read_log};
+use slam_io::{BeamAngles, Detect, Log, ReadOptions, read_log};
 use std::sync::OnceLock;
 
 /// The ACES bag is compared against three times; read it once per test binary.
@@ -13,7 +13,8 @@ fn aces_bag_log() -> &'static Log {
 
 fn load(rel: &str) -> Log {
     let p = require_dataset(rel);
-    read_log(&p, &ReadOptions::default()).unwrap_or_else(|e| panic!("{e}"))
+    // The reader's own tests read what the log holds, without the corrections.
+    read_log(&p, &ReadOptions::as_recorded()).unwrap_or_else(|e| panic!("{e}"))
 }
 
 fn assert_sorted(log: &Log) {
@@ -238,7 +239,7 @@ fn max_scans_keeps_one_odometry_sample_past_the_last_scan() {
     let p = require_dataset("bags/benchmark/aces.orig.bag");
     let opts = ReadOptions {
         max_scans: Some(100),
-        ..Default::default()
+        ..ReadOptions::as_recorded()
     };
     let log = read_log(&p, &opts).unwrap();
     assert_eq!(log.scans.len(), 100);
@@ -277,32 +278,73 @@ fn topic_options_are_checked() {
         scan_topic: Some("scan".into()),
         odom_topic: None,
         max_scans: Some(3),
-        direction_from_twist: false,
-        acquisition_order: false,
-        carmen_beam_angles: false,
+        direction_from_twist: Detect::Off,
+        acquisition_order: Detect::Off,
+        beam_angles: BeamAngles::Declared,
+        scan_delay: Some(0.0),
     };
     assert_eq!(read_log(&p, &opts).unwrap().scans.len(), 3);
 }
 
-/// The benchmark bags declare their 180 beams π/179 apart over ±90°; read with CARMEN's
-/// angles they are 1° apart from −90°, and nothing else changes.
+/// The benchmark bags declare their 180 beams π/179 apart over ±90°, a converter's spread of
+/// CARMEN lines that carry no angles; read by default (detected) or with `carmen`, they are
+/// 1° apart from −90°, and nothing else changes.
 #[test]
 fn carmen_beam_angles_place_the_aces_beams_one_degree_apart() {
-    let recorded = aces_bag_log();
+    let declared = |max_scans| ReadOptions {
+        beam_angles: BeamAngles::Declared,
+        max_scans,
+        ..Default::default()
+    };
+    let path = require_dataset("bags/benchmark/aces.orig.bag");
+    let recorded = read_log(&path, &declared(None)).unwrap();
     let s = &recorded.scans[0];
     // The bag stores f32 angles.
     assert!((s.angle_increment - std::f64::consts::PI / 179.0).abs() < 1e-7);
     let opts = ReadOptions {
-        carmen_beam_angles: true,
+        beam_angles: BeamAngles::Carmen,
         max_scans: Some(50),
         ..Default::default()
     };
-    let carmen = read_log(&require_dataset("bags/benchmark/aces.orig.bag"), &opts).unwrap();
+    let carmen = read_log(&path, &opts).unwrap();
     assert!(
-        carmen.notes.iter().any(|n| n.contains("50 of 50 scans")),
+        carmen
+            .notes
+            .iter()
+            .any(|n| n.contains("7374 of 7374 scans")),
         "{:?}",
         carmen.notes
     );
+    let detected = read_log(&path, &ReadOptions::default()).unwrap();
+    let detected = &detected;
+    let d = detected
+        .detections
+        .iter()
+        .find(|d| d.quirk == "beam_angles")
+        .unwrap();
+    assert!(
+        d.applied && d.evidence.starts_with("all 7374 scans of 180 beams"),
+        "{d:?}"
+    );
+    assert_eq!(
+        detected.scans[0].angle_increment,
+        std::f64::consts::PI / 180.0
+    );
+    // The CARMEN-syntax export of the same bag carries the angles as text: detected alike.
+    let text = read_log(
+        &require_dataset("derived/aces.from-bag.log.gz"),
+        &ReadOptions {
+            max_scans: Some(50),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    for (a, b) in text.scans.iter().zip(&detected.scans) {
+        assert_eq!(
+            (a.angle_min, a.angle_increment),
+            (b.angle_min, b.angle_increment)
+        );
+    }
     for (a, b) in carmen.scans.iter().zip(&recorded.scans) {
         assert_eq!(a.angle_min, -std::f64::consts::FRAC_PI_2);
         assert_eq!(a.angle_increment, std::f64::consts::PI / 180.0);

@@ -31,9 +31,19 @@ pub struct ResolvedStage {
 /// Keys of a stage table that the host reads rather than the plugin, with their defaults. The
 /// `[optimizer]` table has `certify` (record the optimality certificate of every optimisation in
 /// `run.json`) and `fallback` (an optimizer plugin run when a result is not certified; "" for
-/// none). A plugin parameter of the same name is shadowed by them.
+/// none); the `[scan_matcher]` table has `retry_below` (a match scoring below that fraction of
+/// the run's recent median best score is retried from other motion guesses). A plugin
+/// parameter of the same name is shadowed by them.
 pub fn host_keys(kind: StageKind) -> Vec<ParamSpec> {
     match kind {
+        StageKind::ScanMatcher => vec![
+            ParamSpec::new(
+                "retry_below",
+                slam_core::stages::RETRY_BELOW_DEFAULT,
+                "Retry a match that scores below this fraction of the median of the run's recent best scores from the other motion guesses (constant velocity, raw odometry, no motion) and keep the best; 0 turns it off",
+            )
+            .range(0.0, 1.0),
+        ],
         StageKind::Optimizer => vec![
             ParamSpec::new(
                 "certify",
@@ -313,7 +323,7 @@ mod tests {
         let all = e.to_string();
         assert!(
             all.contains("pipe.toml:5:1: unknown key `sigmaa`")
-                && all.contains("valid keys: plugin, library, sigma, steps"),
+                && all.contains("valid keys: plugin, library, retry_below, sigma, steps"),
             "{all}"
         );
         assert!(

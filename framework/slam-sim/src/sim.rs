@@ -116,6 +116,7 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimOutput, SimError> {
         odometry,
         laser_offset: cfg.laser_offset,
         notes: Vec::new(),
+        detections: Vec::new(),
     };
     Ok(SimOutput {
         log,

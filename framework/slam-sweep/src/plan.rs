@@ -19,14 +19,21 @@ pub struct RunSpec {
     pub ground_truth: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_scans: Option<usize>,
-    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
-    pub odometry_direction_from_twist: bool,
-    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
-    pub acquisition_order: bool,
-    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
-    pub carmen_beam_angles: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub odometry_direction_from_twist: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub acquisition_order: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub carmen_beam_angles: Option<bool>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub scan_delay: Option<f64>,
+    /// The fault file the run injects (`--faults`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub faults: Option<String>,
+    /// The dataset the report compares this one with (fault ratios); not in the run id, as
+    /// it does not change what the run computes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub baseline: Option<String>,
     /// The swept parameters' values, `(stage.key, value)`, in the sweep file's order.
     pub params: Vec<(String, String)>,
     /// Every `--set` of the run: the pipeline's fixed ones, then the swept ones.
@@ -143,6 +150,8 @@ pub fn plan(sweep: &Sweep) -> Vec<RunSpec> {
                         acquisition_order: d.acquisition_order,
                         carmen_beam_angles: d.carmen_beam_angles,
                         scan_delay: d.scan_delay,
+                        faults: d.faults.as_ref().map(|p| p.display().to_string()),
+                        baseline: d.baseline.clone(),
                         params: combo.clone(),
                         overrides: overrides.clone(),
                         seed,

@@ -533,6 +533,7 @@ pub fn report_md(m: &Merged, plots: &[String]) -> String {
             s.push('\n');
         }
     }
+    s += &fault_ratios_md(&fault_ratios(m));
     // Time per scan: a property of the run, so one column per pipeline (and parameters).
     let _ = writeln!(s, "## Time per processed scan (ms)\n");
     let mut tcols: Vec<String> = Vec::new();
@@ -607,7 +608,185 @@ pub fn write_report(m: &Merged, out: &Path) -> Result<Vec<String>, String> {
     };
     w("results.csv", &results_csv(m))?;
     w("report.md", &report_md(m, &plots))?;
+    let ratios = fault_ratios(m);
+    if !ratios.is_empty() {
+        w("fault_ratios.csv", &fault_ratios_csv(&ratios))?;
+    }
     Ok(plots)
+}
+
+/// The fault target: a faulty dataset's mean error may be this many times its clean
+/// baseline's ...
+pub const FAULT_RATIO_LIMIT: f64 = 1.5;
+/// ... or this much more (metres), whichever allows more, so that a pipeline whose clean
+/// error is tiny is not failed for centimetres.
+pub const FAULT_ABSOLUTE_SLACK: f64 = 0.02;
+
+/// A faulty dataset against its clean baseline, for one pipeline column.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FaultRatio {
+    /// The pipeline column (as in the comparison tables).
+    pub column: String,
+    pub dataset: String,
+    pub baseline: String,
+    /// The error compared: ATE RMSE where there is ground truth, else the Freiburg
+    /// relations metric's mean translation error.
+    pub metric: &'static str,
+    /// Mean over seeds, runs with a value, runs planned.
+    pub faulty: Option<(f64, usize, usize)>,
+    pub clean: Option<(f64, usize, usize)>,
+}
+
+impl FaultRatio {
+    pub fn ratio(&self) -> Option<f64> {
+        match (self.faulty, self.clean) {
+            (Some((f, ..)), Some((c, ..))) if c > 0.0 => Some(f / c),
+            _ => None,
+        }
+    }
+
+    /// The largest error that passes: max(1.5 × clean, clean + 0.02 m).
+    pub fn limit(&self) -> Option<f64> {
+        self.clean
+            .map(|(c, ..)| (FAULT_RATIO_LIMIT * c).max(c + FAULT_ABSOLUTE_SLACK))
+    }
+
+    pub fn pass(&self) -> Option<bool> {
+        Some(self.faulty?.0 <= self.limit()?)
+    }
+}
+
+/// Every (pipeline column, dataset with a `baseline`) pair of the sweep, in plan order.
+pub fn fault_ratios(m: &Merged) -> Vec<FaultRatio> {
+    let mut out: Vec<FaultRatio> = Vec::new();
+    let ate = m.cells("ate_rmse");
+    let rel = m.cells("rel_freiburg_trans");
+    let summary = |cells: &BTreeMap<(String, String), (Vec<f64>, usize)>, d: &str, c: &str| {
+        cells
+            .get(&(d.to_owned(), c.to_owned()))
+            .filter(|(v, _)| !v.is_empty())
+            .map(|(v, n)| (mean_std(v).0, v.len(), *n))
+    };
+    for r in &m.planned {
+        let Some(baseline) = &r.baseline else {
+            continue;
+        };
+        for t in &r.trajectories {
+            let column = m.column(r, t);
+            if out
+                .iter()
+                .any(|x| x.column == column && x.dataset == r.dataset)
+            {
+                continue;
+            }
+            // Ground truth when the runs have it (the simulator), else relations.
+            let has_ate = summary(&ate, &r.dataset, &column).is_some()
+                || summary(&ate, baseline, &column).is_some();
+            let (metric, cells) = if has_ate || r.relations.is_none() {
+                ("ate_rmse", &ate)
+            } else {
+                ("rel_freiburg_trans", &rel)
+            };
+            out.push(FaultRatio {
+                faulty: summary(cells, &r.dataset, &column),
+                clean: summary(cells, baseline, &column),
+                column,
+                dataset: r.dataset.clone(),
+                baseline: baseline.clone(),
+                metric,
+            });
+        }
+    }
+    out
+}
+
+fn mean_text(v: Option<(f64, usize, usize)>) -> String {
+    match v {
+        None => "–".into(),
+        Some((mean, k, n)) if k < n => format!("{mean:.3} ({k}/{n})"),
+        Some((mean, ..)) => format!("{mean:.3}"),
+    }
+}
+
+/// The report's fault-ratio section (empty without datasets naming a `baseline`).
+pub fn fault_ratios_md(rows: &[FaultRatio]) -> String {
+    if rows.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from("## Faults against their clean baseline\n\n");
+    let passed = rows.iter().filter(|r| r.pass() == Some(true)).count();
+    let judged = rows.iter().filter(|r| r.pass().is_some()).count();
+    let _ = writeln!(
+        s,
+        "Mean error over seeds with the fault and on the clean `baseline` dataset; target: \
+         within {FAULT_RATIO_LIMIT}× of clean or +{FAULT_ABSOLUTE_SLACK} m, whichever is larger \
+         (`limit`). {passed} of {judged} pass. Also in fault_ratios.csv.\n"
+    );
+    s += &table_row(
+        &[
+            "pipeline",
+            "dataset",
+            "baseline",
+            "metric",
+            "with fault, m",
+            "clean, m",
+            "ratio",
+            "limit, m",
+            "pass",
+        ]
+        .map(String::from),
+    );
+    s += &table_row(&vec!["---".to_owned(); 9]);
+    for r in rows {
+        s += &table_row(&[
+            r.column.clone(),
+            r.dataset.clone(),
+            r.baseline.clone(),
+            r.metric.to_owned(),
+            mean_text(r.faulty),
+            mean_text(r.clean),
+            opt(r.ratio().map(|x| format!("{x:.2}"))),
+            opt(r.limit().map(|x| format!("{x:.3}"))),
+            match r.pass() {
+                Some(true) => "yes".into(),
+                Some(false) => "**no**".into(),
+                None => "–".into(),
+            },
+        ]);
+    }
+    s.push('\n');
+    s
+}
+
+/// `fault_ratios.csv`: the fault-ratio table, one row per pipeline column and faulty dataset.
+pub fn fault_ratios_csv(rows: &[FaultRatio]) -> String {
+    let mut out = String::from(
+        "pipeline,dataset,baseline,metric,faulty_mean,faulty_runs,baseline_mean,baseline_runs,ratio,limit,pass\n",
+    );
+    for r in rows {
+        let (fm, fk) = (opt(r.faulty.map(|x| x.0)), opt(r.faulty.map(|x| x.1)));
+        let (cm, ck) = (opt(r.clean.map(|x| x.0)), opt(r.clean.map(|x| x.1)));
+        let row = [
+            r.column.clone(),
+            r.dataset.clone(),
+            r.baseline.clone(),
+            r.metric.to_owned(),
+            fm,
+            fk,
+            cm,
+            ck,
+            opt(r.ratio()),
+            opt(r.limit()),
+            opt(r.pass()),
+        ];
+        out += &row
+            .iter()
+            .map(|f| csv_field(f))
+            .collect::<Vec<_>>()
+            .join(",");
+        out.push('\n');
+    }
+    out
 }
 
 #[cfg(test)]
@@ -621,5 +800,121 @@ mod tests {
         assert_eq!(cell_text(&[0.25], 5), "0.250 (1/5)");
         assert_eq!(cell_text(&[0.1, 0.3], 5), "0.200 ± 0.141 (2/5)");
         assert_eq!(cell_text(&[], 5), "–");
+    }
+}
+
+#[cfg(test)]
+mod fault_ratio_tests {
+    use super::*;
+
+    /// Pipelines A and B on a clean dataset and two faulty ones comparing with it, 2 seeds;
+    /// `ate[pipeline][dataset]` the ATE of each finished seed.
+    fn merged(ate: &[(&str, &str, &[f64])]) -> Merged {
+        let spec = |p: &str, d: &str, seed: u64| -> RunSpec {
+            let baseline = (d != "office").then_some("office");
+            serde_json::from_value(serde_json::json!({
+                "id": format!("{p}--{d}--s{seed}"),
+                "pipeline": p,
+                "pipeline_file": format!("{p}.toml"),
+                "dataset": d,
+                "input": "sim:office",
+                "baseline": baseline,
+                "params": [],
+                "overrides": [],
+                "seed": seed,
+                "trajectories": ["offline"],
+                "order": [0, 0, 0, seed],
+            }))
+            .unwrap()
+        };
+        let mut planned = Vec::new();
+        let mut records = Vec::new();
+        for (p, d, values) in ate {
+            for seed in [1, 2] {
+                planned.push(spec(p, d, seed));
+            }
+            for (i, v) in values.iter().enumerate() {
+                let rec: RunRecord = serde_json::from_value(serde_json::json!({
+                    "run": spec(p, d, i as u64 + 1),
+                    "status": "ok",
+                    "results": [{"trajectory": "offline", "metrics": {"ate_rmse": v}}],
+                    "wall_seconds": 1.0,
+                }))
+                .unwrap();
+                records.push((rec, PathBuf::from("runs")));
+            }
+        }
+        Merged {
+            name: "faults".into(),
+            params: Vec::new(),
+            planned,
+            records,
+            running: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn fault_ratios_divide_by_the_baseline_and_judge_against_the_target() {
+        let m = merged(&[
+            ("A", "office", &[0.10, 0.12]),
+            ("A", "stall", &[0.15, 0.17]),
+            ("A", "drop", &[0.2, 0.3]),
+            ("B", "office", &[0.01, 0.01]),
+            ("B", "stall", &[0.028, 0.030]),
+            ("B", "drop", &[0.05]),
+        ]);
+        let rows = fault_ratios(&m);
+        let row = |c: &str, d: &str| {
+            rows.iter()
+                .find(|r| r.column == c && r.dataset == d)
+                .unwrap()
+        };
+        assert_eq!(
+            rows.len(),
+            4,
+            "one row per pipeline and faulty dataset: {rows:?}"
+        );
+        // A, stall: 0.16 / 0.11 = 1.45, under 1.5×.
+        let a = row("A", "stall");
+        assert!((a.ratio().unwrap() - 0.16 / 0.11).abs() < 1e-12);
+        assert!((a.limit().unwrap() - 0.165).abs() < 1e-12);
+        assert_eq!(
+            (a.pass(), a.metric, a.baseline.as_str()),
+            (Some(true), "ate_rmse", "office")
+        );
+        // B, stall: 2.9× the clean error, but within the +0.02 m slack.
+        let b = row("B", "stall");
+        assert!((b.ratio().unwrap() - 2.9).abs() < 1e-9);
+        assert!((b.limit().unwrap() - 0.03).abs() < 1e-12);
+        assert_eq!(b.pass(), Some(true));
+        assert_eq!(row("A", "drop").pass(), Some(false));
+        let bd = row("B", "drop");
+        assert_eq!((bd.pass(), bd.faulty), (Some(false), Some((0.05, 1, 2))));
+
+        let md = fault_ratios_md(&rows);
+        assert!(md.contains("2 of 4 pass"), "{md}");
+        assert!(
+            md.contains("| A | stall | office | ate_rmse | 0.160 | 0.110 | 1.45 | 0.165 | yes |"),
+            "{md}"
+        );
+        assert!(
+            md.contains(
+                "| B | drop | office | ate_rmse | 0.050 (1/2) | 0.010 | 5.00 | 0.030 | **no** |"
+            ),
+            "{md}"
+        );
+        assert!(report_md(&m, &[]).contains("## Faults against their clean baseline"));
+        let csv = fault_ratios_csv(&rows);
+        assert_eq!(csv.lines().count(), 5);
+        assert!(
+            csv.lines()
+                .any(|l| l.starts_with("B,drop,office,ate_rmse,0.05,1,0.01,2,5,0.03,false")),
+            "{csv}"
+        );
+        // Without baselines there is no table.
+        let mut clean = merged(&[("A", "office", &[0.1])]);
+        clean.planned.retain(|r| r.baseline.is_none());
+        assert!(fault_ratios(&clean).is_empty());
+        assert!(!report_md(&clean, &[]).contains("Faults against"));
     }
 }

@@ -69,14 +69,18 @@ pub struct DatasetAxis {
     pub relations: Option<PathBuf>,
     pub ground_truth: Option<PathBuf>,
     pub max_scans: Option<usize>,
-    /// Read with `--odometry-direction-from-twist` (FR079's odometry loses reversing).
-    pub odometry_direction_from_twist: bool,
-    /// Read with `--acquisition-order` (Intel's stamps are delivery times).
-    pub acquisition_order: bool,
-    /// Read with `--carmen-beam-angles` (the benchmark bags' beams 1° apart from −90°).
-    pub carmen_beam_angles: bool,
+    /// `--odometry-direction-from-twist=on` (true) or `=off` (false); unset: detected.
+    pub odometry_direction_from_twist: Option<bool>,
+    /// `--acquisition-order=on` (true) or `=off` (false); unset: detected.
+    pub acquisition_order: Option<bool>,
+    /// `--beam-angles=carmen` (true) or `=declared` (false); unset: detected.
+    pub carmen_beam_angles: Option<bool>,
     /// Read with `--scan-delay` (seconds each scan was taken before its stamp).
     pub scan_delay: Option<f64>,
+    /// Run with `--faults` (a fault file, docs/faults.md), resolved against the sweep file.
+    pub faults: Option<PathBuf>,
+    /// The clean dataset this one is compared with in the report's fault-ratio table.
+    pub baseline: Option<String>,
     /// What defines the dataset as written in the sweep file (enters the run id, so that
     /// machines with different dataset roots agree on ids).
     pub key: String,
@@ -145,13 +149,12 @@ struct RawDataset {
     relations: Option<Spanned<String>>,
     ground_truth: Option<Spanned<String>>,
     max_scans: Option<Spanned<i64>>,
-    #[serde(default)]
-    odometry_direction_from_twist: bool,
-    #[serde(default)]
-    acquisition_order: bool,
-    #[serde(default)]
-    carmen_beam_angles: bool,
+    odometry_direction_from_twist: Option<bool>,
+    acquisition_order: Option<bool>,
+    carmen_beam_angles: Option<bool>,
     scan_delay: Option<Spanned<f64>>,
+    faults: Option<Spanned<String>>,
+    baseline: Option<Spanned<String>>,
 }
 
 /// Reads and validates a sweep file. Errors are one line: `file:line:column: message`.
@@ -342,7 +345,12 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
         let r = d.get_ref();
         let spec = r.input.get_ref().as_str();
         let is_sim = spec == "sim" || spec.starts_with("sim:");
-        let input = if is_sim {
+        let input = if let Some(cfg) = spec.strip_prefix("sim:").filter(|c| c.ends_with(".toml")) {
+            // A simulator config is a file like any other: relative to the sweep file (the
+            // key keeps it as written).
+            let path = loc.path(&Spanned::new(r.input.span(), cfg.to_owned()))?;
+            format!("sim:{}", path.display())
+        } else if is_sim {
             spec.to_owned()
         } else {
             loc.path(&r.input)?.to_string_lossy().into_owned()
@@ -409,22 +417,35 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
                 .map(|s| s.get_ref().as_str())
                 .unwrap_or(""),
             max_scans.map(|n| n.to_string()).unwrap_or_default()
-        ) + if r.odometry_direction_from_twist {
-            // Only when set, so that the ids of existing datasets stay as they were.
-            "\nodometry_direction_from_twist=true"
-        } else {
-            ""
-        } + if r.acquisition_order {
-            "\nacquisition_order=true"
-        } else {
-            ""
-        } + if r.carmen_beam_angles {
-            "\ncarmen_beam_angles=true"
-        } else {
-            ""
-        } + &scan_delay
+        ) + &[
+            ("odometry_direction_from_twist", r.odometry_direction_from_twist),
+            ("acquisition_order", r.acquisition_order),
+            ("carmen_beam_angles", r.carmen_beam_angles),
+        ]
+        .iter()
+        .filter_map(|(k, v)| v.map(|v| format!("\n{k}={v}")))
+        .collect::<String>()
+            // Input quirks are detected when a dataset does not set them; runs read the old
+            // way (each unset option off) had other ids.
+            + "\ninput_detection=auto"
+            + &scan_delay
             .map(|d| format!("\nscan_delay={d}"))
             .unwrap_or_default();
+        // The fault file as written and what it defines, so that an edited file makes new
+        // runs; only when set, so that the ids of other datasets stay as they were.
+        let (key, faults) = match &r.faults {
+            Some(f) => {
+                let path = loc.path(f)?;
+                let spec = slam_faults::FaultSpec::from_file(&path).map_err(|e| e.to_string())?;
+                let key = format!(
+                    "{key}\nfaults={}\nfaults_spec={}",
+                    f.get_ref(),
+                    spec.canonical()
+                );
+                (key, Some(path))
+            }
+            None => (key, None),
+        };
         datasets.push(DatasetAxis {
             key,
             name,
@@ -436,7 +457,29 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
             acquisition_order: r.acquisition_order,
             carmen_beam_angles: r.carmen_beam_angles,
             scan_delay,
+            faults,
+            baseline: r.baseline.as_ref().map(|b| b.get_ref().clone()),
         });
+    }
+    // A baseline names another dataset of this sweep (the report divides by its errors).
+    for (d, r) in datasets.iter().zip(&raw.dataset) {
+        if let Some(b) = &r.get_ref().baseline
+            && (b.get_ref() == &d.name || !datasets.iter().any(|q| &q.name == b.get_ref()))
+        {
+            let names: Vec<&str> = datasets
+                .iter()
+                .filter(|q| q.name != d.name)
+                .map(|q| q.name.as_str())
+                .collect();
+            return Err(loc.err(
+                b.span(),
+                format!(
+                    "`baseline = \"{}\"` must name another dataset of this sweep ({})",
+                    b.get_ref(),
+                    names.join(", ")
+                ),
+            ));
+        }
     }
     let Some(seeds) = &raw.seeds else {
         return Err(loc.err(whole, "missing `seeds = [...]`"));
@@ -631,24 +674,33 @@ mod tests {
     fn the_twist_direction_repair_is_part_of_the_dataset() {
         let ((plain, _), (twist, run)) =
             without_and_with("odometry_direction_from_twist = true", "twist");
-        assert!(!plain.datasets[0].odometry_direction_from_twist);
-        assert!(twist.datasets[0].odometry_direction_from_twist);
-        assert!(run.odometry_direction_from_twist);
+        assert_eq!(plain.datasets[0].odometry_direction_from_twist, None);
+        assert_eq!(twist.datasets[0].odometry_direction_from_twist, Some(true));
+        assert_eq!(run.odometry_direction_from_twist, Some(true));
+        let (_, (off, run)) = without_and_with("odometry_direction_from_twist = false", "twist");
+        assert_eq!(off.datasets[0].odometry_direction_from_twist, Some(false));
+        assert_eq!(run.odometry_direction_from_twist, Some(false));
     }
 
     #[test]
     fn acquisition_order_is_part_of_the_dataset() {
         let ((plain, _), (ordered, run)) =
             without_and_with("acquisition_order = true", "acquisition");
-        assert!(!plain.datasets[0].acquisition_order && ordered.datasets[0].acquisition_order);
-        assert!(run.acquisition_order);
+        assert_eq!(plain.datasets[0].acquisition_order, None);
+        assert_eq!(ordered.datasets[0].acquisition_order, Some(true));
+        assert_eq!(run.acquisition_order, Some(true));
+        let (_, (off, _)) = without_and_with("acquisition_order = false", "acquisition");
+        assert_eq!(off.datasets[0].acquisition_order, Some(false));
     }
 
     #[test]
     fn carmen_beam_angles_are_part_of_the_dataset() {
         let ((plain, _), (carmen, run)) = without_and_with("carmen_beam_angles = true", "carmen");
-        assert!(!plain.datasets[0].carmen_beam_angles && carmen.datasets[0].carmen_beam_angles);
-        assert!(run.carmen_beam_angles);
+        assert_eq!(plain.datasets[0].carmen_beam_angles, None);
+        assert_eq!(carmen.datasets[0].carmen_beam_angles, Some(true));
+        assert_eq!(run.carmen_beam_angles, Some(true));
+        let (_, (declared, _)) = without_and_with("carmen_beam_angles = false", "carmen");
+        assert_eq!(declared.datasets[0].carmen_beam_angles, Some(false));
     }
 
     #[test]
@@ -716,5 +768,110 @@ mod tests {
         ))
         .expect_err("missing data");
         assert!(e.contains("SLAM_DATA_DIR"), "{e}");
+    }
+}
+
+#[cfg(test)]
+mod fault_dataset_tests {
+    use super::*;
+
+    const SWEEP: &str = "seeds = [1]\n[[pipeline]]\nfile = \"p.toml\"\n[[dataset]]\ninput = \"sim:office\"\nmax_scans = 10\n[[dataset]]\nname = \"stalled\"\ninput = \"sim:office\"\nmax_scans = 10\nfaults = \"faults/stall.toml\"\nbaseline = \"office\"\n";
+
+    /// The sweep `text` in a directory with `p.toml` and `faults/stall.toml` = `faults`.
+    fn parse_with(text: &str, faults: &str) -> (tempfile::TempDir, Result<Sweep, String>) {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("p.toml"), "").unwrap();
+        std::fs::create_dir(dir.path().join("faults")).unwrap();
+        std::fs::write(dir.path().join("faults/stall.toml"), faults).unwrap();
+        let s = parse_sweep(&dir.path().join("s.toml"), text);
+        (dir, s)
+    }
+
+    fn ids(faults: &str) -> Vec<String> {
+        let (_dir, s) = parse_with(SWEEP, faults);
+        crate::plan::plan(&s.unwrap())
+            .into_iter()
+            .map(|r| r.id)
+            .collect()
+    }
+
+    const STALL: &str = "[[fault]]\nkind = \"odometry_stall\"\n";
+
+    #[test]
+    fn faults_and_baseline_are_parsed_and_the_faults_enter_the_run_id() {
+        let (dir, s) = parse_with(SWEEP, STALL);
+        let s = s.unwrap();
+        let (clean, stalled) = (&s.datasets[0], &s.datasets[1]);
+        assert_eq!(
+            (clean.faults.as_ref(), clean.baseline.as_ref()),
+            (None, None)
+        );
+        assert_eq!(stalled.faults, Some(dir.path().join("faults/stall.toml")));
+        assert_eq!(stalled.baseline.as_deref(), Some("office"));
+        // The file as written and what it defines; a clean dataset's key has neither.
+        assert!(
+            stalled.key.contains("\nfaults=faults/stall.toml\n"),
+            "{}",
+            stalled.key
+        );
+        assert!(
+            stalled.key.contains("odometry_stall at=turns count=3"),
+            "{}",
+            stalled.key
+        );
+        assert!(!clean.key.contains("faults"), "{}", clean.key);
+        let runs = crate::plan::plan(&s);
+        assert_eq!(
+            runs[1].faults.as_deref(),
+            Some(dir.path().join("faults/stall.toml").to_str().unwrap())
+        );
+        assert_eq!(runs[1].baseline.as_deref(), Some("office"));
+        assert_ne!(runs[0].id.split("--").last(), runs[1].id.split("--").last());
+
+        // A changed fault makes new ids; a comment or a default written out does not.
+        let first = ids(STALL);
+        assert_eq!(
+            first,
+            ids(&format!("# hides turns\n{STALL}duration = 0.8\n"))
+        );
+        let longer = ids(&format!("{STALL}duration = 1.5\n"));
+        assert_eq!(first[0], longer[0], "the clean dataset keeps its id");
+        assert_ne!(first[1], longer[1]);
+        // The baseline only labels the report: the run computes the same without it.
+        let (_d, unlabelled) = parse_with(&SWEEP.replace("baseline = \"office\"\n", ""), STALL);
+        let unlabelled: Vec<String> = crate::plan::plan(&unlabelled.unwrap())
+            .into_iter()
+            .map(|r| r.id)
+            .collect();
+        assert_eq!(first, unlabelled);
+    }
+
+    #[test]
+    fn bad_faults_or_baselines_are_one_line_errors() {
+        let (_d, e) = parse_with(SWEEP, "[[fault]]\nkind = \"odometry_stall\"\ndx = 1\n");
+        let e = e.unwrap_err();
+        assert!(
+            e.contains("stall.toml:3:") && e.contains("`dx`") && !e.contains('\n'),
+            "{e}"
+        );
+        let (_d, e) = parse_with(
+            &SWEEP.replace("baseline = \"office\"", "baseline = \"lab\""),
+            STALL,
+        );
+        let e = e.unwrap_err();
+        assert!(
+            e.contains("s.toml:12:") && e.contains("lab") && e.contains("office"),
+            "{e}"
+        );
+        let (_d, e) = parse_with(
+            &SWEEP.replace("baseline = \"office\"", "baseline = \"stalled\""),
+            STALL,
+        );
+        assert!(e.unwrap_err().contains("another dataset"));
+        let (_d, e) = parse_with(
+            &SWEEP.replace("faults/stall.toml", "faults/none.toml"),
+            STALL,
+        );
+        assert!(e.unwrap_err().contains("s.toml:11:"));
     }
 }

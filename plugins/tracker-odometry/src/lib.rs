@@ -7,10 +7,19 @@ tinySLAM (`ts_iterative_map_building` in `CoreSLAM_state.c`) and BreezySLAM
 constant-velocity model: the previous corrected motion, extrapolated over the new interval at
 the same twist. The distance / rotation / time gates decide which scans are processed at all
 (tinySLAM processes every scan: all gates default to 0).
+
+Odometry is not believed blindly: an increment whose implied change of speed or turn rate
+against the previous corrected interval exceeds `max_linear_acceleration` /
+`max_angular_acceleration` is clamped to the nearest plausible one (`slam_motion::MotionLimits`:
+a stalled odometry that then catches up in one message, a jump, a slip). The count of clamped
+increments is a tracker statistic in `run.json`.
 */
+
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use slam_core::stages::{MotionInput, Tracker};
 use slam_core::{Pose2, Result, Stage, StageKind, factory, normalize_angle};
+use slam_motion::{MotionLimits, constant_velocity};
 
 slam_core::params! {
     /// Parameters of the `odometry` tracker.
@@ -30,75 +39,61 @@ slam_core::params! {
         /// (BreezySLAM's `RMHC_SLAM` without odometry searches around the last pose, the `false`
         /// case), and extrapolating is the better guess when scans come at a steady rate.
         constant_velocity: bool = true;
+        /// Largest change of speed between processed intervals the odometry may imply, m/s²;
+        /// beyond it the increment is clamped to the nearest plausible one. 0 turns the check
+        /// off. Default 2.0, this framework's choice (no reference system checks odometry):
+        /// above what indoor robots do (the benchmark logs' odometry changes speed by at most
+        /// 2.2 m/s² between scans) and far below a stall's catch-up or a jump.
+        max_linear_acceleration: f64 = 2.0, range(0.0, 1000.0);
+        /// Largest change of turn rate between processed intervals, rad/s²; 0 turns the check
+        /// off. Default 4.0 (the benchmark logs: 99.9 % of scan intervals below 3.3 rad/s²).
+        max_angular_acceleration: f64 = 4.0, range(0.0, 1000.0);
     }
 }
 
 /// The `odometry` tracker.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Debug)]
 pub struct OdometryTracker {
     params: OdometryParams,
+    limits: MotionLimits,
+    /// Processed intervals whose odometry broke a limit.
+    clamped: AtomicU64,
 }
 
 impl OdometryTracker {
     pub fn new(params: OdometryParams) -> Self {
-        OdometryTracker { params }
+        let limits = MotionLimits {
+            linear_acceleration: params.max_linear_acceleration,
+            angular_acceleration: params.max_angular_acceleration,
+        };
+        OdometryTracker {
+            params,
+            limits,
+            clamped: AtomicU64::new(0),
+        }
     }
 
     pub fn params(&self) -> &OdometryParams {
         &self.params
     }
 
-    /// The motion this tracker applies to every hypothesis for `motion`.
+    /// The motion this tracker applies to every hypothesis for `motion`: the odometry
+    /// increment, clamped to the motion limits.
     pub fn increment(&self, motion: &MotionInput) -> Pose2 {
+        self.judged(motion).0
+    }
+
+    /// The increment, and whether the odometry broke a limit.
+    fn judged(&self, motion: &MotionInput) -> (Pose2, bool) {
         if motion.has_odometry {
-            return motion.odometry;
+            let j = self.limits.judge(motion);
+            return (j.increment, j.clamped);
         }
         if !self.params.constant_velocity {
-            return Pose2::IDENTITY;
+            return (Pose2::IDENTITY, false);
         }
-        let (dt, prev) = (motion.dt, motion.previous_dt);
-        let usable = dt.is_finite()
-            && prev.is_finite()
-            && dt >= 0.0
-            && prev > 0.0
-            && motion.previous_motion.is_finite();
-        if !usable {
-            return Pose2::IDENTITY;
-        }
-        scale_motion(&motion.previous_motion, dt / prev)
+        (constant_velocity(motion).unwrap_or(Pose2::IDENTITY), false)
     }
-}
-
-/// `exp(k · log(m))`: the motion of a body that keeps the twist that produced `m`, over `k`
-/// times the time. Scaling (x, y, θ) component-wise would cut the arc of a turning robot.
-pub fn scale_motion(m: &Pose2, k: f64) -> Pose2 {
-    let (vx, vy, w) = se2_log(m);
-    se2_exp(k * vx, k * vy, k * w)
-}
-
-/// `(A, B)` of the SE(2) left Jacobian `V = [[A, −B], [B, A]]`: A = sin θ / θ, B = (1 − cos θ) / θ.
-fn jacobian_terms(theta: f64) -> (f64, f64) {
-    if theta.abs() < 1e-6 {
-        // Taylor series: the closed forms lose all precision near 0.
-        let t2 = theta * theta;
-        (1.0 - t2 / 6.0, theta / 2.0 - theta * t2 / 24.0)
-    } else {
-        (theta.sin() / theta, (1.0 - theta.cos()) / theta)
-    }
-}
-
-/// Twist (vx, vy, ω) whose exponential is `m`; ω wrapped into (−π, π].
-pub fn se2_log(m: &Pose2) -> (f64, f64, f64) {
-    let w = normalize_angle(m.theta);
-    let (a, b) = jacobian_terms(w);
-    let det = a * a + b * b;
-    ((a * m.x + b * m.y) / det, (-b * m.x + a * m.y) / det, w)
-}
-
-/// The motion reached by following twist (vx, vy, ω) for unit time.
-pub fn se2_exp(vx: f64, vy: f64, w: f64) -> Pose2 {
-    let (a, b) = jacobian_terms(w);
-    Pose2::new(a * vx - b * vy, b * vx + a * vy, normalize_angle(w))
 }
 
 impl Tracker for OdometryTracker {
@@ -115,11 +110,25 @@ impl Tracker for OdometryTracker {
     }
 
     fn predict(&self, motion: &MotionInput, poses: &mut [Pose2]) -> Result<()> {
-        let inc = self.increment(motion);
+        let (inc, clamped) = self.judged(motion);
+        if clamped {
+            self.clamped.fetch_add(1, Ordering::Relaxed);
+        }
         for p in poses.iter_mut() {
             *p = p.compose(&inc);
         }
         Ok(())
+    }
+
+    fn stats(&self) -> Vec<(String, f64)> {
+        vec![(
+            "odometry_clamped".into(),
+            self.clamped.load(Ordering::Relaxed) as f64,
+        )]
+    }
+
+    fn doubts(&self, motion: &MotionInput) -> bool {
+        self.judged(motion).1
     }
 }
 
@@ -159,7 +168,12 @@ mod tests {
 
     #[test]
     fn predicts_composition_with_odometry_for_every_hypothesis() {
-        let t = OdometryTracker::new(OdometryParams::default());
+        // Without limits, odometry wins over any previous motion.
+        let t = OdometryTracker::new(OdometryParams {
+            max_linear_acceleration: 0.0,
+            max_angular_acceleration: 0.0,
+            ..Default::default()
+        });
         let odo = Pose2::new(0.5, 0.1, 0.2);
         let start = [
             Pose2::new(1.0, 2.0, std::f64::consts::FRAC_PI_2),
@@ -276,15 +290,28 @@ mod tests {
     }
 
     #[test]
-    fn log_and_exp_are_inverse() {
-        for m in [
-            Pose2::new(0.3, -0.2, 1e-9),
-            Pose2::new(-1.0, 2.0, 3.0),
-            Pose2::new(0.0, 0.0, -2.5),
-        ] {
-            let (vx, vy, w) = se2_log(&m);
-            assert!(close(&se2_exp(vx, vy, w), &m, 1e-12));
-        }
+    fn implausible_odometry_is_clamped_and_counted() {
+        let t = OdometryTracker::new(OdometryParams::default());
+        // The matcher measured 0.35 rad per 0.2 s; the odometry catches up 1.48 rad at once.
+        let turn = Pose2::new(0.0, 0.0, 0.35);
+        let catch_up = motion(Some(Pose2::new(0.0, 0.0, 1.48)), 0.2, turn, 0.2);
+        let mut poses = [Pose2::IDENTITY];
+        t.predict(&catch_up, &mut poses).unwrap();
+        let bound = 4.0 * 0.2 * 0.2 + 2.0 * slam_motion::SLACK_ROTATION;
+        assert!((poses[0].theta - (0.35 + bound)).abs() < 1e-12, "{poses:?}");
+        // A plausible increment is composed as it is and not counted.
+        let steady = motion(Some(Pose2::new(0.1, 0.0, 0.36)), 0.2, turn, 0.2);
+        let mut poses = [Pose2::IDENTITY];
+        t.predict(&steady, &mut poses).unwrap();
+        assert_eq!(poses[0], Pose2::IDENTITY.compose(&steady.odometry));
+        assert_eq!(t.stats(), vec![("odometry_clamped".to_owned(), 1.0)]);
+        // The gates see the clamped motion: a stalled odometry during a measured turn still
+        // reaches a rotation gate (0.35 − 0.26 rad).
+        let gated = OdometryTracker::new(OdometryParams {
+            min_rotation: 0.05,
+            ..Default::default()
+        });
+        assert!(gated.should_process(&motion(Some(Pose2::IDENTITY), 0.2, turn, 0.2)));
     }
 
     #[test]

@@ -20,13 +20,22 @@ numbers whatever the thread count or the order of particles.
 least `linear_update` long (sum of per-scan translations, GMapping's `m_linearDistance`), or
 its summed absolute rotation reaches `angular_update`, or — if `temporal_update` ≥ 0 — more
 than `temporal_update` seconds passed.
+
+**Implausible odometry** (this framework's addition; GMapping trusts every increment): an
+interval whose odometry implies a change of speed or turn rate beyond `max_linear_acceleration`
+/ `max_angular_acceleration` against the previous corrected interval is clamped to the nearest
+plausible increment (`slam_motion::MotionLimits`) and drawn from once. GMapping's gates make it
+rare: a stall followed by a catch-up within one processed interval adds up to the true motion.
 */
+
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use std::sync::Mutex;
 
 use slam_core::rng::{standard_normal, stream};
 use slam_core::stages::{MotionInput, Tracker};
 use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory, normalize_angle};
+use slam_motion::MotionLimits;
 
 slam_core::params! {
     /// Parameters of the `sampled_odometry` tracker.
@@ -50,6 +59,13 @@ slam_core::params! {
         /// Draw once per scan of an interval, as GMapping moves its particles at every reading;
         /// false draws once per processed interval.
         per_scan_draws: bool = true;
+        /// Largest change of speed between processed intervals the odometry may imply, m/s²;
+        /// beyond it the increment is clamped. 0 turns the check off. Default 2.0, as the
+        /// `odometry` tracker (this framework's addition).
+        max_linear_acceleration: f64 = 2.0, range(0.0, 1000.0);
+        /// Largest change of turn rate between processed intervals, rad/s²; 0 turns the check
+        /// off. Default 4.0, as the `odometry` tracker.
+        max_angular_acceleration: f64 = 4.0, range(0.0, 1000.0);
     }
 }
 
@@ -67,14 +83,22 @@ pub struct SampledOdometry {
     params: SampledParams,
     seed: u64,
     pending: Mutex<Pending>,
+    limits: MotionLimits,
+    /// Processed intervals whose odometry broke a limit.
+    clamped: AtomicU64,
 }
 
 impl SampledOdometry {
     pub fn new(params: SampledParams, seed: u64) -> Self {
         SampledOdometry {
+            limits: MotionLimits {
+                linear_acceleration: params.max_linear_acceleration,
+                angular_acceleration: params.max_angular_acceleration,
+            },
             params,
             seed,
             pending: Mutex::new(Pending::default()),
+            clamped: AtomicU64::new(0),
         }
     }
 
@@ -157,7 +181,12 @@ impl Tracker for SampledOdometry {
                 "sampled_odometry samples from odometry, and the log has none",
             ));
         }
-        let incs = self.increments(motion);
+        let mut incs = self.increments(motion);
+        let judged = self.limits.judge(motion);
+        if judged.clamped {
+            self.clamped.fetch_add(1, Ordering::Relaxed);
+            incs = vec![judged.increment];
+        }
         for (h, pose) in poses.iter_mut().enumerate() {
             let mut rng = stream(self.seed, &[motion.step, h as u64]);
             for inc in &incs {
@@ -165,6 +194,17 @@ impl Tracker for SampledOdometry {
             }
         }
         Ok(())
+    }
+
+    fn stats(&self) -> Vec<(String, f64)> {
+        vec![(
+            "odometry_clamped".into(),
+            self.clamped.load(Ordering::Relaxed) as f64,
+        )]
+    }
+
+    fn doubts(&self, motion: &MotionInput) -> bool {
+        motion.has_odometry && self.limits.judge(motion).clamped
     }
 }
 
@@ -271,6 +311,30 @@ mod tests {
         let mut again = vec![Pose2::new(1.0, 1.0, 0.0); 3];
         t2.predict(&motion(4, cum[1], 0.1), &mut again).unwrap();
         assert_eq!(poses, again);
+    }
+
+    #[test]
+    fn an_implausible_interval_is_clamped_and_drawn_once() {
+        let t = SampledOdometry::new(SampledParams::default(), 2);
+        // The previous corrected interval turned 0.1 rad in 0.2 s; this one's odometry jumps
+        // 1.5 m sideways in 0.2 s.
+        let mut m = motion(3, Pose2::new(0.05, 1.5, 0.0), 0.2);
+        m.previous_motion = Pose2::new(0.05, 0.0, 0.1);
+        m.previous_dt = 0.2;
+        assert!(t.should_process(&m));
+        let mut poses = vec![Pose2::IDENTITY; 2];
+        t.predict(&m, &mut poses).unwrap();
+        let j = MotionLimits {
+            linear_acceleration: 2.0,
+            angular_acceleration: 4.0,
+        }
+        .judge(&m);
+        assert!(j.clamped && j.increment.y < 0.2, "{j:?}");
+        for (h, got) in poses.iter().enumerate() {
+            let mut rng = stream(2, &[3, h as u64]);
+            assert_eq!(*got, t.draw(&Pose2::IDENTITY, &j.increment, &mut rng));
+        }
+        assert_eq!(t.stats(), vec![("odometry_clamped".to_owned(), 1.0)]);
     }
 
     #[test]
