@@ -2,8 +2,10 @@
 //! motion while the robot turns) and then catches up in one message; a pipeline that composes
 //! the whole catch-up on top of the turn its matcher already followed predicts a pose far
 //! outside its search window. The fault is injected into ACES's odometry at the fastest turns
-//! of a slice, and every default pipeline must stay within the fault target of its clean run:
+//! of the log, and every default pipeline must stay within the fault target of its clean run:
 //! 1.5× the clean error, or the clean error + 0.02 m, whichever is larger (docs/faults.md).
+//! The stalls last 1.5 s at the five fastest turns: shorter ones (0.8 s at the three fastest
+//! turns of the first 1500 scans) break not even Cartographer without the motion limits.
 
 use slam_core::datasets::require_dataset;
 use slam_eval::{RelationsOptions, RelationsVariant, evaluate_relations, read_relations};
@@ -11,24 +13,19 @@ use slam_faults::FaultSpec;
 use slam_io::{Log, ReadOptions, read_log};
 use slam_tests::{pipeline, run};
 
-const SCANS: usize = 1500;
-
-/// ACES's first scans, as the defaults read them.
-fn aces_slice() -> Log {
+/// ACES as the defaults read it.
+fn aces() -> Log {
     read_log(
         &require_dataset("bags/benchmark/aces.orig.bag"),
-        &ReadOptions {
-            max_scans: Some(SCANS),
-            ..Default::default()
-        },
+        &ReadOptions::default(),
     )
     .unwrap()
 }
 
-/// The slice with its odometry stalled for 0.8 s at the start of its three fastest turns.
+/// The log with its odometry stalled for 1.5 s at the start of its five fastest turns.
 fn stalled(clean: &Log) -> Log {
     let spec = FaultSpec::from_toml_str(
-        "[[fault]]\nkind = \"odometry_stall\"\nat = \"turns\"\ncount = 3\nduration = 0.8\n",
+        "[[fault]]\nkind = \"odometry_stall\"\nat = \"turns\"\ncount = 5\nduration = 1.5\n",
         "stall.toml",
     )
     .unwrap();
@@ -56,8 +53,8 @@ fn within_target(faulty: f64, clean: f64) -> bool {
 }
 
 #[test]
-fn a_stall_that_catches_up_breaks_no_default_pipeline_on_aces() {
-    let clean = aces_slice();
+fn stalls_that_catch_up_break_no_default_pipeline_on_aces() {
+    let clean = aces();
     let faulty = stalled(&clean);
     for pipe in [
         "cartographer.toml",
@@ -68,7 +65,23 @@ fn a_stall_that_catches_up_breaks_no_default_pipeline_on_aces() {
             relations_error(pipe, &[], &clean),
             relations_error(pipe, &[], &faulty),
         );
-        eprintln!("{pipe}: ACES first {SCANS} scans {c:.4} m clean, {f:.4} m with the stall");
+        eprintln!("{pipe}: ACES {c:.4} m clean, {f:.4} m with the stalls");
         assert!(within_target(f, c), "{pipe}: {f} m stalled, {c} m clean");
     }
+}
+
+/// The motion limits are what holds: without them the same stalls break Cartographer (it
+/// composes each catch-up on top of the turn its matcher already followed).
+#[test]
+fn without_the_motion_limits_the_stalls_break_cartographer() {
+    let clean = aces();
+    let faulty = stalled(&clean);
+    let off = [
+        "tracker.max_linear_acceleration=0",
+        "tracker.max_angular_acceleration=0",
+    ];
+    let c = relations_error("cartographer.toml", &off, &clean);
+    let f = relations_error("cartographer.toml", &off, &faulty);
+    eprintln!("cartographer.toml without limits: {c:.4} m clean, {f:.4} m stalled");
+    assert!(!within_target(f, c), "{f} m stalled, {c} m clean");
 }

@@ -67,9 +67,13 @@ pub struct RunArgs {
     /// aligning the turns the scans see with the odometry's, and applied when at least 0.01 s
     /// and twice its standard error (ACES and FR079: about 0.09 and 0.14 s;
     /// docs/evaluation.md); 0 turns it off. run.json records the estimate.
-    #[arg(long, value_name = "auto|SECONDS", default_value = "auto", allow_negative_numbers = true,
-          value_parser = parse_scan_delay)]
-    pub scan_delay: ScanDelayArg,
+    #[arg(
+        long,
+        value_name = "auto|SECONDS",
+        default_value = "auto",
+        allow_negative_numbers = true
+    )]
+    pub scan_delay: String,
     /// Evaluate against a relations file (Kümmerle et al. 2009), stored in run.json.
     #[arg(long)]
     pub relations: Option<PathBuf>,
@@ -97,7 +101,7 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
         direction_from_twist: a.odometry_direction_from_twist,
         acquisition_order: a.acquisition_order,
         beam_angles: a.beam_angles,
-        scan_delay: a.scan_delay.0,
+        scan_delay: parse_scan_delay(&a.scan_delay)?,
     };
     let faults = match &a.faults {
         Some(f) => Some(slam_faults::FaultSpec::from_file(f).map_err(|e| e.to_string())?),
@@ -307,18 +311,16 @@ pub struct EvalArgs {
     pub json: bool,
 }
 
-/// `--scan-delay`: `None` estimates it from the log.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ScanDelayArg(pub Option<f64>);
-
-fn parse_scan_delay(s: &str) -> Result<ScanDelayArg, String> {
+/// `--scan-delay`: `None` (auto) estimates it from the log. Parsed here rather than by clap,
+/// so that a bad value is one line like every other input error.
+fn parse_scan_delay(s: &str) -> Result<Option<f64>, String> {
     if s == "auto" {
-        return Ok(ScanDelayArg(None));
+        return Ok(None);
     }
     match s.parse::<f64>() {
-        Ok(d) if d.is_finite() => Ok(ScanDelayArg(Some(d))),
+        Ok(d) if d.is_finite() => Ok(Some(d)),
         _ => Err(format!(
-            "`{s}`: expected auto or a finite number of seconds"
+            "--scan-delay {s}: expected auto or a finite number of seconds"
         )),
     }
 }

@@ -87,9 +87,16 @@ pub struct MatchResult {
     pub evaluations: u32,
 }
 
-/// Default of the host's `[scan_matcher] retry_below` key: a match scoring below half the
-/// median of the run's recent best scores is retried from other motion guesses.
-pub const RETRY_BELOW_DEFAULT: f64 = 0.5;
+/// Default of the host's `[scan_matcher] retry_below` key: 0, no match is retried for its
+/// score alone. Retrying a low-scoring match from other motion guesses and keeping the best
+/// score broke Cartographer on ACES with stalled odometry (1.75 m against 0.034 m without the
+/// score retries; docs/faults.md): while a fast turn is half-mapped, a wrong pose can score
+/// higher than the right one. Low matches are counted either way (`LOW_MATCH_RATIO`).
+pub const RETRY_BELOW_DEFAULT: f64 = 0.0;
+
+/// A match scoring below this fraction of the median of the run's recent best scores is
+/// counted as low in `run.json` (`match_stats.low_matches`).
+pub const LOW_MATCH_RATIO: f64 = 0.5;
 
 /// Corrects a predicted pose by matching a scan against a grid.
 pub trait ScanMatcher: Send + Sync {

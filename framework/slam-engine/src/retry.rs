@@ -1,20 +1,23 @@
-//! Matches that score far below the run's usual, or that started from odometry the tracker
-//! doubts, are not accepted silently.
+//! Matches that started from odometry the tracker doubts are retried from other guesses, and
+//! matches that score far below the run's usual are counted (and, when asked, retried).
 //!
 //! A scan matcher searches a window around its guess; when the guess is wrong by more than
 //! the window (odometry that stalled and caught up, a jump, a turn faster than the gap between
-//! scans allows), it returns the best pose it can see, which scores far below what this run's
-//! matches usually score. Such a match is retried from the other motion guesses the engine
-//! knows — the constant-velocity extrapolation of the previous corrected interval, the raw
-//! odometry increment, and no motion — and the highest-scoring of all is kept (the matcher's
-//! own score decides, as when Cartographer's or Olson's correlative search scores several
-//! candidate poses). An interval whose odometry the tracker doubts (`Tracker::doubts`: it
+//! scans allows), it returns the best pose it can see. The engine knows other motion guesses —
+//! the constant-velocity extrapolation of the previous corrected interval, the raw odometry
+//! increment, and no motion — and a retried match is matched from each of them, keeping the
+//! highest score (the matcher's own score decides, as when Cartographer's or Olson's
+//! correlative search scores several candidate poses). An interval whose odometry the tracker
+//! doubts (`Tracker::doubts`: it
 //! implies a motion the robot cannot make, e.g. a stalled odometry catching up) has all its
 //! matches retried the same way, so the tracker's clamped prediction competes with the raw
 //! odometry: where the odometry was right after all (logs whose stamps are delivery times
-//! make plausible motion look sudden), the raw guess wins on score. Retries, those that found
-//! a better pose, those that stayed low, and the doubted intervals are counted for
-//! `run.json`.
+//! make plausible motion look sudden), the raw guess wins on score. A match scoring below
+//! `[scan_matcher] retry_below` × the median of the recent best scores is retried too, but
+//! that is off by default: choosing by score alone picked wrong poses while a fast turn was
+//! half-mapped (docs/faults.md). Matches below half the usual are counted whatever the
+//! setting, with the retries, those that found a better pose, those that stayed low, and the
+//! doubted intervals, for `run.json`.
 
 use std::collections::VecDeque;
 
@@ -36,6 +39,8 @@ pub(crate) struct MatchHealth {
     pub still_low: u64,
     /// Processed intervals whose odometry the tracker doubted.
     pub doubted: u64,
+    /// Final matches scoring below [`slam_core::stages::LOW_MATCH_RATIO`] of the usual.
+    pub low: u64,
 }
 
 impl MatchHealth {
@@ -50,8 +55,12 @@ impl MatchHealth {
         Some(ratio * v[v.len() / 2])
     }
 
-    /// Records a processed scan's best final score.
+    /// Records a processed scan's final matches: its best score for the usual, and how many
+    /// scored low against the usual before it.
     pub fn record(&mut self, matches: &[Option<MatchResult>]) {
+        if let Some(low) = self.bar(slam_core::stages::LOW_MATCH_RATIO) {
+            self.low += matches.iter().flatten().filter(|m| m.score < low).count() as u64;
+        }
         let best = matches
             .iter()
             .flatten()
@@ -72,6 +81,7 @@ impl MatchHealth {
             ("match_retries_improved".into(), self.improved as f64),
             ("match_retries_still_low".into(), self.still_low as f64),
             ("odometry_doubted".into(), self.doubted as f64),
+            ("low_matches".into(), self.low as f64),
         ]
     }
 }

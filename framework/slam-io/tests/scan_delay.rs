@@ -155,36 +155,26 @@ fn logs_without_timing_evidence_are_refused_with_a_reason() {
     };
     let straight = simulate(&straight).unwrap().log;
     cases.push(("straight", straight, "confident rotation near turns"));
-    // A robot standing in a room: scans and odometry never change.
-    let still = Log {
+    // 100 scans of a round room (every beam 3 m) with odometry headed by `heading(i)`.
+    let round_room = |heading: &dyn Fn(usize) -> f64| Log {
         scans: (0..100)
             .map(|i| scan(i as f64 * 0.1, vec![3.0; 180]))
             .collect(),
         odometry: (0..200)
             .map(|i| Odometry {
                 stamp: i as f64 * 0.05,
-                pose: Pose2::new(0.0, 0.0, 0.3),
+                pose: Pose2::new(0.0, 0.0, heading(i)),
                 speed: None,
             })
             .collect(),
         ..Default::default()
     };
+    // A robot standing in a room: scans and odometry never change.
+    let still = round_room(&|_| 0.3);
     cases.push(("standing", still, "confident rotation near turns"));
     // Turning odometry, but the scans see a round room: no direction stands out, so no scan
     // rotation is confident.
-    let round = Log {
-        scans: (0..100)
-            .map(|i| scan(i as f64 * 0.1, vec![3.0; 180]))
-            .collect(),
-        odometry: (0..200)
-            .map(|i| Odometry {
-                stamp: i as f64 * 0.05,
-                pose: Pose2::new(0.0, 0.0, slam_core::normalize_angle(i as f64 * 0.04)),
-                speed: None,
-            })
-            .collect(),
-        ..Default::default()
-    };
+    let round = round_room(&|i| slam_core::normalize_angle(i as f64 * 0.04));
     cases.push((
         "round room",
         round,

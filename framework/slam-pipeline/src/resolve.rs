@@ -40,7 +40,7 @@ pub fn host_keys(kind: StageKind) -> Vec<ParamSpec> {
             ParamSpec::new(
                 "retry_below",
                 slam_core::stages::RETRY_BELOW_DEFAULT,
-                "Retry a match that scores below this fraction of the median of the run's recent best scores from the other motion guesses (constant velocity, raw odometry, no motion) and keep the best; 0 turns it off",
+                "Retry a match that scores below this fraction of the median of the run's recent best scores from the other motion guesses (constant velocity, raw odometry, no motion) and keep the best; 0 (default) turns it off: choosing by score alone broke Cartographer on ACES with stalled odometry (docs/faults.md)",
             )
             .range(0.0, 1.0),
         ],
