@@ -196,11 +196,6 @@ fn logs_without_timing_evidence_are_refused_with_a_reason() {
     }
 }
 
-/// A bag as recorded: sorted by stamp, no input correction.
-fn as_recorded() -> ReadOptions {
-    ReadOptions::as_recorded()
-}
-
 /// Benchmark bags: the delay is estimated and timed.
 fn estimate_bag(
     name: &str,
@@ -235,8 +230,8 @@ fn aces_and_fr079_laser_stamps_are_late() {
     // As recorded, and with the input corrections the reader applies by default (CARMEN beam
     // angles; on FR079 also the odometry direction from twist): neither changes rotations.
     for (name, label, read) in [
-        ("aces", "as recorded", as_recorded()),
-        ("fr079", "as recorded", as_recorded()),
+        ("aces", "as recorded", ReadOptions::as_recorded()),
+        ("fr079", "as recorded", ReadOptions::as_recorded()),
         ("aces", "default corrections", corrected_but_not_delayed()),
         ("fr079", "default corrections", corrected_but_not_delayed()),
     ] {
@@ -272,13 +267,13 @@ fn corrected_but_not_delayed() -> ReadOptions {
 
 #[test]
 fn intel_delay_is_estimated_quickly() {
-    let by_stamp = estimate_bag("intel", "by stamp", &as_recorded());
+    let by_stamp = estimate_bag("intel", "by stamp", &ReadOptions::as_recorded());
     let acquisition = estimate_bag(
         "intel",
         "acquisition order",
         &ReadOptions {
             acquisition_order: Detect::On,
-            ..as_recorded()
+            ..ReadOptions::as_recorded()
         },
     );
     for (est, secs) in [by_stamp, acquisition] {
@@ -297,7 +292,7 @@ fn intel_is_not_late_without_its_scan_time_odometry() {
     // most pairs. Without those samples the remaining odometry must still put the delay near 0,
     // or the estimate on the full log would only say where the knots are.
     let path = require_dataset("bags/benchmark/intel.orig.bag");
-    let mut log = read_log(&path, &as_recorded()).unwrap_or_else(|e| panic!("{e}"));
+    let mut log = read_log(&path, &ReadOptions::as_recorded()).unwrap_or_else(|e| panic!("{e}"));
     let stamps: Vec<f64> = log.scans.iter().map(|s| s.stamp).collect();
     let n = log.odometry.len();
     log.odometry.retain(|o| {
