@@ -85,3 +85,38 @@ fn without_the_motion_limits_the_stalls_break_cartographer() {
     eprintln!("cartographer.toml without limits: {c:.4} m clean, {f:.4} m stalled");
     assert!(!within_target(f, c), "{f} m stalled, {c} m clean");
 }
+
+/// Odometry that stops coming: 2 s without a message at ACES's three fastest turns (the fault
+/// sweep's `odometry_dropout`). The engine interpolates across the gap, a straight line
+/// through a 1.3-rad turn; GMapping's particles are drawn from it and on seed 1 the filter
+/// broke. An interval interpolated across a gap the robot moved through is doubted and its
+/// matches retried from the other motion guesses (`[scan_matcher] retry_after_odometry_gap`),
+/// which keeps GMapping within its ACES target.
+#[test]
+fn odometry_dropouts_at_fast_turns_break_gmapping_only_without_the_gap_retries() {
+    let spec = FaultSpec::from_toml_str(
+        "[[fault]]\nkind = \"odometry_dropout\"\nat = \"turns\"\ncount = 3\nduration = 2.0\n",
+        "dropout.toml",
+    )
+    .unwrap();
+    // As `slam run --faults` reads it: the faults model the sensors, so the detections see
+    // them (the scan delay is estimated from the faulty odometry).
+    let opts = ReadOptions::default();
+    let mut faulty =
+        slam_io::read_raw(&require_dataset("bags/benchmark/aces.orig.bag"), &opts).unwrap();
+    let notes = slam_faults::apply(&mut faulty, &spec, 1).unwrap();
+    assert!(notes[0].contains("odometry_dropout"), "{notes:?}");
+    slam_io::prepare(&mut faulty, &opts).unwrap();
+    let pipe = "gmapping-heading-recovery.toml";
+    let with = relations_error(pipe, &[], &faulty);
+    let without = relations_error(pipe, &["scan_matcher.retry_after_odometry_gap=0"], &faulty);
+    eprintln!("{pipe}: ACES with dropouts {with:.4} m, without the gap retries {without:.4} m");
+    assert!(
+        with < 0.060,
+        "{pipe}: {with} m with the dropouts (target 0.060 m)"
+    );
+    assert!(
+        without > 0.3,
+        "the dropouts should break it without the retries: {without} m"
+    );
+}

@@ -290,3 +290,60 @@ fn intel_in_acquisition_order_agrees_better_with_the_relations() {
     .to_string();
     assert!(err.contains("header.seq"), "{err}");
 }
+
+/// A genuine corrected CARMEN log that prints every stamp as 1.01893e+09: read by stamp, all
+/// 395 scans got one odometry pose and the run processed one scan. With the stamps detected
+/// as unusable, the scans take the odometry their own lines carry, and Cartographer's
+/// trajectory agrees with the poses the log records (the corrected solution) to decimetres.
+#[test]
+fn a_log_whose_stamps_are_all_alike_is_read_in_file_order() {
+    let path = require_dataset("carmen/corrected/belgioioso-corrected.log.gz");
+    let log = read_log(&path, &ReadOptions::default()).unwrap();
+    let d = log
+        .detections
+        .iter()
+        .find(|d| d.quirk == "ignore_stamps")
+        .unwrap();
+    assert!(d.applied, "{}", d.note());
+    assert_eq!(log.scans.len(), 395);
+    assert!(
+        log.scans.windows(2).all(|w| w[1].stamp > w[0].stamp),
+        "a strictly increasing synthesized clock"
+    );
+    assert_eq!(log.recorded_poses.len(), 395);
+    let out = run(&pipeline("cartographer.toml"), &[], &log, 1).unwrap();
+    assert_eq!(out.trajectory.len(), 395);
+    let ate = slam_tests::ate_rmse(&log.recorded_poses, &out.trajectory);
+    let first = log.recorded_poses[0].pose;
+    let extent = log
+        .recorded_poses
+        .iter()
+        .map(|p| (p.pose.x - first.x).hypot(p.pose.y - first.y))
+        .fold(0.0, f64::max);
+    eprintln!(
+        "Belgioioso: Cartographer ATE {ate:.3} m against the recorded poses, which reach {extent:.1} m from the start"
+    );
+    assert!(
+        ate < 0.3,
+        "Cartographer ATE {ate} m against the recorded poses"
+    );
+    assert!(
+        extent > 10.0,
+        "the log's trajectory spans the building ({extent} m)"
+    );
+    // As recorded (stamps used), the same log gives the silently wrong result it used to.
+    let by_stamp = read_log(
+        &path,
+        &ReadOptions {
+            ignore_stamps: Detect::Off,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(
+        by_stamp
+            .scans
+            .iter()
+            .all(|s| s.stamp == by_stamp.scans[0].stamp)
+    );
+}

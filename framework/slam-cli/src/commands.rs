@@ -51,6 +51,13 @@ pub struct RunArgs {
     #[arg(long, value_name = "auto|on|off", default_value = "auto", num_args = 0..=1,
           require_equals = true, default_missing_value = "on")]
     pub acquisition_order: Detect,
+    /// Ignore the scan stamps of a CARMEN log: scans in file order, each with the odometry
+    /// its own line carries, on a clock synthesized from it. `auto` (default): when more than
+    /// 10 % of consecutive scans repeat the stamp before them (corrected logs that print every
+    /// stamp as 0; docs/evaluation.md); the flag alone means `on`.
+    #[arg(long, value_name = "auto|on|off", default_value = "auto", num_args = 0..=1,
+          require_equals = true, default_missing_value = "on")]
+    pub ignore_stamps: Detect,
     /// Where 180- and 360-beam scans point: `carmen` places them 1° (0.5°) apart from −90°
     /// as CARMEN's front laser records them, `declared` as the log says; `auto` (default):
     /// CARMEN's when the log declares a converter's π/(n − 1) spread over ±90°
@@ -78,7 +85,9 @@ pub struct RunArgs {
     #[arg(long)]
     pub relations: Option<PathBuf>,
     /// Evaluate against a ground-truth trajectory (TUM), stored in run.json. Simulated
-    /// inputs are evaluated against their own ground truth.
+    /// inputs are evaluated against their own ground truth. `recorded`: the robot poses the
+    /// log's laser lines carry (a corrected CARMEN log's trajectory, another system's
+    /// solution rather than independent ground truth).
     #[arg(long)]
     pub ground_truth: Option<PathBuf>,
     /// No progress bar and no summary line.
@@ -91,6 +100,9 @@ pub struct RunArgs {
     pub faults: Option<PathBuf>,
 }
 
+/// `--ground-truth` value that evaluates against the poses the log records with its scans.
+pub const RECORDED_POSES: &str = "recorded";
+
 pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
     let started = Instant::now();
     let (pipeline, registry) = resolve_pipeline(&a.pipeline, verbose)?;
@@ -102,12 +114,21 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
         acquisition_order: a.acquisition_order,
         beam_angles: a.beam_angles,
         scan_delay: parse_scan_delay(&a.scan_delay)?,
+        ignore_stamps: a.ignore_stamps,
     };
     let faults = match &a.faults {
         Some(f) => Some(slam_faults::FaultSpec::from_file(f).map_err(|e| e.to_string())?),
         None => None,
     };
     let mut input = crate::input::load(a.input.as_deref(), &read, a.seed, faults.as_ref())?;
+    if a.ground_truth.as_deref() == Some(Path::new(RECORDED_POSES))
+        && input.log.recorded_poses.is_empty()
+    {
+        return Err(format!(
+            "--ground-truth {RECORDED_POSES}: {} records no robot poses with its scans (CARMEN FLASER and ROBOTLASER1 lines do)",
+            input.spec
+        ));
+    }
     if let Some(o) = a.laser_offset {
         let was = input.log.laser_offset;
         input.log.notes.push(format!(
@@ -158,6 +179,7 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
         evaluation.add_relations(&output.trajectory, r, true, true, input.log.laser_offset)?;
     }
     let gt = match (&a.ground_truth, &input.ground_truth) {
+        (Some(p), _) if p.as_os_str() == RECORDED_POSES => Some(input.log.recorded_poses.clone()),
         (Some(p), _) => Some(slam_io::read_tum(p).map_err(|e| e.to_string())?),
         (None, Some(gt)) => Some(gt.clone()),
         _ => None,

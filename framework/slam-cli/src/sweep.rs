@@ -409,6 +409,8 @@ fn run_child(
     // The run's own record of its input's laser mounting (every `slam run` writes it).
     let laser_offset = crate::commands::laser_offset_in(&json, &json_path)?;
     let gt_path = match &run.ground_truth {
+        // The run wrote the log's recorded poses beside its trajectory.
+        Some(g) if g == slam_sweep::spec::RECORDED_POSES => Some(dir.join("ground_truth.tum")),
         Some(g) => Some(PathBuf::from(g)),
         None => Some(dir.join("ground_truth.tum")).filter(|p| p.exists()),
     };

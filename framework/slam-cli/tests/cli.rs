@@ -547,3 +547,55 @@ fn faults_are_injected_into_the_input_and_noted_in_run_json() {
         "{e}"
     );
 }
+
+/// `--ground-truth recorded` scores a run against the robot poses a CARMEN log's laser lines
+/// record, and refuses an input that records none.
+#[test]
+fn recorded_poses_are_a_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("corrected.log");
+    let mut text = String::new();
+    for i in 0..40 {
+        let (x, y, t) = (0.1 * i as f64, 0.02 * i as f64, 0.01 * i as f64);
+        // Robot pose and odometry alike: the odometry pipeline reproduces the recorded poses.
+        text += &format!("FLASER 3 1 2 3 {x} {y} {t} {x} {y} {t} {}.0 h 0\n", i + 1);
+    }
+    std::fs::write(&log, text).unwrap();
+    let out = dir.path().join("o");
+    run_ok(
+        slam()
+            .arg("run")
+            .arg(repo().join("pipelines/odometry.toml"))
+            .arg("--input")
+            .arg(&log)
+            .arg("--out")
+            .arg(&out)
+            .arg("--ground-truth")
+            .arg("recorded")
+            .arg("--quiet"),
+    );
+    let json = run_json(&out);
+    let ate = json["evaluation"]["ate"]["translation"]["rmse"]
+        .as_f64()
+        .expect("ATE in run.json");
+    assert!(
+        ate < 1e-6,
+        "odometry equal to the recorded poses: ATE {ate}"
+    );
+    assert_eq!(lines(&out.join("ground_truth.tum")), 40);
+    let e = run_err(
+        slam()
+            .arg("run")
+            .arg(repo().join("pipelines/odometry.toml"))
+            .arg("--input")
+            .arg("sim")
+            .arg("--max-scans")
+            .arg("5")
+            .arg("--out")
+            .arg(dir.path().join("sim"))
+            .arg("--ground-truth")
+            .arg("recorded"),
+    );
+    assert!(e.contains("records no robot poses"), "{e}");
+    assert_eq!(e.trim_end().lines().count(), 1, "{e}");
+}

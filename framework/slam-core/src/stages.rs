@@ -94,6 +94,20 @@ pub struct MatchResult {
 /// higher than the right one. Low matches are counted either way (`LOW_MATCH_RATIO`).
 pub const RETRY_BELOW_DEFAULT: f64 = 0.0;
 
+/// Default of the host's `[scan_matcher] retry_after_odometry_gap` key (s): a processed
+/// interval with an end interpolated across more than this many seconds without odometry,
+/// during which the robot moved more than [`GAP_MOTION`], is doubted, and its matches are also tried from the other motion guesses. Five times the
+/// 0.19-s period of ACES's odometry, the slowest of the benchmark logs; a 2-s dropout at one
+/// of ACES's fastest turns leaves its interpolated heading up to 0.3 rad off
+/// (docs/faults.md).
+pub const RETRY_AFTER_ODOMETRY_GAP_DEFAULT: f64 = 1.0;
+
+/// Motion across an odometry gap (m or rad) below which interpolating across it is trusted:
+/// linear interpolation is off by at most about that much, inside every matcher's window.
+/// Intel's odometry comes in bursts, with 268 gaps over 1 s by stamp, of median rotation
+/// 0.006 rad; 24 of them turn more than 0.1 rad.
+pub const GAP_MOTION: f64 = 0.1;
+
 /// A match scoring below this fraction of the median of the run's recent best scores is
 /// counted as low in `run.json` (`match_stats.low_matches`).
 pub const LOW_MATCH_RATIO: f64 = 0.5;

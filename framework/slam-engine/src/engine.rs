@@ -35,6 +35,10 @@ pub struct Stages {
     /// `[scan_matcher] retry_below`: a match scoring below this fraction of the run's recent
     /// median best score is retried from other motion guesses (`retry.rs`); 0 turns it off.
     pub retry_below: f64,
+    /// `[scan_matcher] retry_after_odometry_gap` (s): an interval with an end interpolated
+    /// across a longer odometry gap is doubted and retried like an implausible increment;
+    /// 0 turns it off.
+    pub retry_after_odometry_gap: f64,
 }
 
 impl Stages {
@@ -64,14 +68,19 @@ impl Stages {
             certify: false,
             fallback: None,
             retry_below: slam_core::stages::RETRY_BELOW_DEFAULT,
+            retry_after_odometry_gap: slam_core::stages::RETRY_AFTER_ODOMETRY_GAP_DEFAULT,
         })
     }
 
     /// Applies the host's own keys of the `[scan_matcher]` table
-    /// (`slam_pipeline::host_keys`): `retry_below`.
+    /// (`slam_pipeline::host_keys`): `retry_below`, `retry_after_odometry_gap`.
     pub fn apply_scan_matcher_keys(&mut self, host: &ParamValues) -> Result<(), String> {
         self.retry_below =
             host.get::<f64>("retry_below", slam_core::stages::RETRY_BELOW_DEFAULT)?;
+        self.retry_after_odometry_gap = host.get::<f64>(
+            "retry_after_odometry_gap",
+            slam_core::stages::RETRY_AFTER_ODOMETRY_GAP_DEFAULT,
+        )?;
         Ok(())
     }
 
@@ -338,7 +347,16 @@ pub fn run(
         let mut doubted = false;
         if k > 0 {
             let tracker = &stages.tracker;
-            doubted = guarded(label(StageKind::Tracker), || Ok(tracker.doubts(&motion)))?;
+            // An end of the interval interpolated across a gap in the odometry that the robot
+            // moved through is doubted too: the interpolation is a straight line where the
+            // robot may have turned.
+            let max_gap = stages.retry_after_odometry_gap;
+            let gap = max_gap > 0.0
+                && [last_stamp, raw.acquired].iter().any(|&t| {
+                    odom.interpolated_across_gap(t, max_gap, slam_core::stages::GAP_MOTION)
+                });
+            health.gaps += u64::from(gap);
+            doubted = gap || guarded(label(StageKind::Tracker), || Ok(tracker.doubts(&motion)))?;
             timed(&mut out.timings.tracker, || {
                 guarded(label(StageKind::Tracker), || {
                     tracker.predict(&motion, &mut poses)

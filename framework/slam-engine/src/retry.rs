@@ -37,8 +37,11 @@ pub(crate) struct MatchHealth {
     pub retried: u64,
     pub improved: u64,
     pub still_low: u64,
-    /// Processed intervals whose odometry the tracker doubted.
+    /// Processed intervals whose odometry the tracker doubted, or that an odometry gap spans.
     pub doubted: u64,
+    /// Processed intervals with an end interpolated across an odometry gap
+    /// (`[scan_matcher] retry_after_odometry_gap`).
+    pub gaps: u64,
     /// Final matches scoring below [`slam_core::stages::LOW_MATCH_RATIO`] of the usual.
     pub low: u64,
 }
@@ -81,6 +84,7 @@ impl MatchHealth {
             ("match_retries_improved".into(), self.improved as f64),
             ("match_retries_still_low".into(), self.still_low as f64),
             ("odometry_doubted".into(), self.doubted as f64),
+            ("odometry_gaps".into(), self.gaps as f64),
             ("low_matches".into(), self.low as f64),
         ]
     }

@@ -16,11 +16,17 @@
 //!   nothing usable, so it is the identity (with a note).
 //! * Odometry: the `ODOM` lines; without any, the odometry triple of `FLASER` or the robot
 //!   pose of `ROBOTLASER1`.
+//! * Stamps that cannot order the scans (more than 10 % of consecutive scans repeating the
+//!   stamp before them, as in corrected logs that print every stamp as 0) are ignored by default: scans keep file
+//!   order, with the odometry their own lines carry, on a clock synthesized from that
+//!   odometry ([`synthesized_interval`]).
+//! * The robot poses of `FLASER`/`ROBOTLASER1` are kept as [`Log::recorded_poses`] (a
+//!   corrected log's reference trajectory).
 //! * Ranges are kept as written. `nan`/`inf` tokens are errors: the format gives them no
 //!   meaning, so they mean the file is damaged.
 
-use crate::{Detect, IoError, LaserScan, Log, Odometry, ReadOptions};
-use slam_core::Pose2;
+use crate::{Detect, Detection, IoError, LaserScan, Log, Odometry, ReadOptions};
+use slam_core::{Pose2, StampedPose};
 use std::collections::BTreeMap;
 use std::f64::consts::{FRAC_PI_2, PI};
 use std::path::Path;
@@ -34,6 +40,9 @@ struct LaserLine {
     scan: LaserScan,
     /// Pose usable as odometry when there are no ODOM lines.
     odom: Option<Pose2>,
+    /// The robot pose the line records (FLASER's first triple, ROBOTLASER1's robot pose): in
+    /// a corrected log, the corrected pose.
+    robot: Option<Pose2>,
     /// Laser pose in the robot frame (ROBOTLASER1 only).
     offset: Option<Pose2>,
 }
@@ -145,7 +154,7 @@ fn parse_flaser(l: &Line<'_>, range_max: f32) -> Result<LaserLine, IoError> {
         )));
     }
     let ranges = l.ranges(2, n)?;
-    let _robot = l.pose(2 + n, "pose")?;
+    let robot = l.pose(2 + n, "pose")?;
     let odom = l.pose(5 + n, "odometry pose")?;
     Ok(LaserLine {
         scan: LaserScan {
@@ -158,6 +167,7 @@ fn parse_flaser(l: &Line<'_>, range_max: f32) -> Result<LaserLine, IoError> {
             ranges,
         },
         odom: Some(odom),
+        robot: Some(robot),
         offset: None,
     })
 }
@@ -222,6 +232,7 @@ fn parse_rawlaser(l: &Line<'_>) -> Result<LaserLine, IoError> {
     Ok(LaserLine {
         scan,
         odom: None,
+        robot: None,
         offset: None,
     })
 }
@@ -243,6 +254,7 @@ fn parse_robotlaser(l: &Line<'_>) -> Result<LaserLine, IoError> {
     Ok(LaserLine {
         scan,
         odom: Some(robot),
+        robot: Some(robot),
         offset: Some(robot.between(&laser)),
     })
 }
@@ -363,9 +375,26 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
     let laser = lasers.remove(laser_type).unwrap_or_default();
 
     let mut notes = Vec::new();
+    let mut laser = laser;
+    let stamps = StampOrder::of(&laser);
+    let ignore_stamps = match opts.ignore_stamps {
+        Detect::Off => false,
+        Detect::On => true,
+        Detect::Auto => !stamps.usable(),
+    };
+    let stamps_detection = stamps.detection(opts.ignore_stamps, ignore_stamps);
     let mut odom_source = "ODOM";
     let use_laser_pose = match opts.odom_topic.as_deref() {
-        None => odom_lines.is_empty(),
+        None => odom_lines.is_empty() || ignore_stamps,
+        Some("ODOM") if ignore_stamps => {
+            return Err(IoError::format(
+                path,
+                format!(
+                    "odom_topic ODOM: the scan stamps are ignored ({}), so ODOM lines cannot be matched to scans; use the odometry of {laser_type}",
+                    stamps_detection.evidence
+                ),
+            ));
+        }
         Some("ODOM") => false,
         Some(t) if t == laser_type => true,
         Some(t) => {
@@ -375,6 +404,47 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
             ));
         }
     };
+    if ignore_stamps {
+        if laser.iter().any(|l| l.odom.is_none()) {
+            return Err(IoError::format(
+                path,
+                format!(
+                    "the scan stamps cannot place the scans in the odometry stream ({}) and {laser_type} lines carry no odometry pose",
+                    stamps_detection.evidence
+                ),
+            ));
+        }
+        // File order is the recording order; the clock is synthesized from the motion.
+        let mut t = 0.0;
+        let mut previous: Option<Pose2> = None;
+        for l in laser.iter_mut() {
+            let pose = l.odom.expect("checked above");
+            if let Some(p) = previous {
+                t += synthesized_interval(&p.between(&pose));
+            }
+            previous = Some(pose);
+            l.scan.stamp = t;
+            l.scan.acquired = t;
+        }
+        if !odom_lines.is_empty() {
+            notes.push(format!(
+                "{} ODOM lines not used: with the stamps ignored they cannot be matched to the scans",
+                odom_lines.len()
+            ));
+        }
+        notes.push(format!(
+            "scan stamps replaced by a clock synthesized from the odometry (at least {SYNTHESIZED_MIN_INTERVAL} s per scan, at most {SYNTHESIZED_SPEED} m/s and rad/s): outputs carry these times"
+        ));
+    }
+    let recorded_poses: Vec<StampedPose> = laser
+        .iter()
+        .filter_map(|l| {
+            l.robot.map(|pose| StampedPose {
+                stamp: l.scan.stamp,
+                pose,
+            })
+        })
+        .collect();
     let mut odometry = if use_laser_pose {
         let v: Vec<Odometry> = laser
             .iter()
@@ -397,8 +467,13 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
             } else {
                 "robot pose"
             };
+            let why = if ignore_stamps {
+                "the stamps are ignored"
+            } else {
+                "no ODOM lines"
+            };
             notes.push(format!(
-                "no ODOM lines: odometry taken from the {which} of {laser_type}"
+                "{why}: odometry taken from the {which} of {laser_type}"
             ));
         }
         v
@@ -456,18 +531,33 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
     let scan_ranks: Vec<u64> = (0..scans.len() as u64).collect();
     let late = crate::log::late_in_recording_order(&scan_ranks, &scans);
     let apply = match opts.acquisition_order {
+        _ if ignore_stamps => false,
         Detect::Off => false,
         Detect::On => true,
         Detect::Auto => late > 0,
     };
-    let detections = vec![crate::log::acquisition_order_detection(
-        opts.acquisition_order,
-        apply,
-        Some(late),
-        scans.len(),
-        None,
-    )];
-    if apply {
+    let acquisition = if ignore_stamps {
+        Detection {
+            quirk: "acquisition_order".into(),
+            mode: opts.acquisition_order,
+            applied: false,
+            evidence: "the stamps are ignored: scans are in file order, their recording order"
+                .into(),
+            flag: "--acquisition-order=auto|on|off".into(),
+        }
+    } else {
+        crate::log::acquisition_order_detection(
+            opts.acquisition_order,
+            apply,
+            Some(late),
+            scans.len(),
+            None,
+        )
+    };
+    let detections = vec![stamps_detection, acquisition];
+    if ignore_stamps {
+        // Already in file order, stamped in it.
+    } else if apply {
         let (s, o, note) = crate::log::in_acquisition_order(
             scan_ranks
                 .into_iter()
@@ -494,5 +584,78 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
         laser_offset,
         notes,
         detections,
+        recorded_poses: {
+            let mut p = recorded_poses;
+            p.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
+            p
+        },
     })
+}
+
+/// The clock of a log whose stamps are ignored: each scan comes at least this many seconds
+/// after the one before...
+pub const SYNTHESIZED_MIN_INTERVAL: f64 = 1.0;
+/// ...and late enough that the odometry between them moves at most this fast (m/s and rad/s).
+pub const SYNTHESIZED_SPEED: f64 = 0.5;
+
+/// Seconds between two scans `motion` apart on the synthesized clock. The log's timing is
+/// lost, so the clock makes every step a walk: speeds stay below 0.5 m/s and 0.5 rad/s and
+/// change by at most that per second, well inside the trackers' motion limits (2 m/s² and
+/// 4 rad/s²), which can then doubt no step — rates that were never recorded are no evidence.
+/// Subsampled corrected logs step up to 3 m between scans; one synthesized second per scan
+/// made Cartographer's tracker clamp two of Örebro's steps and break the map.
+pub fn synthesized_interval(motion: &Pose2) -> f64 {
+    let by_travel = motion.norm() / SYNTHESIZED_SPEED;
+    let by_turn = motion.theta.abs() / SYNTHESIZED_SPEED;
+    SYNTHESIZED_MIN_INTERVAL.max(by_travel).max(by_turn)
+}
+
+/// Largest fraction of consecutive scans (in file order) that may repeat the stamp before
+/// them for the stamps to place scans in time. Some corrected CARMEN logs print every stamp
+/// as 0, or with six significant digits (all 1.01893e+09), so that no scan can be matched to
+/// odometry by time. Stamps that go back (Intel's late deliveries) are not counted: the
+/// acquisition order handles those.
+pub const REPEATED_STAMP_FRACTION: f64 = 0.1;
+
+/// How the scan stamps run in file order.
+struct StampOrder {
+    repeated: usize,
+    pairs: usize,
+    distinct: usize,
+}
+
+impl StampOrder {
+    fn of(laser: &[LaserLine]) -> StampOrder {
+        let mut sorted: Vec<f64> = laser.iter().map(|l| l.scan.stamp).collect();
+        sorted.sort_by(f64::total_cmp);
+        sorted.dedup();
+        StampOrder {
+            repeated: laser
+                .windows(2)
+                .filter(|w| w[1].scan.stamp == w[0].scan.stamp)
+                .count(),
+            pairs: laser.len().saturating_sub(1),
+            distinct: sorted.len(),
+        }
+    }
+
+    fn usable(&self) -> bool {
+        self.repeated as f64 <= REPEATED_STAMP_FRACTION * self.pairs as f64
+    }
+
+    fn detection(&self, mode: Detect, applied: bool) -> Detection {
+        Detection {
+            quirk: "ignore_stamps".into(),
+            mode,
+            applied,
+            evidence: format!(
+                "{} of {} consecutive scans repeat the stamp before them ({} distinct stamps); above {:.0} % the stamps cannot match scans to odometry by time",
+                self.repeated,
+                self.pairs,
+                self.distinct,
+                REPEATED_STAMP_FRACTION * 100.0
+            ),
+            flag: "--ignore-stamps=auto|on|off".into(),
+        }
+    }
 }

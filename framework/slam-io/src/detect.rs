@@ -289,6 +289,17 @@ pub fn scan_delay_detection(log: &Log, given: Option<f64>) -> (Detection, f64) {
     (detection, if applied { seconds } else { 0.0 })
 }
 
+/// The scan-delay detection when the log gives nothing to estimate it from (`why`).
+pub fn scan_delay_not_estimated(why: &str) -> Detection {
+    Detection {
+        quirk: "scan_delay".into(),
+        mode: Detect::Auto,
+        applied: false,
+        evidence: format!("not estimated: {why}"),
+        flag: "--scan-delay=auto|SECONDS".to_owned(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -79,6 +79,11 @@ pub struct ReadOptions {
     /// much earlier ([`LaserScan::acquired`]); outputs keep the stamps. `None` (the default):
     /// estimated from the log ([`detect::scan_delay_detection`]); `Some(0.0)` turns it off.
     pub scan_delay: Option<f64>,
+    /// Ignore the scan stamps: scans in file order, with the odometry their own laser lines
+    /// carry, on a clock synthesized from it (CARMEN `FLASER`/`ROBOTLASER1`). `Auto`: when
+    /// more than 10 % of consecutive scans repeat the stamp before them (corrected logs that print
+    /// every stamp as 0). Other formats' stamps are always used.
+    pub ignore_stamps: Detect,
 }
 
 impl ReadOptions {
@@ -90,6 +95,7 @@ impl ReadOptions {
             acquisition_order: Detect::Off,
             beam_angles: BeamAngles::Declared,
             scan_delay: Some(0.0),
+            ignore_stamps: Detect::Off,
             ..Default::default()
         }
     }
@@ -152,7 +158,20 @@ pub fn prepare(log: &mut Log, opts: &ReadOptions) -> Result<(), IoError> {
         ));
     }
     log.detections.push(twist);
-    let (delay, seconds) = detect::scan_delay_detection(log, opts.scan_delay);
+    let synthesized = log
+        .detections
+        .iter()
+        .any(|d| d.quirk == "ignore_stamps" && d.applied);
+    let (delay, seconds) = if synthesized && opts.scan_delay.is_none() {
+        (
+            detect::scan_delay_not_estimated(
+                "the stamps are ignored: the scans and their odometry come from the same lines",
+            ),
+            0.0,
+        )
+    } else {
+        detect::scan_delay_detection(log, opts.scan_delay)
+    };
     if delay.applied {
         for s in &mut log.scans {
             s.acquired -= seconds;
@@ -165,6 +184,9 @@ pub fn prepare(log: &mut Log, opts: &ReadOptions) -> Result<(), IoError> {
     // Detections first, so the user reads what was decided before what followed from it.
     let decided: Vec<String> = log.detections.iter().map(Detection::note).collect();
     log.notes.splice(0..0, decided);
+    if let Some(note) = sparse_scans_note(log) {
+        log.notes.push(note);
+    }
     truncate(log, opts.max_scans);
     Ok(())
 }
@@ -284,6 +306,46 @@ fn looks_like_carmen(bytes: &[u8]) -> bool {
                     | b"NEFF"
             )
         })
+}
+
+/// Median odometry motion between consecutive scans above which a log's scans count as far
+/// apart (m, rad): the default pipelines' local matchers expect scans a few centimetres and
+/// degrees apart, as the benchmark logs' 5–40 Hz lasers give them (ACES: 0.01 m, 0.01 rad).
+pub const SPARSE_SCAN_TRAVEL: f64 = 0.5;
+pub const SPARSE_SCAN_ROTATION: f64 = 0.25;
+
+/// A note when the scans are far apart by the odometry (subsampled logs such as the corrected
+/// CARMEN logs, 0.5–1 m apart): nothing is corrected, but the user should know that the
+/// matchers then work far outside what they were made for (docs/evaluation.md).
+fn sparse_scans_note(log: &Log) -> Option<String> {
+    let odometry = &log.odometry;
+    if log.scans.len() < 10 || odometry.is_empty() {
+        return None;
+    }
+    let nearest = |t: f64| {
+        let i = odometry
+            .partition_point(|o| o.stamp < t)
+            .min(odometry.len() - 1);
+        let j = i.saturating_sub(1);
+        if (odometry[j].stamp - t).abs() < (odometry[i].stamp - t).abs() {
+            odometry[j].pose
+        } else {
+            odometry[i].pose
+        }
+    };
+    let poses: Vec<slam_core::Pose2> = log.scans.iter().map(|s| nearest(s.acquired)).collect();
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let steps: Vec<slam_core::Pose2> = poses.windows(2).map(|w| w[0].between(&w[1])).collect();
+    let travel = median(steps.iter().map(|d| d.norm()).collect());
+    let rotation = median(steps.iter().map(|d| d.theta.abs()).collect());
+    (travel > SPARSE_SCAN_TRAVEL || rotation > SPARSE_SCAN_ROTATION).then(|| {
+        format!(
+            "the scans are far apart: median {travel:.2} m and {rotation:.2} rad of odometry between consecutive scans; the pipelines' local matchers expect a few centimetres and degrees (a subsampled log?), so expect them to drift (docs/evaluation.md)"
+        )
+    })
 }
 
 /// Applies [`ReadOptions::max_scans`] to a sorted log.

@@ -1,4 +1,4 @@
-use slam_core::Pose2;
+use slam_core::{Pose2, StampedPose};
 
 use crate::Detect;
 use crate::detect::Detection;
@@ -44,6 +44,10 @@ pub struct Log {
     pub notes: Vec<String>,
     /// Input quirks looked for, with what was found and done ([`crate::detect`]).
     pub detections: Vec<Detection>,
+    /// Robot poses the log records with its scans, by scan stamp (CARMEN `FLASER` and
+    /// `ROBOTLASER1`; empty for other formats). In a corrected log they are another SLAM
+    /// system's solution: a reference trajectory, not independent ground truth.
+    pub recorded_poses: Vec<StampedPose>,
 }
 
 /// Acquisition times of messages given in the order they were recorded, from stamps that are

@@ -427,6 +427,7 @@ pub(crate) fn assemble(
         laser_offset,
         notes,
         detections,
+        recorded_poses: Vec::new(),
     })
 }
 

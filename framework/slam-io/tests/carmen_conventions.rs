@@ -59,7 +59,10 @@ fn odom_lines_win_and_equal_stamps_keep_file_order() {
     let log = read(
         "ODOM 1 0 0 0 0 0 0 h 0\nODOM 2 0 0 0 0 0 0 h 0\n\
          FLASER 2 1 1 0 0 0 9 9 9 0 h 0\nFLASER 2 2 2 0 0 0 9 9 9 0 h 0\n",
-        &ReadOptions::default(),
+        &ReadOptions {
+            ignore_stamps: Detect::Off,
+            ..ReadOptions::default()
+        },
     );
     assert_eq!(
         log.odometry.iter().map(|o| o.pose.x).collect::<Vec<_>>(),
@@ -163,4 +166,119 @@ fn several_laser_types_need_a_choice() {
     let log = read_log(&p, &opts).unwrap();
     assert_eq!(log.scans[0].angle_increment, 1.5);
     assert!(log.odometry.is_empty());
+}
+
+/// A corrected log that prints every stamp as 0: FLASER lines with robot pose (first triple)
+/// and odometry (second triple), ODOM lines that cannot be matched to them.
+const ZERO_STAMPS: &str = "ODOM 5 5 5 0 0 0 0 h 0\n\
+    FLASER 2 1 1 0.1 0 0 0 0 0 0 h 0\n\
+    FLASER 2 2 2 0.2 0 0 3 0 0 0 h 0\n\
+    ODOM 6 6 6 0 0 0 0 h 0\n\
+    FLASER 2 3 3 0.3 0 0.5 3 0 2 0 h 0\n\
+    FLASER 2 4 4 0.4 0 0.5 3.1 0 2 0 h 0\n";
+
+#[test]
+fn unusable_stamps_are_ignored_with_the_odometry_of_the_laser_lines() {
+    let log = read(ZERO_STAMPS, &ReadOptions::default());
+    let d = log
+        .detections
+        .iter()
+        .find(|d| d.quirk == "ignore_stamps")
+        .expect("detection recorded");
+    assert!(d.applied, "{}", d.note());
+    assert!(
+        d.evidence.starts_with("3 of 3 consecutive scans repeat"),
+        "{}",
+        d.evidence
+    );
+    // File order, and the odometry each line carries.
+    let first_beam: Vec<f32> = log.scans.iter().map(|s| s.ranges[0]).collect();
+    assert_eq!(first_beam, vec![1.0, 2.0, 3.0, 4.0]);
+    let odom_x: Vec<f64> = log.odometry.iter().map(|o| o.pose.x).collect();
+    assert_eq!(odom_x, vec![0.0, 3.0, 3.0, 3.1]);
+    // The clock: at least 1 s per scan, at most 0.5 m/s and 0.5 rad/s.
+    let t: Vec<f64> = log.scans.iter().map(|s| s.stamp).collect();
+    let expect = [0.0, 6.0, 10.0, 11.0];
+    for (got, want) in t.iter().zip(expect) {
+        assert!(
+            (got - want).abs() < 1e-9,
+            "clock {t:?}, expected {expect:?}"
+        );
+    }
+    for (s, o) in log.scans.iter().zip(&log.odometry) {
+        assert_eq!((s.acquired, o.stamp), (s.stamp, s.stamp));
+    }
+    // The robot poses the lines record, on the same clock.
+    let recorded: Vec<(f64, f64)> = log
+        .recorded_poses
+        .iter()
+        .map(|p| (p.stamp, p.pose.x))
+        .collect();
+    assert_eq!(recorded.len(), 4);
+    assert_eq!(recorded[3].1, 0.4);
+    assert!((recorded[3].0 - 11.0).abs() < 1e-9);
+    let notes = log.notes.join(" | ");
+    assert!(notes.contains("2 ODOM lines not used"), "{notes}");
+    assert!(
+        notes.contains("scan delay") || notes.contains("scan_delay"),
+        "{notes}"
+    );
+}
+
+#[test]
+fn usable_stamps_are_kept_and_off_keeps_zero_stamps() {
+    let ordered = "ODOM 0 0 0 0 0 0 0.5 h 0\nFLASER 2 1 1 0 0 0 9 9 9 1.0 h 0\n\
+                   FLASER 2 1 1 0 0 0 9 9 9 2.0 h 0\nODOM 1 0 0 0 0 0 2.5 h 0\n";
+    let log = read(ordered, &ReadOptions::default());
+    let d = log
+        .detections
+        .iter()
+        .find(|d| d.quirk == "ignore_stamps")
+        .unwrap();
+    assert!(!d.applied, "{}", d.note());
+    assert_eq!(log.scans[1].stamp, 2.0);
+    assert_eq!(log.odometry.len(), 2, "ODOM lines used");
+    let off = read(
+        ZERO_STAMPS,
+        &ReadOptions {
+            ignore_stamps: Detect::Off,
+            ..ReadOptions::default()
+        },
+    );
+    assert!(off.scans.iter().all(|s| s.stamp == 0.0));
+    assert_eq!(off.odometry.len(), 2, "ODOM lines used as asked");
+}
+
+#[test]
+fn unusable_stamps_without_laser_odometry_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("raw.log");
+    std::fs::write(
+        &p,
+        "ODOM 0 0 0 0 0 0 0 h 0\n\
+         RAWLASER1 0 -1.5 3 1.5 50 0.01 0 2 1 1 0 0 h 0\n\
+         RAWLASER1 0 -1.5 3 1.5 50 0.01 0 2 1 1 0 0 h 0\n",
+    )
+    .unwrap();
+    let e = read_log(&p, &ReadOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("raw.log"), "{e}");
+    assert!(e.contains("RAWLASER1 lines carry no odometry pose"), "{e}");
+    assert!(!e.contains('\n'), "one line: {e}");
+}
+
+#[test]
+fn scans_far_apart_are_noted() {
+    let line = |i: usize, x: f64| format!("FLASER 2 1 1 {x} 0 0 {x} 0 0 {i}.0 h 0\n");
+    let far: String = (0..12).map(|i| line(i, i as f64)).collect();
+    let near: String = (0..12).map(|i| line(i, 0.01 * i as f64)).collect();
+    let note = |text: &str| {
+        read(text, &ReadOptions::default())
+            .notes
+            .iter()
+            .any(|n| n.starts_with("the scans are far apart: median 1.00 m"))
+    };
+    assert!(note(&far));
+    assert!(!note(&near));
 }

@@ -282,6 +282,7 @@ fn topic_options_are_checked() {
         acquisition_order: Detect::Off,
         beam_angles: BeamAngles::Declared,
         scan_delay: Some(0.0),
+        ignore_stamps: Detect::Off,
     };
     assert_eq!(read_log(&p, &opts).unwrap().scans.len(), 3);
 }

@@ -32,7 +32,8 @@ pub struct ResolvedStage {
 /// `[optimizer]` table has `certify` (record the optimality certificate of every optimisation in
 /// `run.json`) and `fallback` (an optimizer plugin run when a result is not certified; "" for
 /// none); the `[scan_matcher]` table has `retry_below` (a match scoring below that fraction of
-/// the run's recent median best score is retried from other motion guesses). A plugin
+/// the run's recent median best score is retried from other motion guesses) and
+/// `retry_after_odometry_gap` (an interval interpolated across a longer odometry gap is). A plugin
 /// parameter of the same name is shadowed by them.
 pub fn host_keys(kind: StageKind) -> Vec<ParamSpec> {
     match kind {
@@ -43,6 +44,12 @@ pub fn host_keys(kind: StageKind) -> Vec<ParamSpec> {
                 "Retry a match that scores below this fraction of the median of the run's recent best scores from the other motion guesses (constant velocity, raw odometry, no motion) and keep the best; 0 (default) turns it off: choosing by score alone broke Cartographer on ACES with stalled odometry (docs/faults.md)",
             )
             .range(0.0, 1.0),
+            ParamSpec::new(
+                "retry_after_odometry_gap",
+                slam_core::stages::RETRY_AFTER_ODOMETRY_GAP_DEFAULT,
+                "Seconds without odometry beyond which a processed interval interpolated across the gap is doubted and its matches are also tried from the other motion guesses (constant velocity, raw odometry, no motion), keeping the best; 0 turns it off (docs/faults.md)",
+            )
+            .range(0.0, 1e6),
         ],
         StageKind::Optimizer => vec![
             ParamSpec::new(
@@ -323,7 +330,7 @@ mod tests {
         let all = e.to_string();
         assert!(
             all.contains("pipe.toml:5:1: unknown key `sigmaa`")
-                && all.contains("valid keys: plugin, library, retry_below, sigma, steps"),
+                && all.contains("valid keys: plugin, library, retry_below, retry_after_odometry_gap, sigma, steps"),
             "{all}"
         );
         assert!(

@@ -117,6 +117,7 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimOutput, SimError> {
         laser_offset: cfg.laser_offset,
         notes: Vec::new(),
         detections: Vec::new(),
+        recorded_poses: Vec::new(),
     };
     Ok(SimOutput {
         log,

@@ -60,6 +60,10 @@ pub struct PipelineAxis {
     pub seeds: Vec<u64>,
 }
 
+/// `ground_truth` value that evaluates a log against the robot poses it records with its
+/// scans (a corrected CARMEN log's trajectory; `slam run --ground-truth recorded`).
+pub const RECORDED_POSES: &str = "recorded";
+
 /// One dataset axis value.
 #[derive(Clone, Debug)]
 pub struct DatasetAxis {
@@ -67,6 +71,7 @@ pub struct DatasetAxis {
     /// `sim`, `sim:WORLD`, or a resolved log path.
     pub input: String,
     pub relations: Option<PathBuf>,
+    /// A TUM file, or [`RECORDED_POSES`].
     pub ground_truth: Option<PathBuf>,
     pub max_scans: Option<usize>,
     /// `--odometry-direction-from-twist=on` (true) or `=off` (false); unset: detected.
@@ -356,7 +361,11 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
             loc.path(&r.input)?.to_string_lossy().into_owned()
         };
         let relations = r.relations.as_ref().map(|s| loc.path(s)).transpose()?;
-        let ground_truth = r.ground_truth.as_ref().map(|s| loc.path(s)).transpose()?;
+        // `recorded`: the poses the log records with its scans (`slam run --ground-truth`).
+        let ground_truth = match &r.ground_truth {
+            Some(s) if s.get_ref() == RECORDED_POSES => Some(PathBuf::from(RECORDED_POSES)),
+            other => other.as_ref().map(|s| loc.path(s)).transpose()?,
+        };
         if relations.is_some() && ground_truth.is_some() {
             return Err(loc.err(
                 d.span(),
@@ -561,6 +570,26 @@ mod tests {
     }
 
     const BASE: &str = "seeds = [1, 2]\n[[pipeline]]\nfile = \"p.toml\"\n[[dataset]]\ninput = \"sim:office\"\nmax_scans = 10\n";
+
+    #[test]
+    fn recorded_ground_truth_is_a_word_not_a_path() {
+        let base = BASE.replace("input = \"sim:office\"", "input = \".\"");
+        let s = parse(&base.replace(
+            "max_scans = 10\n",
+            "max_scans = 10\nground_truth = \"recorded\"\n",
+        ))
+        .unwrap();
+        assert_eq!(
+            s.datasets[0].ground_truth.as_deref(),
+            Some(Path::new(RECORDED_POSES))
+        );
+        let e = parse(&base.replace(
+            "max_scans = 10\n",
+            "max_scans = 10\nground_truth = \"recorded.tum\"\n",
+        ))
+        .unwrap_err();
+        assert!(e.contains("recorded.tum"), "{e}");
+    }
 
     #[test]
     fn a_valid_sweep_has_its_axes() {
