@@ -347,3 +347,29 @@ fn a_log_whose_stamps_are_all_alike_is_read_in_file_order() {
             .all(|s| s.stamp == by_stamp.scans[0].stamp)
     );
 }
+
+/// A log without odometry (the CCNY handheld Hokuyo demo): tinySLAM's travel gate cannot
+/// measure travel, so every scan is matched, as tinySLAM's own loop does. It used to
+/// process the first scan only and report the laser standing still.
+#[test]
+fn without_odometry_tinyslam_matches_every_scan() {
+    let log = read_log(
+        &require_dataset("bags/ccny_laser_scan_matcher_demo.bag"),
+        &ReadOptions {
+            max_scans: Some(60),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(log.odometry.is_empty(), "the demo bag has no odometry");
+    let out = run(&pipeline("tinyslam.toml"), &[], &log, 1).unwrap();
+    assert_eq!(out.processed_scans, 60);
+    let last = out.trajectory.last().unwrap().pose;
+    let moved = out
+        .trajectory
+        .iter()
+        .map(|p| (p.pose.x - out.trajectory[0].pose.x).hypot(p.pose.y - out.trajectory[0].pose.y))
+        .fold(0.0, f64::max);
+    eprintln!("CCNY, 60 scans: tinySLAM moved up to {moved:.3} m, last pose {last:?}");
+    assert!(moved > 0.05, "the matched laser moves ({moved} m)");
+}

@@ -26,6 +26,7 @@ slam_core::params! {
     pub struct OdometryParams {
         /// Translation since the last processed scan that triggers processing, metres; 0 turns
         /// the gate off. Default 0: tinySLAM (`ts_iterative_map_building`) processes every scan.
+        /// Without odometry this gate and `min_rotation` pass every scan.
         min_travel: f64 = 0.0, range(0.0, 100.0);
         /// Rotation since the last processed scan that triggers processing, radians; 0 turns
         /// the gate off. Default 0, as tinySLAM.
@@ -102,7 +103,13 @@ impl Tracker for OdometryTracker {
         if p.min_travel <= 0.0 && p.min_rotation <= 0.0 && p.min_interval <= 0.0 {
             return true;
         }
-        // Without odometry the gates see the motion the tracker would predict.
+        // Without odometry there is no travel to measure: the motion the tracker would
+        // predict starts at nothing and stays there until a scan is processed, so a travel
+        // gate would never open (tinySLAM processed 1 scan of the 360 of a log without
+        // odometry). Every scan is matched, as tinySLAM's own loop does without odometry.
+        if !motion.has_odometry {
+            return true;
+        }
         let inc = self.increment(motion);
         (p.min_travel > 0.0 && inc.norm() >= p.min_travel)
             || (p.min_rotation > 0.0 && normalize_angle(inc.theta).abs() >= p.min_rotation)
@@ -241,6 +248,18 @@ mod tests {
     }
 
     #[test]
+    fn without_odometry_every_scan_passes_the_travel_gates() {
+        let gated = OdometryTracker::new(OdometryParams {
+            min_travel: 0.2,
+            min_rotation: 0.1,
+            constant_velocity: false,
+            ..Default::default()
+        });
+        assert!(gated.should_process(&motion(None, 0.1, Pose2::IDENTITY, 0.0)));
+        assert!(!gated.should_process(&motion(Some(Pose2::IDENTITY), 0.1, Pose2::IDENTITY, 0.1)));
+    }
+
+    #[test]
     fn gates_process_every_scan_by_default_and_any_threshold_triggers() {
         let all = OdometryTracker::new(OdometryParams::default());
         assert!(all.should_process(&motion(Some(Pose2::IDENTITY), 0.0, Pose2::IDENTITY, 0.0)));
@@ -284,9 +303,10 @@ mod tests {
             1.0
         )));
 
-        // Without odometry the gate sees the constant-velocity prediction.
-        assert!(travel_only.should_process(&motion(None, 0.2, Pose2::new(0.3, 0.0, 0.0), 0.1)));
-        assert!(!travel_only.should_process(&motion(None, 0.1, Pose2::new(0.3, 0.0, 0.0), 0.1)));
+        // Without odometry the travel gate passes every scan: a gate on the constant-velocity
+        // prediction never opened after a first scan with no motion before it.
+        assert!(travel_only.should_process(&motion(None, 0.1, Pose2::IDENTITY, 0.0)));
+        assert!(travel_only.should_process(&motion(None, 0.1, Pose2::new(0.3, 0.0, 0.0), 0.1)));
     }
 
     #[test]
