@@ -89,11 +89,12 @@ fn without_the_motion_limits_the_stalls_break_cartographer() {
 /// Odometry that stops coming: 2 s without a message at ACES's three fastest turns (the fault
 /// sweep's `odometry_dropout`). The engine interpolates across the gap, a straight line
 /// through a 1.3-rad turn; GMapping's particles are drawn from it and on seed 1 the filter
-/// broke. An interval interpolated across a gap the robot moved through is doubted and its
-/// matches retried from the other motion guesses (`[scan_matcher] retry_after_odometry_gap`),
-/// which keeps GMapping within its ACES target.
+/// broke. With `[scan_matcher] retry_after_odometry_gap = 1.0` an interval interpolated
+/// across a gap the robot moved through is doubted and its matches retried from the other
+/// motion guesses, which keeps GMapping within its ACES target; it is off by default because
+/// it breaks Cartographer when a stall meets ACES's own odometry gap (docs/faults.md).
 #[test]
-fn odometry_dropouts_at_fast_turns_break_gmapping_only_without_the_gap_retries() {
+fn odometry_dropouts_at_fast_turns_break_gmapping_unless_gaps_are_retried() {
     let spec = FaultSpec::from_toml_str(
         "[[fault]]\nkind = \"odometry_dropout\"\nat = \"turns\"\ncount = 3\nduration = 2.0\n",
         "dropout.toml",
@@ -108,9 +109,15 @@ fn odometry_dropouts_at_fast_turns_break_gmapping_only_without_the_gap_retries()
     assert!(notes[0].contains("odometry_dropout"), "{notes:?}");
     slam_io::prepare(&mut faulty, &opts).unwrap();
     let pipe = "gmapping-heading-recovery.toml";
-    let with = relations_error(pipe, &[], &faulty);
-    let without = relations_error(pipe, &["scan_matcher.retry_after_odometry_gap=0"], &faulty);
-    eprintln!("{pipe}: ACES with dropouts {with:.4} m, without the gap retries {without:.4} m");
+    let with = relations_error(
+        pipe,
+        &["scan_matcher.retry_after_odometry_gap=1.0"],
+        &faulty,
+    );
+    let without = relations_error(pipe, &[], &faulty);
+    eprintln!(
+        "{pipe}: ACES with dropouts {with:.4} m with the gap retries, {without:.4} m without (the default)"
+    );
     assert!(
         with < 0.060,
         "{pipe}: {with} m with the dropouts (target 0.060 m)"

@@ -94,13 +94,20 @@ pub struct MatchResult {
 /// higher than the right one. Low matches are counted either way (`LOW_MATCH_RATIO`).
 pub const RETRY_BELOW_DEFAULT: f64 = 0.0;
 
-/// Default of the host's `[scan_matcher] retry_after_odometry_gap` key (s): a processed
-/// interval with an end interpolated across more than this many seconds without odometry,
-/// during which the robot moved more than [`GAP_MOTION`], is doubted, and its matches are also tried from the other motion guesses. Five times the
-/// 0.19-s period of ACES's odometry, the slowest of the benchmark logs; a 2-s dropout at one
-/// of ACES's fastest turns leaves its interpolated heading up to 0.3 rad off
+/// Default of the host's `[scan_matcher] retry_after_odometry_gap` key (s): 0, off. Set to
+/// `ODOMETRY_GAP` (1 s), a processed interval with an end interpolated across more than that
+/// many seconds without odometry, during which the robot moved more than [`GAP_MOTION`], is
+/// doubted and its matches are also tried from the other motion guesses. It kept GMapping
+/// whole under 2-s odometry dropouts at ACES's fastest turns (seed 1: 0.631 → 0.042 m) but
+/// broke Cartographer when a stall falls on ACES's own 2.95-s gap at 540 s (0.034 → 1.79 m):
+/// the best score chose a wrong guess there, as with score-only retries
 /// (docs/faults.md).
-pub const RETRY_AFTER_ODOMETRY_GAP_DEFAULT: f64 = 1.0;
+pub const RETRY_AFTER_ODOMETRY_GAP_DEFAULT: f64 = 0.0;
+
+/// The gap that `retry_after_odometry_gap` is measured at (s): five times the 0.19-s period of
+/// ACES's odometry, the slowest of the benchmark logs; a 2-s dropout at one of ACES's fastest
+/// turns leaves its interpolated heading up to 0.3 rad off.
+pub const ODOMETRY_GAP: f64 = 1.0;
 
 /// Motion across an odometry gap (m or rad) below which interpolating across it is trusted:
 /// linear interpolation is off by at most about that much, inside every matcher's window.

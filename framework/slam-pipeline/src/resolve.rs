@@ -47,7 +47,7 @@ pub fn host_keys(kind: StageKind) -> Vec<ParamSpec> {
             ParamSpec::new(
                 "retry_after_odometry_gap",
                 slam_core::stages::RETRY_AFTER_ODOMETRY_GAP_DEFAULT,
-                "Seconds without odometry beyond which a processed interval interpolated across the gap is doubted and its matches are also tried from the other motion guesses (constant velocity, raw odometry, no motion), keeping the best; 0 turns it off (docs/faults.md)",
+                "Seconds without odometry beyond which a processed interval interpolated across the gap (through which the odometry moved more than 0.1 m or 0.1 rad) is doubted and its matches are also tried from the other motion guesses (constant velocity, raw odometry, no motion), keeping the best; 0 (default) turns it off: 1 s kept GMapping whole under odometry dropouts at ACES's fastest turns but broke Cartographer where a stall met ACES's own gap (docs/faults.md)",
             )
             .range(0.0, 1e6),
         ],
