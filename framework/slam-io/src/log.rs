@@ -88,13 +88,45 @@ pub fn acquisition_times(stamps: &[f64]) -> Vec<f64> {
 /// order), timed by [`acquisition_times`]: each scan's `acquired` and each odometry sample's
 /// `stamp` become the estimate; scan stamps stay as recorded. Also returns a note saying how
 /// many of each were re-timed.
+/// Seconds by which a message may be stamped before one recorded earlier and still count as
+/// delivered late (Intel's scans: up to 0.9 s). Beyond it the stamp is broken: the corrected
+/// Intel CARMEN log holds 864 `ODOM` lines stamped 0 among its timed ones, and in recording
+/// order their zeros pulled every odometry time to 0 (0.3 m of odometry over 500 m driven).
+pub const MAX_DELIVERY_LAG: f64 = 10.0;
+
 pub(crate) fn in_acquisition_order(
     mut scans: Vec<(u64, LaserScan)>,
     mut odometry: Vec<(u64, Odometry)>,
 ) -> (Vec<LaserScan>, Vec<Odometry>, String) {
     scans.sort_by_key(|(rank, _)| *rank);
     odometry.sort_by_key(|(rank, _)| *rank);
-    let scan_times = acquisition_times(&scans.iter().map(|(_, s)| s.stamp).collect::<Vec<_>>());
+    // A stamp far earlier than one recorded before it is broken, not late: one such stamp
+    // would pull every earlier message's time down to it. Odometry samples with one are
+    // dropped; a scan's counts as the latest stamp before it.
+    let broken_odometry = {
+        let mut latest = f64::NEG_INFINITY;
+        let before = odometry.len();
+        odometry.retain(|(_, o)| {
+            let broken = o.stamp < latest - MAX_DELIVERY_LAG;
+            latest = latest.max(o.stamp);
+            !broken
+        });
+        before - odometry.len()
+    };
+    let mut latest = f64::NEG_INFINITY;
+    let scan_stamps: Vec<f64> = scans
+        .iter()
+        .map(|(_, s)| {
+            let t = if s.stamp < latest - MAX_DELIVERY_LAG {
+                latest
+            } else {
+                s.stamp
+            };
+            latest = latest.max(s.stamp);
+            t
+        })
+        .collect();
+    let scan_times = acquisition_times(&scan_stamps);
     let odom_times = acquisition_times(&odometry.iter().map(|(_, o)| o.stamp).collect::<Vec<_>>());
     let (n_scans, n_odom) = (scans.len(), odometry.len());
     let (mut scans_moved, mut odom_moved) = (0, 0);
@@ -116,9 +148,14 @@ pub(crate) fn in_acquisition_order(
             o
         })
         .collect();
-    let note = format!(
+    let mut note = format!(
         "acquisition order: scans and odometry in recording order, {scans_moved} of {n_scans} scans and {odom_moved} of {n_odom} odometry samples timed before their stamp (a later-recorded message has an earlier stamp); outputs keep the scans' stamps"
     );
+    if broken_odometry > 0 {
+        note.push_str(&format!(
+            "; {broken_odometry} odometry samples dropped, stamped more than {MAX_DELIVERY_LAG} s before a sample recorded earlier (broken stamps, e.g. 0)"
+        ));
+    }
     (scans, odometry, note)
 }
 
@@ -239,6 +276,54 @@ impl Log {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn broken_stamps_do_not_pull_the_acquisition_times_down() {
+        let scan = |stamp: f64| LaserScan {
+            stamp,
+            acquired: stamp,
+            angle_min: 0.0,
+            angle_increment: 0.1,
+            range_min: 0.0,
+            range_max: 10.0,
+            ranges: vec![1.0; 2],
+        };
+        let odom = |stamp: f64, x: f64| Odometry {
+            stamp,
+            pose: Pose2::new(x, 0.0, 0.0),
+            speed: None,
+        };
+        // Odometry at 30, 31, 32 s with a sample stamped 0 among them (a corrected log's
+        // junk line); the scan at 31.5 is late by 0.5 s after the one at 31.4.
+        let (scans, odometry, note) = in_acquisition_order(
+            (0..)
+                .zip([scan(30.5), scan(31.5), scan(31.4), scan(0.0)])
+                .collect(),
+            (0..)
+                .zip([
+                    odom(30.0, 0.0),
+                    odom(31.0, 1.0),
+                    odom(0.0, 9.0),
+                    odom(32.0, 2.0),
+                ])
+                .collect(),
+        );
+        let stamps: Vec<f64> = odometry.iter().map(|o| o.stamp).collect();
+        assert_eq!(
+            stamps,
+            vec![30.0, 31.0, 32.0],
+            "the junk sample is dropped: {note}"
+        );
+        assert!(note.contains("1 odometry samples dropped"), "{note}");
+        let acquired: Vec<f64> = scans.iter().map(|s| s.acquired).collect();
+        assert_eq!(acquired[0], 30.5);
+        assert!(acquired[1] <= 31.4 && acquired[2] <= 31.4, "{acquired:?}");
+        assert_eq!(
+            acquired[3], 31.5,
+            "a broken scan stamp counts as the latest before it"
+        );
+        assert_eq!(scans[3].stamp, 0.0, "outputs keep the stamp");
+    }
 
     #[test]
     fn carmen_beam_angles_change_only_180_and_360_beam_scans() {
