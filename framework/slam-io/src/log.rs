@@ -277,17 +277,21 @@ impl Log {
 mod tests {
     use super::*;
 
-    #[test]
-    fn broken_stamps_do_not_pull_the_acquisition_times_down() {
-        let scan = |stamp: f64| LaserScan {
+    /// A two-beam scan stamped (and taken) at `stamp`.
+    fn scan(stamp: f64) -> LaserScan {
+        LaserScan {
             stamp,
             acquired: stamp,
             angle_min: 0.0,
             angle_increment: 0.1,
             range_min: 0.0,
             range_max: 10.0,
-            ranges: vec![1.0; 2],
-        };
+            ranges: vec![1.0, 1.0],
+        }
+    }
+
+    #[test]
+    fn broken_stamps_do_not_pull_the_acquisition_times_down() {
         let odom = |stamp: f64, x: f64| Odometry {
             stamp,
             pose: Pose2::new(x, 0.0, 0.0),
@@ -392,15 +396,6 @@ mod tests {
 
     #[test]
     fn acquisition_order_follows_the_recording_rank_and_keeps_scan_stamps() {
-        let scan = |stamp: f64| LaserScan {
-            stamp,
-            acquired: stamp,
-            angle_min: 0.0,
-            angle_increment: 0.1,
-            range_min: 0.0,
-            range_max: 10.0,
-            ranges: vec![1.0, 1.0],
-        };
         // Sorted by stamp the delayed scan (rank 1, stamp 0.9) would come last.
         let scans = vec![
             (0, scan(0.0)),
