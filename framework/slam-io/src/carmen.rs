@@ -335,7 +335,7 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
             if !lasers.contains_key(t) {
                 return Err(IoError::format(
                     path,
-                    format!("scan_topic {t}: the log has no {t} lines"),
+                    format!("--scan-topic {t}: the log has no {t} lines"),
                 ));
             }
             t
@@ -344,7 +344,7 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
             return Err(IoError::format(
                 path,
                 format!(
-                    "scan_topic {t} is not a CARMEN laser message (FLASER, ROBOTLASER1, RAWLASER1)"
+                    "--scan-topic {t} is not a CARMEN laser message (FLASER, ROBOTLASER1, RAWLASER1)"
                 ),
             ));
         }
@@ -365,7 +365,7 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
                 return Err(IoError::format(
                     path,
                     format!(
-                        "several laser message types ({}); choose one with scan_topic",
+                        "several laser message types ({}); choose one with --scan-topic",
                         v.join(", ")
                     ),
                 ));
@@ -390,7 +390,7 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
             return Err(IoError::format(
                 path,
                 format!(
-                    "odom_topic ODOM: the scan stamps are ignored ({}), so ODOM lines cannot be matched to scans; use the odometry of {laser_type}",
+                    "--odom-topic ODOM: the scan stamps are ignored ({}), so ODOM lines cannot be matched to scans; use the odometry of {laser_type}",
                     stamps_detection.evidence
                 ),
             ));
@@ -400,7 +400,7 @@ pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log,
         Some(t) => {
             return Err(IoError::format(
                 path,
-                format!("odom_topic {t}: use ODOM or the laser message type {laser_type}"),
+                format!("--odom-topic {t}: use ODOM or the laser message type {laser_type}"),
             ));
         }
     };

@@ -198,7 +198,7 @@ pub(crate) fn assemble(
             opts.scan_topic.as_deref(),
             Kind::Scan,
             "sensor_msgs/LaserScan",
-            "scan_topic",
+            "--scan-topic",
         )?
         .ok_or_else(|| {
             IoError::format(
@@ -211,7 +211,7 @@ pub(crate) fn assemble(
         opts.odom_topic.as_deref(),
         Kind::Odom,
         "nav_msgs/Odometry",
-        "odom_topic",
+        "--odom-topic",
     )?;
 
     let mut col = col;
