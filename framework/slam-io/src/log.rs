@@ -88,6 +88,19 @@ pub fn acquisition_times(stamps: &[f64]) -> Vec<f64> {
 /// order), timed by [`acquisition_times`]: each scan's `acquired` and each odometry sample's
 /// `stamp` become the estimate; scan stamps stay as recorded. Also returns a note saying how
 /// many of each were re-timed.
+/// Each stamp in recording order with whether it is broken (more than [`MAX_DELIVERY_LAG`]
+/// before the latest stamp recorded before it); a broken one is replaced by that latest stamp.
+fn unbroken_stamps(stamps: impl Iterator<Item = f64>) -> Vec<(f64, bool)> {
+    let mut latest = f64::NEG_INFINITY;
+    stamps
+        .map(|t| {
+            let broken = t < latest - MAX_DELIVERY_LAG;
+            latest = latest.max(t);
+            if broken { (latest, true) } else { (t, false) }
+        })
+        .collect()
+}
+
 /// Seconds by which a message may be stamped before one recorded earlier and still count as
 /// delivered late (Intel's scans: up to 0.9 s). Beyond it the stamp is broken: the corrected
 /// Intel CARMEN log holds 864 `ODOM` lines stamped 0 among its timed ones, and in recording
@@ -103,28 +116,18 @@ pub(crate) fn in_acquisition_order(
     // A stamp far earlier than one recorded before it is broken, not late: one such stamp
     // would pull every earlier message's time down to it. Odometry samples with one are
     // dropped; a scan's counts as the latest stamp before it.
-    let broken_odometry = {
-        let mut latest = f64::NEG_INFINITY;
-        let before = odometry.len();
-        odometry.retain(|(_, o)| {
-            let broken = o.stamp < latest - MAX_DELIVERY_LAG;
-            latest = latest.max(o.stamp);
-            !broken
-        });
-        before - odometry.len()
-    };
-    let mut latest = f64::NEG_INFINITY;
-    let scan_stamps: Vec<f64> = scans
-        .iter()
-        .map(|(_, s)| {
-            let t = if s.stamp < latest - MAX_DELIVERY_LAG {
-                latest
-            } else {
-                s.stamp
-            };
-            latest = latest.max(s.stamp);
-            t
-        })
+    let checked = unbroken_stamps(odometry.iter().map(|(_, o)| o.stamp));
+    let before = odometry.len();
+    let odometry: Vec<(u64, Odometry)> = odometry
+        .into_iter()
+        .zip(checked)
+        .filter(|(_, (_, broken))| !broken)
+        .map(|(o, _)| o)
+        .collect();
+    let broken_odometry = before - odometry.len();
+    let scan_stamps: Vec<f64> = unbroken_stamps(scans.iter().map(|(_, s)| s.stamp))
+        .into_iter()
+        .map(|(t, _)| t)
         .collect();
     let scan_times = acquisition_times(&scan_stamps);
     let odom_times = acquisition_times(&odometry.iter().map(|(_, o)| o.stamp).collect::<Vec<_>>());
