@@ -1,7 +1,7 @@
 //! The subcommands.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::{Instant, SystemTime};
 
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -11,6 +11,7 @@ use slam_io::{BeamAngles, Detect, ReadOptions};
 
 use crate::PipelineArgs;
 use crate::assemble::{build_stages, resolve_pipeline};
+use crate::failure::Failure;
 use crate::report::{self, Evaluation};
 
 #[derive(Args, Clone, Debug)]
@@ -93,6 +94,9 @@ pub struct RunArgs {
     /// No progress bar and no summary line.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Print run.json's summary on stdout as JSON (also written to the output directory).
+    #[arg(long)]
+    pub json: bool,
     /// Inject the faults of this file into the input (odometry stalls, dropped scans, ...;
     /// docs/faults.md), seeded by --seed. Ground truth is left as it is; run.json notes say
     /// what was done.
@@ -103,9 +107,52 @@ pub struct RunArgs {
 /// `--ground-truth` value that evaluates against the poses the log records with its scans.
 pub const RECORDED_POSES: &str = "recorded";
 
-pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
+/// `slam run`. The output directory is cleared of an earlier run's files before anything
+/// else, and a run that fails there leaves a `run.json` that says so (`"status": "failed"`).
+pub fn run(a: &RunArgs, verbose: bool) -> Result<(), Failure> {
+    let provenance = report::Provenance::new(SystemTime::now());
+    let mut out_dir = a.out.clone();
+    if let Some(dir) = &out_dir {
+        report::clear_outputs(dir)?;
+    }
+    let result = run_into(a, verbose, &provenance, &mut out_dir);
+    if let (Err(f), Some(dir)) = (&result, &out_dir)
+        && dir.is_dir()
+    {
+        // The error itself is what the user needs; a failure to record it is secondary.
+        if let Err(e) = report::write_failed_run_json(dir, &provenance, f.message()) {
+            eprintln!("warning: {e}");
+        }
+    }
+    result
+}
+
+fn run_into(
+    a: &RunArgs,
+    verbose: bool,
+    provenance: &report::Provenance,
+    out_dir: &mut Option<PathBuf>,
+) -> Result<(), Failure> {
     let started = Instant::now();
     let (pipeline, registry) = resolve_pipeline(&a.pipeline, verbose)?;
+    require_files(&[
+        ("--relations", a.relations.as_deref()),
+        (
+            "--ground-truth",
+            a.ground_truth
+                .as_deref()
+                .filter(|g| g.as_os_str() != RECORDED_POSES),
+        ),
+    ])?;
+    let dir = match out_dir.clone() {
+        Some(d) => d,
+        None => {
+            let d = PathBuf::from("out").join(sanitize(&pipeline.name));
+            report::clear_outputs(&d)?;
+            *out_dir = Some(d.clone());
+            d
+        }
+    };
     let read = ReadOptions {
         scan_topic: a.scan_topic.clone(),
         odom_topic: a.odom_topic.clone(),
@@ -113,7 +160,7 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
         direction_from_twist: a.odometry_direction_from_twist,
         acquisition_order: a.acquisition_order,
         beam_angles: a.beam_angles,
-        scan_delay: parse_scan_delay(&a.scan_delay)?,
+        scan_delay: parse_scan_delay(&a.scan_delay).map_err(Failure::Usage)?,
         ignore_stamps: a.ignore_stamps,
     };
     let faults = match &a.faults {
@@ -124,10 +171,10 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
     if a.ground_truth.as_deref() == Some(Path::new(RECORDED_POSES))
         && input.log.recorded_poses.is_empty()
     {
-        return Err(format!(
+        return Err(Failure::Runtime(format!(
             "--ground-truth {RECORDED_POSES}: {} records no robot poses with its scans (CARMEN FLASER and ROBOTLASER1 lines do)",
             input.spec
-        ));
+        )));
     }
     if let Some(o) = a.laser_offset {
         let was = input.log.laser_offset;
@@ -142,10 +189,7 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
             eprintln!("note: {note}");
         }
     }
-    let out_dir = a
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("out").join(sanitize(&pipeline.name)));
+    let out_dir = dir;
     std::fs::create_dir_all(&out_dir).map_err(|e| format!("{}: {e}", out_dir.display()))?;
     let mut stages = build_stages(&pipeline, &registry, a.seed)?;
 
@@ -170,7 +214,14 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
     let t_run = Instant::now();
     let result = slam_engine::run(&input.log, &mut stages, Some(&progress));
     bar.finish_and_clear();
-    let output = result.map_err(|e| format!("{}: {e}", input.spec))?;
+    let output = result.map_err(|e| {
+        let message = format!("{}: {e}", input.spec);
+        if e.plugin_failed {
+            Failure::Plugin(message)
+        } else {
+            Failure::Runtime(message)
+        }
+    })?;
     let run_wall = t_run.elapsed().as_secs_f64();
 
     // Evaluation against whatever ground truth is at hand.
@@ -189,16 +240,31 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), String> {
         if let Err(e) = evaluation.add_ground_truth(gt, &output.trajectory, 1.0)
             && evaluation.ate.is_none()
         {
-            return Err(e);
+            return Err(e.into());
         }
     }
 
     let files = report::write_outputs(&out_dir, &output, gt.as_deref())?;
     let summary = report::RunReport::new(
-        &pipeline, &registry, a.seed, &input, &output, evaluation, run_wall, started, &files,
+        provenance.clone(),
+        &pipeline,
+        &registry,
+        a.seed,
+        &input,
+        &output,
+        evaluation,
+        run_wall,
+        started,
+        &files,
     );
     let span = summary.input.duration_s;
     report::write_run_json(&out_dir, &summary)?;
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?
+        );
+    }
     if !a.quiet {
         let mut line = format!(
             "{}: {} scans ({} processed) in {:.1} s, {:.1}x real time",
@@ -253,6 +319,9 @@ pub struct PluginsArgs {
     /// Also load this plugin library (repeatable).
     #[arg(long = "library", value_name = "PATH")]
     pub libraries: Vec<PathBuf>,
+    /// Machine-readable: a JSON array of plugins with their parameters.
+    #[arg(long)]
+    pub json: bool,
 }
 
 pub fn plugins(a: &PluginsArgs, verbose: bool) -> Result<(), String> {
@@ -261,6 +330,13 @@ pub fn plugins(a: &PluginsArgs, verbose: bool) -> Result<(), String> {
         registry
             .load_library(l, verbose)
             .map_err(|e| e.to_string())?;
+    }
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&plugins_json(&registry)).map_err(|e| e.to_string())?
+        );
+        return Ok(());
     }
     for kind in StageKind::ALL {
         println!("[{}]  ({kind})", kind.table());
@@ -302,17 +378,36 @@ pub enum VariantArg {
     Both,
 }
 
+#[derive(Copy, Clone, Debug, ValueEnum)]
+pub enum AlignArg {
+    None,
+    Origin,
+    Se2,
+    Sim2,
+    Scale,
+}
+
+impl From<AlignArg> for slam_eval::Alignment {
+    fn from(a: AlignArg) -> Self {
+        use slam_eval::Alignment::*;
+        match a {
+            AlignArg::None => None,
+            AlignArg::Origin => Origin,
+            AlignArg::Se2 => Rigid,
+            AlignArg::Sim2 => Similarity,
+            AlignArg::Scale => ScaleOnly,
+        }
+    }
+}
+
 #[derive(Args, Clone, Debug)]
+#[command(group(clap::ArgGroup::new("reference").required(true).args(["relations", "ground_truth"])))]
 pub struct EvalArgs {
     /// Trajectory to evaluate (TUM format).
     #[arg(long)]
     pub trajectory: PathBuf,
     /// Relations file (Kümmerle et al. 2009).
-    #[arg(
-        long,
-        conflicts_with = "ground_truth",
-        required_unless_present = "ground_truth"
-    )]
+    #[arg(long)]
     pub relations: Option<PathBuf>,
     /// Ground-truth trajectory (TUM format) for ATE and RPE.
     #[arg(long)]
@@ -323,6 +418,16 @@ pub struct EvalArgs {
     /// RPE delta in metres of travel.
     #[arg(long, default_value_t = 1.0)]
     pub rpe_delta: f64,
+    /// How the trajectory is aligned to the ground truth before ATE (evo's flags): `se2`
+    /// (default; evo `--align`, the TUM tool's Horn alignment: a SLAM trajectory's frame is
+    /// arbitrary, its scale is not), `sim2` (evo `--align --correct_scale`), `origin` (evo
+    /// `--align_origin`), `scale` (evo `--correct_scale`), `none`. RPE is unchanged by a rigid
+    /// alignment; `sim2` and `scale` also rescale it. Relations need no alignment.
+    #[arg(long, value_enum, default_value_t = AlignArg::Se2, requires = "ground_truth")]
+    pub align: AlignArg,
+    /// Fit the alignment on the first N matched poses only (evo `--n_to_align`).
+    #[arg(long, value_name = "N", requires = "ground_truth", value_parser = clap::value_parser!(u64).range(1..))]
+    pub align_first: Option<u64>,
     /// The laser's pose on the robot base, `X,Y,THETA` (m, m, rad): relations are motions of
     /// the laser, the trajectory's poses are of the base. Default: the `input.laser_offset`
     /// of the `run.json` beside the trajectory, else none.
@@ -381,7 +486,24 @@ pub fn laser_offset_in(run_json: &serde_json::Value, path: &Path) -> Result<Opti
         .map_err(|e| format!("{}: input.laser_offset: {e}", path.display()))
 }
 
+/// Refuses, before any work, files named on the command line that are not there.
+fn require_files(files: &[(&str, Option<&Path>)]) -> Result<(), String> {
+    for (flag, path) in files {
+        if let Some(p) = path
+            && !p.exists()
+        {
+            return Err(slam_core::datasets::missing_file(flag, p));
+        }
+    }
+    Ok(())
+}
+
 pub fn eval(a: &EvalArgs) -> Result<(), String> {
+    require_files(&[
+        ("--trajectory", Some(&a.trajectory)),
+        ("--relations", a.relations.as_deref()),
+        ("--ground-truth", a.ground_truth.as_deref()),
+    ])?;
     let traj = slam_io::read_tum(&a.trajectory).map_err(|e| e.to_string())?;
     let mut ev = Evaluation::default();
     if let Some(r) = &a.relations {
@@ -395,7 +517,13 @@ pub fn eval(a: &EvalArgs) -> Result<(), String> {
     }
     if let Some(g) = &a.ground_truth {
         let gt = slam_io::read_tum(g).map_err(|e| e.to_string())?;
-        ev.add_ground_truth(&gt, &traj, a.rpe_delta)?;
+        ev.add_ground_truth_aligned(
+            &gt,
+            &traj,
+            a.rpe_delta,
+            a.align.into(),
+            a.align_first.map(|n| n as usize),
+        )?;
     }
     if a.json {
         println!(
@@ -417,4 +545,45 @@ pub fn eval(a: &EvalArgs) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// `slam plugins --json`: every plugin, in stage order then by name, with its parameters
+/// (defaults and ranges as `slam check` applies them).
+fn plugins_json(registry: &Registry) -> serde_json::Value {
+    let mut list: Vec<_> = registry.plugins().collect();
+    list.sort_by_key(|(i, _)| {
+        (
+            StageKind::ALL.iter().position(|k| *k == i.kind),
+            i.name.clone(),
+        )
+    });
+    let plugins: Vec<serde_json::Value> = list
+        .into_iter()
+        .map(|(info, origin)| {
+            let params: Vec<serde_json::Value> = info
+                .params
+                .iter()
+                .map(|p| {
+                    serde_json::json!({
+                        "name": p.name,
+                        "type": p.kind.to_string(),
+                        "default": report::json_value(&p.default),
+                        "min": p.min,
+                        "max": p.max,
+                        "choices": p.choices,
+                        "doc": p.doc,
+                    })
+                })
+                .collect();
+            serde_json::json!({
+                "stage": info.kind.table(),
+                "name": info.name,
+                "version": info.version,
+                "origin": origin.to_string(),
+                "summary": info.summary,
+                "params": params,
+            })
+        })
+        .collect();
+    serde_json::Value::Array(plugins)
 }

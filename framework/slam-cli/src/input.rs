@@ -46,7 +46,11 @@ pub fn load(
         let sim = slam_sim::simulate(&cfg).map_err(|e| e.to_string())?;
         (sim.log, Some(sim.ground_truth))
     } else {
-        let log = read_raw(&PathBuf::from(&spec), read).map_err(|e| e.to_string())?;
+        let path = PathBuf::from(&spec);
+        if !path.exists() {
+            return Err(slam_core::datasets::missing_file("--input", &path));
+        }
+        let log = read_raw(&path, read).map_err(|e| e.to_string())?;
         (log, None)
     };
     if let Some(f) = faults {

@@ -3,6 +3,7 @@
 mod assemble;
 mod commands;
 mod conformance;
+mod failure;
 mod input;
 mod new_plugin;
 mod optimize;
@@ -13,13 +14,30 @@ mod sweep;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, CommandFactory, Parser, Subcommand};
+
+use failure::Failure;
+
+/// The commit this binary was built from (`git describe`; "-modified" when the tree had
+/// uncommitted changes).
+pub const COMMIT: &str = git_version::git_version!(
+    args = ["--always", "--dirty=-modified", "--abbrev=12"],
+    fallback = "not built from a git checkout"
+);
+
+/// The crate version and the commit, as `slam -V` prints it and run.json records it.
+pub fn version() -> &'static str {
+    static VERSION: std::sync::LazyLock<String> =
+        std::sync::LazyLock::new(|| format!("{} ({COMMIT})", env!("CARGO_PKG_VERSION")));
+    VERSION.as_str()
+}
 
 #[derive(Parser)]
 #[command(
     name = "slam",
-    version,
-    about = "Plugin-based 2D laser SLAM: run, check and evaluate pipelines"
+    version = version(),
+    about = "Plugin-based 2D laser SLAM: run, check and evaluate pipelines",
+    after_help = failure::EXIT_STATUS_HELP
 )]
 struct Cli {
     /// Print full details of errors (e.g. abi_stable's layout report for an incompatible plugin).
@@ -64,35 +82,81 @@ enum Command {
     /// Create an out-of-tree plugin crate: a working stage, its parameters, the cdylib export
     /// and a test that runs the conformance checks on it.
     NewPlugin(new_plugin::NewPluginArgs),
+    /// Print a shell completion script, e.g. `slam completions bash > ~/.local/share/bash-completion/completions/slam`.
+    Completions { shell: clap_complete::Shell },
+}
+
+impl Command {
+    /// What the command was doing, for the one line that reports an internal error.
+    fn activity(&self) -> String {
+        let pipeline = |p: &PipelineArgs| p.pipeline.display().to_string();
+        match self {
+            Command::Run(a) => format!(
+                "running {} on {}",
+                pipeline(&a.pipeline),
+                a.input.as_deref().unwrap_or("sim")
+            ),
+            Command::Check(a) => format!("checking {}", pipeline(a)),
+            Command::Plugins(_) => "listing plugins".to_owned(),
+            Command::Eval(a) => format!("evaluating {}", a.trajectory.display()),
+            Command::Conformance(_) => "checking plugins' conformance".to_owned(),
+            Command::Sweep(a) => format!("running the sweep {}", a.sweep.display()),
+            Command::Report(_) => "writing the sweep report".to_owned(),
+            Command::Optimize(a) => format!("optimising {}", a.graph.display()),
+            Command::NewPlugin(_) => "creating a plugin crate".to_owned(),
+            Command::Completions { .. } => "printing completions".to_owned(),
+        }
+    }
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    // Panics inside stages are reported as errors naming the plugin; the default hook would
-    // also print them, so it stays quiet unless asked.
-    if !cli.verbose {
-        std::panic::set_hook(Box::new(|_| {}));
+    // Output piped into `head` ends the process quietly, as for other Unix tools, instead of
+    // making every print fail.
+    // SAFETY: restoring a signal's default disposition before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
-    let result = match cli.command {
-        Command::Run(a) => commands::run(&a, cli.verbose),
-        Command::Check(a) => commands::check(&a, cli.verbose),
-        Command::Plugins(a) => commands::plugins(&a, cli.verbose),
-        Command::Eval(a) => commands::eval(&a),
-        Command::Conformance(a) => match conformance::conformance(&a, cli.verbose) {
-            Ok(true) => Ok(()),
-            Ok(false) => return ExitCode::from(1),
-            Err(e) => Err(e),
-        },
-        Command::Sweep(a) => sweep::sweep(&a, cli.verbose),
-        Command::Report(a) => sweep::report(&a),
-        Command::Optimize(a) => optimize::optimize(&a, cli.verbose),
-        Command::NewPlugin(a) => new_plugin::run(&a),
-    };
+    let cli = Cli::parse();
+    failure::install_panic_hook(cli.verbose);
+    let activity = cli.command.activity();
+    let verbose = cli.verbose;
+    let result = std::panic::catch_unwind(move || dispatch(cli.command, verbose));
     match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(2)
+        Ok(Ok(())) => ExitCode::SUCCESS,
+        Ok(Err(f)) => {
+            eprintln!("error: {}", f.message());
+            ExitCode::from(f.status())
+        }
+        Err(_) => {
+            eprintln!(
+                "error: internal error while {activity}: {} (slam {}; please report it)",
+                failure::last_panic(),
+                version()
+            );
+            ExitCode::from(failure::EXIT_INTERNAL)
+        }
+    }
+}
+
+fn dispatch(command: Command, verbose: bool) -> Result<(), Failure> {
+    match command {
+        Command::Run(a) => commands::run(&a, verbose),
+        Command::Check(a) => Ok(commands::check(&a, verbose)?),
+        Command::Plugins(a) => Ok(commands::plugins(&a, verbose)?),
+        Command::Eval(a) => Ok(commands::eval(&a)?),
+        Command::Conformance(a) => match conformance::conformance(&a, verbose)? {
+            true => Ok(()),
+            false => Err(Failure::Runtime(
+                "some plugins do not conform (see the report above)".to_owned(),
+            )),
+        },
+        Command::Sweep(a) => Ok(sweep::sweep(&a, verbose)?),
+        Command::Report(a) => Ok(sweep::report(&a)?),
+        Command::Optimize(a) => Ok(optimize::optimize(&a, verbose)?),
+        Command::NewPlugin(a) => Ok(new_plugin::run(&a)?),
+        Command::Completions { shell } => {
+            clap_complete::generate(shell, &mut Cli::command(), "slam", &mut std::io::stdout());
+            Ok(())
         }
     }
 }

@@ -7,9 +7,9 @@ use serde::Serialize;
 use slam_core::{Pose2, StampedPose};
 use slam_engine::RunOutput;
 use slam_eval::{
-    AteOptions, AteReport, DeltaUnit, Relation, RelationError, RelationsOptions, RelationsReport,
-    RelationsVariant, RpeOptions, RpeReport, aggregate, evaluate_ate, evaluate_relations,
-    evaluate_rpe, read_relations, relation_errors,
+    Alignment, AteOptions, AteReport, DeltaUnit, Relation, RelationError, RelationsOptions,
+    RelationsReport, RelationsVariant, RpeOptions, RpeReport, aggregate, evaluate_ate,
+    evaluate_relations, evaluate_rpe, read_relations, relation_errors,
 };
 use slam_host::Registry;
 use slam_io::{OccupancyImage, atomic_write, write_map_png, write_map_server, write_tum};
@@ -91,10 +91,32 @@ impl Evaluation {
         traj: &[StampedPose],
         rpe_delta: f64,
     ) -> Result<(), String> {
-        self.ate = Some(evaluate_ate(gt, traj, &AteOptions::default()).map_err(|e| e.to_string())?);
+        self.add_ground_truth_aligned(gt, traj, rpe_delta, Alignment::default(), None)
+    }
+
+    /// [`Evaluation::add_ground_truth`] with the alignment evo's flags would choose, fitted on
+    /// the first `align_first` matched poses when given. RPE is invariant to a rigid
+    /// alignment, so only a scale-correcting one is passed on to it.
+    pub fn add_ground_truth_aligned(
+        &mut self,
+        gt: &[StampedPose],
+        traj: &[StampedPose],
+        rpe_delta: f64,
+        alignment: Alignment,
+        align_first: Option<usize>,
+    ) -> Result<(), String> {
+        let ate = AteOptions {
+            alignment,
+            align_first_n: align_first,
+            ..AteOptions::default()
+        };
+        self.ate = Some(evaluate_ate(gt, traj, &ate).map_err(|e| e.to_string())?);
+        let scaled = matches!(alignment, Alignment::Similarity | Alignment::ScaleOnly);
         let rpe = RpeOptions {
             delta: rpe_delta,
             delta_unit: DeltaUnit::Meters,
+            alignment: if scaled { alignment } else { Alignment::None },
+            align_first_n: if scaled { align_first } else { None },
             ..Default::default()
         };
         self.rpe = Some(evaluate_rpe(gt, traj, &rpe).map_err(|e| e.to_string())?);
@@ -147,16 +169,131 @@ impl From<&slam_io::Detection> for DetectionReport {
     }
 }
 
+/// Who made a run, how and when: the first fields of `run.json`, also when the run failed.
+#[derive(Serialize, Clone)]
+pub struct Provenance {
+    /// `ok`, or `failed` (then `error` says why and no other results are claimed).
+    pub status: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// `slam` with its version and the commit it was built from.
+    pub tool: String,
+    pub command_line: Vec<String>,
+    /// When the run started (UTC, RFC 3339).
+    pub started_at: String,
+    pub host: String,
+    /// rayon's worker threads (results do not depend on it).
+    pub threads: usize,
+    /// The unit of every figure in this file, by kind of figure.
+    pub units: Units,
+}
+
+/// The units of run.json's figures. Poses keep radians (TUM files, the pipelines' own
+/// parameters); error statistics follow evo and the relations papers and are in degrees.
+#[derive(Serialize, Clone)]
+pub struct Units {
+    pub lengths: &'static str,
+    pub pose_headings: &'static str,
+    pub rotation_errors: &'static str,
+    pub squared_rotation_errors: &'static str,
+    pub times: &'static str,
+    pub memory: &'static str,
+}
+
+impl Default for Units {
+    fn default() -> Self {
+        Units {
+            lengths: "m (positions, ranges, translation errors; `translation_sq`: m²)",
+            pose_headings: "rad (`theta` of every pose and of `laser_offset`)",
+            rotation_errors: "deg (`rotation`, `rotation_abs` of relations, ATE and RPE)",
+            squared_rotation_errors: "deg² (`rotation_sq`)",
+            times: "s (`*_s`, `*_seconds`, stamps)",
+            memory: "MiB (`peak_memory_mib`)",
+        }
+    }
+}
+
+impl Provenance {
+    pub fn new(started_at: std::time::SystemTime) -> Provenance {
+        Provenance {
+            status: "ok",
+            error: None,
+            tool: format!("slam {}", crate::version()),
+            command_line: std::env::args().collect(),
+            started_at: humantime::format_rfc3339_seconds(started_at).to_string(),
+            host: host_name(),
+            threads: rayon::current_num_threads(),
+            units: Units::default(),
+        }
+    }
+}
+
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().to_owned())
+        .ok()
+        .filter(|h| !h.is_empty())
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_else(|| "unknown".to_owned())
+}
+
+/// The files a run writes into its directory (run.json last).
+pub const RUN_OUTPUTS: [&str; 7] = [
+    "trajectory.tum",
+    "trajectory_online.tum",
+    "ground_truth.tum",
+    "map.pgm",
+    "map.yaml",
+    "map.png",
+    "run.json",
+];
+
+/// Removes what an earlier run left in `dir`, so that a run that fails cannot leave the
+/// directory looking like a success. `run.json` goes first: it is what marks a finished run.
+pub fn clear_outputs(dir: &Path) -> Result<(), String> {
+    if !dir.is_dir() {
+        return Ok(());
+    }
+    for f in RUN_OUTPUTS.iter().rev() {
+        let p = dir.join(f);
+        match std::fs::remove_file(&p) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => {
+                return Err(format!(
+                    "{}: cannot remove an earlier run's output: {e}",
+                    p.display()
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `run.json` of a failed run: its provenance, `"status": "failed"` and the error.
+pub fn write_failed_run_json(
+    dir: &Path,
+    provenance: &Provenance,
+    error: &str,
+) -> Result<(), String> {
+    let mut p = provenance.clone();
+    p.status = "failed";
+    p.error = Some(error.to_owned());
+    let text = serde_json::to_string_pretty(&p).map_err(|e| e.to_string())?;
+    atomic_write(&dir.join("run.json"), text.as_bytes())
+        .map_err(|e| format!("{}: {e}", dir.join("run.json").display()))
+}
+
 #[derive(Serialize)]
 pub struct RunReport {
-    pub tool: String,
+    #[serde(flatten)]
+    pub provenance: Provenance,
     pub pipeline_name: String,
     pub pipeline_files: Vec<String>,
     /// The pipeline with every default filled in, as a TOML file that reproduces the run.
     pub pipeline_toml: String,
     pub stages: Vec<StageReport>,
     pub seed: u64,
-    pub threads: usize,
     pub input: InputReport,
     pub scans: usize,
     pub processed_scans: usize,
@@ -268,7 +405,7 @@ impl From<&slam_engine::OptimizationCertificate> for CertificateReport {
     }
 }
 
-fn json_value(v: &slam_core::params::ParamValue) -> serde_json::Value {
+pub(crate) fn json_value(v: &slam_core::params::ParamValue) -> serde_json::Value {
     use slam_core::params::ParamValue::*;
     match v {
         Float(x) => serde_json::json!(x),
@@ -289,6 +426,7 @@ fn peak_memory_mib() -> Option<f64> {
 impl RunReport {
     #[allow(clippy::too_many_arguments)]
     pub fn new(
+        provenance: Provenance,
         p: &ResolvedPipeline,
         registry: &Registry,
         seed: u64,
@@ -330,13 +468,12 @@ impl RunReport {
             _ => 0.0,
         };
         RunReport {
-            tool: format!("slam {}", env!("CARGO_PKG_VERSION")),
+            provenance,
             pipeline_name: p.name.clone(),
             pipeline_files: p.files.iter().map(|f| f.display().to_string()).collect(),
             pipeline_toml: p.to_toml_string(),
             stages,
             seed,
-            threads: rayon::current_num_threads(),
             input: InputReport {
                 spec: input.spec.clone(),
                 source: log.source.clone(),

@@ -236,6 +236,7 @@ fn run_json(dir: &Path) -> serde_json::Value {
 }
 
 /// `run.json` of Cartographer on 300 scans of the loop world with `sets` overrides.
+#[cfg(feature = "sdp")]
 fn cartographer_loop_run(sets: &[&str]) -> serde_json::Value {
     let dir = tempfile::tempdir().unwrap();
     let mut cmd = slam();
@@ -253,6 +254,48 @@ fn cartographer_loop_run(sets: &[&str]) -> serde_json::Value {
     run_json(dir.path())
 }
 
+/// A build without BLAS (the default) refuses the relaxation before the run starts, with one
+/// line that names the package and the feature, and writes no results (a run.json that says
+/// it failed).
+#[cfg(not(feature = "sdp"))]
+#[test]
+fn without_the_sdp_feature_the_relaxation_is_refused_before_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    for set in [
+        "optimizer.plugin=sdp_relaxation",
+        "optimizer.fallback=sdp_relaxation",
+    ] {
+        let e = run_err(
+            slam()
+                .arg("run")
+                .arg(repo().join("pipelines/cartographer.toml"))
+                .args([
+                    "--input",
+                    "sim:loop",
+                    "--max-scans",
+                    "20",
+                    "-q",
+                    "--set",
+                    set,
+                ])
+                .arg("--out")
+                .arg(dir.path()),
+        );
+        assert!(
+            e.contains("sdp_relaxation is not in this build")
+                && e.contains("libopenblas-dev")
+                && e.contains("--features sdp")
+                && e.trim().lines().count() == 1,
+            "{set}: {e}"
+        );
+        assert!(!dir.path().join("trajectory.tum").exists(), "{set}");
+        assert_eq!(run_json(dir.path())["status"], "failed", "{set}");
+    }
+    let (listing, _) = run_ok(slam().arg("plugins"));
+    assert!(listing.contains("NOT IN THIS BUILD"), "{listing}");
+}
+
+#[cfg(feature = "sdp")]
 #[test]
 fn optimizer_certify_records_each_certificate_in_run_json() {
     // Cartographer on the loop world closes loops and optimises its graph; with the
@@ -275,6 +318,7 @@ fn optimizer_certify_records_each_certificate_in_run_json() {
     assert!(toml.contains("certify = true"), "{toml}");
 }
 
+#[cfg(feature = "sdp")]
 #[test]
 fn optimizer_fallback_replaces_an_uncertified_result_and_says_so() {
     // sparse_pose_adjustment minimises Cartographer's cost (angle residual), not the chordal

@@ -78,6 +78,7 @@ fn optimize_errors_are_one_line() {
     );
 }
 
+#[cfg(feature = "sdp")]
 #[test]
 fn optimize_with_the_relaxation_reaches_the_local_optimum_and_refuses_big_graphs() {
     let graph = require_dataset("posegraphs/gtsam/pose2example.txt");

@@ -17,6 +17,18 @@ pub fn dataset_root() -> PathBuf {
     PathBuf::from("../shared/datasets")
 }
 
+/// Said wherever a dataset file is missing: where to point `slam`, and where to get the data.
+pub const MISSING_DATA_HINT: &str = "set SLAM_DATA_DIR to the datasets folder; docs/data.md lists every benchmark log, relations file and pose graph with its public source and licence";
+
+/// A one-line error for a file given on the command line that does not exist, with
+/// [`MISSING_DATA_HINT`].
+pub fn missing_file(what: &str, path: &std::path::Path) -> String {
+    format!(
+        "{what} {}: no such file or directory ({MISSING_DATA_HINT})",
+        path.display()
+    )
+}
+
 /// The path of a file below the dataset root, or a one-line explanation of why it is missing.
 pub fn dataset_file(relative: &str) -> Result<PathBuf, String> {
     let root = dataset_root();
@@ -25,7 +37,7 @@ pub fn dataset_file(relative: &str) -> Result<PathBuf, String> {
         Ok(path)
     } else {
         Err(format!(
-            "dataset file {} not found under {} (set SLAM_DATA_DIR to the datasets folder)",
+            "dataset file {} not found under {} ({MISSING_DATA_HINT})",
             relative,
             root.display()
         ))

@@ -56,7 +56,7 @@ impl Stages {
                 Stage::Optimizer(x) => op = Some(x),
             }
         }
-        let missing = |k: StageKind| EngineError(format!("the pipeline has no {k} stage"));
+        let missing = |k: StageKind| EngineError::new(format!("the pipeline has no {k} stage"));
         Ok(Stages {
             tracker: tr.ok_or_else(|| missing(StageKind::Tracker))?,
             scan_matcher: sm.ok_or_else(|| missing(StageKind::ScanMatcher))?,
@@ -93,7 +93,7 @@ impl Stages {
         if layout.names.first().map(String::as_str) != Some("occupancy")
             || layout.names.len() != layout.defaults.len()
         {
-            return Err(EngineError(format!(
+            return Err(EngineError::new(format!(
                 "{}: a cell layout must start with the `occupancy` layer and give one default per layer",
                 self.label(StageKind::CellModel)
             )));
@@ -105,7 +105,7 @@ impl Stages {
         .filter(|l| !layout.has(l))
         .collect();
         if !missing.is_empty() {
-            return Err(EngineError(format!(
+            return Err(EngineError::new(format!(
                 "{} needs cell layer(s) {} that {} does not provide (it has: {})",
                 self.label(StageKind::ScanMatcher),
                 missing.join(", "),
@@ -124,11 +124,33 @@ impl Stages {
 
 /// An error of a run: which plugin failed on which scan, or what was wrong with the input.
 #[derive(Clone, Debug, PartialEq)]
-pub struct EngineError(pub String);
+pub struct EngineError {
+    pub message: String,
+    /// Whether a plugin failed: a stage call returned an error, panicked, or returned what
+    /// its contract rules out (the message names the plugin). Callers report it apart from
+    /// bad input (`slam` exits with its own code).
+    pub plugin_failed: bool,
+}
+
+impl EngineError {
+    pub fn new(message: impl Into<String>) -> Self {
+        EngineError {
+            message: message.into(),
+            plugin_failed: false,
+        }
+    }
+
+    pub fn of_plugin(message: impl Into<String>) -> Self {
+        EngineError {
+            message: message.into(),
+            plugin_failed: true,
+        }
+    }
+}
 
 impl fmt::Display for EngineError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.0)
+        f.write_str(&self.message)
     }
 }
 
@@ -138,12 +160,24 @@ impl std::error::Error for EngineError {}
 pub fn guarded<T>(label: &str, f: impl FnOnce() -> Result<T, SlamError>) -> Result<T, EngineError> {
     match catch_unwind(AssertUnwindSafe(f)) {
         Ok(Ok(v)) => Ok(v),
-        Ok(Err(e)) => Err(EngineError(format!("{label}: {e}"))),
-        Err(p) => Err(EngineError(format!(
+        Ok(Err(e)) => Err(EngineError::of_plugin(format!("{label}: {e}"))),
+        Err(p) => Err(EngineError::of_plugin(format!(
             "{label} panicked: {}",
             slam_core::error::panic_message(&*p)
         ))),
     }
+}
+
+/// [`guarded`] for a call on one scan: the error also says which (`at`).
+pub fn guarded_on<T>(
+    at: &str,
+    label: &str,
+    f: impl FnOnce() -> Result<T, SlamError>,
+) -> Result<T, EngineError> {
+    guarded(label, f).map_err(|mut e| {
+        e.message = format!("{} ({at})", e.message);
+        e
+    })
 }
 
 /// Wall time spent in each stage.
@@ -243,7 +277,7 @@ fn certificate_of(
         &chordal_weights(edges),
         &CertificateOptions::default(),
     )
-    .map_err(|e| EngineError(format!("{label}: certificate: {e}")))
+    .map_err(|e| EngineError::new(format!("{label}: certificate: {e}")))
 }
 
 /// Called after each scan with (scans done, total).
@@ -263,7 +297,7 @@ pub fn run(
     progress: Option<Progress<'_>>,
 ) -> Result<RunOutput, EngineError> {
     if log.scans.is_empty() {
-        return Err(EngineError(format!(
+        return Err(EngineError::new(format!(
             "{}: the log holds no laser scans",
             log.source
         )));
@@ -302,6 +336,8 @@ pub fn run(
     let mut health = MatchHealth::default();
 
     for (k, raw) in log.scans.iter().enumerate() {
+        // Errors of stage calls on this scan name it as well as the plugin.
+        let at = format!("scan {k}, stamp {:.6}", raw.stamp);
         let (scan, counts) = log.scan(k);
         out.beams_invalid += counts.invalid;
         out.beams_no_return += counts.no_returns;
@@ -320,7 +356,7 @@ pub fn run(
         let process = k == 0 || {
             let tracker = &stages.tracker;
             timed(&mut out.timings.tracker, || {
-                guarded(label(StageKind::Tracker), || {
+                guarded_on(&at, label(StageKind::Tracker), || {
                     Ok(tracker.should_process(&motion))
                 })
             })?
@@ -339,8 +375,8 @@ pub fn run(
 
         let view = scan.view();
         let store = &mut stages.map_store;
-        let n = guarded(label(StageKind::MapStore), || Ok(store.hypotheses()))?;
-        let mut poses: Vec<Pose2> = guarded(label(StageKind::MapStore), || {
+        let n = guarded_on(&at, label(StageKind::MapStore), || Ok(store.hypotheses()))?;
+        let mut poses: Vec<Pose2> = guarded_on(&at, label(StageKind::MapStore), || {
             Ok((0..n).map(|h| store.pose(h)).collect())
         })?;
         let before = poses.clone();
@@ -356,9 +392,12 @@ pub fn run(
                     odom.interpolated_across_gap(t, max_gap, slam_core::stages::GAP_MOTION)
                 });
             health.gaps += u64::from(gap);
-            doubted = gap || guarded(label(StageKind::Tracker), || Ok(tracker.doubts(&motion)))?;
+            doubted = gap
+                || guarded_on(&at, label(StageKind::Tracker), || {
+                    Ok(tracker.doubts(&motion))
+                })?;
             timed(&mut out.timings.tracker, || {
-                guarded(label(StageKind::Tracker), || {
+                guarded_on(&at, label(StageKind::Tracker), || {
                     tracker.predict(&motion, &mut poses)
                 })
             })?;
@@ -372,11 +411,9 @@ pub fn run(
                 .par_iter()
                 .enumerate()
                 .map(|(h, guess)| {
-                    let grid =
-                        guarded(
-                            label(StageKind::MapStore),
-                            || Ok(store_ref.matching_grid(h)),
-                        )?;
+                    let grid = guarded_on(&at, label(StageKind::MapStore), || {
+                        Ok(store_ref.matching_grid(h))
+                    })?;
                     match grid {
                         None => Ok(None),
                         Some(grid) => {
@@ -384,7 +421,7 @@ pub fn run(
                                 step,
                                 hypothesis: h as u32,
                             };
-                            guarded(label(StageKind::ScanMatcher), || {
+                            guarded_on(&at, label(StageKind::ScanMatcher), || {
                                 matcher.match_scan(&view, &grid, guess, &ctx)
                             })
                             .map(Some)
@@ -397,8 +434,8 @@ pub fn run(
             if m.pose.is_finite() {
                 Ok(())
             } else {
-                Err(EngineError(format!(
-                    "{} returned a non-finite pose on scan {k}",
+                Err(EngineError::of_plugin(format!(
+                    "{} returned a non-finite pose ({at})",
                     label(StageKind::ScanMatcher)
                 )))
             }
@@ -422,7 +459,7 @@ pub fn run(
                     low.par_iter()
                         .map(|&h| {
                             let first = matches[h].expect("a low match is a match");
-                            let grid = guarded(label(StageKind::MapStore), || {
+                            let grid = guarded_on(&at, label(StageKind::MapStore), || {
                                 Ok(store_ref.matching_grid(h))
                             })?;
                             let Some(grid) = grid else {
@@ -434,7 +471,7 @@ pub fn run(
                             };
                             let mut best = first;
                             for guess in other_guesses(&motion, &before[h], &poses[h]) {
-                                let m = guarded(label(StageKind::ScanMatcher), || {
+                                let m = guarded_on(&at, label(StageKind::ScanMatcher), || {
                                     matcher.match_scan(&view, &grid, &guess, &ctx)
                                 })?;
                                 finite(&m)?;
@@ -461,7 +498,9 @@ pub fn run(
                 .iter()
                 .zip(&matches)
                 .map(|(pred, m)| {
-                    let f = guarded(label(StageKind::Fusion), || fusion.fuse(pred, m.as_ref()))?;
+                    let f = guarded_on(&at, label(StageKind::Fusion), || {
+                        fusion.fuse(pred, m.as_ref())
+                    })?;
                     Ok(HypothesisUpdate {
                         predicted: *pred,
                         pose: f.pose,
@@ -481,13 +520,15 @@ pub fn run(
         };
         let store = &mut stages.map_store;
         timed(&mut out.timings.map_store, || {
-            guarded(label(StageKind::MapStore), || store.update(&info, &updates))
+            guarded_on(&at, label(StageKind::MapStore), || {
+                store.update(&info, &updates)
+            })
         })?;
 
         // Add the scan to every grid the store asks for, in parallel.
         let cells = &stages.cell_model;
         let t_cells = Instant::now();
-        let (n, res, poses) = guarded(label(StageKind::MapStore), || {
+        let (n, res, poses) = guarded_on(&at, label(StageKind::MapStore), || {
             let n = store.hypotheses();
             Ok((
                 n,
@@ -498,19 +539,19 @@ pub fn run(
         let footprints: Vec<Vec<TileKey>> = poses
             .par_iter()
             .map(|p| {
-                guarded(label(StageKind::CellModel), || {
+                guarded_on(&at, label(StageKind::CellModel), || {
                     Ok(cells.footprint(&view, p, res))
                 })
             })
             .collect::<Result<_, _>>()?;
         debug_assert_eq!(footprints.len(), n);
-        let mut targets = guarded(label(StageKind::MapStore), || {
+        let mut targets = guarded_on(&at, label(StageKind::MapStore), || {
             store.insertion_targets(&footprints)
         })?;
         targets
             .par_iter_mut()
             .map(|t| {
-                guarded(label(StageKind::CellModel), || {
+                guarded_on(&at, label(StageKind::CellModel), || {
                     cells.integrate(&mut t.grid, &view, &t.pose, t.quality)
                 })
             })
@@ -519,12 +560,12 @@ pub fn run(
         out.timings.cell_model += t_cells.elapsed();
 
         timed(&mut out.timings.map_store, || {
-            guarded(label(StageKind::MapStore), || store.end_step(&info))
+            guarded_on(&at, label(StageKind::MapStore), || store.end_step(&info))
         })?;
         optimize_if_requested(stages, &label, &mut out)?;
 
         let store = &stages.map_store;
-        let (best_pose, best_map_pose) = guarded(label(StageKind::MapStore), || {
+        let (best_pose, best_map_pose) = guarded_on(&at, label(StageKind::MapStore), || {
             let b = store.best();
             Ok((store.pose(b), store.map_pose(b)))
         })?;
@@ -565,7 +606,7 @@ pub fn run(
     }
     for (k, &processed) in was_processed.iter().enumerate() {
         if processed && processed_pose[k].is_none() {
-            return Err(EngineError(format!(
+            return Err(EngineError::of_plugin(format!(
                 "{}: its trajectory has no pose for processed scan {k}",
                 label(StageKind::MapStore)
             )));
@@ -638,7 +679,7 @@ fn optimize_one<'l>(
         })
     })?;
     if report.poses.len() != graph.poses.len() {
-        return Err(EngineError(format!(
+        return Err(EngineError::of_plugin(format!(
             "{} returned {} poses for a graph of {}",
             label(StageKind::Optimizer),
             report.poses.len(),

@@ -1,0 +1,87 @@
+//! How `slam` fails: one line on stderr, and an exit status that says what kind of failure it
+//! was, so that scripts and sweeps can tell a bad command line from a bad log or a broken
+//! plugin.
+
+use std::sync::Mutex;
+
+/// The exit statuses, as `slam --help` documents them.
+pub const EXIT_RUNTIME: u8 = 1;
+pub const EXIT_USAGE: u8 = 2;
+pub const EXIT_PLUGIN: u8 = 3;
+pub const EXIT_INTERNAL: u8 = 4;
+
+/// The `--help` text that documents them.
+pub const EXIT_STATUS_HELP: &str = "\
+Exit status:
+  0  success
+  1  the work failed: an input, pipeline or output file is wrong or missing, a run failed,
+     a plugin does not conform (`slam conformance`)
+  2  usage: the command line is wrong
+  3  a plugin failed inside its own code during a run (an error or panic; the message names
+     the plugin and the scan)
+  4  an internal error of slam itself (a bug: the message names what it was doing)";
+
+/// A failed command.
+#[derive(Debug)]
+pub enum Failure {
+    /// Work that could not be done (status 1).
+    Runtime(String),
+    /// A wrong command line that clap cannot see, e.g. a malformed value parsed later
+    /// (status 2).
+    Usage(String),
+    /// A plugin failed during a run (status 3).
+    Plugin(String),
+}
+
+impl Failure {
+    pub fn status(&self) -> u8 {
+        match self {
+            Failure::Runtime(_) => EXIT_RUNTIME,
+            Failure::Usage(_) => EXIT_USAGE,
+            Failure::Plugin(_) => EXIT_PLUGIN,
+        }
+    }
+
+    pub fn message(&self) -> &str {
+        match self {
+            Failure::Runtime(m) | Failure::Usage(m) | Failure::Plugin(m) => m,
+        }
+    }
+}
+
+impl From<String> for Failure {
+    fn from(m: String) -> Self {
+        Failure::Runtime(m)
+    }
+}
+
+/// The last panic's message and place, kept by the hook for the one-line report.
+static LAST_PANIC: Mutex<Option<String>> = Mutex::new(None);
+
+/// Keeps each panic's message and location instead of printing them (plugin panics are
+/// caught and reported as errors that name the plugin); `verbose` also prints them.
+pub fn install_panic_hook(verbose: bool) {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = slam_core::error::panic_message(info.payload());
+        let at = info
+            .location()
+            .map(|l| format!(" at {}:{}", l.file(), l.line()))
+            .unwrap_or_default();
+        if let Ok(mut last) = LAST_PANIC.lock() {
+            *last = Some(format!("{msg}{at}"));
+        }
+        if verbose {
+            default(info);
+        }
+    }));
+}
+
+/// The message of the panic that unwound to `main`, for its one line.
+pub fn last_panic() -> String {
+    LAST_PANIC
+        .lock()
+        .ok()
+        .and_then(|l| l.clone())
+        .unwrap_or_else(|| "a panic without a message".to_owned())
+}
