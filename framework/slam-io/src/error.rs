@@ -66,6 +66,34 @@ impl IoError {
         }
     }
 
+    /// The same error with `extra` appended to its message (still one line).
+    pub(crate) fn context(self, extra: &str) -> Self {
+        match self {
+            IoError::Io {
+                path,
+                message,
+                kind,
+            } => IoError::Io {
+                path,
+                message: format!("{message} {}", one_line(extra)),
+                kind,
+            },
+            IoError::Line {
+                path,
+                line,
+                message,
+            } => IoError::Line {
+                path,
+                line,
+                message: format!("{message} {}", one_line(extra)),
+            },
+            IoError::Format { path, message } => IoError::Format {
+                path,
+                message: format!("{message} {}", one_line(extra)),
+            },
+        }
+    }
+
     /// The file the error is about.
     pub fn path(&self) -> &Path {
         match self {

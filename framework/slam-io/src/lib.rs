@@ -9,12 +9,17 @@ engine decides which beams are hits, no-returns or invalid.
 shape (a rosbag2 directory, CARMEN text) and dispatches to:
 * ROS1 bags v2.0: `sensor_msgs/LaserScan`, `nav_msgs/Odometry`,
   `tf2_msgs/TFMessage`, with a tolerant container walk that rebuilds broken indexes;
-* ROS2 MCAP files and rosbag2 directories (CDR messages);
+* ROS2 MCAP files, rosbag2 sqlite3 files (`.db3`) and rosbag2 directories of either storage
+  (CDR messages);
 * CARMEN logs, plain or gzip'd (see [`carmen`] for the conventions on angles, `range_max`,
   odometry and laser offset).
 
 Writers: [`atomic_write`], TUM trajectories ([`write_tum`], [`read_tum`]) and maps
 ([`write_map_server`], [`write_map_png`]).
+
+Bags and MCAP files cut off by a crash (or an incomplete copy) are read up to their last
+intact message, with a note saying where the file ends and how much was read; one cut before
+its first message is an error.
 
 Every error is an [`IoError`] that displays as one line naming the file (and the line for
 text formats). Malformed input never panics.
@@ -106,6 +111,8 @@ impl ReadOptions {
 pub enum LogFormat {
     Ros1Bag,
     Mcap,
+    /// A rosbag2 sqlite3 storage file (`.db3`).
+    Rosbag2Db3,
     Rosbag2Dir,
     Carmen,
     CarmenGz,
@@ -198,6 +205,10 @@ fn read_format(path: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
             _ => Err(IoError::format(path, NOT_ROSBAG2)),
         };
     }
+    // SQLite reads its file itself: only its head is read here.
+    if detect_format(path)? == LogFormat::Rosbag2Db3 {
+        return ros2::read_db3(path, opts);
+    }
     let bytes = std::fs::read(path).map_err(|e| IoError::io(path, &e))?;
     match detect_bytes(path, &bytes)? {
         LogFormat::Ros1Bag => ros1::read(path, &bytes, opts),
@@ -217,6 +228,7 @@ fn read_format(path: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
         }
         // Only directories are rosbag2 bags; detect_bytes never says so for a file.
         LogFormat::Rosbag2Dir => ros2::read_dir(path, opts),
+        LogFormat::Rosbag2Db3 => ros2::read_db3(path, opts),
     }
 }
 
@@ -235,17 +247,14 @@ pub fn detect_format(path: &Path) -> Result<LogFormat, IoError> {
 }
 
 const NOT_ROSBAG2: &str =
-    "directory is not a rosbag2 bag (expected metadata.yaml and *.mcap files)";
+    "directory is not a rosbag2 bag (expected metadata.yaml and *.mcap or *.db3 files)";
 
+/// A directory with `metadata.yaml` is a rosbag2 bag; the reader explains what is wrong with
+/// its storage files, if anything.
 fn detect_dir(dir: &Path) -> Option<LogFormat> {
-    let has_meta = dir.join("metadata.yaml").is_file();
-    let has_mcap = ros2::mcap_files(dir).is_ok_and(|v| !v.is_empty());
-    (has_meta && has_mcap)
+    dir.join("metadata.yaml")
+        .is_file()
         .then_some(LogFormat::Rosbag2Dir)
-        .or_else(|| {
-            // A rosbag2 dir with sqlite storage: let the MCAP reader explain.
-            has_meta.then_some(LogFormat::Rosbag2Dir)
-        })
 }
 
 /// Detects the format of a file's content; the extension only decides for text.
@@ -269,6 +278,9 @@ fn detect_bytes(path: &Path, bytes: &[u8]) -> Result<LogFormat, IoError> {
     if bytes.starts_with(ros2::MAGIC) {
         return Ok(LogFormat::Mcap);
     }
+    if bytes.starts_with(ros2::SQLITE_MAGIC) {
+        return Ok(LogFormat::Rosbag2Db3);
+    }
     if bytes.starts_with(GZIP_MAGIC) {
         return Ok(LogFormat::CarmenGz);
     }
@@ -277,12 +289,16 @@ fn detect_bytes(path: &Path, bytes: &[u8]) -> Result<LogFormat, IoError> {
         .and_then(|e| e.to_str())
         .unwrap_or("")
         .to_ascii_lowercase();
+    if ext == "db3" {
+        // Not an SQLite header: let SQLite say what is wrong with the file.
+        return Ok(LogFormat::Rosbag2Db3);
+    }
     if matches!(ext.as_str(), "log" | "clf" | "carmen") || looks_like_carmen(bytes) {
         return Ok(LogFormat::Carmen);
     }
     Err(IoError::format(
         path,
-        "unrecognised log format (expected a ROS1 bag, an MCAP file, a rosbag2 directory or a CARMEN log)",
+        "unrecognised log format (expected a ROS1 bag, an MCAP file, a rosbag2 sqlite3 file, a rosbag2 directory or a CARMEN log)",
     ))
 }
 

@@ -167,6 +167,69 @@ impl Collector {
     }
 }
 
+/// Where a container that was cut off (a recording stopped by a crash, an incomplete copy)
+/// ends: the reader kept what was intact before it.
+pub(crate) struct Cut {
+    pub file: std::path::PathBuf,
+    /// "bag", "MCAP file".
+    pub kind: &'static str,
+    /// The file's length: the byte it is cut off at.
+    pub at: usize,
+    /// Where in the container, and what was kept of the record the cut falls in.
+    pub place: String,
+}
+
+impl Cut {
+    /// The note for `log`, with the figures of what was read.
+    fn note(&self, log: &Log) -> String {
+        let (first, last) = log
+            .scans
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), s| {
+                (a.min(s.stamp), b.max(s.stamp))
+            });
+        let span = if log.scans.is_empty() {
+            0.0
+        } else {
+            last - first
+        };
+        format!(
+            "the {} {} is cut off at byte {} {}; read what is intact before it: {} scans over the first {span:.1} s",
+            self.kind,
+            self.file.display(),
+            self.at,
+            self.place,
+            log.scans.len(),
+        )
+    }
+}
+
+/// [`assemble`] for containers that may have been cut off: a note for each cut, and an error
+/// (no scan topic, say) says the file was cut, since that is likely why.
+pub(crate) fn assemble_cut(
+    path: &Path,
+    format: &str,
+    col: Collector,
+    opts: &ReadOptions,
+    notes: Vec<String>,
+    cuts: Vec<Cut>,
+) -> Result<Log, IoError> {
+    let mut log = assemble(path, format, col, opts, notes).map_err(|e| match cuts.first() {
+        Some(c) => e.context(&format!(
+            "(the {} {} is cut off at byte {})",
+            c.kind,
+            c.file.display(),
+            c.at
+        )),
+        None => e,
+    })?;
+    for c in &cuts {
+        let note = c.note(&log);
+        log.notes.push(note);
+    }
+    Ok(log)
+}
+
 /// A transform link child→parent: either fixed or a time series.
 struct Link {
     parent: String,
@@ -348,11 +411,17 @@ pub(crate) fn assemble(
     };
     // The recording order (ROS1 header.seq) of every scan and odometry sample, or why it is
     // unknown.
+    // Named by the messages, not the container: every ROS 2 storage gives the same notes.
+    let messages = if format.starts_with("ROS1") {
+        format
+    } else {
+        "ROS 2"
+    };
     let ranks = recording_ranks(
         &scan_seqs,
         odom_seqs.as_deref(),
         odometry.is_empty(),
-        format,
+        messages,
     );
     let late = ranks
         .as_ref()

@@ -5,12 +5,13 @@
 //! records of early 2010 bags, which declare `data_len = 20·count` but hold `12·count` bytes.
 //! This reader walks the chunk section record by record, the way `rosbag reindex` does, and
 //! never needs the index: connection records are repeated inside every chunk that uses them.
+//! So a bag cut off by a crash (or an incomplete copy) is read up to where it is intact.
 //!
 //! Record layout: `header_len u32 | header (fields: len u32, "name=value") | data_len u32 | data`.
 //! Ops: 0x02 message data, 0x03 bag header, 0x04 index data, 0x05 chunk, 0x06 chunk info,
 //! 0x07 connection.
 
-use crate::ros::{self, Collector};
+use crate::ros::{self, Collector, Cut};
 use crate::rosmsg::Wire;
 use crate::{IoError, Log, ReadOptions};
 use std::collections::HashMap;
@@ -247,6 +248,8 @@ struct Scan {
     col: Collector,
     /// Messages whose connection record had not been seen yet.
     pending: Vec<(u32, Vec<u8>)>,
+    /// Message records seen.
+    messages: usize,
 }
 
 impl Scan {
@@ -257,6 +260,7 @@ impl Scan {
                 self.conns.entry(id).or_insert(c);
             }
             OP_MSG => {
+                self.messages += 1;
                 let id = rec.u32_field("conn")?;
                 match self.conns.get(&id) {
                     Some(c) => self.col.add(&c.topic, &c.type_name, Wire::Ros1, rec.data),
@@ -270,20 +274,122 @@ impl Scan {
 }
 
 pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log, IoError> {
-    let (col, notes) = walk(path, bytes)?;
-    ros::assemble(path, "ROS1 bag", col, opts, notes)
+    let (col, notes, cut) = walk_bag(path, bytes)?;
+    ros::assemble_cut(
+        path,
+        "ROS1 bag",
+        col,
+        opts,
+        notes,
+        cut.into_iter().collect(),
+    )
 }
 
 /// Walks the container and collects the messages per topic, plus notes on repairs.
+#[cfg(test)]
 pub(crate) fn walk(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>), IoError> {
+    walk_bag(path, bytes).map(|(col, notes, _)| (col, notes))
+}
+
+/// Whether the record at `pos` runs past the end of `buf` by its own length fields: the file
+/// (or chunk) is cut inside it.
+fn is_cut(buf: &[u8], pos: usize) -> bool {
+    let Some(hlen) = read_u32(buf, pos) else {
+        return true;
+    };
+    let data_len_at = pos + 4 + hlen as usize;
+    match read_u32(buf, data_len_at) {
+        None => true,
+        Some(dlen) => data_len_at + 4 + dlen as usize > buf.len(),
+    }
+}
+
+/// Whether a record that the end of `buf` cuts starts at `pos` (its op is known).
+fn starts_cut_record(buf: &[u8], pos: usize) -> bool {
+    let op = match parse_head(buf, pos) {
+        Ok(h) => Some(h.op),
+        Err(_) => op_of_cut_header(buf, pos),
+    };
+    is_cut(buf, pos) && op.is_some_and(|op| (OP_MSG..=OP_CONN).contains(&op))
+}
+
+/// The op of a record whose header is cut, from the header fields that are whole: its `op`,
+/// or a `compression` field, which only chunks have.
+fn op_of_cut_header(buf: &[u8], pos: usize) -> Option<u8> {
+    let hlen = read_u32(buf, pos)? as usize;
+    let mut h = buf.get(pos + 4..)?;
+    h = &h[..hlen.min(h.len())];
+    while let Some(len) = read_u32(h, 0) {
+        let f = h.get(4..4 + len as usize)?;
+        if let Some(v) = f.strip_prefix(b"op=") {
+            return (v.len() == 1).then_some(v[0]);
+        }
+        if f.starts_with(b"compression=") {
+            return Some(OP_CHUNK);
+        }
+        h = &h[4 + len as usize..];
+    }
+    None
+}
+
+/// What the start of a cut chunk's compressed data decodes to. The compressors work in
+/// blocks (bz2 up to 900 kB, lz4 64 kB–4 MB) and a block decodes only whole, so this is the
+/// blocks before the cut: usually nothing, as a rosbag chunk (768 kB) is one bz2 block.
+fn decode_prefix(compression: &str, data: &[u8], size: usize) -> Vec<u8> {
+    let mut out = Vec::new();
+    let limit = size as u64 + 1;
+    // The error is the cut itself; what was decoded before it is kept.
+    let _ = match compression {
+        "none" => {
+            out.extend_from_slice(data);
+            Ok(0)
+        }
+        "bz2" => bzip2::read::BzDecoder::new(data)
+            .take(limit)
+            .read_to_end(&mut out),
+        "lz4" => lz4::Decoder::new(data).and_then(|d| d.take(limit).read_to_end(&mut out)),
+        _ => Ok(0),
+    };
+    out
+}
+
+/// A chunk the file is cut in the middle of: the records it holds before the cut.
+struct CutChunk {
+    number: usize,
+    compression: String,
+    records: Vec<u8>,
+    /// The recorder had not finished it: its header still has the placeholder sizes (0)
+    /// rosbag writes when it opens a chunk, and its data runs to the end of the file.
+    unfinished: bool,
+}
+
+/// At most this much of an unfinished chunk (whose header gives no size) is decompressed;
+/// rosbag's chunks are 768 kB.
+const UNFINISHED_CHUNK_LIMIT: usize = 1 << 28;
+
+/// Walks the container and collects the messages per topic, plus notes on repairs. A bag cut
+/// off (no index, or an index beyond the end of the file) is read up to where it is intact:
+/// the record the cut falls in is dropped, except for the whole messages of a chunk that can
+/// be decoded up to the cut.
+fn walk_bag(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>, Option<Cut>), IoError> {
     let err = |m: String| IoError::format(path, m);
     if !bytes.starts_with(MAGIC) {
         return Err(err(
             "not a ROS bag v2.0 (missing '#ROSBAG V2.0' magic)".into()
         ));
     }
+    let before_first = || {
+        err(format!(
+            "the bag is cut off at byte {} before its first message",
+            bytes.len()
+        ))
+    };
     let mut notes = Vec::new();
-    let header = parse_record(bytes, MAGIC.len()).map_err(err)?;
+    let header = match parse_record(bytes, MAGIC.len()) {
+        Ok(h) => h,
+        Err(_) if is_cut(bytes, MAGIC.len()) => return Err(before_first()),
+        Err(e) => return Err(err(e)),
+    };
     if header.op != OP_BAG_HEADER {
         return Err(err(format!(
             "first record has op 0x{:02x}, not a bag header",
@@ -291,16 +397,16 @@ pub(crate) fn walk(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>)
         )));
     }
     let index_pos = header.u64_field("index_pos").map_err(err)?;
-    let end = if index_pos == 0 {
-        notes.push(
-            "bag has no index (recording was not closed); read sequentially to the end".into(),
-        );
+    // A recording that was not closed has no index; a copy cut short places it past the end.
+    // Either may end in the middle of a record.
+    let open_end = index_pos == 0 || index_pos > bytes.len() as u64;
+    let end = if open_end {
+        if index_pos == 0 {
+            notes.push(
+                "bag has no index (recording was not closed); read sequentially to the end".into(),
+            );
+        }
         bytes.len()
-    } else if index_pos > bytes.len() as u64 {
-        return Err(err(format!(
-            "file is truncated: its header places the index at byte {index_pos} but the file has {} bytes",
-            bytes.len()
-        )));
     } else {
         index_pos as usize
     };
@@ -308,9 +414,28 @@ pub(crate) fn walk(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>)
     let mut scan = Scan::default();
     let mut records: Vec<(usize, Record<'_>)> = Vec::new();
     let mut repaired_index = 0usize;
+    let mut chunks = 0usize;
+    // Where the file is cut (chunk section or index), and the chunk it cuts, if any.
+    let mut cut_place: Option<String> = None;
+    let mut cut_chunk: Option<CutChunk> = None;
     let mut pos = header.end;
     while pos < end {
-        let head = parse_head(bytes, pos).map_err(err)?;
+        let head = match parse_head(bytes, pos) {
+            Ok(h) => h,
+            Err(_) if open_end && is_cut(bytes, pos) => {
+                cut_place = Some(match op_of_cut_header(bytes, pos) {
+                    Some(OP_CHUNK) => {
+                        format!("inside the header of chunk {} (dropped)", chunks + 1)
+                    }
+                    Some(OP_INDEX) => {
+                        format!("inside an index record after chunk {chunks} (nothing lost)")
+                    }
+                    _ => format!("inside a record header at byte {pos} (dropped)"),
+                });
+                break;
+            }
+            Err(e) => return Err(err(e)),
+        };
         if head.op == OP_INDEX {
             // Old writers declared 20 bytes per entry but wrote 12 (time + offset): trust
             // `count` when the declared length does not land on a record boundary.
@@ -328,9 +453,18 @@ pub(crate) fn walk(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>)
                 && (head.data_len == 12 * count || is_record_start(bytes, declared, end))
             {
                 declared
-            } else if ver == 1 && by_count <= end && is_record_start(bytes, by_count, end) {
+            } else if ver == 1
+                && by_count <= end
+                && (is_record_start(bytes, by_count, end)
+                    || open_end && starts_cut_record(bytes, by_count))
+            {
                 repaired_index += 1;
                 by_count
+            } else if open_end && declared.min(by_count) > end {
+                cut_place = Some(format!(
+                    "inside an index record after chunk {chunks} (nothing lost)"
+                ));
+                break;
             } else {
                 return Err(err(format!(
                     "corrupt or truncated index data record at byte {pos} (declares {} bytes for {count} entries)",
@@ -339,14 +473,59 @@ pub(crate) fn walk(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>)
             };
             continue;
         }
-        let rec = parse_record(bytes, pos).map_err(err)?;
+        let rec = match parse_record(bytes, pos) {
+            Ok(r) => r,
+            Err(_) if open_end && is_cut(bytes, pos) => {
+                if head.op == OP_CHUNK {
+                    let rec = Record {
+                        op: head.op,
+                        fields: head.fields,
+                        data: &bytes[head.data_len_at + 4..],
+                        end: bytes.len(),
+                    };
+                    let compression = rec.str_field("compression").map_err(err)?;
+                    let size = rec.u32_field("size").map_err(err)? as usize;
+                    cut_chunk = Some(CutChunk {
+                        number: chunks + 1,
+                        records: decode_prefix(&compression, rec.data, size),
+                        compression,
+                        unfinished: false,
+                    });
+                } else {
+                    cut_place = Some(format!(
+                        "inside a record at byte {pos} (op 0x{:02x}; dropped)",
+                        head.op
+                    ));
+                }
+                break;
+            }
+            Err(e) => return Err(err(e)),
+        };
         if rec.end > end {
             return Err(err(format!(
                 "record at byte {pos} runs past the chunk section (ends at byte {end})"
             )));
         }
+        if open_end
+            && rec.op == OP_CHUNK
+            && rec.data.is_empty()
+            && rec.end < end
+            && rec.u32_field("size") == Ok(0)
+        {
+            // A recording stopped by a crash: its last chunk was never closed, so its data
+            // follows the header unframed, to the end of the file.
+            let compression = rec.str_field("compression").map_err(err)?;
+            cut_chunk = Some(CutChunk {
+                number: chunks + 1,
+                records: decode_prefix(&compression, &bytes[rec.end..], UNFINISHED_CHUNK_LIMIT),
+                compression,
+                unfinished: true,
+            });
+            break;
+        }
         match rec.op {
-            OP_CHUNK | OP_MSG | OP_CONN => {}
+            OP_CHUNK => chunks += 1,
+            OP_MSG | OP_CONN => {}
             OP_CHUNK_INFO | OP_BAG_HEADER => {
                 pos = rec.end;
                 continue;
@@ -362,19 +541,30 @@ pub(crate) fn walk(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>)
         pos = next;
     }
 
-    if index_pos != 0 {
-        // The index is not needed, but a file cut inside it is still an incomplete copy.
+    if index_pos != 0 && open_end && cut_place.is_none() && cut_chunk.is_none() {
+        // The index is beyond the end of the file, which ends where a record starts.
+        cut_place = Some(format!("after chunk {chunks}, between two records"));
+    }
+    if !open_end {
+        // The index is not needed: a file cut inside it lost nothing.
         let mut p = end;
+        if p == bytes.len() {
+            cut_place = Some("where its index section starts (every chunk is intact)".into());
+        }
         while p < bytes.len() {
-            p = parse_record(bytes, p)
-                .map_err(|e| err(format!("index section: {e}")))?
-                .end;
+            p = match parse_record(bytes, p) {
+                Ok(r) => r.end,
+                Err(_) if is_cut(bytes, p) => {
+                    cut_place = Some("inside its index section (every chunk is intact)".into());
+                    break;
+                }
+                Err(e) => return Err(err(format!("index section: {e}"))),
+            };
         }
         let declared = header.u32_field("chunk_count").map_err(err)? as usize;
-        let found = records.iter().filter(|(_, r)| r.op == OP_CHUNK).count();
-        if found != declared {
+        if chunks != declared {
             return Err(err(format!(
-                "bag header declares {declared} chunks but the chunk section holds {found}"
+                "bag header declares {declared} chunks but the chunk section holds {chunks}"
             )));
         }
     }
@@ -398,6 +588,45 @@ pub(crate) fn walk(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>)
             }
         }
     }
+    if let Some(c) = cut_chunk {
+        // The whole records before the cut; the one it falls in is dropped.
+        let before = scan.messages;
+        let mut p = 0;
+        while p < c.records.len() && !is_cut(&c.records, p) {
+            let inner = parse_record(&c.records, p)
+                .map_err(|e| err(format!("in chunk {} (cut off): {e}", c.number)))?;
+            scan.record(&inner)
+                .map_err(|e| err(format!("in chunk {} (cut off): {e}", c.number)))?;
+            p = inner.end;
+        }
+        let kept = scan.messages - before;
+        let unfinished = if c.unfinished {
+            ", left unfinished by the recorder"
+        } else {
+            ""
+        };
+        let n = c.number;
+        cut_place = Some(match (c.compression.as_str(), kept) {
+            ("none", _) => format!(
+                "inside chunk {n} (uncompressed{unfinished}), of which {kept} whole messages were kept"
+            ),
+            (z, 0) => format!(
+                "inside chunk {n} ({z}{unfinished}), dropped since it does not decompress without its end"
+            ),
+            (z, _) => format!(
+                "inside chunk {n} ({z}{unfinished}), of which the {kept} messages in the blocks that decompress were kept"
+            ),
+        });
+    }
+    let cut = cut_place.map(|place| Cut {
+        file: path.to_path_buf(),
+        kind: "bag",
+        at: bytes.len(),
+        place,
+    });
+    if cut.is_some() && scan.messages == 0 {
+        return Err(before_first());
+    }
     if repaired_index > 0 {
         notes.push(format!(
             "bag index was inconsistent ({repaired_index} IndexData records declare more bytes than they hold) and was rebuilt by scanning the chunks sequentially"
@@ -416,5 +645,5 @@ pub(crate) fn walk(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>)
             "{orphans} messages on undeclared connections were skipped"
         ));
     }
-    Ok((scan.col, notes))
+    Ok((scan.col, notes, cut))
 }

@@ -45,8 +45,25 @@ fn offsets(len: usize, n: usize, seed: u64) -> Vec<usize> {
         .collect()
 }
 
+/// A cut-off file is either read up to the cut, with a note saying so, or (cut before its
+/// first message) refused with a one-line error naming it; never a panic.
+fn read_or_refuse_cut(p: &Path, cut: usize) {
+    match read_log(p, &ReadOptions::default()) {
+        Ok(log) => assert!(
+            log.notes.iter().any(|n| n.contains("is cut off at byte")),
+            "cut at {cut}: read without a note: {:?}",
+            log.notes
+        ),
+        Err(e) => {
+            let s = e.to_string();
+            let name = p.file_name().unwrap().to_str().unwrap();
+            assert!(!s.contains('\n') && s.contains(name), "cut at {cut}: {s}");
+        }
+    }
+}
+
 #[test]
-fn truncated_bags_are_errors() {
+fn cut_bags_are_read_or_refused() {
     let dir = tempfile::tempdir().unwrap();
     for rel in [
         "bags/ccny_laser_scan_matcher_demo.bag",
@@ -61,8 +78,12 @@ fn truncated_bags_are_errors() {
         ));
         for cut in cuts {
             let p = write(dir.path(), "cut.bag", &bytes[..cut]);
-            let s = expect_err(&p, None);
-            assert!(cut < 13 || s.contains("truncated"), "cut at {cut}: {s}");
+            read_or_refuse_cut(&p, cut);
+        }
+        // Cut before the bag header ends: nothing to read.
+        for cut in [5, 13, 100] {
+            let p = write(dir.path(), "cut.bag", &bytes[..cut]);
+            expect_err(&p, None);
         }
     }
 }
@@ -93,11 +114,16 @@ fn corrupted_bag_bytes_never_panic() {
 }
 
 #[test]
-fn truncated_mcap_is_an_error() {
+fn cut_mcap_is_read_or_refused() {
     let dir = tempfile::tempdir().unwrap();
     let bytes = std::fs::read(require_dataset("bags/derived/aces_ros2/aces_ros2.mcap")).unwrap();
-    for cut in [3, 8, 200, bytes.len() / 3, bytes.len() - 10] {
+    for cut in [3, 8, 200] {
         expect_err(&write(dir.path(), "cut.mcap", &bytes[..cut]), None);
+    }
+    let mut cuts = vec![bytes.len() / 3, bytes.len() - 10];
+    cuts.extend(offsets(bytes.len(), 4, 5));
+    for cut in cuts {
+        read_or_refuse_cut(&write(dir.path(), "cut.mcap", &bytes[..cut]), cut);
     }
 }
 
@@ -180,13 +206,21 @@ fn empty_unknown_and_broken_containers() {
         None,
     );
     assert!(s.contains("no laser messages"), "{s}");
-    // A directory that is not a rosbag2 bag, and one without MCAP storage.
+    // A directory that is not a rosbag2 bag, one without storage files, and one whose sqlite3
+    // storage file is not a database (the error names that file).
     let sub = dir.path().join("notabag");
     std::fs::create_dir(&sub).unwrap();
     assert!(expect_err(&sub, None).contains("not a rosbag2"));
     std::fs::write(sub.join("metadata.yaml"), "x: 1\n").unwrap();
+    assert!(expect_err(&sub, None).contains("no storage file"));
     std::fs::write(sub.join("notabag_0.db3"), "x").unwrap();
-    assert!(expect_err(&sub, None).contains("sqlite3"));
+    let s = read_log(&sub, &ReadOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        !s.contains('\n') && s.contains("notabag_0.db3") && s.contains("rosbag2 sqlite3"),
+        "{s}"
+    );
     // Missing file: the OS error, still naming the file.
     let s = expect_err(&dir.path().join("missing.bag"), None);
     assert!(s.contains("missing.bag"), "{s}");
@@ -229,5 +263,53 @@ fn format_detection() {
             .unwrap_err()
             .to_string()
             .contains("unrecognised")
+    );
+}
+
+/// A record inside a compressed MCAP chunk whose length field is corrupt (1 TiB): a clean
+/// error, before anything is allocated for it. The streaming reader sets no limit of its own
+/// and would allocate what the field says.
+#[test]
+fn corrupt_record_length_in_a_compressed_mcap_chunk_is_an_error() {
+    use std::io::Write;
+    fn record(op: u8, body: &[u8]) -> Vec<u8> {
+        let mut v = vec![op];
+        v.extend((body.len() as u64).to_le_bytes());
+        v.extend(body);
+        v
+    }
+    fn string(s: &str) -> Vec<u8> {
+        let mut v = (s.len() as u32).to_le_bytes().to_vec();
+        v.extend(s.as_bytes());
+        v
+    }
+    // The chunk's records: a message record that declares 1 TiB and holds 16 bytes.
+    let mut inner = vec![0x05];
+    inner.extend((1u64 << 40).to_le_bytes());
+    inner.extend([0u8; 16]);
+    let mut enc = lz4::EncoderBuilder::new().build(Vec::new()).unwrap();
+    enc.write_all(&inner).unwrap();
+    let (compressed, res) = enc.finish();
+    res.unwrap();
+    let mut chunk = Vec::new();
+    chunk.extend(0u64.to_le_bytes()); // message start time
+    chunk.extend(0u64.to_le_bytes()); // message end time
+    chunk.extend((inner.len() as u64).to_le_bytes()); // uncompressed size
+    chunk.extend(0u32.to_le_bytes()); // uncompressed CRC (0: none)
+    chunk.extend(string("lz4"));
+    chunk.extend((compressed.len() as u64).to_le_bytes());
+    chunk.extend(&compressed);
+    let magic = b"\x89MCAP0\r\n";
+    let mut file = magic.to_vec();
+    file.extend(record(0x01, &[string("ros2"), string("test")].concat()));
+    file.extend(record(0x06, &chunk));
+    file.extend(record(0x0f, &0u32.to_le_bytes())); // data end
+    file.extend(record(0x02, &[0u8; 20])); // footer, no summary
+    file.extend(magic);
+    let dir = tempfile::tempdir().unwrap();
+    let s = expect_err(&write(dir.path(), "huge.mcap", &file), None);
+    assert!(
+        s.contains("corrupt MCAP") && s.contains("exceeds limit"),
+        "{s}"
     );
 }
