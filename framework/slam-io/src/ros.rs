@@ -86,6 +86,11 @@ impl Collector {
         }
     }
 
+    /// Messages added, decoded or not.
+    pub fn messages(&self) -> usize {
+        self.topics.iter().map(|t| t.count).sum()
+    }
+
     /// Removes a topic entirely (tests use it to exercise the tf fallback on real data).
     #[cfg(test)]
     pub fn remove_topic(&mut self, name: &str) {

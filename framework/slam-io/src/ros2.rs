@@ -74,6 +74,12 @@ pub(crate) fn read_dir(dir: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
                 cuts.push(cut);
             }
         }
+        // The last split file of a crashed recording may hold no message yet.
+        if let Some(c) = cuts.first()
+            && col.messages() == 0
+        {
+            return Err(before_first(c));
+        }
         "rosbag2 (MCAP)"
     } else if !db3.is_empty() {
         for f in &db3 {
@@ -92,6 +98,11 @@ pub(crate) fn read_dir(dir: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
 pub(crate) fn read_file(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log, IoError> {
     let mut col = Collector::default();
     let cut = collect_mcap(path, bytes, &mut col)?;
+    if let Some(c) = &cut
+        && col.messages() == 0
+    {
+        return Err(before_first(c));
+    }
     ros::assemble_cut(
         path,
         "MCAP",
@@ -99,6 +110,16 @@ pub(crate) fn read_file(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result
         opts,
         Vec::new(),
         cut.into_iter().collect(),
+    )
+}
+
+fn before_first(c: &Cut) -> IoError {
+    IoError::format(
+        &c.file,
+        format!(
+            "the MCAP file is cut off at byte {} before its first message",
+            c.at
+        ),
     )
 }
 
@@ -128,7 +149,8 @@ fn add_message(col: &mut Collector, topic: &str, type_name: &str, encoding: &str
 const MCAP_RECORD_LIMIT: usize = 1 << 28;
 
 /// Feeds every intact message of an MCAP file to `col`. A file that ends in the middle of a
-/// record (or before its footer) is cut: returns where, after the messages before the cut.
+/// record (or before its footer) is cut: returns where, after the messages before the cut
+/// (which may be none).
 fn collect_mcap(path: &Path, bytes: &[u8], col: &mut Collector) -> Result<Option<Cut>, IoError> {
     let limit = bytes.len().max(MCAP_RECORD_LIMIT);
     let mut reader = LinearReader::new_with_options(
@@ -158,15 +180,6 @@ fn collect_mcap(path: &Path, bytes: &[u8], col: &mut Collector) -> Result<Option
             Ok(LinearReadEvent::Record { opcode, data }) => (opcode, data),
             // The only error the end of the bytes gives: the file is cut off.
             Err(McapError::UnexpectedEof) => {
-                if messages == 0 {
-                    return Err(IoError::format(
-                        path,
-                        format!(
-                            "the MCAP file is cut off at byte {} before its first message",
-                            bytes.len()
-                        ),
-                    ));
-                }
                 let place = if data_end {
                     "after its data section (the summary or footer is missing; every message is intact)".to_string()
                 } else {

@@ -296,6 +296,16 @@ fn cut_mcap_reads_the_messages_before_the_cut() {
         "{:?}",
         log.notes
     );
+    // A crashed recording's last split file may hold no message yet: the others are read.
+    std::fs::write(dir.join("aces_ros2_0.mcap"), &bytes).unwrap();
+    std::fs::write(dir.join("aces_ros2_1.mcap"), &bytes[..40]).unwrap();
+    let log = read(&dir, &opts);
+    assert_eq!(log.scans, full.scans);
+    let note = cut_note(&log).unwrap();
+    assert!(
+        note.contains("aces_ros2_1.mcap is cut off at byte 40"),
+        "{note}"
+    );
     // Cut before the first message: an error.
     let p: PathBuf = tmp.path().join("early.mcap");
     std::fs::write(&p, &bytes[..40]).unwrap();
