@@ -46,18 +46,23 @@ fn offsets(len: usize, n: usize, seed: u64) -> Vec<usize> {
 }
 
 /// A cut-off file is either read up to the cut, with a note saying so, or (cut before its
-/// first message) refused with a one-line error naming it; never a panic.
-fn read_or_refuse_cut(p: &Path, cut: usize) {
+/// first message) refused with a one-line error naming it; never a panic. Returns whether it
+/// was read.
+fn read_or_refuse_cut(p: &Path, cut: usize) -> bool {
     match read_log(p, &ReadOptions::default()) {
-        Ok(log) => assert!(
-            log.notes.iter().any(|n| n.contains("is cut off at byte")),
-            "cut at {cut}: read without a note: {:?}",
-            log.notes
-        ),
+        Ok(log) => {
+            assert!(
+                log.notes.iter().any(|n| n.contains("is cut off at byte")),
+                "cut at {cut}: read without a note: {:?}",
+                log.notes
+            );
+            true
+        }
         Err(e) => {
             let s = e.to_string();
             let name = p.file_name().unwrap().to_str().unwrap();
             assert!(!s.contains('\n') && s.contains(name), "cut at {cut}: {s}");
+            false
         }
     }
 }
@@ -78,7 +83,9 @@ fn cut_bags_are_read_or_refused() {
         ));
         for cut in cuts {
             let p = write(dir.path(), "cut.bag", &bytes[..cut]);
-            read_or_refuse_cut(&p, cut);
+            let read = read_or_refuse_cut(&p, cut);
+            // Half the file and more holds many whole messages.
+            assert!(read || cut < bytes.len() / 2, "cut at {cut} refused");
         }
         // Cut before the bag header ends: nothing to read.
         for cut in [5, 13, 100] {
@@ -123,7 +130,8 @@ fn cut_mcap_is_read_or_refused() {
     let mut cuts = vec![bytes.len() / 3, bytes.len() - 10];
     cuts.extend(offsets(bytes.len(), 4, 5));
     for cut in cuts {
-        read_or_refuse_cut(&write(dir.path(), "cut.mcap", &bytes[..cut]), cut);
+        let read = read_or_refuse_cut(&write(dir.path(), "cut.mcap", &bytes[..cut]), cut);
+        assert!(read || cut < bytes.len() / 3, "cut at {cut} refused");
     }
 }
 
