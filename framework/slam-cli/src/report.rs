@@ -413,11 +413,11 @@ pub fn write_outputs(
         let gt: Vec<Pose2> = ground_truth
             .map(|g| g.iter().map(|p| p.pose).collect())
             .unwrap_or_default();
-        let mut lines: Vec<(&[Pose2], [u8; 3])> = Vec::new();
+        let mut lines: Vec<(&str, &[Pose2], [u8; 3])> = Vec::new();
         if !gt.is_empty() {
-            lines.push((&gt, [0, 160, 0]));
+            lines.push(("ground truth", &gt, [0, 160, 0]));
         }
-        lines.push((&traj, [220, 30, 30]));
+        lines.push(("trajectory", &traj, [220, 30, 30]));
         write_map_png(&dir.join("map.png"), &img, &lines).map_err(|e| err("map.png", &e))?;
         files.push("map.png".to_owned());
     }

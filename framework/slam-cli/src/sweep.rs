@@ -3,6 +3,7 @@
 //! its process is recorded as failed and the sweep goes on; then evaluates the stored
 //! trajectories and writes the report.
 
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -59,13 +60,59 @@ pub fn plan_file(sweep: &slam_sweep::Sweep, runs: &[RunSpec]) -> PlanFile {
     }
 }
 
-/// Plans the sweep and keeps the runs of `shard`.
+/// The `stage.key` names each pipeline of the sweep has, resolved as `slam check` resolves
+/// it (with the pipeline's own `set`, the plugin libraries loaded): every key its plugins
+/// declare, the host's keys of each stage, and `plugin`/`library`. `None` for a pipeline
+/// that does not resolve: every swept parameter is planned for it, and its runs fail with
+/// the pipeline's own error.
+fn declared_keys(
+    sweep: &slam_sweep::Sweep,
+    plugin_dirs: &[PathBuf],
+) -> BTreeMap<String, Option<BTreeSet<String>>> {
+    sweep
+        .pipelines
+        .iter()
+        .map(|p| {
+            let args = crate::PipelineArgs {
+                pipeline: p.file.clone(),
+                overrides: p.set.clone(),
+                plugin_dirs: plugin_dirs.to_vec(),
+            };
+            let keys = crate::assemble::resolve_pipeline(&args, false)
+                .ok()
+                .map(|(resolved, _)| {
+                    let mut keys = BTreeSet::new();
+                    for s in &resolved.stages {
+                        let table = s.kind.table();
+                        let names = ["plugin", "library"]
+                            .into_iter()
+                            .chain(s.info.params.iter().map(|x| x.name.as_str()))
+                            .chain(s.host.0.keys().map(String::as_str));
+                        keys.extend(names.map(|k| format!("{table}.{k}")));
+                    }
+                    keys
+                });
+            (p.label.clone(), keys)
+        })
+        .collect()
+}
+
+/// Plans the sweep, each swept parameter for the pipelines that have it, and keeps the runs
+/// of `shard`.
 pub fn planned(
     a_sweep: &Path,
     shard: Option<Shard>,
+    plugin_dirs: &[PathBuf],
 ) -> Result<(slam_sweep::Sweep, Vec<RunSpec>, Vec<RunSpec>), String> {
     let sweep = slam_sweep::read_sweep(a_sweep)?;
-    let all = slam_sweep::plan(&sweep);
+    let keys = declared_keys(&sweep, plugin_dirs);
+    let applies = |p: &slam_sweep::PipelineAxis, key: &str| {
+        keys.get(&p.label)
+            .and_then(Option::as_ref)
+            .is_none_or(|k| k.contains(key))
+    };
+    slam_sweep::check_applicable(&sweep, applies)?;
+    let all = slam_sweep::plan_with(&sweep, applies);
     let mine = all
         .iter()
         .enumerate()
@@ -76,9 +123,9 @@ pub fn planned(
 }
 
 pub fn sweep(a: &SweepArgs, verbose: bool) -> Result<(), String> {
-    let (sweep, all, mine) = planned(&a.sweep, a.shard)?;
+    let (sweep, all, mine) = planned(&a.sweep, a.shard, &a.plugin_dirs)?;
     if a.list {
-        return list(a, &sweep, &mine, verbose);
+        return list(a, &sweep, &all, &mine, verbose);
     }
     let out = a.out.clone().expect("clap requires --out without --list");
     std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
@@ -179,6 +226,7 @@ pub fn sweep(a: &SweepArgs, verbose: bool) -> Result<(), String> {
 fn list(
     a: &SweepArgs,
     sweep: &slam_sweep::Sweep,
+    all: &[RunSpec],
     runs: &[RunSpec],
     verbose: bool,
 ) -> Result<(), String> {
@@ -231,11 +279,29 @@ fn list(
         runs.len(),
         sweep.pipelines.len(),
         sweep.datasets.len(),
-        sweep
-            .params
-            .iter()
-            .map(|p| p.values.len())
-            .product::<usize>(),
+        {
+            // Per pipeline: the combinations of the parameters that apply to it.
+            let mut n: Vec<usize> = sweep
+                .pipelines
+                .iter()
+                .map(|p| {
+                    let mut combos: Vec<&Vec<(String, String)>> = all
+                        .iter()
+                        .filter(|r| r.pipeline == p.label)
+                        .map(|r| &r.params)
+                        .collect();
+                    combos.sort();
+                    combos.dedup();
+                    combos.len().max(1)
+                })
+                .collect();
+            n.sort_unstable();
+            n.dedup();
+            n.iter()
+                .map(|k| k.to_string())
+                .collect::<Vec<_>>()
+                .join(" or ")
+        },
         {
             let mut n: Vec<usize> = sweep.pipelines.iter().map(|p| p.seeds.len()).collect();
             n.sort_unstable();

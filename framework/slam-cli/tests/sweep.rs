@@ -302,10 +302,15 @@ fn a_failing_run_is_recorded_and_the_sweep_goes_on() {
     );
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(report.contains("## Failed runs"), "{report}");
+    // One swept parameter: the comparison tables have its values as columns (the failed
+    // value has no value anywhere, so no column), and no ablation table repeats them.
     assert!(
-        report.contains("## Ablation of `scan_matcher.sigma_xy`"),
+        report.contains(
+            "| tinySLAM [scan_matcher.sigma_xy=0.05] | tinySLAM [scan_matcher.sigma_xy=0.1] |"
+        ),
         "{report}"
     );
+    assert!(!report.contains("## Ablation of"), "{report}");
     assert!(report.contains("1 failed"), "{report}");
     // Failed runs count as finished; --retry-failed runs them again (and they fail again).
     let log = run_ok(slam().arg("sweep").arg(&sweep).arg("--out").arg(&out));
@@ -344,6 +349,116 @@ fn bad_sweep_files_are_one_line_errors_with_file_and_line() {
         .arg(repo().join("pipelines/sweeps/tinyslam-sigma-xy.toml"))
         .args(["--list", "--shard", "3/2"]));
     assert!(!ok && text.contains("--shard 3/2"), "{text}");
+}
+
+/// `--list` rows per pipeline label: (seed, overrides).
+fn listed(text: &str) -> Vec<(String, String, String)> {
+    text.lines()
+        .filter(|l| l.matches('\t').count() == 6 && !l.starts_with("run_id\t"))
+        .map(|l| {
+            let f: Vec<&str> = l.split('\t').collect();
+            (f[2].to_owned(), f[0].to_owned(), f[6].to_owned())
+        })
+        .collect()
+}
+
+/// Swept parameters go to the pipelines whose plugins declare them: tinySLAM has both,
+/// the odometry baseline keeps the Monte-Carlo matcher (so `sigma_xy`) but maps with
+/// `prediction_only` (no `raw_quality`), Cartographer's matcher has no `sigma_xy`, and a
+/// Cartographer odometry baseline has neither, so it runs once.
+#[test]
+fn swept_parameters_apply_only_to_the_pipelines_that_have_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let p = repo().join("pipelines");
+    std::fs::write(
+        tmp.path().join("carto-odometry.toml"),
+        format!(
+            "extends = \"{}\"\n[fusion]\nplugin = \"prediction_only\"\n",
+            p.join("cartographer.toml").display()
+        ),
+    )
+    .unwrap();
+    let sweep = tmp.path().join("applies.toml");
+    let text = format!(
+        "seeds = [1]\n\
+         [[pipeline]]\nfile = \"{}\"\nlabel = \"tinySLAM\"\n\
+         [[pipeline]]\nfile = \"{}\"\nlabel = \"odometry\"\n\
+         [[pipeline]]\nfile = \"{}\"\nlabel = \"cartographer\"\n\
+         [[pipeline]]\nfile = \"carto-odometry.toml\"\nlabel = \"carto-odometry\"\n\
+         [[dataset]]\ninput = \"sim:office\"\nmax_scans = 20\n\
+         [params]\n\"scan_matcher.sigma_xy\" = [0.05, 0.1]\n\"fusion.raw_quality\" = [0.6, 1.0]\n",
+        p.join("tinyslam.toml").display(),
+        p.join("odometry.toml").display(),
+        p.join("cartographer.toml").display(),
+    );
+    std::fs::write(&sweep, &text).unwrap();
+    let out = run_ok(slam().arg("sweep").arg(&sweep).arg("--list"));
+    let rows = listed(&out);
+    let of = |label: &str| -> Vec<&(String, String, String)> {
+        rows.iter().filter(|r| r.0 == label).collect()
+    };
+    assert_eq!(
+        (
+            of("tinySLAM").len(),
+            of("odometry").len(),
+            of("cartographer").len(),
+            of("carto-odometry").len()
+        ),
+        (4, 2, 2, 1),
+        "{out}"
+    );
+    assert!(out.contains(": 9 runs"), "{out}");
+    assert!(
+        of("odometry").iter().all(|r| !r.2.contains("raw_quality")),
+        "{out}"
+    );
+    assert!(
+        of("cartographer").iter().all(|r| !r.2.contains("sigma_xy")),
+        "{out}"
+    );
+    assert_eq!(of("carto-odometry")[0].2, "", "{out}");
+    // The runs every parameter applies to keep the ids of the full grid.
+    let full: Vec<String> = slam_sweep::plan(&slam_sweep::read_sweep(&sweep).unwrap())
+        .into_iter()
+        .filter(|r| r.pipeline == "tinySLAM")
+        .map(|r| r.id)
+        .collect();
+    let ids: Vec<String> = of("tinySLAM").iter().map(|r| r.1.clone()).collect();
+    assert_eq!(ids, full);
+    // --plan-only stores the same plan.
+    let dir = tmp.path().join("out");
+    run_ok(
+        slam()
+            .arg("sweep")
+            .arg(&sweep)
+            .arg("--out")
+            .arg(&dir)
+            .arg("--plan-only"),
+    );
+    let plan: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("sweep.json")).unwrap()).unwrap();
+    let stored: Vec<&str> = plan["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["id"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        stored,
+        rows.iter().map(|r| r.1.as_str()).collect::<Vec<_>>()
+    );
+    // A parameter none of the pipelines has is an error at its line.
+    std::fs::write(
+        &sweep,
+        text.replace("fusion.raw_quality", "fusion.raw_qualty"),
+    )
+    .unwrap();
+    let (ok, err) = run(slam().arg("sweep").arg(&sweep).arg("--list"));
+    assert!(!ok, "{err}");
+    assert!(
+        err.contains(&format!("{}:19:1:", sweep.display())) && err.contains("`fusion.raw_qualty`"),
+        "{err}"
+    );
 }
 
 #[test]

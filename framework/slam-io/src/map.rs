@@ -117,13 +117,39 @@ pub fn write_map_server(dir: &Path, stem: &str, map: &OccupancyImage) -> Result<
 const UNKNOWN_GREY: u8 = 128;
 
 /// Writes an RGB PNG: grey level 255·(1−p) per cell (unknown mid-grey), top row = highest y,
-/// and each trajectory as a polyline in its colour (segments clipped to the image).
+/// and each trajectory `(label, poses, colour)` as a polyline in its colour (segments clipped
+/// to the image). A map large enough for them also gets a start and an end marker on each
+/// trajectory, a legend (the trajectories, the markers) and a scale bar, each in the corner
+/// where it hides the least; the map's other pixels are what they would be without them.
 pub fn write_map_png(
     path: &Path,
     map: &OccupancyImage,
-    trajectories: &[(&[Pose2], [u8; 3])],
+    trajectories: &[(&str, &[Pose2], [u8; 3])],
 ) -> Result<(), IoError> {
     map.validate(path)?;
+    let mut img = render_map(map, trajectories);
+    draw_overlay(&mut img, map, trajectories);
+    let mut buf = Cursor::new(Vec::new());
+    img.write_to(&mut buf, ImageFormat::Png)
+        .map_err(|e| IoError::format(path, format!("PNG encoding failed: {e}")))?;
+    atomic_write(path, buf.get_ref()).map_err(|e| IoError::io(path, &e))
+}
+
+/// A trajectory's poses in continuous pixel coordinates: column from x, row from y flipped.
+fn pixels(map: &OccupancyImage, poses: &[Pose2]) -> Vec<(f64, f64)> {
+    poses
+        .iter()
+        .filter(|p| p.is_finite())
+        .map(|p| {
+            let c = (p.x - map.origin_x) / map.resolution;
+            let r = map.height as f64 - (p.y - map.origin_y) / map.resolution;
+            (c, r)
+        })
+        .collect()
+}
+
+/// The map's grey levels with the trajectories drawn on them (of a validated map).
+fn render_map(map: &OccupancyImage, trajectories: &[(&str, &[Pose2], [u8; 3])]) -> RgbImage {
     let (w, h) = (map.width as u32, map.height as u32);
     let mut img = RgbImage::from_fn(w, h, |i, r| {
         let p = map.at_image(i as usize, r as usize);
@@ -134,14 +160,8 @@ pub fn write_map_png(
         };
         Rgb([g, g, g])
     });
-    for (poses, colour) in trajectories {
-        // Continuous pixel coordinates: column from x, row from y flipped.
-        let to_px = |p: &Pose2| {
-            let c = (p.x - map.origin_x) / map.resolution;
-            let r = map.height as f64 - (p.y - map.origin_y) / map.resolution;
-            (c, r)
-        };
-        let pts: Vec<(f64, f64)> = poses.iter().filter(|p| p.is_finite()).map(to_px).collect();
+    for (_, poses, colour) in trajectories {
+        let pts = pixels(map, poses);
         if let [only] = pts.as_slice() {
             plot_segment(&mut img, *only, *only, *colour);
         }
@@ -149,10 +169,302 @@ pub fn write_map_png(
             plot_segment(&mut img, seg[0], seg[1], *colour);
         }
     }
-    let mut buf = Cursor::new(Vec::new());
-    img.write_to(&mut buf, ImageFormat::Png)
-        .map_err(|e| IoError::format(path, format!("PNG encoding failed: {e}")))?;
-    atomic_write(path, buf.get_ref()).map_err(|e| IoError::io(path, &e))
+    img
+}
+
+/// The length of a map's scale bar, metres: the round length (1, 2 or 5 × a power of ten)
+/// closest to a fifth of the map's width.
+pub fn scale_bar_length(width_m: f64) -> f64 {
+    let target = width_m / 5.0;
+    let k = target.log10().floor() as i32;
+    [1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .map(|m| m * 10f64.powi(k))
+        .min_by(|a, b| (a / target).ln().abs().total_cmp(&(b / target).ln().abs()))
+        .unwrap_or(1.0)
+}
+
+/// The scale bar's label: `5 m`, `0.2 m`, with no more decimals than the length has.
+fn scale_bar_label(length: f64) -> String {
+    let decimals = (-length.log10().floor()).max(0.0) as usize;
+    format!("{length:.decimals$} m")
+}
+
+/// A rectangle of image pixels: left, top, width, height.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Rect {
+    x: u32,
+    y: u32,
+    w: u32,
+    h: u32,
+}
+
+#[cfg(test)]
+impl Rect {
+    fn contains(&self, x: u32, y: u32) -> bool {
+        x >= self.x && y >= self.y && x < self.x + self.w && y < self.y + self.h
+    }
+}
+
+/// Where the overlay went: the legend and scale bar boxes and the markers' squares.
+#[derive(Debug, Default)]
+struct Overlay {
+    legend: Option<Rect>,
+    scale: Option<Rect>,
+    markers: Vec<Rect>,
+}
+
+const TEXT: [u8; 3] = [0, 0, 0];
+const MARKER_OUTLINE: [u8; 3] = [0, 0, 0];
+
+/// Draws `text` with its top left at (x, y), 8·`scale` pixels high (font8x8: bit 0 of a row
+/// is its leftmost pixel).
+fn draw_text(img: &mut RgbImage, x: u32, y: u32, text: &str, scale: u32) {
+    for (i, ch) in text.chars().enumerate() {
+        let glyph = font8x8::legacy::BASIC_LEGACY
+            .get(ch as usize)
+            .copied()
+            .unwrap_or([0; 8]);
+        for (row, bits) in glyph.iter().enumerate() {
+            for col in 0..8 {
+                if bits & (1 << col) != 0 {
+                    let (px, py) = (x + (i as u32 * 8 + col) * scale, y + row as u32 * scale);
+                    fill(
+                        img,
+                        Rect {
+                            x: px,
+                            y: py,
+                            w: scale,
+                            h: scale,
+                        },
+                        TEXT,
+                    );
+                }
+            }
+        }
+    }
+}
+
+fn fill(img: &mut RgbImage, r: Rect, colour: [u8; 3]) {
+    for y in r.y..(r.y + r.h).min(img.height()) {
+        for x in r.x..(r.x + r.w).min(img.width()) {
+            img.put_pixel(x, y, Rgb(colour));
+        }
+    }
+}
+
+/// A white box with a dark border.
+fn panel(img: &mut RgbImage, r: Rect) {
+    fill(img, r, [40, 40, 40]);
+    fill(
+        img,
+        Rect {
+            x: r.x + 1,
+            y: r.y + 1,
+            w: r.w - 2,
+            h: r.h - 2,
+        },
+        [255, 255, 255],
+    );
+}
+
+/// Start marker: a ring in the trajectory's colour, outlined; `size` pixels across.
+fn draw_start(img: &mut RgbImage, cx: i64, cy: i64, size: u32, colour: [u8; 3]) {
+    let r = f64::from(size) / 2.0;
+    for dy in -(r.ceil() as i64)..=(r.ceil() as i64) {
+        for dx in -(r.ceil() as i64)..=(r.ceil() as i64) {
+            let d = ((dx * dx + dy * dy) as f64).sqrt();
+            let (x, y) = (cx + dx, cy + dy);
+            if x < 0 || y < 0 || x >= i64::from(img.width()) || y >= i64::from(img.height()) {
+                continue;
+            }
+            if d <= r && d > r - 1.0 {
+                img.put_pixel(x as u32, y as u32, Rgb(MARKER_OUTLINE));
+            } else if d <= r - 1.0 && d > r * 0.45 {
+                img.put_pixel(x as u32, y as u32, Rgb(colour));
+            }
+        }
+    }
+}
+
+/// End marker: a filled square in the trajectory's colour, outlined; `size` pixels across.
+fn draw_end(img: &mut RgbImage, cx: i64, cy: i64, size: u32, colour: [u8; 3]) {
+    let half = i64::from(size / 2);
+    for dy in -half..=half {
+        for dx in -half..=half {
+            let (x, y) = (cx + dx, cy + dy);
+            if x < 0 || y < 0 || x >= i64::from(img.width()) || y >= i64::from(img.height()) {
+                continue;
+            }
+            let edge = dx.abs() == half || dy.abs() == half;
+            img.put_pixel(
+                x as u32,
+                y as u32,
+                Rgb(if edge { MARKER_OUTLINE } else { colour }),
+            );
+        }
+    }
+}
+
+/// The corners a box of `w`×`h` pixels can take, with a margin, in the order `prefer` names
+/// them (0 top left, 1 top right, 2 bottom left, 3 bottom right).
+fn corners(img_w: u32, img_h: u32, w: u32, h: u32, margin: u32, prefer: [usize; 4]) -> [Rect; 4] {
+    let (right, bottom) = (img_w - w - margin, img_h - h - margin);
+    let all = [
+        (margin, margin),
+        (right, margin),
+        (margin, bottom),
+        (right, bottom),
+    ];
+    prefer.map(|i| Rect {
+        x: all[i].0,
+        y: all[i].1,
+        w,
+        h,
+    })
+}
+
+/// How much of the picture a box would hide: trajectory pixels weigh most, then mapped
+/// (known) cells; unknown cells cost nothing.
+fn hidden(base: &RgbImage, grey: &RgbImage, r: Rect) -> u64 {
+    let mut cost = 0;
+    for y in r.y..r.y + r.h {
+        for x in r.x..r.x + r.w {
+            let g = grey.get_pixel(x, y);
+            if base.get_pixel(x, y) != g {
+                cost += 1000;
+            } else if g.0 != [UNKNOWN_GREY; 3] {
+                cost += 1;
+            }
+        }
+    }
+    cost
+}
+
+/// Draws the markers, legend and scale bar on a rendered map, where they fit.
+fn draw_overlay(
+    img: &mut RgbImage,
+    map: &OccupancyImage,
+    trajectories: &[(&str, &[Pose2], [u8; 3])],
+) -> Overlay {
+    let mut out = Overlay::default();
+    let (w, h) = img.dimensions();
+    // Text 8 px high on maps up to 1000 px, larger on larger ones.
+    let s = (w.min(h) / 1000 + 1).min(4);
+    let (line, gap, margin) = (10 * s, 4 * s, 4 * s);
+    let drawn: Vec<(&str, Vec<(f64, f64)>, [u8; 3])> = trajectories
+        .iter()
+        .map(|(label, poses, colour)| (*label, pixels(map, poses), *colour))
+        .filter(|(_, p, _)| !p.is_empty())
+        .collect();
+    let grey = render_map(map, &[]);
+    let base = img.clone();
+
+    // Legend: a line per trajectory, then the start and end markers.
+    let labels: Vec<&str> = drawn.iter().map(|d| d.0).chain(["start", "end"]).collect();
+    let chars = labels.iter().map(|l| l.chars().count()).max().unwrap_or(0) as u32;
+    let sample = 16 * s;
+    let legend_w = gap + sample + gap + 8 * s * chars + gap;
+    let legend_h = gap + labels.len() as u32 * (line + gap);
+    // Scale bar: its label above a bar with end ticks.
+    let length = scale_bar_length(map.width as f64 * map.resolution);
+    let bar = (length / map.resolution).round() as u32;
+    let label = scale_bar_label(length);
+    let scale_w = gap + bar.max(8 * s * label.chars().count() as u32) + gap;
+    let scale_h = gap + 8 * s + gap + 4 * s + gap;
+    // Overlay only where it leaves most of the map visible.
+    let fits = |bw: u32, bh: u32| 2 * (bw + margin) <= w && 3 * (bh + margin) <= h;
+    let with_legend = !drawn.is_empty() && fits(legend_w, legend_h);
+    let with_scale = fits(scale_w, scale_h);
+    if !with_legend && !with_scale {
+        return out;
+    }
+    // Where several corners hide as little, the legend goes top right, the bar bottom left.
+    let best = |bw: u32, bh: u32, prefer: [usize; 4], taken: &[Rect]| {
+        corners(w, h, bw, bh, margin, prefer)
+            .into_iter()
+            .filter(|c| {
+                !taken.iter().any(|t| {
+                    c.x < t.x + t.w && t.x < c.x + c.w && c.y < t.y + t.h && t.y < c.y + c.h
+                })
+            })
+            .min_by_key(|c| hidden(&base, &grey, *c))
+    };
+    let marker = 6 * s + 3;
+    if with_legend {
+        for (_, pts, colour) in &drawn {
+            let (a, b) = (pts[0], pts[pts.len() - 1]);
+            for (p, start) in [(a, true), (b, false)] {
+                let (cx, cy) = (p.0.floor() as i64, p.1.floor() as i64);
+                if cx < 0 || cy < 0 || cx >= i64::from(w) || cy >= i64::from(h) {
+                    continue;
+                }
+                if start {
+                    draw_start(img, cx, cy, marker, *colour);
+                } else {
+                    draw_end(img, cx, cy, marker, *colour);
+                }
+                let half = i64::from(marker / 2 + 1);
+                let (x0, y0) = ((cx - half).max(0) as u32, (cy - half).max(0) as u32);
+                out.markers.push(Rect {
+                    x: x0,
+                    y: y0,
+                    w: 2 * half as u32 + 1,
+                    h: 2 * half as u32 + 1,
+                });
+            }
+        }
+        if let Some(r) = best(legend_w, legend_h, [1, 0, 3, 2], &[]) {
+            panel(img, r);
+            for (i, text) in labels.iter().enumerate() {
+                let y = r.y + gap + i as u32 * (line + gap);
+                let (sx, cy) = (r.x + gap, y + line / 2);
+                match drawn.get(i) {
+                    Some((_, _, colour)) => fill(
+                        img,
+                        Rect {
+                            x: sx,
+                            y: cy - s,
+                            w: sample,
+                            h: 2 * s,
+                        },
+                        *colour,
+                    ),
+                    None => {
+                        let grey_marker = [90, 90, 90];
+                        let c = i64::from(sx + sample / 2);
+                        if *text == "start" {
+                            draw_start(img, c, i64::from(cy), marker, grey_marker);
+                        } else {
+                            draw_end(img, c, i64::from(cy), marker, grey_marker);
+                        }
+                    }
+                }
+                draw_text(img, sx + sample + gap, y + (line - 8 * s) / 2, text, s);
+            }
+            out.legend = Some(r);
+        }
+    }
+    if with_scale {
+        let taken: Vec<Rect> = out.legend.into_iter().collect();
+        if let Some(r) = best(scale_w, scale_h, [2, 3, 0, 1], &taken) {
+            panel(img, r);
+            draw_text(img, r.x + gap, r.y + gap, &label, s);
+            let y = r.y + gap + 8 * s + gap;
+            fill(
+                img,
+                Rect {
+                    x: r.x + gap,
+                    y,
+                    w: bar,
+                    h: 4 * s,
+                },
+                [0, 0, 0],
+            );
+            out.scale = Some(r);
+        }
+    }
+    out
 }
 
 /// Clips the segment to the image (Liang–Barsky), then draws it with Bresenham, so far-away
@@ -296,7 +608,7 @@ mod tests {
             Pose2::new(1e9, -1e9, 0.0),
         ];
         let p = dir.path().join("m.png");
-        write_map_png(&p, &map, &[(&traj, [255, 0, 0])]).unwrap();
+        write_map_png(&p, &map, &[("trajectory", &traj, [255, 0, 0])]).unwrap();
         let img = image::open(&p).unwrap().to_rgb8();
         assert_eq!(img.dimensions(), (10, 10));
         // Cell (0,0) is at the bottom-left: image row 9.
@@ -306,5 +618,110 @@ mod tests {
             assert_eq!(img.get_pixel(i, 8).0, [255, 0, 0], "column {i}");
         }
         assert_eq!(img.get_pixel(1, 7).0, [191; 3]);
+        // Too small for a legend or a scale bar: the picture is the map and the line alone.
+        assert_eq!(img, render_map(&map, &[("trajectory", &traj, [255, 0, 0])]));
+    }
+
+    #[test]
+    fn the_scale_bar_is_a_round_fifth_of_the_map() {
+        for (width, length, label) in [
+            (5.0, 1.0, "1 m"),
+            (10.0, 2.0, "2 m"),
+            (20.0, 5.0, "5 m"),
+            (30.0, 5.0, "5 m"),
+            (50.0, 10.0, "10 m"),
+            (100.0, 20.0, "20 m"),
+            (1.0, 0.2, "0.2 m"),
+        ] {
+            let l = scale_bar_length(width);
+            assert!((l - length).abs() < 1e-9, "{width} m wide: {l} m");
+            assert_eq!(scale_bar_label(l), label);
+        }
+    }
+
+    /// A 20 m × 15 m map (5 cm cells), all known and free, with `traj` on it.
+    fn room() -> OccupancyImage {
+        OccupancyImage {
+            width: 400,
+            height: 300,
+            resolution: 0.05,
+            origin_x: 0.0,
+            origin_y: 0.0,
+            cells: vec![0.25; 400 * 300],
+        }
+    }
+
+    #[test]
+    fn the_map_preview_has_a_scale_bar_and_a_legend_over_nothing_else() {
+        let map = room();
+        let traj = [Pose2::new(6.0, 6.0, 0.0), Pose2::new(14.0, 8.0, 0.0)];
+        let gt = [Pose2::new(6.0, 6.2, 0.0), Pose2::new(14.0, 8.2, 0.0)];
+        let lines: [(&str, &[Pose2], [u8; 3]); 2] = [
+            ("ground truth", &gt, [0, 160, 0]),
+            ("trajectory", &traj, [220, 30, 30]),
+        ];
+        let plain = render_map(&map, &lines);
+        let mut img = plain.clone();
+        let overlay = draw_overlay(&mut img, &map, &lines);
+        let legend = overlay.legend.expect("a legend");
+        let scale = overlay.scale.expect("a scale bar");
+        // Nothing to avoid: the legend at the top right, the scale bar at the bottom left.
+        assert!(legend.x > 200 && legend.y < 20, "{legend:?}");
+        assert!(scale.x < 20 && scale.y > 200, "{scale:?}");
+        // Four markers (start and end of two lines); every other pixel is the map's.
+        assert_eq!(overlay.markers.len(), 4);
+        let mut changed = [0usize; 2];
+        for (x, y, p) in img.enumerate_pixels() {
+            if p == plain.get_pixel(x, y) {
+                continue;
+            }
+            if legend.contains(x, y) {
+                changed[0] += 1;
+            } else if scale.contains(x, y) {
+                changed[1] += 1;
+            } else {
+                assert!(
+                    overlay.markers.iter().any(|m| m.contains(x, y)),
+                    "pixel ({x}, {y}) changed outside the overlay"
+                );
+            }
+        }
+        assert!(changed[0] > 100 && changed[1] > 100, "{changed:?}");
+        // The bar: 5 m of 5 cm cells, black.
+        let bar_row = (scale.y..scale.y + scale.h)
+            .map(|y| {
+                (scale.x..scale.x + scale.w)
+                    .filter(|&x| img.get_pixel(x, y).0 == [0, 0, 0])
+                    .count()
+            })
+            .max()
+            .unwrap();
+        assert_eq!(bar_row, 100);
+        // The legend shows each line's colour.
+        for c in [[0, 160, 0], [220, 30, 30]] {
+            assert!(
+                img.enumerate_pixels()
+                    .any(|(x, y, p)| legend.contains(x, y) && p.0 == c),
+                "{c:?} not in the legend"
+            );
+        }
+        // Written as a valid PNG of the map's size.
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.png");
+        write_map_png(&p, &map, &lines).unwrap();
+        assert_eq!(image::open(&p).unwrap().to_rgb8(), img);
+    }
+
+    #[test]
+    fn the_legend_avoids_the_trajectory() {
+        let map = room();
+        // Through the top right corner.
+        let traj = [Pose2::new(10.0, 7.0, 0.0), Pose2::new(19.9, 14.9, 0.0)];
+        let lines: [(&str, &[Pose2], [u8; 3]); 1] = [("trajectory", &traj, [220, 30, 30])];
+        let mut img = render_map(&map, &lines);
+        let overlay = draw_overlay(&mut img, &map, &lines);
+        let legend = overlay.legend.unwrap();
+        assert!(legend.x < 20 && legend.y < 20, "top left: {legend:?}");
+        assert!(overlay.scale.unwrap().y > 200);
     }
 }

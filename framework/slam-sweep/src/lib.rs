@@ -12,7 +12,7 @@ pub mod record;
 pub mod report;
 pub mod spec;
 
-pub use plan::{RunSpec, Shard, plan, run_id};
+pub use plan::{RunSpec, Shard, check_applicable, plan, plan_with, run_id};
 pub use record::{METRICS, PlanFile, RunRecord, Started, Status, TrajectoryResult};
 pub use report::{Counts, Merged, merge, results_csv, write_report};
-pub use spec::{Sweep, Trajectory, parse_sweep, read_sweep};
+pub use spec::{PipelineAxis, Sweep, Trajectory, parse_sweep, read_sweep};

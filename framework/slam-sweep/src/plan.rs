@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::spec::{Sweep, Trajectory};
+use crate::spec::{PipelineAxis, Sweep, Trajectory};
 
 /// One planned run: a pipeline with overrides on a dataset with a seed.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -105,9 +105,14 @@ pub fn run_id(
     )
 }
 
-/// Every run of a sweep, in axis order (pipeline, dataset, parameter combination, seed).
+/// Every run of a sweep, in axis order (pipeline, dataset, parameter combination, seed),
+/// with every swept parameter applied to every pipeline.
 pub fn plan(sweep: &Sweep) -> Vec<RunSpec> {
-    // The parameter grid: the cross product of every swept parameter's values.
+    plan_with(sweep, |_, _| true)
+}
+
+/// The cross product of every swept parameter's values, in the sweep file's order.
+fn grid(sweep: &Sweep) -> Vec<Vec<(String, String)>> {
     let mut grid: Vec<Vec<(String, String)>> = vec![Vec::new()];
     for axis in &sweep.params {
         grid = grid
@@ -121,11 +126,39 @@ pub fn plan(sweep: &Sweep) -> Vec<RunSpec> {
             })
             .collect();
     }
+    grid
+}
+
+/// A pipeline's own parameter combinations: the grid restricted to the parameters that
+/// apply to it, each with the position of its first occurrence in the whole grid (so runs
+/// order the same whatever applies). A pipeline to which nothing applies has one, empty.
+fn pipeline_grid(
+    grid: &[Vec<(String, String)>],
+    applies: impl Fn(&str) -> bool,
+) -> Vec<(usize, Vec<(String, String)>)> {
+    let mut out: Vec<(usize, Vec<(String, String)>)> = Vec::new();
+    for (gi, combo) in grid.iter().enumerate() {
+        let own: Vec<(String, String)> =
+            combo.iter().filter(|(k, _)| applies(k)).cloned().collect();
+        if !out.iter().any(|(_, c)| c == &own) {
+            out.push((gi, own));
+        }
+    }
+    out
+}
+
+/// Every run of a sweep, in axis order, with each swept parameter applied only to the
+/// pipelines for which `applies(pipeline, "stage.key")` holds: a parameter a pipeline does
+/// not have would only repeat the same run. Runs to which every parameter applies keep the
+/// ids [`plan`] gives them.
+pub fn plan_with(sweep: &Sweep, applies: impl Fn(&PipelineAxis, &str) -> bool) -> Vec<RunSpec> {
+    let grid = grid(sweep);
     let mut runs = Vec::new();
     for (pi, p) in sweep.pipelines.iter().enumerate() {
+        let own = pipeline_grid(&grid, |k| applies(p, k));
         for (di, d) in sweep.datasets.iter().enumerate() {
             let dataset_key = &d.key;
-            for (gi, combo) in grid.iter().enumerate() {
+            for (gi, combo) in &own {
                 let mut overrides = p.set.clone();
                 overrides.extend(combo.iter().map(|(k, v)| format!("{k}={v}")));
                 for (si, &seed) in p.seeds.iter().enumerate() {
@@ -156,13 +189,34 @@ pub fn plan(sweep: &Sweep) -> Vec<RunSpec> {
                         overrides: overrides.clone(),
                         seed,
                         trajectories: p.trajectories.iter().map(|t| t.name().to_owned()).collect(),
-                        order: [pi, di, gi, si],
+                        order: [pi, di, *gi, si],
                     });
                 }
             }
         }
     }
     runs
+}
+
+/// A swept parameter that applies to none of the sweep's pipelines is a mistake (a typo,
+/// or a stage none of them has): the error names the sweep file and the parameter's line.
+pub fn check_applicable(
+    sweep: &Sweep,
+    applies: impl Fn(&PipelineAxis, &str) -> bool,
+) -> Result<(), String> {
+    for axis in &sweep.params {
+        if !sweep.pipelines.iter().any(|p| applies(p, &axis.key)) {
+            let labels: Vec<&str> = sweep.pipelines.iter().map(|p| p.label.as_str()).collect();
+            return Err(format!(
+                "{}:{}: parameter `{}` applies to no pipeline of the sweep ({}): none of their plugins declares it",
+                sweep.file.display(),
+                axis.at,
+                axis.key,
+                labels.join(", ")
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// `K/N` with 1 ≤ K ≤ N.
@@ -223,6 +277,78 @@ mod tests {
             assert_ne!(a, other);
         }
         assert!(a.starts_with("tinySLAM--office--s3--"));
+    }
+
+    /// Pipelines `A` (has both swept keys), `odometry` (neither) and `half` (only
+    /// `scan_matcher.sigma_xy`), 2 seeds, one dataset.
+    fn three_pipelines() -> (tempfile::TempDir, Sweep) {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("p.toml"), "").unwrap();
+        let text = "seeds = [1, 2]\n\
+            [[pipeline]]\nfile = \"p.toml\"\nlabel = \"A\"\n\
+            [[pipeline]]\nfile = \"p.toml\"\nlabel = \"odometry\"\nset = [\"tracker.min_travel=0.1\"]\n\
+            [[pipeline]]\nfile = \"p.toml\"\nlabel = \"half\"\n\
+            [[dataset]]\ninput = \"sim:office\"\nmax_scans = 10\n\
+            [params]\n\"scan_matcher.sigma_xy\" = [0.05, 0.1]\n\"cell_model.span\" = [1, 3]\n";
+        let s = crate::spec::parse_sweep(&dir.path().join("s.toml"), text).unwrap();
+        (dir, s)
+    }
+
+    fn fake_schema(p: &PipelineAxis, key: &str) -> bool {
+        match p.label.as_str() {
+            "A" => true,
+            "half" => key == "scan_matcher.sigma_xy",
+            _ => false,
+        }
+    }
+
+    #[test]
+    fn parameters_apply_only_to_the_pipelines_that_have_them() {
+        let (_dir, s) = three_pipelines();
+        let runs = plan_with(&s, fake_schema);
+        let of = |label: &str| -> Vec<&RunSpec> {
+            runs.iter().filter(|r| r.pipeline == label).collect()
+        };
+        // A: 2 × 2 combinations × 2 seeds; odometry: once per seed; half: 2 values × 2 seeds.
+        assert_eq!(
+            (of("A").len(), of("odometry").len(), of("half").len()),
+            (8, 2, 4)
+        );
+        // No run is planned twice.
+        let mut ids: Vec<&str> = runs.iter().map(|r| r.id.as_str()).collect();
+        ids.sort_unstable();
+        ids.dedup();
+        assert_eq!(ids.len(), runs.len());
+        for r in of("odometry") {
+            assert!(r.params.is_empty(), "{:?}", r.params);
+            assert_eq!(r.overrides, vec!["tracker.min_travel=0.1".to_owned()]);
+        }
+        for r in of("half") {
+            assert_eq!(r.params.len(), 1);
+            assert_eq!(r.params[0].0, "scan_matcher.sigma_xy");
+            assert_eq!(
+                r.overrides,
+                vec![format!("scan_matcher.sigma_xy={}", r.params[0].1)]
+            );
+        }
+        // Runs every parameter applies to keep the ids and order of the full grid.
+        let full = plan(&s);
+        let a: Vec<(&str, [usize; 4])> = of("A").iter().map(|r| (r.id.as_str(), r.order)).collect();
+        let full_a: Vec<(&str, [usize; 4])> = full
+            .iter()
+            .filter(|r| r.pipeline == "A")
+            .map(|r| (r.id.as_str(), r.order))
+            .collect();
+        assert_eq!(a, full_a);
+        // The same sweep plans the same runs.
+        assert_eq!(plan_with(&s, fake_schema), runs);
+        // A parameter no pipeline has is the sweep file's error, at its line.
+        assert!(check_applicable(&s, fake_schema).is_ok());
+        let e = check_applicable(&s, |p, k| fake_schema(p, k) && p.label != "A").unwrap_err();
+        assert!(
+            e.contains("s.toml:17:1:") && e.contains("`cell_model.span`") && !e.contains('\n'),
+            "{e}"
+        );
     }
 
     #[test]

@@ -203,33 +203,97 @@ struct TrajPlot {
     trajectories: Vec<(String, Vec<(f64, f64)>)>,
 }
 
+/// The region of the world a trajectory plot shows, `(x0, x1, y0, y1)`: every trajectory
+/// and the ground truth, and the map around them. Map cells far from the paths (a beam
+/// through a window, a reflection) and the few outermost cells near them are left out, so
+/// that they do not shrink the paths into a corner.
+fn frame(t: &TrajPlot) -> (f64, f64, f64, f64) {
+    let bbox = |pts: &mut dyn Iterator<Item = (f64, f64)>| {
+        pts.fold(None, |b: Option<(f64, f64, f64, f64)>, (x, y)| {
+            Some(match b {
+                None => (x, x, y, y),
+                Some((x0, x1, y0, y1)) => (x0.min(x), x1.max(x), y0.min(y), y1.max(y)),
+            })
+        })
+    };
+    let finite = |p: &&(f64, f64)| p.0.is_finite() && p.1.is_finite();
+    let paths = bbox(
+        &mut t
+            .ground_truth
+            .iter()
+            .chain(t.trajectories.iter().flat_map(|(_, v)| v))
+            .filter(finite)
+            .copied(),
+    );
+    let cells: Vec<(f64, f64)> = t.occupied.iter().filter(finite).copied().collect();
+    let Some((mut x0, mut x1, mut y0, mut y1)) = paths.or_else(|| bbox(&mut cells.iter().copied()))
+    else {
+        return (-1.0, 1.0, -1.0, 1.0);
+    };
+    if paths.is_some() {
+        // Walls seen from the paths are within a few metres of them in a building.
+        let reach = (0.25 * (x1 - x0).max(y1 - y0)).max(2.0);
+        let near: Vec<(f64, f64)> = cells
+            .iter()
+            .filter(|(x, y)| {
+                *x >= x0 - reach && *x <= x1 + reach && *y >= y0 - reach && *y <= y1 + reach
+            })
+            .copied()
+            .collect();
+        if !near.is_empty() {
+            // Quantiles rather than extremes: a wall is hundreds of cells, a stray hit one.
+            let range = |mut v: Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+                (at(0.005), at(0.995))
+            };
+            let (cx0, cx1) = range(near.iter().map(|p| p.0).collect());
+            let (cy0, cy1) = range(near.iter().map(|p| p.1).collect());
+            (x0, x1, y0, y1) = (x0.min(cx0), x1.max(cx1), y0.min(cy0), y1.max(cy1));
+        }
+    }
+    let pad = t.cell.max(0.0) + 0.02 * (x1 - x0).max(y1 - y0);
+    (x0 - pad, x1 + pad, y0 - pad, y1 + pad)
+}
+
+/// Pixel rows of the legend below a trajectory plot: one per line drawn.
+const LEGEND_ROW: u32 = 20;
+
+/// The legend's entries: the ground truth when there is one, then each trajectory.
+fn legend_entries(t: &TrajPlot) -> Vec<(String, RGBColor)> {
+    let gt = (!t.ground_truth.is_empty()).then(|| ("ground truth".to_owned(), BLACK));
+    gt.into_iter()
+        .chain(
+            t.trajectories
+                .iter()
+                .enumerate()
+                .map(|(i, (name, _))| (name.clone(), color(i))),
+        )
+        .collect()
+}
+
 fn draw_trajectories<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     t: &TrajPlot,
     text: bool,
 ) -> R {
     root.fill(&WHITE).map_err(e)?;
-    let all = t
-        .occupied
-        .iter()
-        .chain(&t.ground_truth)
-        .chain(t.trajectories.iter().flat_map(|(_, v)| v));
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for &(x, y) in all {
-        x0 = x0.min(x);
-        x1 = x1.max(x);
-        y0 = y0.min(y);
-        y1 = y1.max(y);
-    }
-    if x0 > x1 {
-        (x0, x1, y0, y1) = (-1.0, 1.0, -1.0, 1.0);
-    }
+    // The legend goes under the plot, so that it never hides a trajectory.
+    let entries = if text { legend_entries(t) } else { Vec::new() };
+    let (_, height) = root.dim_in_pixel();
+    let legend_height = if entries.is_empty() {
+        0
+    } else {
+        (LEGEND_ROW * entries.len() as u32 + 10).min(height / 2)
+    };
+    let (plot, legend) = root.split_vertically((height - legend_height) as i32);
+    let (x0, x1, y0, y1) = frame(t);
     // Equal scales on both axes: widen the narrower range.
-    let (w, h) = root.dim_in_pixel();
-    let span = ((x1 - x0) / w as f64).max((y1 - y0) / h as f64).max(1e-6) * 1.08;
+    let (w, h) = plot.dim_in_pixel();
+    let span = ((x1 - x0) / w as f64).max((y1 - y0) / h as f64).max(1e-6);
     let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
     let (hx, hy) = (span * w as f64 / 2.0, span * h as f64 / 2.0);
-    let mut builder = ChartBuilder::on(root);
+    let mut builder = ChartBuilder::on(&plot);
     builder.margin(10);
     if text {
         builder
@@ -247,8 +311,11 @@ fn draw_trajectories<DB: DrawingBackend>(
     }
     mesh.draw().map_err(e)?;
     let half = t.cell / 2.0;
+    // Cells outside the frame would be drawn over the axes.
+    let inside =
+        |&&(x, y): &&(f64, f64)| (x - cx).abs() + half <= hx && (y - cy).abs() + half <= hy;
     chart
-        .draw_series(t.occupied.iter().map(|&(x, y)| {
+        .draw_series(t.occupied.iter().filter(inside).map(|&(x, y)| {
             Rectangle::new(
                 [(x - half, y - half), (x + half, y + half)],
                 RGBColor(90, 90, 90).filled(),
@@ -256,33 +323,34 @@ fn draw_trajectories<DB: DrawingBackend>(
         }))
         .map_err(e)?;
     if !t.ground_truth.is_empty() {
-        let s = chart
+        chart
             .draw_series(LineSeries::new(
                 t.ground_truth.clone(),
                 BLACK.stroke_width(2),
             ))
             .map_err(e)?;
-        if text {
-            s.label("ground truth")
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK));
-        }
     }
-    for (i, (name, pts)) in t.trajectories.iter().enumerate() {
-        let c = color(i);
-        let s = chart
-            .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
-            .map_err(e)?;
-        if text {
-            s.label(name.as_str())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c));
-        }
-    }
-    if text {
+    for (i, (_, pts)) in t.trajectories.iter().enumerate() {
         chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
+            .draw_series(LineSeries::new(pts.clone(), color(i).stroke_width(2)))
+            .map_err(e)?;
+    }
+    for (i, (name, c)) in entries.iter().enumerate() {
+        let y = 5 + LEGEND_ROW as i32 * i as i32 + LEGEND_ROW as i32 / 2;
+        legend
+            .draw(&PathElement::new(vec![(50, y), (80, y)], c.stroke_width(2)))
+            .map_err(e)?;
+        legend
+            .draw_text(
+                name,
+                &("sans-serif", 14).into_font().color(&BLACK).pos(
+                    plotters::style::text_anchor::Pos::new(
+                        plotters::style::text_anchor::HPos::Left,
+                        plotters::style::text_anchor::VPos::Center,
+                    ),
+                ),
+                (90, y),
+            )
             .map_err(e)?;
     }
     root.present().map_err(e)
@@ -432,6 +500,28 @@ fn read_errors(path: &Path) -> Vec<(f64, f64, f64)> {
                 .filter_map(|x| x.parse().ok())
                 .collect();
             (v.len() == 3).then(|| (v[0], v[1], v[2]))
+        })
+        .collect()
+}
+
+/// The lines of an error-along-trajectory plot from each column's `(time, distance, error)`
+/// rows: x is the distance travelled, or the time since the column's first stamp, and each
+/// line runs in order of x (relations come in the order of their file, not of time).
+fn error_series(
+    errors: Vec<(String, Vec<(f64, f64, f64)>)>,
+    x_is_distance: bool,
+) -> Vec<(String, Vec<(f64, f64)>)> {
+    errors
+        .into_iter()
+        .map(|(c, v)| {
+            let t0 = v.iter().map(|x| x.0).fold(f64::INFINITY, f64::min);
+            let mut pts: Vec<(f64, f64)> = v
+                .iter()
+                .map(|&(t, dist, err)| (if x_is_distance { dist } else { t - t0 }, err))
+                .filter(|p| p.0.is_finite() && p.1.is_finite())
+                .collect();
+            pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+            (c, pts)
         })
         .collect()
 }
@@ -594,19 +684,7 @@ pub fn write_plots(m: &Merged, dir: &Path) -> Result<Vec<String>, String> {
                     "time since start [s]".into()
                 },
                 y_label: "error [m]".into(),
-                series: errors
-                    .into_iter()
-                    .map(|(c, v)| {
-                        let t0 = v.first().map_or(0.0, |x| x.0);
-                        let pts = v
-                            .iter()
-                            .map(|&(t, dist, err)| {
-                                (if errors_x_is_distance { dist } else { t - t0 }, err)
-                            })
-                            .collect();
-                        (c, pts)
-                    })
-                    .collect(),
+                series: error_series(errors, errors_x_is_distance),
             };
             both!(
                 dir,
@@ -636,6 +714,72 @@ mod tests {
                 heights.iter().map(|&h| Some((h, 0.0))).collect(),
             )],
         }
+    }
+
+    #[test]
+    fn errors_are_plotted_in_order_along_the_trajectory() {
+        // Relations are stored in the order of their file; ATE rows carry a distance.
+        let relations = vec![
+            (105.0, f64::NAN, 0.3),
+            (101.0, f64::NAN, 0.1),
+            (103.0, f64::NAN, 0.2),
+            (101.0, f64::NAN, 0.15),
+        ];
+        let by_time = error_series(vec![("A".into(), relations)], false);
+        let xs: Vec<f64> = by_time[0].1.iter().map(|p| p.0).collect();
+        // From the first stamp, not the first row, and never back in time.
+        assert_eq!(xs, vec![0.0, 0.0, 2.0, 4.0]);
+        assert_eq!(by_time[0].1[2], (2.0, 0.2));
+        let ate = vec![(3.0, 2.5, 0.05), (1.0, 0.5, 0.01), (2.0, 1.5, 0.02)];
+        let by_distance = error_series(vec![("B".into(), ate)], true);
+        assert_eq!(
+            by_distance[0].1,
+            vec![(0.5, 0.01), (1.5, 0.02), (2.5, 0.05)]
+        );
+    }
+
+    #[test]
+    fn the_trajectory_plot_frames_the_paths_and_their_walls_not_stray_hits() {
+        // A 10 m × 5 m loop inside walls 1 m away, and one hit 50 m off.
+        let step = |a: f64, b: f64| {
+            (0..=((b - a) / 0.05).round() as usize).map(move |i| a + 0.05 * i as f64)
+        };
+        let mut occupied: Vec<(f64, f64)> = Vec::new();
+        for y in step(-1.0, 6.0) {
+            occupied.push((-1.0, y));
+            occupied.push((11.0, y));
+        }
+        for x in step(-1.0, 11.0) {
+            occupied.push((x, -1.0));
+            occupied.push((x, 6.0));
+        }
+        occupied.push((60.0, 40.0));
+        let lap = vec![(0.0, 0.0), (10.0, 0.0), (10.0, 5.0), (0.0, 5.0), (0.0, 0.0)];
+        let t = TrajPlot {
+            title: String::new(),
+            occupied,
+            cell: 0.05,
+            ground_truth: lap.clone(),
+            trajectories: vec![("A".into(), lap.iter().map(|p| (p.0 + 0.2, p.1)).collect())],
+        };
+        let (x0, x1, y0, y1) = frame(&t);
+        assert!(
+            x0 <= -1.0 && x1 >= 11.0 && y0 <= -1.0 && y1 >= 6.0,
+            "{:?}",
+            (x0, x1, y0, y1)
+        );
+        assert!(
+            x0 > -2.0 && x1 < 12.0 && y0 > -2.0 && y1 < 7.0,
+            "{:?}",
+            (x0, x1, y0, y1)
+        );
+        // Without paths the map is all there is to frame.
+        let empty = TrajPlot {
+            ground_truth: Vec::new(),
+            trajectories: Vec::new(),
+            ..t
+        };
+        assert!(frame(&empty).1 >= 60.0);
     }
 
     #[test]

@@ -402,6 +402,46 @@ fn table_row(cells: &[String]) -> String {
     format!("| {} |\n", cells.join(" | "))
 }
 
+/// Whether a cell of a report table holds a value (not `–`: no run has one; not empty: not
+/// planned).
+fn has_value(cell: &str) -> bool {
+    !cell.is_empty() && cell != "–"
+}
+
+/// A table of report.md whose first `labels` columns name the row and the others hold
+/// values. Rendered without the value columns and rows that have no value in any cell (a
+/// metric a dataset has no ground truth for, a pipeline a parameter does not apply to):
+/// `None` when nothing is left.
+struct Table {
+    header: Vec<String>,
+    labels: usize,
+    rows: Vec<Vec<String>>,
+}
+
+impl Table {
+    fn render(&self) -> Option<String> {
+        let rows: Vec<&Vec<String>> = self
+            .rows
+            .iter()
+            .filter(|r| r[self.labels..].iter().any(|c| has_value(c)))
+            .collect();
+        let keep: Vec<usize> = (0..self.header.len())
+            .filter(|&i| i < self.labels || rows.iter().any(|r| has_value(&r[i])))
+            .collect();
+        if rows.is_empty() || keep.len() == self.labels {
+            return None;
+        }
+        let pick = |r: &[String]| keep.iter().map(|&i| r[i].clone()).collect::<Vec<_>>();
+        let mut s = table_row(&pick(&self.header));
+        s += &table_row(&vec!["---".to_owned(); keep.len()]);
+        for r in rows {
+            s += &table_row(&pick(r));
+        }
+        s.push('\n');
+        Some(s)
+    }
+}
+
 /// `report.md`: status, one comparison table per metric (rows: datasets with their
 /// length; columns: pipelines; cells: mean ± std over seeds, as in Filatov et al.), one
 /// ablation table per swept parameter and metric, time per scan, and the failed runs.
@@ -423,8 +463,16 @@ pub fn report_md(m: &Merged, plots: &[String]) -> String {
          single run (a pipeline given one seed, or `(1/n)`: one run finished); `(k/n)`: only k of n runs have the \
          value (the others failed or are not finished); `–`: none. Lengths are in metres; `≈` \
          marks the mean length of the estimated trajectories where there is no ground-truth \
-         trajectory.\n"
+         trajectory. Rows and columns without any value are left out (failed runs are listed \
+         at the end).\n"
     );
+    if let [key] = m.params.as_slice() {
+        let _ = writeln!(
+            s,
+            "One parameter is swept: the comparison tables have a column per value of `{key}` \
+             (pipelines it does not apply to have one column).\n"
+        );
+    }
     let columns = m.columns();
     let datasets = m.datasets();
     for metric in m.present_metrics() {
@@ -432,11 +480,13 @@ pub fn report_md(m: &Merged, plots: &[String]) -> String {
             continue;
         }
         let cells = m.cells(metric.key);
-        let _ = writeln!(s, "## {} ({})\n", metric.title, metric.unit);
         let mut header = vec!["sequence".to_owned(), "length, m".to_owned()];
         header.extend(columns.iter().cloned());
-        s += &table_row(&header);
-        s += &table_row(&vec!["---".to_owned(); header.len()]);
+        let mut table = Table {
+            header,
+            labels: 2,
+            rows: Vec::new(),
+        };
         for d in &datasets {
             let mut row = vec![dataset_label(m, d), dataset_length(m, d)];
             for c in &columns {
@@ -450,12 +500,18 @@ pub fn report_md(m: &Merged, plots: &[String]) -> String {
                     cell_text(&v, n)
                 });
             }
-            s += &table_row(&row);
+            table.rows.push(row);
         }
-        s.push('\n');
+        if let Some(t) = table.render() {
+            let _ = writeln!(s, "## {} ({})\n", metric.title, metric.unit);
+            s += &t;
+        }
     }
     // Ablation tables: one per swept parameter and metric; other parameters are pooled.
-    for key in &m.params {
+    // With one swept parameter the comparison tables have a column per value: an ablation
+    // table would repeat them, transposed.
+    let ablated: &[String] = if m.params.len() > 1 { &m.params } else { &[] };
+    for key in ablated {
         let mut values: Vec<String> = Vec::new();
         for r in &m.planned {
             if let Some((_, v)) = r.params.iter().find(|(k, _)| k == key)
@@ -477,14 +533,6 @@ pub fn report_md(m: &Merged, plots: &[String]) -> String {
             if metric.key == "length" || metric.key == "gt_length" {
                 continue;
             }
-            let _ = writeln!(
-                s,
-                "## Ablation of `{key}`: {} ({})\n",
-                metric.title, metric.unit
-            );
-            if m.params.len() > 1 {
-                let _ = writeln!(s, "Pooled over the other swept parameters.\n");
-            }
             let mut header = vec![format!("`{key}`")];
             for (p, t, d) in &groups {
                 let label = if m.multi_trajectory(p) {
@@ -494,8 +542,11 @@ pub fn report_md(m: &Merged, plots: &[String]) -> String {
                 };
                 header.push(label);
             }
-            s += &table_row(&header);
-            s += &table_row(&vec!["---".to_owned(); header.len()]);
+            let mut table = Table {
+                header,
+                labels: 1,
+                rows: Vec::new(),
+            };
             for v in &values {
                 let mut row = vec![v.clone()];
                 for (p, t, d) in &groups {
@@ -528,14 +579,21 @@ pub fn report_md(m: &Merged, plots: &[String]) -> String {
                         cell_text(&vals, planned)
                     });
                 }
-                s += &table_row(&row);
+                table.rows.push(row);
             }
-            s.push('\n');
+            if let Some(t) = table.render() {
+                let _ = writeln!(
+                    s,
+                    "## Ablation of `{key}`: {} ({})\n",
+                    metric.title, metric.unit
+                );
+                let _ = writeln!(s, "Pooled over the other swept parameters.\n");
+                s += &t;
+            }
         }
     }
     s += &fault_ratios_md(&fault_ratios(m));
     // Time per scan: a property of the run, so one column per pipeline (and parameters).
-    let _ = writeln!(s, "## Time per processed scan (ms)\n");
     let mut tcols: Vec<String> = Vec::new();
     for r in &m.planned {
         let c = m.run_column(r);
@@ -545,8 +603,11 @@ pub fn report_md(m: &Merged, plots: &[String]) -> String {
     }
     let mut header = vec!["sequence".to_owned()];
     header.extend(tcols.iter().cloned());
-    s += &table_row(&header);
-    s += &table_row(&vec!["---".to_owned(); header.len()]);
+    let mut table = Table {
+        header,
+        labels: 1,
+        rows: Vec::new(),
+    };
     for d in &datasets {
         let mut row = vec![dataset_label(m, d)];
         for c in &tcols {
@@ -567,9 +628,12 @@ pub fn report_md(m: &Merged, plots: &[String]) -> String {
                 cell_text(&vals, planned)
             });
         }
-        s += &table_row(&row);
+        table.rows.push(row);
     }
-    s.push('\n');
+    if let Some(t) = table.render() {
+        let _ = writeln!(s, "## Time per processed scan (ms)\n");
+        s += &t;
+    }
     let failed: Vec<&RunRecord> = m
         .records
         .iter()
@@ -916,5 +980,166 @@ mod fault_ratio_tests {
         clean.planned.retain(|r| r.baseline.is_none());
         assert!(fault_ratios(&clean).is_empty());
         assert!(!report_md(&clean, &[]).contains("Faults against"));
+    }
+}
+
+#[cfg(test)]
+mod table_tests {
+    use super::*;
+
+    /// A finished (or failed, without `metrics`) run of `pipeline` on `dataset` with the
+    /// swept `params`.
+    fn record(
+        pipeline: &str,
+        dataset: &str,
+        params: &[(&str, &str)],
+        seed: u64,
+        metrics: Option<&[(&str, f64)]>,
+    ) -> (RunSpec, Option<RunRecord>) {
+        let params: Vec<(String, String)> = params
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        let id = format!("{pipeline}--{dataset}--{params:?}--s{seed}");
+        let spec: RunSpec = serde_json::from_value(serde_json::json!({
+            "id": id,
+            "pipeline": pipeline,
+            "pipeline_file": format!("{pipeline}.toml"),
+            "dataset": dataset,
+            "input": "sim:office",
+            "params": params,
+            "overrides": [],
+            "seed": seed,
+            "trajectories": ["offline"],
+            "order": [0, 0, 0, seed],
+        }))
+        .unwrap();
+        let rec = serde_json::from_value(match metrics {
+            Some(m) => serde_json::json!({
+                "run": spec,
+                "status": "ok",
+                "results": [{"trajectory": "offline", "metrics": m.iter().copied().collect::<BTreeMap<&str, f64>>()}],
+                "wall_seconds": 1.0,
+                "seconds_per_scan": 0.002,
+            }),
+            None => serde_json::json!({
+                "run": spec,
+                "status": "failed",
+                "error": "boom",
+                "results": [],
+                "wall_seconds": 1.0,
+            }),
+        })
+        .unwrap();
+        (spec, Some(rec))
+    }
+
+    fn merged(runs: Vec<(RunSpec, Option<RunRecord>)>, params: &[&str]) -> Merged {
+        let (planned, records): (Vec<RunSpec>, Vec<Option<RunRecord>>) = runs.into_iter().unzip();
+        Merged {
+            name: "t".into(),
+            params: params.iter().map(|s| s.to_string()).collect(),
+            planned,
+            records: records
+                .into_iter()
+                .flatten()
+                .map(|r| (r, PathBuf::from("runs")))
+                .collect(),
+            running: Vec::new(),
+        }
+    }
+
+    /// The lines of the section headed `## {title}` (to the next heading).
+    fn section<'a>(md: &'a str, title: &str) -> Vec<&'a str> {
+        let start = md
+            .find(&format!("## {title}\n"))
+            .unwrap_or_else(|| panic!("no section {title}:\n{md}"));
+        md[start..]
+            .lines()
+            .skip(1)
+            .take_while(|l| !l.starts_with("## "))
+            .filter(|l| l.starts_with('|'))
+            .collect()
+    }
+
+    /// tinySLAM swept over `sigma_xy` (and `span` when `two`), an odometry baseline the
+    /// parameters do not apply to, a pipeline whose every run failed; `office` has ground
+    /// truth (ATE), `aces` relations.
+    fn study(two: bool) -> Merged {
+        let sigma = "scan_matcher.sigma_xy";
+        let span = "cell_model.span";
+        let mut runs = Vec::new();
+        for (d, metric) in [("office", "ate_rmse"), ("aces", "rel_freiburg_trans")] {
+            for v in ["0.05", "0.1"] {
+                let spans: &[&str] = if two { &["1", "3"] } else { &[""] };
+                for sp in spans {
+                    let mut p = vec![(sigma, v)];
+                    if two {
+                        p.push((span, *sp));
+                    }
+                    let x: f64 = v.parse().unwrap();
+                    runs.push(record("tinySLAM", d, &p, 1, Some(&[(metric, x)][..])));
+                }
+            }
+            runs.push(record("odometry", d, &[], 1, Some(&[(metric, 1.0)][..])));
+            runs.push(record("broken", d, &[], 1, None));
+        }
+        let params: Vec<&str> = if two { vec![sigma, span] } else { vec![sigma] };
+        merged(runs, &params)
+    }
+
+    #[test]
+    fn tables_leave_out_rows_and_columns_without_values() {
+        let md = report_md(&study(false), &[]);
+        let ate = section(&md, "ATE RMSE (translation) (m)");
+        assert_eq!(
+            ate[0],
+            "| sequence | length, m | tinySLAM [scan_matcher.sigma_xy=0.05] | tinySLAM [scan_matcher.sigma_xy=0.1] | odometry |",
+            "{md}"
+        );
+        // No ground truth on aces: no aces row; `broken` has no value anywhere: no column.
+        assert_eq!(ate.len(), 3, "{md}");
+        assert!(
+            ate[2].starts_with("| office | – | 0.050 | 0.100 | 1.000 |"),
+            "{md}"
+        );
+        let rel = section(
+            &md,
+            "Relations metric, Freiburg variant, mean |translation error| (m)",
+        );
+        assert_eq!(rel.len(), 3, "{md}");
+        assert!(rel[2].starts_with("| aces |"), "{md}");
+        let time = section(&md, "Time per processed scan (ms)");
+        assert!(!time[0].contains("broken"), "{md}");
+        assert!(
+            md.contains("## Failed runs") && md.contains("`broken--"),
+            "{md}"
+        );
+    }
+
+    #[test]
+    fn one_swept_parameter_has_no_separate_ablation_tables_and_two_have_their_own() {
+        let md = report_md(&study(false), &[]);
+        assert!(!md.contains("## Ablation"), "{md}");
+        assert!(
+            md.contains("column per value of `scan_matcher.sigma_xy`"),
+            "{md}"
+        );
+        let md = report_md(&study(true), &[]);
+        let ablation = section(
+            &md,
+            "Ablation of `scan_matcher.sigma_xy`: ATE RMSE (translation) (m)",
+        );
+        // Only the pipeline the parameter applies to, only where there is ground truth.
+        assert_eq!(
+            ablation[0], "| `scan_matcher.sigma_xy` | tinySLAM, office |",
+            "{md}"
+        );
+        assert_eq!(ablation[2], "| 0.05 | 0.050 ± 0.000 |", "{md}");
+        assert_eq!(
+            md.matches("## Ablation of `cell_model.span`").count(),
+            2,
+            "{md}"
+        );
     }
 }

@@ -102,6 +102,8 @@ impl DatasetAxis {
 pub struct ParamAxis {
     pub key: String,
     pub values: Vec<String>,
+    /// Where the key is written in the sweep file (`line:column`), for errors found later.
+    pub at: String,
 }
 
 /// A validated sweep file.
@@ -528,9 +530,11 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
             }
             values.push(s);
         }
+        let (line, column) = line_col(text, k.span().start);
         params.push(ParamAxis {
             key: key.clone(),
             values,
+            at: format!("{line}:{column}"),
         });
     }
     let rpe_delta = match &raw.rpe_delta {
