@@ -116,6 +116,9 @@ pub fn write_map_server(dir: &Path, stem: &str, map: &OccupancyImage) -> Result<
 
 const UNKNOWN_GREY: u8 = 128;
 
+/// A trajectory drawn on the map preview: its legend label, its poses and its colour.
+pub type MapLine<'a> = (&'a str, &'a [Pose2], [u8; 3]);
+
 /// Writes an RGB PNG: grey level 255·(1−p) per cell (unknown mid-grey), top row = highest y,
 /// and each trajectory `(label, poses, colour)` as a polyline in its colour (segments clipped
 /// to the image). A map large enough for them also gets a start and an end marker on each
@@ -124,7 +127,7 @@ const UNKNOWN_GREY: u8 = 128;
 pub fn write_map_png(
     path: &Path,
     map: &OccupancyImage,
-    trajectories: &[(&str, &[Pose2], [u8; 3])],
+    trajectories: &[MapLine<'_>],
 ) -> Result<(), IoError> {
     map.validate(path)?;
     let mut img = render_map(map, trajectories);
@@ -149,7 +152,7 @@ fn pixels(map: &OccupancyImage, poses: &[Pose2]) -> Vec<(f64, f64)> {
 }
 
 /// The map's grey levels with the trajectories drawn on them (of a validated map).
-fn render_map(map: &OccupancyImage, trajectories: &[(&str, &[Pose2], [u8; 3])]) -> RgbImage {
+fn render_map(map: &OccupancyImage, trajectories: &[MapLine<'_>]) -> RgbImage {
     let (w, h) = (map.width as u32, map.height as u32);
     let mut img = RgbImage::from_fn(w, h, |i, r| {
         let p = map.at_image(i as usize, r as usize);
@@ -342,17 +345,15 @@ fn hidden(base: &RgbImage, grey: &RgbImage, r: Rect) -> u64 {
 }
 
 /// Draws the markers, legend and scale bar on a rendered map, where they fit.
-fn draw_overlay(
-    img: &mut RgbImage,
-    map: &OccupancyImage,
-    trajectories: &[(&str, &[Pose2], [u8; 3])],
-) -> Overlay {
+fn draw_overlay(img: &mut RgbImage, map: &OccupancyImage, trajectories: &[MapLine<'_>]) -> Overlay {
     let mut out = Overlay::default();
     let (w, h) = img.dimensions();
     // Text 8 px high on maps up to 1000 px, larger on larger ones.
     let s = (w.min(h) / 1000 + 1).min(4);
     let (line, gap, margin) = (10 * s, 4 * s, 4 * s);
-    let drawn: Vec<(&str, Vec<(f64, f64)>, [u8; 3])> = trajectories
+    // Label, pixel coordinates and colour of each trajectory with a pose.
+    type Drawn<'a> = (&'a str, Vec<(f64, f64)>, [u8; 3]);
+    let drawn: Vec<Drawn<'_>> = trajectories
         .iter()
         .map(|(label, poses, colour)| (*label, pixels(map, poses), *colour))
         .filter(|(_, p, _)| !p.is_empty())
@@ -656,7 +657,7 @@ mod tests {
         let map = room();
         let traj = [Pose2::new(6.0, 6.0, 0.0), Pose2::new(14.0, 8.0, 0.0)];
         let gt = [Pose2::new(6.0, 6.2, 0.0), Pose2::new(14.0, 8.2, 0.0)];
-        let lines: [(&str, &[Pose2], [u8; 3]); 2] = [
+        let lines: [MapLine<'_>; 2] = [
             ("ground truth", &gt, [0, 160, 0]),
             ("trajectory", &traj, [220, 30, 30]),
         ];
@@ -717,7 +718,7 @@ mod tests {
         let map = room();
         // Through the top right corner.
         let traj = [Pose2::new(10.0, 7.0, 0.0), Pose2::new(19.9, 14.9, 0.0)];
-        let lines: [(&str, &[Pose2], [u8; 3]); 1] = [("trajectory", &traj, [220, 30, 30])];
+        let lines: [MapLine<'_>; 1] = [("trajectory", &traj, [220, 30, 30])];
         let mut img = render_map(&map, &lines);
         let overlay = draw_overlay(&mut img, &map, &lines);
         let legend = overlay.legend.unwrap();

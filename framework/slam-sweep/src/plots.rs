@@ -487,8 +487,11 @@ fn xy(poses: &[StampedPose]) -> Vec<(f64, f64)> {
     poses.iter().map(|p| (p.pose.x, p.pose.y)).collect()
 }
 
+/// A row of `errors_<trajectory>.tsv`: time, distance travelled (`nan` for relations), error.
+type ErrorRow = (f64, f64, f64);
+
 /// `errors_<trajectory>.tsv` of a run: `time distance error` rows (distance may be `nan`).
-fn read_errors(path: &Path) -> Vec<(f64, f64, f64)> {
+fn read_errors(path: &Path) -> Vec<ErrorRow> {
     let Ok(text) = std::fs::read_to_string(path) else {
         return Vec::new();
     };
@@ -508,7 +511,7 @@ fn read_errors(path: &Path) -> Vec<(f64, f64, f64)> {
 /// rows: x is the distance travelled, or the time since the column's first stamp, and each
 /// line runs in order of x (relations come in the order of their file, not of time).
 fn error_series(
-    errors: Vec<(String, Vec<(f64, f64, f64)>)>,
+    errors: Vec<(String, Vec<ErrorRow>)>,
     x_is_distance: bool,
 ) -> Vec<(String, Vec<(f64, f64)>)> {
     errors

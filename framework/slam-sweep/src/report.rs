@@ -443,8 +443,9 @@ impl Table {
 }
 
 /// `report.md`: status, one comparison table per metric (rows: datasets with their
-/// length; columns: pipelines; cells: mean ± std over seeds, as in Filatov et al.), one
-/// ablation table per swept parameter and metric, time per scan, and the failed runs.
+/// length; columns: pipelines; cells: mean ± std over seeds, as in Filatov et al.), with
+/// two or more swept parameters one ablation table per parameter and metric, time per scan,
+/// and the failed runs. Tables leave out rows and columns without any value.
 pub fn report_md(m: &Merged, plots: &[String]) -> String {
     let mut s = String::new();
     let title = if m.name.is_empty() { "Sweep" } else { &m.name };

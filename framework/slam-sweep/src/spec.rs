@@ -114,7 +114,8 @@ pub struct Sweep {
     pub description: String,
     pub pipelines: Vec<PipelineAxis>,
     pub datasets: Vec<DatasetAxis>,
-    /// Swept parameters; runs take their cross product (a grid).
+    /// Swept parameters; runs take their cross product (a grid), each pipeline that of the
+    /// parameters that apply to it ([`crate::plan::plan_with`]).
     pub params: Vec<ParamAxis>,
     /// RPE delta, metres of travel.
     pub rpe_delta: f64,
