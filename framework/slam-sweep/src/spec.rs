@@ -102,6 +102,8 @@ impl DatasetAxis {
 pub struct ParamAxis {
     pub key: String,
     pub values: Vec<String>,
+    /// Where the key is written in the sweep file (`line:column`), for errors found later.
+    pub at: String,
 }
 
 /// A validated sweep file.
@@ -112,7 +114,8 @@ pub struct Sweep {
     pub description: String,
     pub pipelines: Vec<PipelineAxis>,
     pub datasets: Vec<DatasetAxis>,
-    /// Swept parameters; runs take their cross product (a grid).
+    /// Swept parameters; runs take their cross product (a grid), each pipeline that of the
+    /// parameters that apply to it ([`crate::plan::plan_with`]).
     pub params: Vec<ParamAxis>,
     /// RPE delta, metres of travel.
     pub rpe_delta: f64,
@@ -528,9 +531,11 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
             }
             values.push(s);
         }
+        let (line, column) = line_col(text, k.span().start);
         params.push(ParamAxis {
             key: key.clone(),
             values,
+            at: format!("{line}:{column}"),
         });
     }
     let rpe_delta = match &raw.rpe_delta {
