@@ -54,7 +54,11 @@ fn builtin(kind: StageKind) -> Vec<String> {
 #[test]
 fn every_matcher_with_every_cell_model_and_map_store_maps_or_is_refused() {
     let (log, truth) = simulate("office", 1, Some(SCANS));
-    let matchers = builtin(StageKind::ScanMatcher);
+    // `none` returns its guess: it is the matcher of baselines, with nothing to combine.
+    let matchers: Vec<String> = builtin(StageKind::ScanMatcher)
+        .into_iter()
+        .filter(|m| m != "none")
+        .collect();
     let cells = builtin(StageKind::CellModel);
     let mut table = Vec::new();
     let mut bad = Vec::new();

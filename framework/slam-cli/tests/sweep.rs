@@ -363,9 +363,9 @@ fn listed(text: &str) -> Vec<(String, String, String)> {
 }
 
 /// Swept parameters go to the pipelines whose plugins declare them: tinySLAM has both,
-/// the odometry baseline keeps the Monte-Carlo matcher (so `sigma_xy`) but maps with
-/// `prediction_only` (no `raw_quality`), Cartographer's matcher has no `sigma_xy`, and a
-/// Cartographer odometry baseline has neither, so it runs once.
+/// the odometry baseline has no matcher to tune (`none`: no `sigma_xy`) and maps with
+/// `prediction_only` (no `raw_quality`), so it runs once, Cartographer's matcher has no
+/// `sigma_xy`, and a Cartographer odometry baseline has neither, so it runs once too.
 #[test]
 fn swept_parameters_apply_only_to_the_pipelines_that_have_them() {
     let tmp = tempfile::tempdir().unwrap();
@@ -404,14 +404,11 @@ fn swept_parameters_apply_only_to_the_pipelines_that_have_them() {
             of("cartographer").len(),
             of("carto-odometry").len()
         ),
-        (4, 2, 2, 1),
+        (4, 1, 2, 1),
         "{out}"
     );
-    assert!(out.contains(": 9 runs"), "{out}");
-    assert!(
-        of("odometry").iter().all(|r| !r.2.contains("raw_quality")),
-        "{out}"
-    );
+    assert!(out.contains(": 8 runs"), "{out}");
+    assert_eq!(of("odometry")[0].2, "", "{out}");
     assert!(
         of("cartographer").iter().all(|r| !r.2.contains("sigma_xy")),
         "{out}"

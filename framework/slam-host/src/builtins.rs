@@ -7,6 +7,7 @@ pub fn factories() -> Vec<Box<dyn PluginFactory>> {
     let mut all = Vec::new();
     all.extend(tracker_odometry::plugins());
     all.extend(matcher_monte_carlo::plugins());
+    all.extend(matcher_none::plugins());
     all.extend(cells_tinyslam::plugins());
     all.extend(fusion_basic::plugins());
     all.extend(mapstore_single::plugins());
