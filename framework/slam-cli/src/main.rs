@@ -5,6 +5,7 @@ mod commands;
 mod conformance;
 mod failure;
 mod input;
+mod lock;
 mod new_plugin;
 mod optimize;
 mod report;

@@ -129,6 +129,7 @@ pub fn sweep(a: &SweepArgs, verbose: bool) -> Result<(), String> {
     }
     let out = a.out.clone().expect("clap requires --out without --list");
     std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let lock = crate::lock::lock_sweep_dir(&out, a.shard)?;
     record::write_plan(&out, &plan_file(&sweep, &all))?;
     if a.plan_only {
         eprintln!(
@@ -148,6 +149,8 @@ pub fn sweep(a: &SweepArgs, verbose: bool) -> Result<(), String> {
         if a.shard.is_some() {
             return Err("--slurm and --emit-slurm make the shards themselves; drop --shard".into());
         }
+        // The array's tasks are the shards, which take the directory's lock themselves.
+        drop(lock);
         return crate::slurm::submit(
             &a.slurm,
             &sweep.name,

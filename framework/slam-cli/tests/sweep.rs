@@ -558,3 +558,57 @@ fn the_ci_fault_sweep_meets_the_fault_target_for_every_pipeline() {
         .collect();
     assert!(failed.is_empty(), "{}\n{csv}", failed.join("\n"));
 }
+
+/// Two sweeps on one output directory would run every run twice at once: the second is
+/// refused, in one line that says who holds the directory, and nothing of it runs.
+#[test]
+fn a_second_sweep_on_the_same_directory_is_refused_and_names_the_first() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sweep = small_sweep(tmp.path());
+    let out = tmp.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    // The lock a running sweep holds (flock on sweep.lock), with its holder's line.
+    let held = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .open(out.join("sweep.lock"))
+        .unwrap();
+    held.try_lock().unwrap();
+    std::fs::write(
+        out.join("sweep.lock"),
+        "pid 4242 on testhost since 2026-12-24T10:00:00Z: slam sweep small.toml",
+    )
+    .unwrap();
+    let (ok, err) = run(slam()
+        .arg("sweep")
+        .arg(&sweep)
+        .arg("--out")
+        .arg(&out)
+        .arg("-q"));
+    assert!(!ok);
+    assert!(
+        err.trim().lines().count() == 1
+            && err.contains("is in use by pid 4242 on testhost")
+            && err.contains("give another --out"),
+        "{err}"
+    );
+    assert!(!out.join("runs").exists() && !out.join("sweep.json").exists());
+    // A shard of it is refused too; once the lock is released the sweep runs.
+    let (ok, _) = run(slam()
+        .arg("sweep")
+        .arg(&sweep)
+        .args(["--shard", "1/2", "--plan-only", "--out"])
+        .arg(&out));
+    assert!(!ok);
+    drop(held);
+    run_ok(
+        slam()
+            .arg("sweep")
+            .arg(&sweep)
+            .args(["--plan-only", "--out"])
+            .arg(&out),
+    );
+    assert!(out.join("sweep.json").exists());
+}

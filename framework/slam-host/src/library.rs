@@ -35,7 +35,7 @@ impl SearchPath {
     /// The file for a library given as a path (contains `/` or a file extension) or a name.
     pub fn locate(&self, library: &str) -> std::result::Result<PathBuf, String> {
         let as_path = Path::new(library);
-        if library.contains('/') || as_path.extension().is_some() {
+        if slam_pipeline::names_a_file(library) {
             return if as_path.exists() {
                 Ok(as_path.to_path_buf())
             } else {

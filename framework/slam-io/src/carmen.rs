@@ -88,6 +88,13 @@ impl Line<'_> {
                 let t = self.get(i, "the readings")?;
                 match t.parse::<f32>() {
                     Ok(v) if v.is_finite() => Ok(v),
+                    // A finite number too large for a range (f32) is not "non-finite".
+                    Ok(_) if t.parse::<f64>().is_ok_and(f64::is_finite) => Err(self.err(format!(
+                        "{} reading {} is '{t}': beyond any range a laser can report (more than {:e} m)",
+                        self.tok[0],
+                        i - start + 1,
+                        f32::MAX
+                    ))),
                     Ok(_) => Err(self.err(format!(
                         "{} reading {} is '{t}': non-finite ranges have no meaning in CARMEN logs",
                         self.tok[0],

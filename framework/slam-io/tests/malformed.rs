@@ -139,7 +139,12 @@ fn cut_mcap_is_read_or_refused() {
 fn carmen_line_errors_name_file_and_line() {
     let dir = tempfile::tempdir().unwrap();
     let odom = "ODOM 0 0 0 0 0 0 1.0 host 1.0\n";
-    let cases: [(&str, String, &str); 7] = [
+    let cases: [(&str, String, &str); 8] = [
+        (
+            "huge.log",
+            format!("{odom}FLASER 3 1.0 2.0 1e39 0 0 0 0 0 0 2.0 host 2.0\n"),
+            "reading 3 is '1e39': beyond any range a laser can report",
+        ),
         (
             "few.log",
             format!("{odom}FLASER 3 1.0 2.0 0 0 0 0 0 0 2.0 host 2.0\n"),

@@ -224,7 +224,7 @@ fn parse_file(path: &Path, text: &str) -> Result<FileDoc, LocatedError> {
                             } else {
                                 // Library paths are relative to the file that names them.
                                 let rel = setting.value.as_str().unwrap_or_default();
-                                let resolved = if rel.contains('/') && Path::new(rel).is_relative()
+                                let resolved = if names_a_file(rel) && Path::new(rel).is_relative()
                                 {
                                     path.parent()
                                         .unwrap_or(Path::new("."))
@@ -411,9 +411,41 @@ impl PipelineDoc {
             )
         })?;
         let raw = raw.trim();
+        if raw.chars().any(char::is_control) {
+            // `k=1\n[x]` would otherwise add a table of its own to the pipeline.
+            return Err(format!(
+                "--set {arg:?}: the value holds a line break or control character; a value is one TOML value on one line"
+            ));
+        }
         let value = match format!("v = {raw}").parse::<toml::Table>() {
-            Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(raw.to_owned())),
-            Err(_) => toml::Value::String(raw.to_owned()),
+            Ok(mut t) if t.len() == 1 => {
+                t.remove("v").unwrap_or(toml::Value::String(raw.to_owned()))
+            }
+            Ok(_) => {
+                return Err(format!(
+                    "--set {arg}: the value is more than one TOML value"
+                ));
+            }
+            // A number TOML cannot hold is an error, not a string.
+            Err(_) if raw.parse::<f64>().is_ok() => {
+                return Err(format!(
+                    "--set {arg}: {raw} is not a number a parameter can hold (finite, at most ±1.8e308)"
+                ));
+            }
+            // A bare word (`variant=tinyslam`, a path) is a string; anything else must be TOML.
+            Err(_)
+                if !raw
+                    .chars()
+                    .any(|c| c.is_whitespace() || "=[]{}\"'#".contains(c)) =>
+            {
+                toml::Value::String(raw.to_owned())
+            }
+            Err(e) => {
+                let why = e.message().to_owned();
+                return Err(format!(
+                    "--set {arg}: `{raw}` is neither a TOML value nor a bare word ({why}); quote a string: '\"…\"'"
+                ));
+            }
         };
         let origin = Origin::CommandLine(arg.to_owned());
         let setting = Setting {
@@ -437,6 +469,12 @@ impl PipelineDoc {
         self.merge_stage(kind, table);
         Ok(())
     }
+}
+
+/// Whether a `library` value names a file (it has a `/` or an extension: `../lib/x.so`,
+/// `libx.so`) rather than a library to look up by name on the plugin search path (`x`).
+pub fn names_a_file(library: &str) -> bool {
+    library.contains('/') || Path::new(library).extension().is_some()
 }
 
 #[cfg(test)]
@@ -468,6 +506,36 @@ mod tests {
         );
         let e = PipelineDoc::load(&p).unwrap_err().to_string();
         assert!(e.starts_with(&format!("{}:3:", p.display())), "{e}");
+    }
+
+    #[test]
+    fn library_files_are_found_beside_the_pipeline_that_names_them() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("sub")).unwrap();
+        for (library, expected) in [
+            ("libex.so", Some("sub/libex.so")),
+            ("../lib/libex.so", Some("sub/../lib/libex.so")),
+            ("slam_matcher_example", None),
+        ] {
+            let p = write(
+                &dir.path().join("sub"),
+                "p.toml",
+                &format!("[scan_matcher]\nplugin = \"x\"\nlibrary = \"{library}\"\n"),
+            );
+            let doc = PipelineDoc::load(&p).unwrap();
+            let got = doc.stages[&StageKind::ScanMatcher]
+                .library
+                .as_ref()
+                .unwrap()
+                .value
+                .as_str()
+                .unwrap()
+                .to_owned();
+            match expected {
+                Some(e) => assert_eq!(Path::new(&got), dir.path().join(e), "{library}"),
+                None => assert_eq!(got, library, "a name is looked up on the search path"),
+            }
+        }
     }
 
     #[test]
@@ -582,5 +650,21 @@ mod tests {
                 .contains("unknown stage")
         );
         assert!(doc.apply_override("sigma").is_err());
+        // Not a string when it is not one: a number TOML cannot hold, a second line.
+        let e = doc.apply_override("scan_matcher.sigma=1e999").unwrap_err();
+        assert!(
+            e.contains("1e999 is not a number a parameter can hold"),
+            "{e}"
+        );
+        let e = doc.apply_override("scan_matcher.sigma=1\n[x]").unwrap_err();
+        assert!(e.contains("line break"), "{e}");
+        let e = doc
+            .apply_override("scan_matcher.sigma=1 k = 2")
+            .unwrap_err();
+        assert!(e.contains("neither a TOML value nor a bare word"), "{e}");
+        assert_eq!(
+            doc.stages[&StageKind::ScanMatcher].params["sigma"].value,
+            toml::Value::Float(0.5)
+        );
     }
 }

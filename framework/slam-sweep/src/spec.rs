@@ -214,9 +214,9 @@ impl Located<'_> {
         };
         if !expanded.exists() {
             let hint = if raw.starts_with("data:") || raw.contains("${SLAM_DATA_DIR}") {
-                " (set SLAM_DATA_DIR to the datasets folder)"
+                format!(" ({})", slam_core::datasets::MISSING_DATA_HINT)
             } else {
-                ""
+                String::new()
             };
             return Err(self.err(s.span(), format!("{} not found{hint}", expanded.display())));
         }
