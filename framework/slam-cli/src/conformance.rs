@@ -1,6 +1,9 @@
 //! `slam conformance`: runs the conformance checks against plugins.
 
+use std::io::Read;
 use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
 use clap::Args;
 use slam_core::StageKind;
@@ -17,6 +20,13 @@ pub struct ConformanceArgs {
     /// Print the reports as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Seconds one plugin's checks may take before it is stopped and reported as hanging.
+    #[arg(long, value_name = "SECONDS", default_value_t = 600)]
+    pub timeout: u64,
+    /// Check in this process (each plugin is otherwise checked in a child process, so that
+    /// one that aborts or hangs is reported, not fatal).
+    #[arg(long, hide = true)]
+    pub in_process: bool,
 }
 
 fn parse_subject(s: &str) -> Result<(StageKind, String), String> {
@@ -58,12 +68,21 @@ pub fn conformance(a: &ConformanceArgs, verbose: bool) -> Result<bool, String> {
             return Err(format!("no {kind} plugin `{name}` is available"));
         }
     }
-    let reports = slam_conformance::check_all(&registry, |kind, name| {
+    let selected = |kind: StageKind, name: &str| {
         if !subjects.is_empty() {
             return subjects.iter().any(|(k, n)| *k == kind && n == name);
         }
         matches!(registry.origin(kind, name), Some(PluginOrigin::Library(p)) if from_libraries.contains(p))
-    });
+    };
+    if !a.in_process {
+        let chosen: Vec<(StageKind, String, String)> = registry
+            .plugins()
+            .filter(|(i, _)| selected(i.kind, &i.name))
+            .map(|(i, o)| (i.kind, i.name.clone(), o.to_string()))
+            .collect();
+        return in_children(a, &chosen, verbose);
+    }
+    let reports = slam_conformance::check_all(&registry, selected);
     if a.json {
         println!(
             "{}",
@@ -75,4 +94,111 @@ pub fn conformance(a: &ConformanceArgs, verbose: bool) -> Result<bool, String> {
         }
     }
     Ok(reports.iter().all(|r| r.passed()))
+}
+
+/// Checks each plugin in a child process (`slam conformance --in-process --plugin K/N`), so
+/// that a plugin that aborts the process or never returns is reported as failing, with the
+/// others still checked.
+fn in_children(
+    a: &ConformanceArgs,
+    chosen: &[(StageKind, String, String)],
+    verbose: bool,
+) -> Result<bool, String> {
+    let exe =
+        std::env::current_exe().map_err(|e| format!("cannot find the slam executable: {e}"))?;
+    let limit = Duration::from_secs(a.timeout);
+    let mut all_pass = true;
+    let mut json = Vec::new();
+    for (kind, name, origin) in chosen {
+        let mut cmd = Command::new(&exe);
+        cmd.arg("conformance")
+            .args(&a.libraries)
+            .arg("--in-process")
+            .arg("--plugin")
+            .arg(format!("{}/{name}", kind.table()))
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        if a.json {
+            cmd.arg("--json");
+        }
+        if verbose {
+            cmd.arg("--verbose");
+        }
+        let mut child = cmd
+            .spawn()
+            .map_err(|e| format!("cannot start {}: {e}", exe.display()))?;
+        // Drained while waiting: a child blocked on a full pipe would look like a hang.
+        let stdout = drain(child.stdout.take());
+        let stderr = drain(child.stderr.take());
+        let ended = crate::child::wait(&mut child, Some(limit))
+            .map_err(|e| format!("waiting for the check of {kind} plugin `{name}`: {e}"))?;
+        let (out, err) = (join(stdout), join(stderr));
+        let code = ended.status.code();
+        if !ended.timed_out && matches!(code, Some(0) | Some(1)) {
+            all_pass &= code == Some(0);
+            if a.json {
+                let v: serde_json::Value = serde_json::from_str(&out).map_err(|e| {
+                    format!("the check of {kind} plugin `{name}` printed no report: {e}")
+                })?;
+                json.extend(v.as_array().cloned().unwrap_or_default());
+            } else {
+                print!("{out}");
+            }
+            continue;
+        }
+        all_pass = false;
+        let how = if ended.timed_out {
+            format!(
+                "did not finish within {} s (--timeout) and was stopped",
+                a.timeout
+            )
+        } else {
+            format!(
+                "ended the checking process ({})",
+                crate::child::describe(ended.status)
+            )
+        };
+        let said = err
+            .lines()
+            .rev()
+            .find_map(|l| l.strip_prefix("error: "))
+            .map(|l| format!(": {}", l.trim()))
+            .unwrap_or_default();
+        let detail = format!("the plugin {how}{said}");
+        if a.json {
+            json.push(serde_json::json!({
+                "kind": kind.to_string(),
+                "plugin": name,
+                "origin": origin,
+                "checks": [{"name": "runs to completion", "outcome": "failed", "detail": detail}],
+            }));
+        } else {
+            println!(
+                "{kind} plugin `{name}` ({origin}): FAILS\n  FAIL {:<28} {detail}\n",
+                "runs to completion"
+            );
+        }
+    }
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json).map_err(|e| e.to_string())?
+        );
+    }
+    Ok(all_pass)
+}
+
+fn drain<R: Read + Send + 'static>(pipe: Option<R>) -> Option<std::thread::JoinHandle<String>> {
+    pipe.map(|mut p| {
+        std::thread::spawn(move || {
+            let mut s = String::new();
+            let _ = p.read_to_string(&mut s);
+            s
+        })
+    })
+}
+
+fn join(h: Option<std::thread::JoinHandle<String>>) -> String {
+    h.and_then(|h| h.join().ok()).unwrap_or_default()
 }

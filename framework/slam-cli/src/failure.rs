@@ -85,3 +85,75 @@ pub fn last_panic() -> String {
         .and_then(|l| l.clone())
         .unwrap_or_else(|| "a panic without a message".to_owned())
 }
+
+/// What the command is doing, for the line printed when the process dies of a signal.
+static ACTIVITY: std::sync::atomic::AtomicPtr<String> =
+    std::sync::atomic::AtomicPtr::new(std::ptr::null_mut());
+
+/// When the process dies of a signal (a plugin that calls `abort()`, a hang ended by
+/// `SIGTERM` or Ctrl-C), prints one line naming the plugin call in progress, then dies of the
+/// signal as it would have: the exit status stays the signal's.
+pub fn report_deaths_by_signal(activity: String) {
+    ACTIVITY.store(
+        Box::leak(Box::new(activity)),
+        std::sync::atomic::Ordering::SeqCst,
+    );
+    for sig in [
+        libc::SIGABRT,
+        libc::SIGILL,
+        libc::SIGFPE,
+        libc::SIGTERM,
+        libc::SIGINT,
+    ] {
+        // SAFETY: a plain sigaction with a handler that only calls async-signal-safe
+        // functions (write, raise); SA_RESETHAND puts the default action back first.
+        unsafe {
+            let mut action: libc::sigaction = std::mem::zeroed();
+            action.sa_sigaction = on_fatal_signal as *const () as libc::sighandler_t;
+            action.sa_flags = libc::SA_RESETHAND;
+            libc::sigemptyset(&mut action.sa_mask);
+            libc::sigaction(sig, &action, std::ptr::null_mut());
+        }
+    }
+}
+
+extern "C" fn on_fatal_signal(sig: libc::c_int) {
+    let what: &[u8] = match sig {
+        libc::SIGABRT => b"aborted (SIGABRT)",
+        libc::SIGILL => b"died of an illegal instruction (SIGILL)",
+        libc::SIGFPE => b"died of an arithmetic fault (SIGFPE)",
+        libc::SIGTERM => b"was terminated (SIGTERM)",
+        libc::SIGINT => b"was interrupted (SIGINT)",
+        _ => b"died of a signal",
+    };
+    // No allocation here: the line is assembled in a fixed buffer.
+    let mut line = [0u8; 1024];
+    let mut n = 0;
+    let mut push = |bytes: &[u8]| {
+        let k = bytes.len().min(line.len() - 1 - n);
+        line[n..n + k].copy_from_slice(&bytes[..k]);
+        n += k;
+    };
+    push(b"\nerror: slam ");
+    push(what);
+    match slam_engine::crash::current_plugin() {
+        Some(p) => {
+            push(b" inside ");
+            push(p.as_bytes());
+        }
+        None => push(b" outside any plugin call"),
+    }
+    let activity = ACTIVITY.load(std::sync::atomic::Ordering::SeqCst);
+    if !activity.is_null() {
+        push(b", ");
+        // SAFETY: ACTIVITY only holds null or a leaked String.
+        push(unsafe { (*activity).as_bytes() });
+    }
+    push(b"\n");
+    // SAFETY: write(2) and raise(3) are async-signal-safe; the default action is back
+    // (SA_RESETHAND), so the raised signal ends the process once the handler returns.
+    unsafe {
+        libc::write(2, line.as_ptr().cast(), n);
+        libc::raise(sig);
+    }
+}

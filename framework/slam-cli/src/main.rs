@@ -1,6 +1,7 @@
 //! `slam`: run, check and evaluate SLAM pipelines.
 
 mod assemble;
+mod child;
 mod commands;
 mod conformance;
 mod failure;
@@ -120,6 +121,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     failure::install_panic_hook(cli.verbose);
     let activity = cli.command.activity();
+    failure::report_deaths_by_signal(activity.clone());
     let verbose = cli.verbose;
     let result = std::panic::catch_unwind(move || dispatch(cli.command, verbose));
     match result {

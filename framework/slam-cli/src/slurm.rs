@@ -127,6 +127,7 @@ pub fn batch_script(
     sweep: &Path,
     out: &Path,
     plugin_dirs: &[PathBuf],
+    run_timeout: Option<u64>,
     shards: usize,
     suggestion: &Suggestion,
 ) -> Result<String, String> {
@@ -184,6 +185,9 @@ pub fn batch_script(
             quote(&absolute(d)?.to_string_lossy())
         ));
     }
+    if let Some(t) = run_timeout {
+        cmd.push(format!("--run-timeout {t}"));
+    }
     s += &format!("exec {}\n", cmd.join(" "));
     Ok(s)
 }
@@ -196,6 +200,7 @@ pub fn submit(
     sweep: &Path,
     out: &Path,
     plugin_dirs: &[PathBuf],
+    run_timeout: Option<u64>,
     all: &[RunSpec],
     todo: usize,
 ) -> Result<(), String> {
@@ -217,7 +222,17 @@ pub fn submit(
     let suggestion = suggest(&stored.records, per_task, a.cpus_per_task);
     let exe =
         std::env::current_exe().map_err(|e| format!("cannot find the slam executable: {e}"))?;
-    let script = batch_script(a, name, &exe, sweep, out, plugin_dirs, shards, &suggestion)?;
+    let script = batch_script(
+        a,
+        name,
+        &exe,
+        sweep,
+        out,
+        plugin_dirs,
+        run_timeout,
+        shards,
+        &suggestion,
+    )?;
     if let Some(f) = &a.emit_slurm {
         slam_io::atomic_write(f, script.as_bytes()).map_err(|e| format!("{}: {e}", f.display()))?;
         eprintln!(

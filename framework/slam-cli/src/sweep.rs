@@ -43,6 +43,10 @@ pub struct SweepArgs {
     /// Extra directory to search for plugin libraries (repeatable), passed to every run.
     #[arg(long = "plugin-dir", value_name = "DIR")]
     pub plugin_dirs: Vec<PathBuf>,
+    /// Stop a run that takes longer than this many seconds (a hung plugin) and record it as
+    /// failed, with the plugin call it was in. Default: no limit.
+    #[arg(long, value_name = "SECONDS", value_parser = clap::value_parser!(u64).range(1..))]
+    pub run_timeout: Option<u64>,
     /// No line per finished run.
     #[arg(long, short)]
     pub quiet: bool,
@@ -157,6 +161,7 @@ pub fn sweep(a: &SweepArgs, verbose: bool) -> Result<(), String> {
             &a.sweep,
             &out,
             &a.plugin_dirs,
+            a.run_timeout,
             &all,
             todo.len(),
         );
@@ -188,7 +193,7 @@ pub fn sweep(a: &SweepArgs, verbose: bool) -> Result<(), String> {
     let result: Result<(), String> = pool.install(|| {
         use rayon::prelude::*;
         todo.par_iter().try_for_each(|run| {
-            let rec = execute(run, &out, &exe, threads, &a.plugin_dirs, sweep.rpe_delta);
+            let rec = execute(run, &out, &exe, threads, a, sweep.rpe_delta);
             record::write_record(&out, &rec)?;
             let n = done.fetch_add(1, Ordering::SeqCst) + 1;
             if rec.status == Status::Failed {
@@ -348,7 +353,7 @@ fn execute(
     out: &Path,
     exe: &Path,
     threads: usize,
-    plugin_dirs: &[PathBuf],
+    a: &SweepArgs,
     rpe_delta: f64,
 ) -> RunRecord {
     let started = Instant::now();
@@ -367,7 +372,7 @@ fn execute(
         finished_at: 0.0,
     };
     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        run_child(run, out, exe, threads, plugin_dirs, rpe_delta, &mut rec)
+        run_child(run, out, exe, threads, a, rpe_delta, &mut rec)
     }));
     rec.wall_seconds = started.elapsed().as_secs_f64();
     rec.finished_at = unix_now();
@@ -389,10 +394,11 @@ fn run_child(
     out: &Path,
     exe: &Path,
     threads: usize,
-    plugin_dirs: &[PathBuf],
+    a: &SweepArgs,
     rpe_delta: f64,
     rec: &mut RunRecord,
 ) -> Result<(), String> {
+    let plugin_dirs = &a.plugin_dirs;
     let dir = record::run_dir(out, &run.id);
     // A directory without result.json is left from an interrupted attempt: start afresh.
     if dir.exists() {
@@ -459,11 +465,21 @@ fn run_child(
         .stdout(log.try_clone().map_err(|e| e.to_string())?)
         .stderr(log);
     kill_with_parent(&mut cmd);
-    let status = cmd
-        .status()
+    let mut child = cmd
+        .spawn()
         .map_err(|e| format!("cannot start {}: {e}", exe.display()))?;
-    if !status.success() {
-        return Err(child_error(&log_path, status));
+    let limit = a.run_timeout.map(std::time::Duration::from_secs);
+    let ended =
+        crate::child::wait(&mut child, limit).map_err(|e| format!("waiting for the run: {e}"))?;
+    if ended.timed_out {
+        return Err(format!(
+            "stopped after {} s (--run-timeout): {}",
+            a.run_timeout.unwrap_or_default(),
+            child_error(&log_path, ended.status)
+        ));
+    }
+    if !ended.status.success() {
+        return Err(child_error(&log_path, ended.status));
     }
     let json_path = dir.join("run.json");
     let json: serde_json::Value = serde_json::from_str(

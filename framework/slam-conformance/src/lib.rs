@@ -25,6 +25,8 @@ use slam_host::Registry;
 
 /// Runs every check that applies to plugin `name` of stage `kind` in `registry`.
 pub fn check_plugin(registry: &Registry, kind: StageKind, name: &str) -> ConformanceReport {
+    // Named if the process dies of a signal during the checks (slam-engine's crash report).
+    let _in = slam_engine::crash::InPlugin::enter(&format!("{kind} plugin `{name}`"));
     let mut report = ConformanceReport::new(kind, name, registry);
     let built = report::builds(registry, kind, name);
     let ok = built.outcome == Outcome::Passed;

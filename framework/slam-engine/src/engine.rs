@@ -158,6 +158,7 @@ impl std::error::Error for EngineError {}
 
 /// Runs one stage call, turning an error or a panic into an error that names the plugin.
 pub fn guarded<T>(label: &str, f: impl FnOnce() -> Result<T, SlamError>) -> Result<T, EngineError> {
+    let _in = crate::crash::InPlugin::enter(label);
     match catch_unwind(AssertUnwindSafe(f)) {
         Ok(Ok(v)) => Ok(v),
         Ok(Err(e)) => Err(EngineError::of_plugin(format!("{label}: {e}"))),

@@ -11,6 +11,7 @@ hypothesis order and all randomness is drawn from named streams, so a run is bit
 whatever the thread count.
 */
 mod between;
+pub mod crash;
 mod engine;
 mod odometry;
 mod retry;

@@ -7,8 +7,9 @@ give bit-identical results.
 `example_window_search` scores every pose of a regular window around the guess by the mean
 bilinear occupancy at the beam end points and keeps the best: simple, deterministic, slow.
 
-`example_faulty` is a fault-injection plugin for the host's tests: it panics or fails on a
-chosen call, so that tests can check the host reports it as an error naming the plugin.
+`example_faulty` is a fault-injection plugin for the host's tests: on a chosen call it panics,
+fails, returns a non-finite pose, aborts the process or never returns, so that tests can check
+that each ends in one line naming the plugin and the right exit status (docs/reliability.md).
 */
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -98,8 +99,9 @@ params! {
     pub struct FaultyParams {
         /// Misbehave on this call (counting from 1).
         on_call: u64 = 3, range(1, 1_000_000_000);
-        /// `panic` or `error`.
-        mode: String = "panic".to_string(), one_of("panic", "error");
+        /// `panic`, `error`, `nan_pose` (a non-finite pose), `abort` (the process) or `hang`
+        /// (never returns).
+        mode: String = "panic".to_string(), one_of("panic", "error", "nan_pose", "abort", "hang");
     }
 }
 
@@ -118,10 +120,23 @@ impl ScanMatcher for Faulty {
     ) -> Result<MatchResult> {
         let n = self.calls.fetch_add(1, Ordering::SeqCst) + 1;
         if n == self.p.on_call {
-            if self.p.mode == "panic" {
-                panic!("deliberate fault on call {n}");
+            match self.p.mode.as_str() {
+                "panic" => panic!("deliberate fault on call {n}"),
+                "abort" => std::process::abort(),
+                "hang" => loop {
+                    std::thread::sleep(std::time::Duration::from_secs(3600));
+                },
+                "nan_pose" => {
+                    return Ok(MatchResult {
+                        pose: Pose2::new(f64::NAN, guess.y, guess.theta),
+                        score: 0.0,
+                        initial_score: 0.0,
+                        log_likelihood: 0.0,
+                        evaluations: 0,
+                    });
+                }
+                _ => return Err(SlamError::new(format!("deliberate error on call {n}"))),
             }
-            return Err(SlamError::new(format!("deliberate error on call {n}")));
         }
         Ok(MatchResult {
             pose: *guess,
@@ -147,7 +162,7 @@ pub fn plugins() -> Vec<Box<dyn PluginFactory>> {
             StageKind::ScanMatcher,
             "example_faulty",
             env!("CARGO_PKG_VERSION"),
-            "fault injection for tests: panics or fails on a chosen call",
+            "fault injection for tests: panics, fails, returns NaN, aborts or hangs on a chosen call",
             |p, _seed| {
                 Ok(Stage::ScanMatcher(Box::new(Faulty {
                     p,
@@ -155,5 +170,38 @@ pub fn plugins() -> Vec<Box<dyn PluginFactory>> {
                 })))
             },
         ),
+        // The same faults with nothing to set, for `slam conformance`, which checks plugins
+        // with their defaults.
+        factory::<NoParams>(
+            StageKind::ScanMatcher,
+            "example_aborts",
+            env!("CARGO_PKG_VERSION"),
+            "fault injection for tests: aborts the process on its first call",
+            |_, _seed| Ok(Stage::ScanMatcher(Box::new(Faulty::on_first_call("abort")))),
+        ),
+        factory::<NoParams>(
+            StageKind::ScanMatcher,
+            "example_hangs",
+            env!("CARGO_PKG_VERSION"),
+            "fault injection for tests: never returns from its first call",
+            |_, _seed| Ok(Stage::ScanMatcher(Box::new(Faulty::on_first_call("hang")))),
+        ),
     ]
+}
+
+params! {
+    /// No parameters.
+    pub struct NoParams {}
+}
+
+impl Faulty {
+    fn on_first_call(mode: &str) -> Faulty {
+        Faulty {
+            p: FaultyParams {
+                on_call: 1,
+                mode: mode.to_owned(),
+            },
+            calls: AtomicU64::new(0),
+        }
+    }
 }
