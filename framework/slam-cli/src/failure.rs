@@ -86,6 +86,27 @@ pub fn last_panic() -> String {
         .unwrap_or_else(|| "a panic without a message".to_owned())
 }
 
+/// Runs a command to its exit status and the one line that reports a failure: its error, or
+/// for a panic that unwound this far (a bug of slam, not of a plugin: those are caught where
+/// they are called) the panic's message and place, and what the command was doing.
+pub fn conclude(
+    activity: &str,
+    version: &str,
+    command: impl FnOnce() -> Result<(), Failure>,
+) -> (u8, Option<String>) {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(command)) {
+        Ok(Ok(())) => (0, None),
+        Ok(Err(f)) => (f.status(), Some(format!("error: {}", f.message()))),
+        Err(_) => (
+            EXIT_INTERNAL,
+            Some(format!(
+                "error: internal error while {activity}: {} (slam {version}; please report it)",
+                last_panic()
+            )),
+        ),
+    }
+}
+
 /// What the command is doing, for the line printed when the process dies of a signal.
 static ACTIVITY: std::sync::atomic::AtomicPtr<String> =
     std::sync::atomic::AtomicPtr::new(std::ptr::null_mut());
@@ -155,5 +176,37 @@ extern "C" fn on_fatal_signal(sig: libc::c_int) {
     unsafe {
         libc::write(2, line.as_ptr().cast(), n);
         libc::raise(sig);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_way_a_command_ends_is_one_line_and_its_status() {
+        install_panic_hook(false);
+        assert_eq!(conclude("testing", "0.0", || Ok(())), (0, None));
+        let (s, l) = conclude("testing", "0.0", || Err(Failure::Usage("bad flag".into())));
+        assert_eq!((s, l.as_deref()), (EXIT_USAGE, Some("error: bad flag")));
+        let (s, _) = conclude("testing", "0.0", || Err(Failure::Plugin("x".into())));
+        assert_eq!(s, EXIT_PLUGIN);
+        let (s, _) = conclude("testing", "0.0", || Err("no file".to_owned().into()));
+        assert_eq!(s, EXIT_RUNTIME);
+        // A panic of slam's own code: one line with what it was doing and where it broke.
+        let (s, l) = conclude("reading LOG", "0.0", || {
+            let v: Vec<u8> = Vec::new();
+            let i = v.len() + 3;
+            let _ = v[i];
+            Ok(())
+        });
+        let l = l.unwrap();
+        assert_eq!(s, EXIT_INTERNAL);
+        assert!(
+            l.starts_with("error: internal error while reading LOG: index out of bounds")
+                && l.contains("failure.rs:")
+                && l.lines().count() == 1,
+            "{l}"
+        );
     }
 }

@@ -123,22 +123,13 @@ fn main() -> ExitCode {
     let activity = cli.command.activity();
     failure::report_deaths_by_signal(activity.clone());
     let verbose = cli.verbose;
-    let result = std::panic::catch_unwind(move || dispatch(cli.command, verbose));
-    match result {
-        Ok(Ok(())) => ExitCode::SUCCESS,
-        Ok(Err(f)) => {
-            eprintln!("error: {}", f.message());
-            ExitCode::from(f.status())
-        }
-        Err(_) => {
-            eprintln!(
-                "error: internal error while {activity}: {} (slam {}; please report it)",
-                failure::last_panic(),
-                version()
-            );
-            ExitCode::from(failure::EXIT_INTERNAL)
-        }
+    let (status, line) = failure::conclude(&activity, version(), move || {
+        dispatch(cli.command, verbose)
+    });
+    if let Some(line) = line {
+        eprintln!("{line}");
     }
+    ExitCode::from(status)
 }
 
 fn dispatch(command: Command, verbose: bool) -> Result<(), Failure> {
