@@ -22,6 +22,17 @@ pub const TILE_SIDE: i32 = 1 << TILE_SHIFT;
 pub const TILE_CELLS: usize = (TILE_SIDE * TILE_SIDE) as usize;
 const TILE_MASK: i32 = TILE_SIDE - 1;
 
+/// Largest side of a grid's tile table, in tiles: a grid never spans more than 512 × 512
+/// tiles (16384 × 16384 cells; 819 m at 5 cm). Its table then takes at most 6 MiB of
+/// pointers and its raster 1 GiB; a tile that would widen it further is refused (not
+/// writable) and counted ([`TiledGrid::refused_tiles`]), never allocated.
+pub const MAX_TABLE_TILES: i32 = 512;
+/// Tiles farther than this from the origin (in tiles, either axis) are never covered, and
+/// segments are clipped to this square before they are traced: cell indices stay 64 times
+/// below `i32` overflow (2^25 cells: 1678 km at 5 cm), and a ray to a far or non-finite
+/// point costs at most what the square holds.
+pub const MAX_TILE_COORD: i32 = 1 << 20;
+
 /// Tile coordinates: tile (tx, ty) holds cells tx·32 ≤ ix < (tx+1)·32 (and likewise y).
 #[repr(C)]
 #[derive(StableAbi, Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -269,6 +280,8 @@ pub struct TiledGrid {
     tiles: Vec<Option<Arc<Tile>>>,
     ptrs: Vec<TilePtr>,
     scratch_mut: Vec<TilePtrMut>,
+    /// Tile requests refused because they lay outside the bounds (see [`MAX_TABLE_TILES`]).
+    refused: u64,
 }
 
 // SAFETY: the pointer tables only cache addresses of tiles the grid owns (through `Arc`s);
@@ -288,6 +301,7 @@ impl Clone for TiledGrid {
             tiles: self.tiles.clone(),
             ptrs: self.ptrs.clone(),
             scratch_mut: Vec::new(),
+            refused: self.refused,
         }
     }
 }
@@ -311,6 +325,7 @@ impl TiledGrid {
             tiles: Vec::new(),
             ptrs: Vec::new(),
             scratch_mut: Vec::new(),
+            refused: 0,
         }
     }
 
@@ -324,6 +339,13 @@ impl TiledGrid {
 
     pub fn defaults(&self) -> &[f32] {
         &self.defaults
+    }
+
+    /// Tile requests of [`view_mut`](Self::view_mut) refused so far because the tile lay
+    /// outside [`MAX_TILE_COORD`] or would have widened the table beyond
+    /// [`MAX_TABLE_TILES`]: those tiles were not writable.
+    pub fn refused_tiles(&self) -> u64 {
+        self.refused
     }
 
     /// Tiles that hold data.
@@ -350,8 +372,11 @@ impl TiledGrid {
 
     fn tile(&self, key: TileKey) -> Option<&Arc<Tile>> {
         let g = &self.geometry;
-        let (tx, ty) = (key.tx - g.tile_x0, key.ty - g.tile_y0);
-        if tx < 0 || ty < 0 || tx as u32 >= g.tiles_w || ty as u32 >= g.tiles_h {
+        let (tx, ty) = (
+            key.tx as i64 - g.tile_x0 as i64,
+            key.ty as i64 - g.tile_y0 as i64,
+        );
+        if tx < 0 || ty < 0 || tx >= g.tiles_w as i64 || ty >= g.tiles_h as i64 {
             return None;
         }
         self.tiles[ty as usize * g.tiles_w as usize + tx as usize].as_ref()
@@ -366,42 +391,61 @@ impl TiledGrid {
         }
     }
 
-    /// Grows the tile table so that it covers `keys`, with slack so growth is amortised.
+    /// Grows the tile table so that it covers `keys`, with slack so growth is amortised. Keys
+    /// outside [`MAX_TILE_COORD`], or that would make the table wider or taller than
+    /// [`MAX_TABLE_TILES`], are left out (in order: the first keys win) and counted.
     fn cover(&mut self, keys: &[TileKey]) {
-        let Some(first) = keys.first() else { return };
         let g = self.geometry;
-        let (mut x0, mut y0, mut x1, mut y1) = if g.tiles_w == 0 {
-            (first.tx, first.ty, first.tx + 1, first.ty + 1)
-        } else {
-            (
-                g.tile_x0,
-                g.tile_y0,
-                g.tile_x0 + g.tiles_w as i32,
-                g.tile_y0 + g.tiles_h as i32,
-            )
-        };
-        let (ox0, oy0, ox1, oy1) = (x0, y0, x1, y1);
+        let mut bounds = (g.tiles_w != 0).then_some((
+            g.tile_x0,
+            g.tile_y0,
+            g.tile_x0 + g.tiles_w as i32,
+            g.tile_y0 + g.tiles_h as i32,
+        ));
+        let old = bounds;
         for k in keys {
-            x0 = x0.min(k.tx);
-            y0 = y0.min(k.ty);
-            x1 = x1.max(k.tx + 1);
-            y1 = y1.max(k.ty + 1);
+            let far = |c: i32| c.unsigned_abs() > MAX_TILE_COORD as u32;
+            if far(k.tx) || far(k.ty) {
+                self.refused += 1;
+                continue;
+            }
+            let (x0, y0, x1, y1) = match bounds {
+                None => (k.tx, k.ty, k.tx + 1, k.ty + 1),
+                Some((x0, y0, x1, y1)) => (
+                    x0.min(k.tx),
+                    y0.min(k.ty),
+                    x1.max(k.tx + 1),
+                    y1.max(k.ty + 1),
+                ),
+            };
+            if x1 - x0 > MAX_TABLE_TILES || y1 - y0 > MAX_TABLE_TILES {
+                self.refused += 1;
+                continue;
+            }
+            bounds = Some((x0, y0, x1, y1));
         }
-        if g.tiles_w != 0 && (x0, y0, x1, y1) == (ox0, oy0, ox1, oy1) {
+        let Some((mut x0, mut y0, mut x1, mut y1)) = bounds else {
+            return;
+        };
+        if old == bounds {
             return;
         }
+        let (ox0, oy0, ox1, oy1) = old.unwrap_or((x0, y0, x1, y1));
+        // Slack on the sides that grew, as far as the bound allows.
         const SLACK: i32 = 4;
+        let room_x = MAX_TABLE_TILES - (x1 - x0);
+        let room_y = MAX_TABLE_TILES - (y1 - y0);
         if x0 < ox0 {
-            x0 -= SLACK;
-        }
-        if y0 < oy0 {
-            y0 -= SLACK;
+            x0 -= SLACK.min(room_x);
         }
         if x1 > ox1 {
-            x1 += SLACK;
+            x1 += SLACK.min(MAX_TABLE_TILES - (x1 - x0));
+        }
+        if y0 < oy0 {
+            y0 -= SLACK.min(room_y);
         }
         if y1 > oy1 {
-            y1 += SLACK;
+            y1 += SLACK.min(MAX_TABLE_TILES - (y1 - y0));
         }
         let (w, h) = ((x1 - x0) as usize, (y1 - y0) as usize);
         let mut tiles = vec![None; w * h];
@@ -428,7 +472,8 @@ impl TiledGrid {
     }
 
     /// A writable view of exactly the tiles in `keys`: missing tiles are created with the
-    /// defaults, shared tiles are copied first, every other tile is not writable.
+    /// defaults, shared tiles are copied first, every other tile is not writable. Keys beyond
+    /// the bounds ([`MAX_TABLE_TILES`], [`MAX_TILE_COORD`]) are not writable either.
     pub fn view_mut(&mut self, keys: &[TileKey]) -> GridViewMut<'_> {
         self.cover(keys);
         let g = self.geometry;
@@ -436,8 +481,14 @@ impl TiledGrid {
         self.scratch_mut
             .resize(self.tiles.len(), TilePtrMut(std::ptr::null_mut()));
         for k in keys {
-            let slot =
-                (k.ty - g.tile_y0) as usize * g.tiles_w as usize + (k.tx - g.tile_x0) as usize;
+            let (tx, ty) = (
+                k.tx as i64 - g.tile_x0 as i64,
+                k.ty as i64 - g.tile_y0 as i64,
+            );
+            if tx < 0 || ty < 0 || tx >= g.tiles_w as i64 || ty >= g.tiles_h as i64 {
+                continue; // refused by `cover`
+            }
+            let slot = ty as usize * g.tiles_w as usize + tx as usize;
             let tile = self.tiles[slot].get_or_insert_with(|| {
                 let mut cells = Vec::with_capacity(self.layers * TILE_CELLS);
                 for _ in 0..TILE_CELLS {
@@ -502,10 +553,42 @@ pub fn rasterize(view: &GridView<'_>, unknown: impl Fn(&[f32]) -> bool) -> Optio
     })
 }
 
+/// The part of the segment inside the square |x|, |y| ≤ `lim` (Liang–Barsky), or None when it
+/// misses the square or is not finite. A segment inside the square is returned as it is.
+fn clip_to_square(x0: f64, y0: f64, x1: f64, y1: f64, lim: f64) -> Option<(f64, f64, f64, f64)> {
+    let (dx, dy) = (x1 - x0, y1 - y0);
+    if ![x0, y0, x1, y1, dx, dy].iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    if [x0, y0, x1, y1].iter().all(|v| v.abs() <= lim) {
+        return Some((x0, y0, x1, y1));
+    }
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for (p, q) in [
+        (-dx, x0 + lim),
+        (dx, lim - x0),
+        (-dy, y0 + lim),
+        (dy, lim - y0),
+    ] {
+        if p == 0.0 {
+            if q < 0.0 {
+                return None;
+            }
+        } else if p < 0.0 {
+            t0 = t0.max(q / p);
+        } else {
+            t1 = t1.min(q / p);
+        }
+    }
+    (t0 <= t1).then_some((x0 + t0 * dx, y0 + t0 * dy, x0 + t1 * dx, y0 + t1 * dy))
+}
+
 /// Walks the cells a segment from (x0, y0) to (x1, y1) crosses — a 4-connected supercover
 /// (Amanatides–Woo; slam-constructor's `RegularSquaresGrid::world_to_cells`) — from the cell of
 /// the start to the cell of the end inclusive; `visit` learns whether a cell is the end cell.
-/// Cell models trace their rays with it.
+/// Cell models trace their rays with it. The segment is first clipped to the square of
+/// [`MAX_TILE_COORD`] tiles (nothing is visited for a non-finite one), so the walk is
+/// bounded whatever the end points.
 pub fn cells_on_segment(
     res: f64,
     x0: f64,
@@ -514,6 +597,10 @@ pub fn cells_on_segment(
     y1: f64,
     mut visit: impl FnMut(i32, i32, bool),
 ) {
+    let lim = MAX_TILE_COORD as f64 * TILE_SIDE as f64 * res;
+    let Some((x0, y0, x1, y1)) = clip_to_square(x0, y0, x1, y1, lim) else {
+        return;
+    };
     let cell_of = |x: f64, y: f64| ((x / res).floor() as i32, (y / res).floor() as i32);
     let (mut ix, mut iy) = cell_of(x0, y0);
     let (ex, ey) = cell_of(x1, y1);
@@ -570,7 +657,7 @@ pub fn cells_on_segment(
 }
 
 /// Tiles crossed by the segment from (x0, y0) to (x1, y1), world metres (Amanatides–Woo
-/// traversal at tile granularity).
+/// traversal at tile granularity); clipped first as in [`cells_on_segment`].
 pub fn tiles_on_segment(
     resolution: f64,
     x0: f64,
@@ -580,6 +667,10 @@ pub fn tiles_on_segment(
     out: &mut Vec<TileKey>,
 ) {
     let side = resolution * TILE_SIDE as f64;
+    let Some((x0, y0, x1, y1)) = clip_to_square(x0, y0, x1, y1, MAX_TILE_COORD as f64 * side)
+    else {
+        return;
+    };
     let (gx0, gy0, gx1, gy1) = (x0 / side, y0 / side, x1 / side, y1 / side);
     let (mut tx, mut ty) = (gx0.floor() as i32, gy0.floor() as i32);
     let (ex, ey) = (gx1.floor() as i32, gy1.floor() as i32);
@@ -751,5 +842,80 @@ mod tests {
         assert!((v.occupancy_bilinear(1.5, 1.5) - 1.0).abs() < 1e-12);
         assert!((v.occupancy_bilinear(1.0, 1.5) - 0.5).abs() < 1e-12);
         assert!((v.occupancy_bilinear(1.0, 1.0) - 0.25).abs() < 1e-12);
+    }
+
+    #[test]
+    fn growth_stops_at_the_table_bound_and_counts_what_it_refuses() {
+        let mut g = TiledGrid::new(0.05, vec![0.5]);
+        g.view_mut(&[TileKey { tx: 0, ty: 0 }])
+            .cell_mut(1, 1)
+            .unwrap()[0] = 0.9;
+        // A tile 31 km away (a reading at 31 km) would need a 20000-tile-wide table.
+        let far = TileKey { tx: 20_000, ty: 0 };
+        assert!(g.view_mut(&[far]).cell_mut(20_000 * 32, 0).is_none());
+        assert_eq!(g.refused_tiles(), 1);
+        assert_eq!(g.allocated_tiles(), 1);
+        let geo = g.geometry();
+        assert!(geo.tiles_w as i32 <= MAX_TABLE_TILES && geo.tiles_h as i32 <= MAX_TABLE_TILES);
+        // The farthest tile that still fits is accepted; one more is refused.
+        let edge = TileKey {
+            tx: MAX_TABLE_TILES - 1,
+            ty: -(MAX_TABLE_TILES - 1),
+        };
+        let mut v = g.view_mut(&[
+            edge,
+            TileKey {
+                tx: MAX_TABLE_TILES,
+                ty: 0,
+            },
+        ]);
+        assert!(
+            v.cell_mut((MAX_TABLE_TILES - 1) * 32, -(MAX_TABLE_TILES - 1) * 32)
+                .is_some()
+        );
+        assert!(v.cell_mut(MAX_TABLE_TILES * 32, 0).is_none());
+        assert_eq!(g.refused_tiles(), 2);
+        let geo = g.geometry();
+        assert_eq!(
+            (geo.tiles_w as i32, geo.tiles_h as i32),
+            (MAX_TABLE_TILES, MAX_TABLE_TILES)
+        );
+        // Keys at the ends of i32 are refused without overflow.
+        for k in [i32::MIN, i32::MAX] {
+            g.view_mut(&[TileKey { tx: k, ty: k }]);
+        }
+        assert_eq!(g.refused_tiles(), 4);
+        assert_eq!(g.view().get(0, 1, 1), 0.9, "contents survive");
+        assert_eq!(g.allocated_tiles(), 2);
+    }
+
+    #[test]
+    fn far_and_non_finite_segments_are_clipped() {
+        let mut visits = 0u64;
+        cells_on_segment(0.05, f64::NAN, 0.0, 1.0, 1.0, |_, _, _| visits += 1);
+        assert_eq!(visits, 0, "a non-finite segment visits nothing");
+        // A ray to 1e30 m walks only the cells of the coordinate square.
+        let mut visits = 0u64;
+        let mut last = (0, 0);
+        cells_on_segment(1.0, 0.5, 0.5, 1e30, 0.5, |ix, iy, _| {
+            visits += 1;
+            last = (ix, iy);
+        });
+        let lim = (MAX_TILE_COORD * TILE_SIDE) as u64;
+        assert!(visits <= lim + 2, "{visits} cells");
+        assert_eq!(last, (MAX_TILE_COORD * TILE_SIDE, 0));
+        let mut out = Vec::new();
+        tiles_on_segment(0.05, 0.0, 0.0, -1e30, 3e29, &mut out);
+        assert!(
+            out.len() as u64 <= 2 * MAX_TILE_COORD as u64 + 2,
+            "{}",
+            out.len()
+        );
+        out.clear();
+        tiles_on_segment(0.05, 1e30, 1e30, 2e30, 1e30, &mut out);
+        assert!(out.is_empty(), "a segment outside the square has no tiles");
+        // Segments inside are untouched: the same tiles as before the clip existed.
+        tiles_on_segment(0.05, 0.3, -0.2, -7.9, 12.4, &mut out);
+        assert_eq!(out[0], TileKey { tx: 0, ty: -1 });
     }
 }

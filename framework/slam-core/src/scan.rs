@@ -140,6 +140,41 @@ impl Scan {
     }
 }
 
+/// The range cap of a run when its pipeline sets none, metres: the reach of the SICK LMS
+/// lasers of the benchmark logs (`range_max` 80 m), the longest of the scanners the project
+/// reads (Hokuyos reach 30 m). Every stage sees ranges within the cap, so a reading or a
+/// declared `range_max` of 1e30 m costs no more than one of 80 m.
+pub const MAX_RANGE_DEFAULT: f64 = 80.0;
+
+impl Scan {
+    /// Applies the run's range cap `max_range` (metres, finite and positive): the scan's
+    /// `range_max` becomes `min(range_max, max_range)` (just `max_range` when the declared one
+    /// is not a positive finite number), a hit at or beyond it becomes a no-return, and every
+    /// no-return ray ends there, as for a reading at `range_max`. Returns how many hits became
+    /// no-returns. A scan whose readings and `range_max` lie within the cap is unchanged.
+    pub fn limit_range(&mut self, max_range: f32) -> usize {
+        debug_assert!(max_range.is_finite() && max_range > 0.0);
+        let cap = if self.range_max.is_finite() && self.range_max > 0.0 {
+            self.range_max.min(max_range)
+        } else {
+            max_range
+        };
+        self.range_max = cap;
+        let mut capped = 0;
+        for b in &mut self.beams {
+            // NaN ranges (a hand-built scan) are capped too.
+            if b.hit && (b.range >= cap || b.range.is_nan()) {
+                b.hit = false;
+                capped += 1;
+            }
+            if !b.hit {
+                b.range = cap;
+            }
+        }
+        capped
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -170,5 +205,38 @@ mod tests {
         assert!(scan.beams[1..].iter().all(|b| !b.hit && b.range == 50.0));
         let (x, y) = scan.view().end_point(&scan.beams[0]);
         assert!((x - (0.1 + (-0.5f32).cos())).abs() < 1e-6 && (y - (-0.5f32).sin()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_range_cap_turns_far_hits_into_no_returns_and_bounds_range_max() {
+        let ranges = [1.0, 1e6, 1e30, f32::INFINITY, -3.0, f32::NAN, 79.0];
+        let off = Pose2::new(0.0, 0.0, 0.0);
+        let (mut scan, counts) = Scan::from_readings(0.0, 0, &off, 0.0, 0.1, 0.0, 1e7, &ranges);
+        assert_eq!((counts.hits, counts.no_returns, counts.invalid), (3, 2, 2));
+        assert_eq!(scan.limit_range(80.0), 1);
+        assert_eq!(scan.range_max, 80.0);
+        let hits: Vec<f32> = scan.view().hits().map(|b| b.range).collect();
+        assert_eq!(hits, vec![1.0, 79.0]);
+        assert!(
+            scan.beams.iter().all(|b| b.range <= 80.0),
+            "{:?}",
+            scan.beams
+        );
+        // A non-finite or negative declared range_max gives way to the cap.
+        for bad in [f32::NAN, f32::INFINITY, -1.0] {
+            let (mut s, _) = Scan::from_readings(0.0, 0, &off, 0.0, 0.1, 0.0, bad, &[2.0, 5e5]);
+            s.limit_range(30.0);
+            assert_eq!(s.range_max, 30.0, "{bad}");
+            assert!(
+                s.beams
+                    .iter()
+                    .all(|b| b.range.is_finite() && (0.0..=30.0).contains(&b.range))
+            );
+        }
+        // A scan within the cap is left as it is.
+        let (orig, _) = Scan::from_readings(0.0, 0, &off, 0.0, 0.1, 0.0, 50.0, &[1.0, 60.0, 49.9]);
+        let mut same = orig.clone();
+        assert_eq!(same.limit_range(80.0), 0);
+        assert_eq!(same, orig);
     }
 }

@@ -39,6 +39,9 @@ pub struct Stages {
     /// across a longer odometry gap is doubted and retried like an implausible increment;
     /// 0 turns it off.
     pub retry_after_odometry_gap: f64,
+    /// `[scan_matcher] range_limit` (m): the run's range cap, applied to every scan before
+    /// any stage sees it ([`slam_core::Scan::limit_range`]).
+    pub range_limit: f64,
 }
 
 impl Stages {
@@ -69,12 +72,20 @@ impl Stages {
             fallback: None,
             retry_below: slam_core::stages::RETRY_BELOW_DEFAULT,
             retry_after_odometry_gap: slam_core::stages::RETRY_AFTER_ODOMETRY_GAP_DEFAULT,
+            range_limit: slam_core::scan::MAX_RANGE_DEFAULT,
         })
     }
 
     /// Applies the host's own keys of the `[scan_matcher]` table
-    /// (`slam_pipeline::host_keys`): `retry_below`, `retry_after_odometry_gap`.
+    /// (`slam_pipeline::host_keys`): `retry_below`, `retry_after_odometry_gap`, `range_limit`.
     pub fn apply_scan_matcher_keys(&mut self, host: &ParamValues) -> Result<(), String> {
+        let limit = host.get::<f64>("range_limit", slam_core::scan::MAX_RANGE_DEFAULT)?;
+        if !(limit.is_finite() && limit > 0.0) {
+            return Err(format!(
+                "[scan_matcher] range_limit = {limit}: must be a positive number of metres"
+            ));
+        }
+        self.range_limit = limit;
         self.retry_below =
             host.get::<f64>("retry_below", slam_core::stages::RETRY_BELOW_DEFAULT)?;
         self.retry_after_odometry_gap = host.get::<f64>(
@@ -182,6 +193,9 @@ pub struct RunOutput {
     pub processed_scans: usize,
     pub beams_invalid: usize,
     pub beams_no_return: usize,
+    /// Readings that were hits by the scan's own `range_max` but at or beyond the run's range
+    /// cap (`Stages::range_limit`): counted among `beams_no_return` too.
+    pub beams_beyond_range_limit: usize,
     pub optimizations: Vec<OptimizeReport>,
     /// One per optimisation when `[optimizer] certify` (or `fallback`) is set.
     pub certificates: Vec<OptimizationCertificate>,
@@ -302,9 +316,13 @@ pub fn run(
     let mut health = MatchHealth::default();
 
     for (k, raw) in log.scans.iter().enumerate() {
-        let (scan, counts) = log.scan(k);
+        let (mut scan, counts) = log.scan(k);
+        // The one place ranges are bounded for every pipeline: a reading (or a declared
+        // range_max) of 1e30 m would otherwise grow maps and rays without bound.
+        let capped = scan.limit_range(stages.range_limit as f32);
         out.beams_invalid += counts.invalid;
-        out.beams_no_return += counts.no_returns;
+        out.beams_no_return += counts.no_returns + capped;
+        out.beams_beyond_range_limit += capped;
         // Odometry and time steps at the time the scan was taken; outputs name it by its stamp.
         let odom_now = odom_at(raw.acquired);
         odometry.push(odom_now);

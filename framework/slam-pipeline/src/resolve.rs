@@ -32,8 +32,9 @@ pub struct ResolvedStage {
 /// `[optimizer]` table has `certify` (record the optimality certificate of every optimisation in
 /// `run.json`) and `fallback` (an optimizer plugin run when a result is not certified; "" for
 /// none); the `[scan_matcher]` table has `retry_below` (a match scoring below that fraction of
-/// the run's recent median best score is retried from other motion guesses) and
-/// `retry_after_odometry_gap` (an interval interpolated across a longer odometry gap is). A plugin
+/// the run's recent median best score is retried from other motion guesses),
+/// `retry_after_odometry_gap` (an interval interpolated across a longer odometry gap is) and
+/// `range_limit` (the run's range cap, applied to every scan before any stage). A plugin
 /// parameter of the same name is shadowed by them.
 pub fn host_keys(kind: StageKind) -> Vec<ParamSpec> {
     match kind {
@@ -50,6 +51,12 @@ pub fn host_keys(kind: StageKind) -> Vec<ParamSpec> {
                 "Seconds without odometry beyond which a processed interval interpolated across the gap (through which the odometry moved more than 0.1 m or 0.1 rad) is doubted and its matches are also tried from the other motion guesses (constant velocity, raw odometry, no motion), keeping the best; 0 (default) turns it off: 1 s kept GMapping whole under odometry dropouts at ACES's fastest turns but broke Cartographer where a stall met ACES's own gap (docs/faults.md)",
             )
             .range(0.0, 1e6),
+            ParamSpec::new(
+                "range_limit",
+                slam_core::scan::MAX_RANGE_DEFAULT,
+                "Range cap of the run, metres, applied to every scan before any stage sees it: the scan's range_max becomes the smaller of the two, and a reading at or beyond the cap is a no-return (counted in beams_no_return). Default 80: the SICK LMS of the benchmark logs; it bounds what a reading of 1e30 m or a wrong range_max costs (docs/reliability.md)",
+            )
+            .range(0.1, 1000.0),
         ],
         StageKind::Optimizer => vec![
             ParamSpec::new(
@@ -330,7 +337,7 @@ mod tests {
         let all = e.to_string();
         assert!(
             all.contains("pipe.toml:5:1: unknown key `sigmaa`")
-                && all.contains("valid keys: plugin, library, retry_below, retry_after_odometry_gap, sigma, steps"),
+                && all.contains("valid keys: plugin, library, retry_below, retry_after_odometry_gap, range_limit, sigma, steps"),
             "{all}"
         );
         assert!(

@@ -186,6 +186,8 @@ impl MapStore for SingleMapStore {
                 self.grid.allocated_tiles() as f64,
             ),
             ("processed_scans".to_owned(), n as f64),
+            // Tiles the grid's bound refused (slam_core::grid::MAX_TABLE_TILES).
+            ("refused_tiles".to_owned(), self.grid.refused_tiles() as f64),
             ("matched_scans".to_owned(), self.matched_scans as f64),
             ("mean_insertion_quality".to_owned(), mean_quality),
         ]

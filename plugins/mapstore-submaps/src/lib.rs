@@ -683,10 +683,30 @@ impl SubmapGraphStore {
                 let (x, y) = t.transform_point(ix as f64 * res, iy as f64 * res);
                 ((x / res).floor() as i32, (y / res).floor() as i32)
             });
-            let bx0 = corners.iter().map(|c| c.0).min().expect("4") - 1;
-            let by0 = corners.iter().map(|c| c.1).min().expect("4") - 1;
-            let bx1 = corners.iter().map(|c| c.0).max().expect("4") + 2;
-            let by1 = corners.iter().map(|c| c.1).max().expect("4") + 2;
+            let bx0 = corners
+                .iter()
+                .map(|c| c.0)
+                .min()
+                .expect("4")
+                .saturating_sub(1);
+            let by0 = corners
+                .iter()
+                .map(|c| c.1)
+                .min()
+                .expect("4")
+                .saturating_sub(1);
+            let bx1 = corners
+                .iter()
+                .map(|c| c.0)
+                .max()
+                .expect("4")
+                .saturating_add(2);
+            let by1 = corners
+                .iter()
+                .map(|c| c.1)
+                .max()
+                .expect("4")
+                .saturating_add(2);
             boxes.push((bx0, by0, bx1, by1));
         }
         let Some(&first) = boxes.first() else {
@@ -696,6 +716,20 @@ impl SubmapGraphStore {
         for &(a, b, c, d) in &boxes {
             (gx0, gy0, gx1, gy1) = (gx0.min(a), gy0.min(b), gx1.max(c), gy1.max(d));
         }
+        // The output grid holds at most MAX_TABLE_TILES tiles a side: compose no wider a box
+        // (around the first submap) than it can hold, so submaps scattered by a far or
+        // diverged pose cannot make the dense box below unbounded.
+        let max = slam_core::grid::MAX_TABLE_TILES * slam_core::grid::TILE_SIDE;
+        let window = |lo: i32, hi: i32, at: i32| {
+            if hi as i64 - lo as i64 <= max as i64 {
+                (lo, hi)
+            } else {
+                let a = (at as i64 - max as i64 / 2).clamp(lo as i64, hi as i64 - max as i64);
+                (a as i32, a as i32 + max)
+            }
+        };
+        (gx0, gx1) = window(gx0, gx1, first.0);
+        (gy0, gy1) = window(gy0, gy1, first.1);
         let (w, h) = ((gx1 - gx0) as usize, (gy1 - gy0) as usize);
         let mut logodds = vec![0.0f32; w * h];
         let mut seen = vec![false; w * h];
@@ -704,8 +738,8 @@ impl SubmapGraphStore {
         for (s, &(bx0, by0, bx1, by1)) in self.submaps.iter().zip(&boxes) {
             let v = s.grid.view();
             let inv = s.global.compose(&s.local.inverse()).inverse();
-            for iy in by0..by1 {
-                for ix in bx0..bx1 {
+            for iy in by0.max(gy0)..by1.min(gy1) {
+                for ix in bx0.max(gx0)..bx1.min(gx1) {
                     let (x, y) = ((ix as f64 + 0.5) * res, (iy as f64 + 0.5) * res);
                     let (lx, ly) = inv.transform_point(x, y);
                     let (cx, cy) = v.world_to_cell(lx, ly);
