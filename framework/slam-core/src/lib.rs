@@ -13,6 +13,7 @@ pub mod datasets;
 pub mod error;
 pub mod geometry;
 pub mod grid;
+pub mod memory;
 pub mod params;
 pub mod plugin;
 pub mod rng;

@@ -94,6 +94,10 @@ pub struct ParticleStore {
     resamplings: usize,
     /// Indexes of the last resampling (particle i is a copy of old particle `last_indexes[i]`).
     last_indexes: Vec<usize>,
+    /// The run's memory budget, read at the first insertion.
+    budget: Option<u64>,
+    /// Upper bound of the bytes the particles' tiles hold (see `check_memory`).
+    memory_bound: u64,
 }
 
 /// GMapping's `normalize`: weights ∝ exp((l − l_max)·gain), summing to 1, and N_eff.
@@ -150,6 +154,8 @@ impl ParticleStore {
             updates: 0,
             resamplings: 0,
             last_indexes: Vec::new(),
+            budget: None,
+            memory_bound: 0,
             params,
         }
     }
@@ -206,6 +212,61 @@ impl ParticleStore {
     }
 }
 
+/// The least memory `particles` maps need once one scan of `tiles` tiles has been inserted
+/// into each, bytes: every particle then owns those tiles (insertion unshares what it writes),
+/// and each map has its tile table. The maps only grow from there.
+pub fn memory_estimate(particles: usize, tiles: usize, layers: usize) -> u64 {
+    let tile = (layers * slam_core::grid::TILE_CELLS * std::mem::size_of::<f32>()) as u64;
+    // Tile table entries (tile, read pointer, write pointer) of a table about as wide as the
+    // footprint.
+    let table = 3 * std::mem::size_of::<usize>() as u64;
+    particles as u64 * tiles as u64 * (tile + table)
+}
+
+impl ParticleStore {
+    /// Refuses an insertion whose maps might not fit in the run's memory budget
+    /// (`slam_core::memory::budget`), before it allocates anything. The first insertion checks
+    /// [`memory_estimate`]; later ones keep an upper bound of the maps' memory (the last exact
+    /// count of distinct tiles plus every footprint inserted since, as if each tile were new)
+    /// and count exactly only when that bound would pass the budget, so a long run pays for a
+    /// count rarely.
+    fn check_memory(&mut self, footprints: &[Vec<TileKey>]) -> Result<()> {
+        use slam_core::memory::human;
+        let layers = self.particles.first().map_or(1, |p| p.grid.layers());
+        let tile = (layers * slam_core::grid::TILE_CELLS * std::mem::size_of::<f32>()) as u64;
+        let budget = *self.budget.get_or_insert_with(slam_core::memory::budget);
+        if !self.inserted {
+            let tiles = footprints.iter().map(Vec::len).max().unwrap_or(0);
+            let need = memory_estimate(self.particles.len(), tiles, layers);
+            if need > budget {
+                return Err(SlamError::new(format!(
+                    "{} particles need at least {} for their maps ({} tiles of {layers} layers per particle after the first scan at resolution {} m), above the memory budget of {} (half the physical memory or address-space limit): use fewer particles or a coarser resolution",
+                    self.particles.len(),
+                    human(need),
+                    tiles,
+                    self.params.resolution,
+                    human(budget)
+                )));
+            }
+        }
+        let worst = footprints.iter().map(|f| f.len() as u64).sum::<u64>() * tile;
+        if self.memory_bound + worst > budget {
+            self.memory_bound = self.tile_counts().0 as u64 * tile;
+            if self.memory_bound + worst > budget {
+                return Err(SlamError::new(format!(
+                    "the maps of {} particles hold {} and this scan may add up to {}, above the memory budget of {} (half the physical memory or address-space limit): use fewer particles or a coarser resolution",
+                    self.particles.len(),
+                    human(self.memory_bound),
+                    human(worst),
+                    human(budget)
+                )));
+            }
+        }
+        self.memory_bound += worst;
+        Ok(())
+    }
+}
+
 impl MapStore for ParticleStore {
     fn init(&mut self, layout: &CellLayout, start: &Pose2) -> Result<()> {
         if layout.defaults.is_empty() || layout.defaults.len() != layout.names.len() {
@@ -239,6 +300,7 @@ impl MapStore for ParticleStore {
         self.updates = 0;
         self.resamplings = 0;
         self.last_indexes.clear();
+        self.memory_bound = 0;
         Ok(())
     }
 
@@ -350,6 +412,7 @@ impl MapStore for ParticleStore {
                 footprints.len()
             )));
         }
+        self.check_memory(footprints)?;
         self.inserted |= footprints.iter().any(|f| !f.is_empty());
         Ok(self
             .particles
@@ -409,6 +472,15 @@ impl MapStore for ParticleStore {
             ("processed_scans".to_owned(), self.updates as f64),
             ("distinct_tiles".to_owned(), distinct as f64),
             ("particle_tiles".to_owned(), total as f64),
+            // Tiles the grid bound refused (slam_core::grid::MAX_TABLE_TILES), the most of any
+            // particle's map (copies inherit their source's count).
+            (
+                "refused_tiles".to_owned(),
+                self.particles
+                    .iter()
+                    .map(|p| p.grid.refused_tiles() as f64)
+                    .fold(0.0, f64::max),
+            ),
         ]
     }
 }

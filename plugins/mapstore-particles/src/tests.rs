@@ -216,3 +216,38 @@ fn wrong_counts_are_errors() {
     assert!(fresh.update(&step(0), &updates(&[0.0])).is_err());
     assert_eq!(fresh.output_grid(0).layers, 1);
 }
+
+#[test]
+fn insertions_beyond_the_memory_budget_are_refused_before_they_allocate() {
+    let tile = (2 * slam_core::grid::TILE_CELLS * 4) as u64;
+    let row = |y: i32| -> Vec<TileKey> { (0..10).map(|x| TileKey { tx: x, ty: y }).collect() };
+    // Four particles, ten tiles each per scan: one scan's maps take 40 tiles.
+    let mut s = store(4, 0.0);
+    s.budget = Some(3 * 40 * tile + 1000);
+    let fp = |y: i32| vec![row(y); 4];
+    s.insertion_targets(&fp(0)).unwrap();
+    // The same tiles again and again: the exact count finds nothing new each time.
+    for _ in 0..20 {
+        s.insertion_targets(&fp(0)).unwrap();
+    }
+    assert_eq!(s.tile_counts().0, 40);
+    // New tiles: two more rows fit, the fourth would pass the budget.
+    s.insertion_targets(&fp(1)).unwrap();
+    s.insertion_targets(&fp(2)).unwrap();
+    let Err(e) = s.insertion_targets(&fp(3)) else {
+        panic!("a fourth row of new tiles was accepted");
+    };
+    let e = e.to_string();
+    assert!(e.contains("above the memory budget"), "{e}");
+    assert_eq!(s.tile_counts().0, 120, "the refused scan allocated nothing");
+    // The first insertion is checked against its estimate: 10000 particles of 10 tiles
+    // (800 MB) against 256 MiB.
+    let mut big = store(10000, 0.0);
+    big.budget = Some(1 << 28);
+    let Err(e) = big.insertion_targets(&vec![row(0); 10000]) else {
+        panic!("10000 particles accepted");
+    };
+    let e = e.to_string();
+    assert!(e.contains("10000 particles need at least"), "{e}");
+    assert_eq!(big.tile_counts().0, 0);
+}

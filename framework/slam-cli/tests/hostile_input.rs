@@ -1,0 +1,237 @@
+//! Hostile input cannot crash, hang or exhaust memory: every shipped pipeline on a small
+//! synthetic CARMEN log with extreme readings, and a particle count whose maps cannot fit.
+//! Each `slam` child runs under a 2 GiB address-space limit, so a regression fails fast
+//! instead of eating the machine.
+
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+mod common;
+use common::{repo, slam};
+
+const ADDRESS_SPACE: u64 = 2 << 30;
+
+/// Runs `cmd` under the address-space limit, killed after `limit`: (succeeded, stderr).
+fn run_limited(cmd: &mut Command, limit: Duration) -> (bool, String) {
+    // SAFETY: the closure only calls setrlimit, which is async-signal-safe.
+    unsafe {
+        cmd.pre_exec(|| {
+            let r = libc::rlimit {
+                rlim_cur: ADDRESS_SPACE as libc::rlim_t,
+                rlim_max: ADDRESS_SPACE as libc::rlim_t,
+            };
+            if libc::setrlimit(libc::RLIMIT_AS, &r) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let err_path = tempfile::NamedTempFile::new().unwrap();
+    let mut child = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(err_path.path()).unwrap())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if start.elapsed() > limit {
+            child.kill().unwrap();
+            child.wait().unwrap();
+            panic!("{cmd:?} still running after {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let err = std::fs::read_to_string(err_path.path()).unwrap();
+    (status.success(), err)
+}
+
+/// A CARMEN log of `scans` RAWLASER1 scans (181 beams over 180°) of a robot driving 5 cm per
+/// scan down a corridor 4 m wide, with its odometry. `range_max(k)` is scan k's declared
+/// maximum range; `extra` readings replace the first beams of every scan.
+fn write_log(path: &Path, scans: usize, range_max: impl Fn(usize) -> &'static str, extra: &[&str]) {
+    let mut text = String::new();
+    for k in 0..scans {
+        let t = 1000.0 + 0.1 * k as f64;
+        let x = 0.05 * k as f64;
+        text += &format!("ODOM {x:.3} 0 0 0.5 0 0 {t:.6} host {t:.6}\n");
+        let inc = std::f64::consts::PI / 180.0;
+        let mut ranges: Vec<String> = (0..181)
+            .map(|i| {
+                let a = -std::f64::consts::FRAC_PI_2 + i as f64 * inc;
+                // Side walls at ±2 m; ahead and behind, end walls 10 m away.
+                format!(
+                    "{:.3}",
+                    (2.0 / a.sin().abs()).min(10.0 / a.cos().abs().max(1e-9))
+                )
+            })
+            .collect();
+        for (r, e) in ranges.iter_mut().zip(extra) {
+            *r = (*e).to_owned();
+        }
+        text += &format!(
+            "RAWLASER1 0 {:.6} {:.6} {inc:.8} {} 0.01 0 181 {} 0 {t:.6} host {t:.6}\n",
+            -std::f64::consts::FRAC_PI_2,
+            std::f64::consts::PI,
+            range_max(k),
+            ranges.join(" ")
+        );
+    }
+    std::fs::write(path, text).unwrap();
+}
+
+/// The shipped pipelines (`pipelines/*.toml`).
+fn pipelines() -> Vec<PathBuf> {
+    let mut out: Vec<PathBuf> = std::fs::read_dir(repo().join("pipelines"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    out.sort();
+    assert!(out.len() >= 6, "{out:?}");
+    out
+}
+
+/// Width and height of a binary PGM's header.
+fn pgm_size(path: &Path) -> (usize, usize) {
+    let bytes = std::fs::read(path).unwrap();
+    let head = String::from_utf8_lossy(&bytes[..bytes.len().min(200)]).into_owned();
+    let fields: Vec<&str> = head
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .flat_map(str::split_whitespace)
+        .take(3)
+        .collect();
+    assert_eq!(fields[0], "P5", "{head}");
+    (fields[1].parse().unwrap(), fields[2].parse().unwrap())
+}
+
+#[test]
+fn every_pipeline_survives_extreme_ranges_with_a_small_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("extreme.log");
+    // Declared maximum ranges of 1e7 and 1e30 m, readings of 1e30, 1e6 and 1e5 m (hits by
+    // the declared maximum of 1e30), negative ones. Before the range cap a single reading at
+    // 1e6 m made tinySLAM ask for 272 GB.
+    let scans = 30;
+    write_log(
+        &log,
+        scans,
+        |k| if k % 2 == 0 { "1e7" } else { "1e30" },
+        &["1e30", "1e6", "1e5", "-1", "-1e30"],
+    );
+    for p in pipelines() {
+        let name = p.file_stem().unwrap().to_string_lossy().into_owned();
+        let out = dir.path().join(&name);
+        let (ok, err) = run_limited(
+            slam()
+                .arg("run")
+                .arg(&p)
+                .arg("--input")
+                .arg(&log)
+                .args(["--seed", "1", "-q", "--out"])
+                .arg(&out),
+            Duration::from_secs(300),
+        );
+        assert!(ok, "{name}: {err}");
+        let run: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
+        let text = run.to_string();
+        // Every scan: the two negative readings are invalid; 1e30 m is a no-return by the
+        // declared maximum, 1e6 and 1e5 m are hits by it that the 80-m cap turns into
+        // no-returns.
+        let (invalid, no_return) = find_counts(&run);
+        assert_eq!(invalid, 2 * scans as u64, "{name}: {text}");
+        assert_eq!(no_return, 3 * scans as u64, "{name}: {text}");
+        // The map spans the corridor and, at most, rays to the 80-m cap: at 5 cm per cell
+        // 3200 cells and the tile slack, not the 4e7 cells a reading at 1e6 m asked for.
+        let (w, h) = pgm_size(&out.join("map.pgm"));
+        assert!(w <= 3600 && h <= 3600, "{name}: map {w}×{h}");
+    }
+}
+
+/// `beams_invalid` and `beams_no_return` wherever run.json keeps them.
+fn find_counts(v: &serde_json::Value) -> (u64, u64) {
+    fn find(v: &serde_json::Value, key: &str) -> Option<u64> {
+        match v {
+            serde_json::Value::Object(m) => m
+                .get(key)
+                .and_then(serde_json::Value::as_u64)
+                .or_else(|| m.values().find_map(|x| find(x, key))),
+            serde_json::Value::Array(a) => a.iter().find_map(|x| find(x, key)),
+            _ => None,
+        }
+    }
+    (
+        find(v, "beams_invalid").expect("beams_invalid in run.json"),
+        find(v, "beams_no_return").expect("beams_no_return in run.json"),
+    )
+}
+
+#[test]
+fn non_finite_readings_are_refused_with_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, reading) in [
+        ("nan.log", "nan"),
+        ("inf.log", "inf"),
+        ("huge.log", "1e300"),
+    ] {
+        let log = dir.path().join(name);
+        write_log(&log, 5, |_| "80", &[reading]);
+        let (ok, err) = run_limited(
+            slam()
+                .arg("run")
+                .arg(repo().join("pipelines/tinyslam.toml"))
+                .arg("--input")
+                .arg(&log)
+                .args(["-q", "--out"])
+                .arg(dir.path().join("out")),
+            Duration::from_secs(60),
+        );
+        assert!(!ok, "{name} accepted");
+        assert_eq!(err.trim().lines().count(), 1, "{name}: {err}");
+        assert!(err.contains(name), "{name}: {err}");
+    }
+}
+
+#[test]
+fn a_particle_count_whose_maps_cannot_fit_is_refused_with_the_estimate() {
+    let dir = tempfile::tempdir().unwrap();
+    let gmapping = repo().join("pipelines/gmapping.toml");
+    let start = Instant::now();
+    let (ok, err) = run_limited(
+        slam()
+            .arg("run")
+            .arg(&gmapping)
+            .args(["--input", "sim", "--max-scans", "20", "-q"])
+            .args(["--set", "map_store.particles=10000", "--out"])
+            .arg(dir.path().join("big")),
+        Duration::from_secs(120),
+    );
+    assert!(!ok, "10000 particles accepted under a 2 GiB address space");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("10000 particles need at least") && err.contains("above the memory budget of"),
+        "{err}"
+    );
+    assert!(
+        start.elapsed() < Duration::from_secs(60),
+        "{:?}",
+        start.elapsed()
+    );
+    let (ok, err) = run_limited(
+        slam()
+            .arg("run")
+            .arg(&gmapping)
+            .args(["--input", "sim", "--max-scans", "20", "-q"])
+            .args(["--set", "map_store.particles=30", "--out"])
+            .arg(dir.path().join("ok")),
+        Duration::from_secs(300),
+    );
+    assert!(ok, "30 particles: {err}");
+}
