@@ -37,9 +37,12 @@ pub struct OptimizeArgs {
     /// Skip the optimality certificate.
     #[arg(long)]
     pub no_certify: bool,
-    /// Optimised graph to write (g2o).
+    /// Optimised graph to write (g2o). Refused when it is the input graph, unless `--force`.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Let `--out` overwrite the input graph.
+    #[arg(long)]
+    pub force: bool,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
@@ -89,8 +92,32 @@ fn optimizer_params(
     Ok(values)
 }
 
+/// Refuses an `--out` that names the input graph (through any path spelling or link): the
+/// optimised graph would replace the data it came from.
+fn check_out_path(a: &OptimizeArgs) -> Result<(), String> {
+    let Some(out) = &a.out else { return Ok(()) };
+    if a.force {
+        return Ok(());
+    }
+    let input = std::fs::canonicalize(&a.graph)
+        .map_err(|e| format!("cannot read {}: {e}", a.graph.display()))?;
+    // A file that does not exist yet is not the input; a directory part that does not exist
+    // cannot hold it either.
+    if let Ok(out_canon) = std::fs::canonicalize(out)
+        && out_canon == input
+    {
+        return Err(format!(
+            "--out {} is the input graph {}: refusing to overwrite it (add --force to do so)",
+            out.display(),
+            a.graph.display()
+        ));
+    }
+    Ok(())
+}
+
 pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
     let init = Init::parse(&a.init).map_err(|e| e.to_string())?;
+    check_out_path(a)?;
     let objective = Objective::parse(&a.objective).map_err(|e| e.to_string())?;
     let mut registry = Registry::with_builtins();
     for lib in &a.plugin_libs {

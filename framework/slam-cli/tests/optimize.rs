@@ -99,3 +99,132 @@ fn optimize_with_the_relaxation_reaches_the_local_optimum_and_refuses_big_graphs
         "{err}"
     );
 }
+
+/// Runs `slam optimize ARGS…` to its end, killing it after `limit` (a hang is a failure):
+/// (succeeded, stderr).
+fn optimize_within(args: &[&std::ffi::OsStr], limit: std::time::Duration) -> (bool, String) {
+    use std::io::Read;
+    let mut child = slam()
+        .arg("optimize")
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if start.elapsed() > limit {
+            child.kill().unwrap();
+            child.wait().unwrap();
+            panic!("slam optimize {args:?} still running after {limit:?}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    let mut err = String::new();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    (status.success(), err)
+}
+
+#[test]
+fn optimize_refuses_hostile_graphs_at_once_naming_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let v = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nVERTEX_SE2 2 2 0 0\n\
+             EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\n";
+    for (name, last, what) in [
+        // One edge measuring 1e300 m: the certificate's shift loop never ended; without it
+        // the optimiser wrote a vertex at 5.8e297.
+        ("huge.g2o", "EDGE_SE2 1 2 1e300 0 0 1 0 0 1 0 1", "beyond"),
+        (
+            "indefinite.g2o",
+            "EDGE_SE2 1 2 1 0 0 1 0 0 -1 0 1",
+            "not positive definite",
+        ),
+        (
+            "undefined.g2o",
+            "EDGE_SE2 1 9 1 0 0 1 0 0 1 0 1",
+            "does not define",
+        ),
+        ("cut.g2o", "EDGE_SE2 1 2 1 0 0 1 0 0 1", "expected 11"),
+    ] {
+        let path = dir.path().join(name);
+        std::fs::write(&path, format!("{v}{last}\n")).unwrap();
+        for extra in [&[][..], &["--no-certify"][..]] {
+            let mut args = vec![path.as_os_str()];
+            args.extend(extra.iter().map(std::ffi::OsStr::new));
+            let (ok, err) = optimize_within(&args, std::time::Duration::from_secs(60));
+            assert!(!ok, "{name} {extra:?} accepted");
+            assert_eq!(err.trim().lines().count(), 1, "{name}: {err}");
+            let at = format!("{}:5: ", path.display());
+            assert!(err.contains(&at) && err.contains(what), "{name}: {err}");
+        }
+    }
+    // --init file on a graph without vertex lines says what is missing.
+    let path = dir.path().join("edges_only.g2o");
+    std::fs::write(
+        &path,
+        "EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\nEDGE_SE2 1 2 1 0 0 1 0 0 1 0 1\n",
+    )
+    .unwrap();
+    let args = [path.as_os_str(), "--init".as_ref(), "file".as_ref()];
+    let (ok, err) = optimize_within(&args, std::time::Duration::from_secs(60));
+    assert!(!ok && err.contains("no VERTEX lines"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}
+
+#[test]
+fn optimize_out_does_not_overwrite_its_input_without_force() {
+    let source = require_dataset("posegraphs/gtsam/pose2example.txt");
+    let dir = tempfile::tempdir().unwrap();
+    let graph = dir.path().join("graph.g2o");
+    std::fs::copy(&source, &graph).unwrap();
+    let before = std::fs::read(&graph).unwrap();
+    std::fs::create_dir(dir.path().join("sub")).unwrap();
+    // The same file, spelled directly and through another path.
+    let other_spelling = dir.path().join("sub/../graph.g2o");
+    for out in [&graph, &other_spelling] {
+        let (ok, err) = optimize_within(
+            &[graph.as_os_str(), "--out".as_ref(), out.as_os_str()],
+            std::time::Duration::from_secs(60),
+        );
+        assert!(!ok, "--out {} accepted", out.display());
+        assert!(
+            err.contains("--force") && err.trim().lines().count() == 1,
+            "{err}"
+        );
+        assert_eq!(
+            std::fs::read(&graph).unwrap(),
+            before,
+            "the input was changed"
+        );
+    }
+    let (ok, err) = optimize_within(
+        &[
+            graph.as_os_str(),
+            "--out".as_ref(),
+            graph.as_os_str(),
+            "--force".as_ref(),
+        ],
+        std::time::Duration::from_secs(60),
+    );
+    assert!(ok, "{err}");
+    let after = std::fs::read_to_string(&graph).unwrap();
+    assert_ne!(
+        after.as_bytes(),
+        &before[..],
+        "--force writes the optimised graph"
+    );
+    assert!(
+        slam_posegraph::io::parse_graph(&after)
+            .unwrap()
+            .has_vertices
+    );
+}

@@ -179,16 +179,28 @@ pub fn certify(
     let mut sigma = shift;
     if !psd {
         let limit = 10.0 * diag.iter().map(|&d| q[d].abs()).fold(0.0, f64::max) + 1.0;
-        loop {
+        if !(limit.is_finite() && shift.is_finite() && shift > 0.0) {
+            return Err(SlamError::new(format!(
+                "certificate: the cost matrix is not finite (diagonal bound {limit:e}): a measurement or weight is out of range"
+            )));
+        }
+        // σ grows tenfold from `shift` to `limit`; both are finite, so this bound is never
+        // reached before `limit` is passed, but it makes the loop's end unconditional.
+        let mut factorised = false;
+        for _ in 0..MAX_SHIFT_STEPS {
             sigma *= 10.0;
             if solver.factorize(&shifted(sigma)) {
+                factorised = true;
                 break;
             }
             if sigma > limit {
-                return Err(SlamError::new(
-                    "certificate: S + σI does not factorise even for σ above its Gershgorin bound",
-                ));
+                break;
             }
+        }
+        if !factorised {
+            return Err(SlamError::new(
+                "certificate: S + σI does not factorise even for σ above its Gershgorin bound",
+            ));
         }
     }
     let lambda_min = smallest_eigenvalue(&pattern, &s_vals, &mut solver, n);
@@ -203,6 +215,10 @@ pub fn certify(
         shift,
     })
 }
+
+/// Tenfold steps of the shift σ at most: from the smallest positive f64 to the largest is
+/// about 630 of them.
+const MAX_SHIFT_STEPS: usize = 700;
 
 /// Rayleigh quotient of S after power iteration with the factorised (S + σI)⁻¹.
 fn smallest_eigenvalue(

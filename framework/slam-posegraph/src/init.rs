@@ -119,6 +119,7 @@ pub fn odometry(
     let mut pose: Vec<Option<Pose2>> = vec![None; n];
     pose[anchor] = Some(anchor_pose);
     let mut queue = VecDeque::from([anchor]);
+    // Bounded: a node is queued only when it gets its pose, so at most n times in all.
     while let Some(i) = queue.pop_front() {
         let pi = pose[i].expect("queued nodes have poses");
         for &(j, z) in &adj[i] {

@@ -11,12 +11,46 @@
 //! Ids may be any integers; nodes are numbered in increasing id order. Files without vertex lines
 //! (several SE-Sync files) get identity poses and `has_vertices = false`: an initialiser must
 //! provide the start. Node 0 (smallest id) is the fixed gauge node.
+//!
+//! Refused, with the line: a line with more or fewer fields than its tag has, a field that is
+//! not wholly a number (or id), a non-finite number, a coordinate or measured translation
+//! beyond [`MAX_COORDINATE`] or angle beyond [`MAX_ANGLE`], an information entry beyond
+//! [`MAX_INFORMATION`], an information matrix that is not symmetric positive definite, an
+//! edge from a node to itself, and (in a file with vertex lines) an edge to a vertex the file
+//! does not define.
 
 use std::fmt::Write as _;
 use std::path::Path;
 
 use slam_core::stages::{GraphEdge, PoseGraph, RobustKernel};
 use slam_core::{Pose2, Result, SlamError};
+
+/// Largest coordinate or measured translation accepted, metres (1000 km): beyond it a value
+/// is a corrupt field, and squared residuals of such values overflow what the optimizers
+/// and the certificate can handle.
+pub const MAX_COORDINATE: f64 = 1e6;
+/// Largest angle accepted, radians (unnormalised angles are fine; 1e3 rad is not a heading).
+pub const MAX_ANGLE: f64 = 1e3;
+/// Largest information entry accepted (the benchmark graphs reach 3e12).
+pub const MAX_INFORMATION: f64 = 1e15;
+
+/// Whether a symmetric 3×3 matrix, given by its upper triangle `xx xy xθ yy yθ θθ`, is
+/// positive definite (Cholesky pivots all positive).
+pub fn is_positive_definite(info: &[f64; 6]) -> bool {
+    let [a, b, c, d, e, f] = *info;
+    // Written so that NaN fails every test.
+    if a.is_nan() || a <= 0.0 {
+        return false;
+    }
+    let l22 = d - b * b / a;
+    if l22.is_nan() || l22 <= 0.0 {
+        return false;
+    }
+    // Schur complement of the leading 2×2 block.
+    let det2 = a * d - b * b;
+    let l33 = f - (c * c * d - 2.0 * b * c * e + a * e * e) / det2;
+    l33 > 0.0 && l33.is_finite()
+}
 
 /// The file formats read.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -54,11 +88,21 @@ pub fn prefix(graph: &PoseGraph, n: usize) -> PoseGraph {
     }
 }
 
-/// Reads a g2o or TORO file (told apart by its tags).
+/// Reads a g2o or TORO file (told apart by its tags). Errors read `FILE:LINE: what`.
 pub fn read_graph(path: &Path) -> Result<GraphFile> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| SlamError::new(format!("cannot read {}: {e}", path.display())))?;
-    parse_graph(&text).map_err(|e| SlamError::new(format!("{}: {e}", path.display())))
+    parse_graph(&text).map_err(|e| {
+        let e = e.to_string();
+        let located = e
+            .strip_prefix("line ")
+            .and_then(|rest| rest.split_once(": "))
+            .filter(|(n, _)| n.parse::<usize>().is_ok());
+        SlamError::new(match located {
+            Some((n, what)) => format!("{}:{n}: {what}", path.display()),
+            None => format!("{}: {e}", path.display()),
+        })
+    })
 }
 
 /// Rotates a TORO information matrix (upper triangle in g2o order) into g2o's error frame.
@@ -84,8 +128,9 @@ pub fn toro_to_g2o_information(info: [f64; 6], theta_z: f64) -> [f64; 6] {
 
 /// Parses the text of a g2o or TORO file.
 pub fn parse_graph(text: &str) -> Result<GraphFile> {
-    let mut vertices: Vec<(i64, Pose2)> = Vec::new();
-    let mut raw_edges: Vec<(i64, i64, Pose2, [f64; 6])> = Vec::new();
+    // Each with its line number, for errors found once the whole file is read.
+    let mut vertices: Vec<(i64, Pose2, usize)> = Vec::new();
+    let mut raw_edges: Vec<(i64, i64, Pose2, [f64; 6], usize)> = Vec::new();
     let mut format: Option<GraphFormat> = None;
     let mut ignored_equiv = 0;
     for (lineno, line) in text.lines().enumerate() {
@@ -108,14 +153,21 @@ pub fn parse_graph(text: &str) -> Result<GraphFile> {
             s.parse::<i64>()
                 .map_err(|_| at(format!("`{s}` is not a node id")))
         };
-        let nums = |from: usize, count: usize| -> Result<Vec<f64>> {
-            if fields.len() < from + count {
+        let expect_fields = |count: usize| -> Result<()> {
+            if fields.len() != count {
                 return Err(at(format!(
-                    "`{tag}` needs {} fields, found {}",
-                    from + count,
-                    fields.len()
+                    "`{tag}` has {} fields after the tag, expected {count}{}",
+                    fields.len(),
+                    if fields.len() < count {
+                        " (truncated line?)"
+                    } else {
+                        ""
+                    }
                 )));
             }
+            Ok(())
+        };
+        let nums = |from: usize, count: usize| -> Result<Vec<f64>> {
             fields[from..from + count]
                 .iter()
                 .map(|s| {
@@ -126,22 +178,53 @@ pub fn parse_graph(text: &str) -> Result<GraphFile> {
                 })
                 .collect()
         };
+        let pose = |v: &[f64], what: &str| -> Result<Pose2> {
+            if v[0].abs() > MAX_COORDINATE || v[1].abs() > MAX_COORDINATE {
+                return Err(at(format!(
+                    "{what} translation ({}, {}) beyond ±{MAX_COORDINATE:e} m",
+                    v[0], v[1]
+                )));
+            }
+            if v[2].abs() > MAX_ANGLE {
+                return Err(at(format!(
+                    "{what} angle {} beyond ±{MAX_ANGLE:e} rad",
+                    v[2]
+                )));
+            }
+            Ok(Pose2::new(v[0], v[1], v[2]))
+        };
         match tag {
             "VERTEX_SE2" | "VERTEX2" => {
+                expect_fields(4)?;
                 let v = nums(1, 3)?;
-                vertices.push((id(fields[0])?, Pose2::new(v[0], v[1], v[2])));
+                vertices.push((id(fields[0])?, pose(&v, "vertex")?, lineno + 1));
             }
             "EDGE_SE2" | "EDGE2" => {
+                expect_fields(11)?;
                 let v = nums(2, 9)?;
                 let (i, j) = (id(fields[0])?, id(fields[1])?);
-                let z = Pose2::new(v[0], v[1], v[2]);
+                if i == j {
+                    return Err(at(format!("edge from vertex {i} to itself")));
+                }
+                let z = pose(&v, "measured")?;
+                if let Some(x) = v[3..].iter().find(|x| x.abs() > MAX_INFORMATION) {
+                    return Err(at(format!(
+                        "information entry {x} beyond ±{MAX_INFORMATION:e}"
+                    )));
+                }
                 let info = if tag == "EDGE_SE2" {
                     [v[3], v[4], v[5], v[6], v[7], v[8]]
                 } else {
                     // I11 I12 I22 I33 I13 I23 → xx xy xθ yy yθ θθ, then into g2o's frame.
                     toro_to_g2o_information([v[3], v[4], v[7], v[5], v[8], v[6]], z.theta)
                 };
-                raw_edges.push((i, j, z, info));
+                if !is_positive_definite(&info) {
+                    return Err(at(format!(
+                        "the information matrix {:?} is not positive definite",
+                        &v[3..]
+                    )));
+                }
+                raw_edges.push((i, j, z, info, lineno + 1));
             }
             "EQUIV" => ignored_equiv += 1,
             _ => {} // FIX: node 0 is always the gauge node.
@@ -160,13 +243,31 @@ pub fn parse_graph(text: &str) -> Result<GraphFile> {
         .collect();
     ids.sort_unstable();
     ids.dedup();
+    // A file that gives vertices must give all of them: an edge to an undefined one is a typo
+    // or a lost line, and would otherwise be optimised from the identity pose.
+    if !vertices.is_empty() {
+        let mut defined: Vec<i64> = vertices.iter().map(|v| v.0).collect();
+        defined.sort_unstable();
+        for &(i, j, _, _, line) in &raw_edges {
+            if let Some(u) = [i, j]
+                .into_iter()
+                .find(|v| defined.binary_search(v).is_err())
+            {
+                return Err(SlamError::new(format!(
+                    "line {line}: edge {i}→{j} refers to vertex {u}, which the file does not define"
+                )));
+            }
+        }
+    }
     let index = |id: i64| ids.binary_search(&id).expect("collected above") as u32;
     let mut poses = vec![Pose2::IDENTITY; ids.len()];
     let mut seen = vec![false; ids.len()];
-    for (id, p) in &vertices {
+    for (id, p, line) in &vertices {
         let i = index(*id) as usize;
         if seen[i] {
-            return Err(SlamError::new(format!("vertex {id} is defined twice")));
+            return Err(SlamError::new(format!(
+                "line {line}: vertex {id} is defined twice"
+            )));
         }
         seen[i] = true;
         poses[i] = *p;
@@ -174,7 +275,7 @@ pub fn parse_graph(text: &str) -> Result<GraphFile> {
     let has_vertices = seen.iter().all(|&s| s);
     let edges = raw_edges
         .iter()
-        .map(|&(i, j, measurement, information)| GraphEdge {
+        .map(|&(i, j, measurement, information, _)| GraphEdge {
             from: index(i),
             to: index(j),
             measurement,

@@ -25,7 +25,7 @@ impl Init {
             "odometry" => Ok(Init::Odometry),
             "file" => Ok(Init::File),
             _ => Err(SlamError::new(format!(
-                "unknown initialisation `{s}` (chordal, odometry, file)"
+                "unknown initialisation `{s}` (chordal, odometry, file; `file` starts from the vertex poses of the graph being optimised)"
             ))),
         }
     }
@@ -83,7 +83,7 @@ pub fn initial_poses(graph: &PoseGraph, has_vertices: bool, how: Init) -> Result
         Init::Odometry => init::odometry(n, &graph.edges, 0, anchor),
         Init::File if has_vertices => Ok(graph.poses.clone()),
         Init::File => Err(SlamError::new(
-            "the file has no vertex poses: use --init chordal or odometry",
+            "--init file: the file has no VERTEX lines (its nodes appear in edges only), so it gives no poses to start from: use --init chordal or odometry",
         )),
     }
 }
@@ -110,6 +110,12 @@ pub fn solve(
             "the optimizer returned {} poses for {} nodes",
             report.poses.len(),
             graph.poses.len()
+        )));
+    }
+    if let Some(i) = report.poses.iter().position(|p| !p.is_finite()) {
+        return Err(SlamError::new(format!(
+            "the optimizer returned a non-finite pose for node {i}: {:?}",
+            report.poses[i]
         )));
     }
     let t2 = Instant::now();

@@ -55,6 +55,95 @@ fn g2o_and_toro_lines_parse_with_their_information_orders() {
     assert!(parse_graph("VERTEX_SE2 0 0 0 0\nEDGE2 0 1 1 0 0 1 0 1 1 0 0\n").is_err());
 }
 
+/// The error of parsing `text`, which must be refused.
+fn refused(text: &str) -> String {
+    match parse_graph(text) {
+        Ok(f) => panic!("accepted: {text:?} → {} edges", f.graph.edges.len()),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn hostile_measurements_and_information_are_refused_with_their_line() {
+    let v = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\n";
+    let edge = |rest: &str| format!("{v}EDGE_SE2 0 1 {rest}\n");
+    // A measurement of 1e300 m made the certificate loop forever and the optimiser write a
+    // vertex at 5.8e297; inf/nan do not parse as finite.
+    for (rest, what) in [
+        ("1e300 0 0 1 0 0 1 0 1", "beyond"),
+        ("1 0 1e9 1 0 0 1 0 1", "angle"),
+        ("1 0 0 1e300 0 0 1 0 1", "information entry"),
+        ("1 0 inf 1 0 0 1 0 1", "not a finite number"),
+        ("1 0 0 nan 0 0 1 0 1", "not a finite number"),
+        // Not positive definite: zero, negative, indefinite (|xy| > √(xx·yy)), singular.
+        ("1 0 0 0 0 0 0 0 0", "not positive definite"),
+        ("1 0 0 -1 0 0 1 0 1", "not positive definite"),
+        ("1 0 0 1 2 0 1 0 1", "not positive definite"),
+        ("1 0 0 1 0 1 1 0 1", "not positive definite"),
+    ] {
+        let e = refused(&edge(rest));
+        assert!(e.starts_with("line 3:") && e.contains(what), "{rest}: {e}");
+    }
+    let e = refused(&format!(
+        "VERTEX_SE2 0 1e300 0 0\n{}",
+        edge("1 0 0 1 0 0 1 0 1")
+    ));
+    assert!(e.starts_with("line 1:"), "{e}");
+    // TORO: the same check after the rotation into g2o's frame.
+    let e = refused("VERTEX2 0 0 0 0\nVERTEX2 1 1 0 0\nEDGE2 0 1 1 0 0 1 0 -1 1 0 0\n");
+    assert!(e.contains("not positive definite"), "{e}");
+    assert!(
+        parse_graph(&edge("1 0 0 1 0.5 0 1 0 1")).is_ok(),
+        "a positive definite matrix with a coupling is fine"
+    );
+}
+
+#[test]
+fn malformed_lines_and_undefined_vertices_are_refused() {
+    let v = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\n";
+    // A line cut short, one with an extra field, a number that does not parse fully.
+    for (line, what) in [
+        (
+            "EDGE_SE2 0 1 1 0 0 1 0 0 1 0",
+            "has 10 fields after the tag, expected 11",
+        ),
+        (
+            "EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1 7",
+            "has 12 fields after the tag, expected 11",
+        ),
+        (
+            "EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1e",
+            "`1e` is not a finite number",
+        ),
+        (
+            "EDGE_SE2 0 1 1.0.0 0 0 1 0 0 1 0 1",
+            "`1.0.0` is not a finite number",
+        ),
+        ("EDGE_SE2 0 1.5 1 0 0 1 0 0 1 0 1", "`1.5` is not a node id"),
+        ("VERTEX_SE2 2 0 0", "has 3 fields after the tag, expected 4"),
+        ("EDGE_SE2 1 1 1 0 0 1 0 0 1 0 1", "to itself"),
+    ] {
+        let e = refused(&format!("{v}{line}\n"));
+        assert!(e.starts_with("line 3:") && e.contains(what), "{line}: {e}");
+    }
+    // An edge to a vertex the file does not define is an error, not a new node at the origin.
+    let e = refused(&format!("{v}EDGE_SE2 0 7 1 0 0 1 0 0 1 0 1\n"));
+    assert!(
+        e.starts_with("line 3:") && e.contains("vertex 7, which the file does not define"),
+        "{e}"
+    );
+    // A file without any vertex line (SE-Sync style) still reads, for an initialiser to start.
+    let f = parse_graph("EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\n").unwrap();
+    assert!(!f.has_vertices);
+    // read_graph names the file and line as FILE:LINE.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.g2o");
+    std::fs::write(&path, format!("{v}EDGE_SE2 0 1 1e300 0 0 1 0 0 1 0 1\n")).unwrap();
+    let e = read_graph(&path).unwrap_err().to_string();
+    assert!(e.starts_with(&format!("{}:3: ", path.display())), "{e}");
+    assert_eq!(e.lines().count(), 1, "{e}");
+}
+
 /// A noise-free graph: chordal and odometry initialisation recover it exactly.
 #[test]
 fn initialisers_recover_a_consistent_graph() {

@@ -260,7 +260,11 @@ fn anchor(graph: &PoseGraphView<'_>) -> Result<usize> {
 fn check_connected(n: usize, edges: &[GraphEdge]) -> Result<()> {
     let mut parent: Vec<usize> = (0..n).collect();
     fn find(p: &mut [usize], mut x: usize) -> usize {
-        while p[x] != x {
+        // A root is at most p.len() steps up (path halving only shortens paths).
+        for _ in 0..p.len() {
+            if p[x] == x {
+                break;
+            }
             p[x] = p[p[x]];
             x = p[x];
         }
@@ -305,20 +309,33 @@ fn round(
     let mut solver = SpdSolver::new(pattern.pattern().clone())?;
     let mut sigma = 1e-10 * mean_diag.max(f64::MIN_POSITIVE);
     let limit = 10.0 * diag.iter().map(|&d| s[d].abs()).fold(0.0, f64::max) + 1.0;
-    loop {
+    let not_feasible = || {
+        SlamError::new(
+            "sdp_relaxation: S(Λ) + σI does not factorise (the multipliers are not dual feasible)",
+        )
+    };
+    if !(limit.is_finite() && sigma.is_finite() && sigma > 0.0) {
+        return Err(not_feasible());
+    }
+    // Tenfold steps from a positive σ pass any finite limit within ~630 steps; the bound
+    // makes the end of the loop unconditional.
+    let mut factorised = false;
+    for _ in 0..700 {
         let mut shifted = s.clone();
         for &d in &diag {
             shifted[d] += sigma;
         }
         if solver.factorize(&shifted) {
+            factorised = true;
             break;
         }
         sigma *= 10.0;
         if sigma > limit {
-            return Err(SlamError::new(
-                "sdp_relaxation: S(Λ) + σI does not factorise (the multipliers are not dual feasible)",
-            ));
+            break;
         }
+    }
+    if !factorised {
+        return Err(not_feasible());
     }
     // Subspace iteration on (S + σI)⁻¹, the translation gauge direction deflated.
     let dim = 3 * n;
