@@ -181,13 +181,13 @@ pub fn parse_graph(text: &str) -> Result<GraphFile> {
         let pose = |v: &[f64], what: &str| -> Result<Pose2> {
             if v[0].abs() > MAX_COORDINATE || v[1].abs() > MAX_COORDINATE {
                 return Err(at(format!(
-                    "{what} translation ({}, {}) beyond ±{MAX_COORDINATE:e} m",
+                    "{what} translation ({:e}, {:e}) beyond ±{MAX_COORDINATE:e} m",
                     v[0], v[1]
                 )));
             }
             if v[2].abs() > MAX_ANGLE {
                 return Err(at(format!(
-                    "{what} angle {} beyond ±{MAX_ANGLE:e} rad",
+                    "{what} angle {:e} beyond ±{MAX_ANGLE:e} rad",
                     v[2]
                 )));
             }
@@ -209,7 +209,7 @@ pub fn parse_graph(text: &str) -> Result<GraphFile> {
                 let z = pose(&v, "measured")?;
                 if let Some(x) = v[3..].iter().find(|x| x.abs() > MAX_INFORMATION) {
                     return Err(at(format!(
-                        "information entry {x} beyond ±{MAX_INFORMATION:e}"
+                        "information entry {x:e} beyond ±{MAX_INFORMATION:e}"
                     )));
                 }
                 let info = if tag == "EDGE_SE2" {
