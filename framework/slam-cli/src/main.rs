@@ -123,9 +123,8 @@ fn main() -> ExitCode {
     let activity = cli.command.activity();
     failure::report_deaths_by_signal(activity.clone());
     let verbose = cli.verbose;
-    let (status, line) = failure::conclude(&activity, version(), move || {
-        dispatch(cli.command, verbose)
-    });
+    let (status, line) =
+        failure::conclude(&activity, version(), move || dispatch(cli.command, verbose));
     if let Some(line) = line {
         eprintln!("{line}");
     }
