@@ -289,7 +289,7 @@ fn list(
         sweep.datasets.len(),
         {
             // Per pipeline: the combinations of the parameters that apply to it.
-            let mut n: Vec<usize> = sweep
+            let n: Vec<usize> = sweep
                 .pipelines
                 .iter()
                 .map(|p| {
@@ -303,22 +303,9 @@ fn list(
                     combos.len().max(1)
                 })
                 .collect();
-            n.sort_unstable();
-            n.dedup();
-            n.iter()
-                .map(|k| k.to_string())
-                .collect::<Vec<_>>()
-                .join(" or ")
+            distinct(n)
         },
-        {
-            let mut n: Vec<usize> = sweep.pipelines.iter().map(|p| p.seeds.len()).collect();
-            n.sort_unstable();
-            n.dedup();
-            n.iter()
-                .map(|k| k.to_string())
-                .collect::<Vec<_>>()
-                .join(" or ")
-        },
+        distinct(sweep.pipelines.iter().map(|p| p.seeds.len()).collect()),
         a.shard
             .map(|s| format!("; shard {}/{}", s.index, s.count))
             .unwrap_or_default()
@@ -682,4 +669,14 @@ pub fn report(a: &ReportArgs) -> Result<(), String> {
         out.join("report.md").display()
     );
     Ok(())
+}
+
+/// The distinct counts of a listing's summary, "2 or 4".
+fn distinct(mut n: Vec<usize>) -> String {
+    n.sort_unstable();
+    n.dedup();
+    n.iter()
+        .map(|k| k.to_string())
+        .collect::<Vec<_>>()
+        .join(" or ")
 }

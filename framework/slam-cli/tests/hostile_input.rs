@@ -35,18 +35,7 @@ fn run_limited(cmd: &mut Command, limit: Duration) -> (bool, String) {
         .stderr(std::fs::File::create(err_path.path()).unwrap())
         .spawn()
         .unwrap();
-    let start = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        if start.elapsed() > limit {
-            child.kill().unwrap();
-            child.wait().unwrap();
-            panic!("{cmd:?} still running after {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = common::wait_or_fail(&mut child, limit, &cmd);
     let err = std::fs::read_to_string(err_path.path()).unwrap();
     (status.success(), err)
 }
@@ -234,4 +223,57 @@ fn a_particle_count_whose_maps_cannot_fit_is_refused_with_the_estimate() {
         Duration::from_secs(300),
     );
     assert!(ok, "30 particles: {err}");
+}
+
+/// Every shipped pipeline on copies of real logs with flipped bytes (seeded): the ACES MCAP,
+/// whose zstd chunks refuse corruption, and the CCNY bag, uncompressed, whose flipped bytes
+/// reach the scans (ranges, angles, counts, stamps). Each run finishes or is refused in one
+/// line, under the memory limit and in bounded time, and never ends in an internal error.
+#[test]
+fn every_pipeline_survives_logs_with_flipped_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    // A fixed generator (xorshift) picks the bytes, so the inputs are the same on every run.
+    let mut state: u64 = 0x9e37_79b9_7f4a_7c15;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
+    let mut ran = 0;
+    for (log, ext) in [
+        ("bags/derived/aces_ros2/aces_ros2.mcap", "mcap"),
+        ("bags/ccny_laser_scan_matcher_demo.bag", "bag"),
+    ] {
+        let base = std::fs::read(slam_core::datasets::require_dataset(log)).unwrap();
+        for (i, p) in pipelines().iter().enumerate() {
+            let mut bytes = base.clone();
+            for _ in 0..(1 + i * 2) {
+                let k = (next() as usize) % bytes.len();
+                bytes[k] ^= 1 << (next() % 8);
+            }
+            let input = dir.path().join(format!("flipped-{i}.{ext}"));
+            std::fs::write(&input, &bytes).unwrap();
+            let name = p.file_stem().unwrap().to_string_lossy().into_owned();
+            let (ok, err) = run_limited(
+                slam()
+                    .arg("run")
+                    .arg(p)
+                    .arg("--input")
+                    .arg(&input)
+                    .args(["--seed", "1", "-q", "--max-scans", "300", "--out"])
+                    .arg(dir.path().join(format!("{name}-{ext}"))),
+                Duration::from_secs(300),
+            );
+            let errors: Vec<&str> = err.lines().filter(|l| l.starts_with("error")).collect();
+            assert!(
+                ((ok && errors.is_empty()) || (!ok && errors.len() == 1))
+                    && !err.contains("internal error"),
+                "{name} on flipped-{i}.{ext}: {err}"
+            );
+            ran += usize::from(ok);
+        }
+    }
+    // The corrupt scans did reach the pipelines.
+    assert!(ran >= 3, "only {ran} runs got past the readers");
 }

@@ -113,18 +113,7 @@ fn optimize_within(args: &[&std::ffi::OsStr], limit: std::time::Duration) -> (bo
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let start = std::time::Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        if start.elapsed() > limit {
-            child.kill().unwrap();
-            child.wait().unwrap();
-            panic!("slam optimize {args:?} still running after {limit:?}");
-        }
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    };
+    let status = common::wait_or_fail(&mut child, limit, &("slam optimize", args));
     let mut err = String::new();
     child
         .stderr

@@ -28,3 +28,24 @@ pub fn run_ok(cmd: &mut Command) -> String {
     assert!(ok, "{cmd:?} failed:\n{text}");
     text
 }
+
+/// Waits for `child`, killing it and failing the test if it runs longer than `limit` (a hang
+/// is a failure, not a stuck test).
+pub fn wait_or_fail(
+    child: &mut std::process::Child,
+    limit: std::time::Duration,
+    what: &dyn std::fmt::Debug,
+) -> std::process::ExitStatus {
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        if start.elapsed() > limit {
+            child.kill().unwrap();
+            child.wait().unwrap();
+            panic!("{what:?} still running after {limit:?}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
