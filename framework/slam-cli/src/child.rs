@@ -70,3 +70,13 @@ pub fn describe(status: ExitStatus) -> String {
         _ => status.to_string(),
     }
 }
+
+/// The last `error: …` line a `slam` child printed: its one-line report of what failed
+/// (including the line its signal handler writes before it dies).
+pub fn last_error(output: &str) -> Option<&str> {
+    output
+        .lines()
+        .rev()
+        .find_map(|l| l.strip_prefix("error: "))
+        .map(str::trim)
+}

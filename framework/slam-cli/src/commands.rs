@@ -127,11 +127,13 @@ pub fn run(a: &RunArgs, verbose: bool) -> Result<(), Failure> {
     result
 }
 
+/// The run; `chosen_dir` is set to the output directory once it is known, for the failed
+/// run.json.
 fn run_into(
     a: &RunArgs,
     verbose: bool,
     provenance: &report::Provenance,
-    out_dir: &mut Option<PathBuf>,
+    chosen_dir: &mut Option<PathBuf>,
 ) -> Result<(), Failure> {
     let started = Instant::now();
     let (pipeline, registry) = resolve_pipeline(&a.pipeline, verbose)?;
@@ -144,12 +146,12 @@ fn run_into(
                 .filter(|g| g.as_os_str() != RECORDED_POSES),
         ),
     ])?;
-    let dir = match out_dir.clone() {
+    let out_dir = match chosen_dir.clone() {
         Some(d) => d,
         None => {
             let d = PathBuf::from("out").join(sanitize(&pipeline.name));
             report::clear_outputs(&d)?;
-            *out_dir = Some(d.clone());
+            *chosen_dir = Some(d.clone());
             d
         }
     };
@@ -189,7 +191,6 @@ fn run_into(
             eprintln!("note: {note}");
         }
     }
-    let out_dir = dir;
     std::fs::create_dir_all(&out_dir).map_err(|e| format!("{}: {e}", out_dir.display()))?;
     let mut stages = build_stages(&pipeline, &registry, a.seed)?;
 

@@ -159,11 +159,8 @@ fn in_children(
                 crate::child::describe(ended.status)
             )
         };
-        let said = err
-            .lines()
-            .rev()
-            .find_map(|l| l.strip_prefix("error: "))
-            .map(|l| format!(": {}", l.trim()))
+        let said = crate::child::last_error(&err)
+            .map(|l| format!(": {l}"))
             .unwrap_or_default();
         let detail = format!("the plugin {how}{said}");
         if a.json {

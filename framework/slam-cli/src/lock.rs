@@ -39,11 +39,10 @@ fn holder(file: &mut File) -> String {
 
 /// Writes who holds the (exclusive) lock of `file`.
 fn claim(file: &mut File) -> Result<(), String> {
-    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
     let who = format!(
         "pid {} on {} since {}: {}",
         std::process::id(),
-        host.trim(),
+        crate::report::host_name(),
         humantime::format_rfc3339_seconds(std::time::SystemTime::now()),
         std::env::args().collect::<Vec<_>>().join(" ")
     );

@@ -228,7 +228,8 @@ impl Provenance {
     }
 }
 
-fn host_name() -> String {
+/// The machine's name, as run.json, sweep records and sweep locks give it.
+pub fn host_name() -> String {
     std::fs::read_to_string("/proc/sys/kernel/hostname")
         .map(|h| h.trim().to_owned())
         .ok()
@@ -279,9 +280,7 @@ pub fn write_failed_run_json(
     let mut p = provenance.clone();
     p.status = "failed";
     p.error = Some(error.to_owned());
-    let text = serde_json::to_string_pretty(&p).map_err(|e| e.to_string())?;
-    atomic_write(&dir.join("run.json"), text.as_bytes())
-        .map_err(|e| format!("{}: {e}", dir.join("run.json").display()))
+    write_json(dir, &p)
 }
 
 #[derive(Serialize)]
@@ -562,7 +561,12 @@ pub fn write_outputs(
 }
 
 pub fn write_run_json(dir: &Path, report: &RunReport) -> Result<(), String> {
-    let text = serde_json::to_string_pretty(report).map_err(|e| e.to_string())?;
-    atomic_write(&dir.join("run.json"), text.as_bytes())
-        .map_err(|e| format!("{}: {e}", dir.join("run.json").display()))
+    write_json(dir, report)
+}
+
+/// Writes `dir/run.json` atomically.
+fn write_json(dir: &Path, value: &impl Serialize) -> Result<(), String> {
+    let path = dir.join("run.json");
+    let text = serde_json::to_string_pretty(value).map_err(|e| e.to_string())?;
+    atomic_write(&path, text.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))
 }

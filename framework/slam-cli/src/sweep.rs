@@ -327,12 +327,6 @@ fn unix_now() -> f64 {
         .map_or(0.0, |d| d.as_secs_f64())
 }
 
-fn host() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .map(|s| s.trim().to_owned())
-        .unwrap_or_default()
-}
-
 /// Runs one run in a child process and evaluates what it stored. Never fails: whatever
 /// goes wrong is the run's error.
 fn execute(
@@ -354,7 +348,7 @@ fn execute(
         seconds_per_scan: None,
         peak_memory_mib: None,
         scans: None,
-        host: host(),
+        host: crate::report::host_name(),
         started_at: unix_now(),
         finished_at: 0.0,
     };
@@ -525,22 +519,22 @@ fn kill_with_parent(cmd: &mut Command) {
 /// The one-line error of a failed child: its `error: ...` line, or how it ended.
 fn child_error(log: &Path, status: std::process::ExitStatus) -> String {
     let text = std::fs::read_to_string(log).unwrap_or_default();
-    if let Some(line) = text.lines().rev().find_map(|l| l.strip_prefix("error: ")) {
-        return line.trim().to_owned();
+    if let Some(line) = crate::child::last_error(&text) {
+        return line.to_owned();
     }
+    let last = text.lines().rev().find(|l| !l.trim().is_empty());
     #[cfg(unix)]
     {
         use std::os::unix::process::ExitStatusExt;
-        if let Some(sig) = status.signal() {
-            let last = text.lines().rev().find(|l| !l.trim().is_empty());
+        if status.signal().is_some() {
             return format!(
-                "killed by signal {sig}{}",
+                "{}{}",
+                crate::child::describe(status),
                 last.map(|l| format!(" (last output: {})", l.trim()))
                     .unwrap_or_default()
             );
         }
     }
-    let last = text.lines().rev().find(|l| !l.trim().is_empty());
     format!(
         "exited with {status}{}",
         last.map(|l| format!(": {}", l.trim())).unwrap_or_default()

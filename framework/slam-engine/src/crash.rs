@@ -12,19 +12,28 @@ use std::sync::atomic::{AtomicPtr, Ordering};
 static CURRENT: AtomicPtr<String> = AtomicPtr::new(std::ptr::null_mut());
 static INTERNED: Mutex<Vec<&'static String>> = Mutex::new(Vec::new());
 
+/// Labels a thread remembers by address: a run's stage calls cycle through one label per
+/// stage kind (the labels of a run do not move), so each finds its label here without the
+/// lock.
+const CACHED: usize = 8;
+
+type CacheEntry = (*const u8, usize, *const String);
+
 thread_local! {
-    /// The last label this thread interned, by address: the labels of a run do not move.
-    static LAST: Cell<(*const u8, usize, *const String)> =
-        const { Cell::new((std::ptr::null(), 0, std::ptr::null())) };
+    static CACHE: Cell<([CacheEntry; CACHED], usize)> =
+        const { Cell::new(([(std::ptr::null(), 0, std::ptr::null()); CACHED], 0)) };
 }
 
 fn intern(label: &str) -> &'static String {
-    let (ptr, len, hit) = LAST.with(Cell::get);
-    if ptr == label.as_ptr() && len == label.len() && !hit.is_null() {
-        // SAFETY: `hit` came from a leaked, never-freed String.
-        let s = unsafe { &*hit };
-        if s == label {
-            return s;
+    let (entries, next) = CACHE.with(Cell::get);
+    for &(ptr, len, hit) in &entries {
+        if ptr == label.as_ptr() && len == label.len() && !hit.is_null() {
+            // SAFETY: `hit` came from a leaked, never-freed String.
+            let s = unsafe { &*hit };
+            // The address may have been reused by another label since.
+            if s == label {
+                return s;
+            }
         }
     }
     let mut all = INTERNED.lock().unwrap_or_else(|e| e.into_inner());
@@ -36,7 +45,9 @@ fn intern(label: &str) -> &'static String {
             s
         }
     };
-    LAST.with(|c| c.set((label.as_ptr(), label.len(), s as *const String)));
+    let mut entries = entries;
+    entries[next] = (label.as_ptr(), label.len(), s as *const String);
+    CACHE.with(|c| c.set((entries, (next + 1) % CACHED)));
     s
 }
 

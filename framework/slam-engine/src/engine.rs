@@ -180,9 +180,22 @@ pub fn guarded<T>(label: &str, f: impl FnOnce() -> Result<T, SlamError>) -> Resu
     }
 }
 
+/// Which scan a stage call is on, for its error; formatted only when there is one.
+#[derive(Clone, Copy, Debug)]
+pub struct ScanAt {
+    pub index: usize,
+    pub stamp: f64,
+}
+
+impl fmt::Display for ScanAt {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "scan {}, stamp {:.6}", self.index, self.stamp)
+    }
+}
+
 /// [`guarded`] for a call on one scan: the error also says which (`at`).
 pub fn guarded_on<T>(
-    at: &str,
+    at: &ScanAt,
     label: &str,
     f: impl FnOnce() -> Result<T, SlamError>,
 ) -> Result<T, EngineError> {
@@ -352,7 +365,10 @@ pub fn run(
 
     for (k, raw) in log.scans.iter().enumerate() {
         // Errors of stage calls on this scan name it as well as the plugin.
-        let at = format!("scan {k}, stamp {:.6}", raw.stamp);
+        let at = ScanAt {
+            index: k,
+            stamp: raw.stamp,
+        };
         let (mut scan, counts) = log.scan(k);
         // The one place ranges are bounded for every pipeline: a reading (or a declared
         // range_max) of 1e30 m would otherwise grow maps and rays without bound.
