@@ -160,10 +160,18 @@ fn is_record_start(buf: &[u8], pos: usize, end: usize) -> bool {
         || parse_record(buf, pos).is_ok_and(|r| (OP_MSG..=OP_CONN).contains(&r.op) && r.end <= end)
 }
 
+/// Bytes to reserve for a chunk whose header claims `size` bytes from `compressed` bytes. The
+/// claim may be corrupt: reserve what the compressed bytes plausibly expand to (laser and
+/// odometry chunks compress about 2-4×) and let real output grow the buffer, so one corrupt
+/// size field cannot reserve hundreds of MiB up front.
+fn reservation(size: usize, compressed: usize) -> usize {
+    size.min(compressed.saturating_mul(8)).min(1 << 28)
+}
+
 fn decompress(rec: &Record<'_>) -> Result<Vec<u8>, String> {
     let compression = rec.str_field("compression")?;
     let size = rec.u32_field("size")? as usize;
-    let mut out = Vec::with_capacity(size.min(1 << 28));
+    let mut out = Vec::with_capacity(reservation(size, rec.data.len()));
     let limit = size as u64 + 1;
     let res = match compression.as_str() {
         "none" => {
@@ -646,4 +654,41 @@ fn walk_bag(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>, Option
         ));
     }
     Ok((scan.col, notes, cut))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn chunk<'a>(compression: &'a [u8], size: &'a [u8; 4], data: &'a [u8]) -> Record<'a> {
+        Record {
+            op: OP_CHUNK,
+            fields: vec![(b"compression", compression), (b"size", size)],
+            data,
+            end: 0,
+        }
+    }
+
+    #[test]
+    fn a_corrupt_chunk_size_is_refused_without_reserving_it() {
+        let payload = vec![7u8; 4096];
+        let mut enc = lz4::EncoderBuilder::new().build(Vec::new()).unwrap();
+        std::io::Write::write_all(&mut enc, &payload).unwrap();
+        let (compressed, r) = enc.finish();
+        r.unwrap();
+        // The size field claims 4 GiB; the chunk really holds 4 KiB.
+        let size = u32::MAX.to_le_bytes();
+        let err = decompress(&chunk(b"lz4", &size, &compressed)).unwrap_err();
+        assert!(
+            err.contains("decompresses to 4096 bytes, header says 4294967295"),
+            "{err}"
+        );
+        let right = 4096u32.to_le_bytes();
+        assert_eq!(
+            decompress(&chunk(b"lz4", &right, &compressed)).unwrap(),
+            payload
+        );
+        // What is reserved before decompressing: bounded by the compressed bytes, not the claim.
+        assert!(reservation(u32::MAX as usize, compressed.len()) <= 8 * compressed.len());
+    }
 }
