@@ -4,10 +4,10 @@
 //! `cargo bench -p slam-tests --bench cartographer_stages`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use mapstore_submaps::branch_and_bound::{BnbOptions, PrecomputationStack, match_bnb};
 use slam_core::grid::TiledGrid;
 use slam_core::stages::{CellModel, MatchContext, Optimizer, ScanMatcher};
 use slam_core::{Pose2, Scan};
+use slam_scanmatch::branch_and_bound::{BnbOptions, PrecomputationStack, match_bnb};
 use slam_tests::simulate;
 
 fn bench(c: &mut Criterion) {
@@ -49,7 +49,7 @@ fn bench(c: &mut Criterion) {
     // rotations from the cloud's farthest point.
     let ls = matcher_least_squares::LeastSquaresMatcher::new(Default::default()).unwrap();
     let cloud = ls.points(&scan);
-    let co = matcher_least_squares::correlative::CorrelativeOptions {
+    let co = slam_scanmatch::correlative::CorrelativeOptions {
         linear_search_window: 0.1,
         angular_search_window: 20f64.to_radians(),
         translation_delta_cost_weight: 0.1,
@@ -58,12 +58,7 @@ fn bench(c: &mut Criterion) {
     };
     c.bench_function("real-time correlative search (0.1 m, 20°)", |b| {
         b.iter(|| {
-            matcher_least_squares::correlative::correlative_search(
-                &cloud,
-                &grid.view(),
-                &guess,
-                &co,
-            )
+            slam_scanmatch::correlative::correlative_search(&cloud, &grid.view(), &guess, &co)
         })
     });
     c.bench_function("probability_odds footprint + insertion", |b| {
@@ -80,7 +75,7 @@ fn bench(c: &mut Criterion) {
         b.iter(|| PrecomputationStack::new(&grid.view(), 0.1, 7))
     });
     let stack = PrecomputationStack::new(&grid.view(), 0.1, 7);
-    let points: Vec<(f64, f64)> = matcher_least_squares::filter::adaptive_voxel_filter(
+    let points: Vec<(f64, f64)> = slam_scanmatch::filter::adaptive_voxel_filter(
         &scan
             .hits()
             .map(|b| {
@@ -88,7 +83,7 @@ fn bench(c: &mut Criterion) {
                 (x as f64, y as f64)
             })
             .collect::<Vec<_>>(),
-        &matcher_least_squares::filter::AdaptiveVoxel {
+        &slam_scanmatch::filter::AdaptiveVoxel {
             max_length: 0.9,
             min_num_points: 100,
             max_range: 50.0,

@@ -17,12 +17,11 @@ use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex, OnceLock};
 
-use matcher_least_squares::filter::Point;
-use matcher_least_squares::solver::{LsOptions, match_least_squares};
 use slam_core::Pose2;
 use slam_core::grid::TiledGrid;
-
-use crate::branch_and_bound::{BnbOptions, PrecomputationStack, search_bnb};
+use slam_scanmatch::branch_and_bound::{BnbOptions, PrecomputationStack, search_bnb};
+use slam_scanmatch::filter::Point;
+use slam_scanmatch::solver::{LsOptions, match_least_squares};
 
 /// One candidate pair, with owned (shared) inputs.
 pub(crate) struct PairTask {

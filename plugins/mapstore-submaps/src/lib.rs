@@ -15,7 +15,7 @@ Global SLAM. Every node gets an intra-submap constraint to each submap it was in
 In `end_step`, a new node is matched against every finished submap, and a newly finished
 submap against every node not in it; each pair within `max_constraint_distance` passes the
 submap's fixed-ratio sampler (`sampling_ratio`), then the fast correlative branch-and-bound
-matcher ([`branch_and_bound`], 7 m / 30°, depth 7, `min_score`) and a least-squares refinement
+matcher ([`slam_scanmatch::branch_and_bound`], 7 m / 30°, depth 7, `min_score`) and a least-squares refinement
 (the constraint builder's weights 20 / 10 / 1) give an inter-submap (loop-closure) constraint
 with a Huber loss. The pairs are matched on a background pool while local SLAM goes on
 ([`background`]) and joined before the next pose graph is built, their constraints kept in the
@@ -34,12 +34,9 @@ and `output_grid` the submaps composed at their optimised poses.
 */
 
 mod background;
-pub mod branch_and_bound;
 
 use std::sync::Arc;
 
-use matcher_least_squares::filter::{AdaptiveVoxel, Point, adaptive_voxel_filter};
-use matcher_least_squares::solver::{LsOptions, LsWeights};
 use rayon::prelude::*;
 use slam_core::grid::{GridView, TileKey, TiledGrid};
 use slam_core::stages::{
@@ -47,9 +44,11 @@ use slam_core::stages::{
     RobustKernel, StepInfo, TrajectoryPoint,
 };
 use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory, normalize_angle};
+use slam_scanmatch::branch_and_bound::{BnbOptions, PrecomputationStack};
+use slam_scanmatch::filter::{AdaptiveVoxel, Point, adaptive_voxel_filter};
+use slam_scanmatch::solver::{LsOptions, LsWeights};
 
 use crate::background::{Batch, PairTask};
-use crate::branch_and_bound::{BnbOptions, PrecomputationStack};
 
 slam_core::params! {
     /// Parameters of the `submap_graph` store (Cartographer 2D defaults).

@@ -4,32 +4,28 @@ Scan matcher `"least_squares"`: Cartographer 2D's local scan matching
 
 1. The scan's returns within [`min_range`, `max_range`] are voxel-filtered (`voxel_filter_size`,
    2.5 cm) and then adaptively voxel-filtered (`adaptive_voxel_filter`: 0.5 m, 200 points, 50 m),
-   as `AddAccumulatedRangeData` prepares the cloud for matching ([`filter`]).
+   as `AddAccumulatedRangeData` prepares the cloud for matching ([`slam_scanmatch::filter`]).
 2. Optionally (`use_online_correlative_scan_matching`) the real-time correlative matcher
-   searches a 0.1 m / 20° window around the guess ([`correlative`],
+   searches a 0.1 m / 20° window around the guess ([`slam_scanmatch::correlative`],
    `real_time_correlative_scan_matcher_2d.cc`).
 3. The least-squares matcher refines the pose on the bicubic-smoothed grid with the
    occupied-space, translation-delta (towards the guess) and rotation-delta residuals
-   (`ceres_scan_matcher_2d.cc`; 1 / 10 / 40, 20 iterations), solved here by
-   Levenberg–Marquardt with analytic Jacobians ([`solver`]).
+   (`ceres_scan_matcher_2d.cc`; 1 / 10 / 40, 20 iterations), solved by Levenberg–Marquardt
+   with analytic Jacobians ([`slam_scanmatch::solver`]).
 
 Unobserved cells (still at the cell model's layer default) read as `unknown_probability`
 (Cartographer's `kMinProbability`, 0.1), so the matchers work on any cell model's layer 0.
-The solver and the filters are public for the submap store's loop closure.
+The algorithms are the library `slam-scanmatch`, which the submap store's loop closure shares;
+this crate is the plugin: its parameters, the filtered cloud and the order of the steps.
 */
-
-pub mod correlative;
-pub mod dense;
-pub mod filter;
-pub mod solver;
 
 use slam_core::grid::GridView;
 use slam_core::stages::{MatchContext, MatchResult, ScanMatcher};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory};
 
-use crate::correlative::{CorrelativeOptions, correlative_search};
-use crate::filter::{AdaptiveVoxel, Point, adaptive_voxel_filter, voxel_filter};
-use crate::solver::{LsOptions, LsWeights, match_least_squares, mean_probability};
+use slam_scanmatch::correlative::{CorrelativeOptions, correlative_search};
+use slam_scanmatch::filter::{AdaptiveVoxel, Point, adaptive_voxel_filter, voxel_filter};
+use slam_scanmatch::solver::{LsOptions, LsWeights, match_least_squares, mean_probability};
 
 slam_core::params! {
     /// Parameters of the `least_squares` scan matcher (Cartographer 2D defaults).

@@ -4,6 +4,7 @@ use slam_core::grid::TiledGrid;
 use slam_core::params::ParamValues;
 use slam_core::stages::CellModel;
 use slam_core::{Scan, StampedPose};
+use slam_scanmatch::{correlative, solver};
 
 /// Noise-free simulated scans of the office world with their true poses.
 fn office() -> (Vec<Scan>, Vec<StampedPose>) {

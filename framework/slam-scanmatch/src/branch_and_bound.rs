@@ -19,9 +19,9 @@
 //! equal scores, the candidate first in (rotation, x, y) order ([`Best`]): the same answer
 //! as the exhaustive search, whatever the order the candidates are visited in.
 
-use matcher_least_squares::correlative::angular_step;
-use matcher_least_squares::dense::{DenseWindow, floor_i32};
-use matcher_least_squares::filter::Point;
+use crate::correlative::angular_step;
+use crate::dense::{DenseWindow, floor_i32};
+use crate::filter::Point;
 use slam_core::grid::GridView;
 use slam_core::{Pose2, normalize_angle};
 
@@ -1193,3 +1193,6 @@ pub(crate) fn steps_within_a_cell_for_test(
 ) -> bool {
     discretize(stack, points, initial, o).steps_within_a_cell
 }
+
+#[cfg(test)]
+mod tests;
