@@ -4,8 +4,9 @@ Cartographer submap graph — their own submaps, nodes, loop-closure constraints
 optimisations — so that loop-closure hypotheses compete (multi-hypothesis graph SLAM).
 
 It composes the two stores it is made of rather than re-implementing them:
-- each particle is a [`SubmapGraphStore`] (`mapstore-submaps`): local SLAM in the particle's
-  local frame, two active submaps, motion filter, branch-and-bound constraint search, graph;
+- each particle is a [`SubmapGraphStore`] (`slam-submaps`, the `submap_graph` store): local
+  SLAM in the particle's local frame, two active submaps, motion filter, branch-and-bound
+  constraint search, graph;
 - the set is GMapping's (`mapstore-particles`): log weights from the matcher's likelihood,
   normalised as GMapping's `normalize` (`exp((l − l_max)/(ogain·N))`), selective low-variance
   resampling when `N_eff < resample_threshold · N`, the best particle by its weight summed over
@@ -31,7 +32,6 @@ order). Clones of a particle share its grids' tiles, precomputation stacks and n
 */
 
 use mapstore_particles::{low_variance_indexes, normalize};
-use mapstore_submaps::{SubmapGraphStore, SubmapParams};
 use rayon::prelude::*;
 use slam_core::grid::{GridView, TileKey, TiledGrid};
 use slam_core::params::{ParamSpec, ParamValues, Params};
@@ -41,6 +41,7 @@ use slam_core::stages::{
     TrajectoryPoint,
 };
 use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory, normalize_angle};
+use slam_submaps::{SubmapGraphStore, SubmapParams};
 
 slam_core::params! {
     /// The particle-set keys of the `particle_submap_graphs` store.

@@ -1,7 +1,6 @@
 use super::*;
 use crate::background::{Batch, PairMatch, PairTask, match_pair, release};
 use slam_core::grid::TiledGrid;
-use slam_core::params::ParamValues;
 use slam_core::rng::{stream, uniform01};
 
 /// A grid of 128 × 128 cells around the origin, each set to `value()`, row by row.
@@ -140,12 +139,6 @@ fn bad_input_is_an_error() {
             .is_err()
     );
     assert!(s.apply_optimization(&OptimizeReport::default()).is_err());
-    let f = &plugins()[0];
-    let info = f.info();
-    assert!(matches!(
-        f.create(&ParamValues::defaults(&info.params), 0).unwrap(),
-        Stage::MapStore(_)
-    ));
 }
 
 /// Pair tasks on random grids (two submaps, twelve node clouds).

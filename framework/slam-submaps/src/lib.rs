@@ -1,0 +1,1040 @@
+/*!
+Cartographer 2D's submap graph: submaps, nodes and pose graph
+(`mapping/2d/submap_2d.cc`, `mapping/internal/motion_filter.cc`,
+`mapping/internal/2d/pose_graph_2d.cc`, `mapping/internal/constraints/constraint_builder_2d.cc`,
+`mapping/internal/optimization/optimization_problem_2d.cc`), a [`MapStore`].
+
+A library, not a plugin: the `submap_graph` map store (plugins/mapstore-submaps) registers
+[`SubmapGraphStore`] with its parameters [`SubmapParams`], and the `particle_submap_graphs`
+store (plugins/mapstore-particle-graphs) gives each of its particles one.
+
+Local SLAM. The tracker and the matcher work in the *local* frame. Every matched scan passes the
+motion filter (`update`): a scan at most 5 s, 0.2 m and 1° from the last node is not inserted
+(the store hands out no insertion targets for it); any other scan becomes a *node*, inserted into
+the two active submaps (`ActiveSubmaps2D`): a new submap starts when the newest holds
+`num_range_data` scans, and the older one is finished at twice that and leaves the active pair.
+The matcher matches against the older active submap (`matching_grid`).
+
+Global SLAM. Every node gets an intra-submap constraint to each submap it was inserted into.
+In `end_step`, a new node is matched against every finished submap, and a newly finished
+submap against every node not in it; each pair within `max_constraint_distance` passes the
+submap's fixed-ratio sampler (`sampling_ratio`), then the fast correlative branch-and-bound
+matcher ([`slam_scanmatch::branch_and_bound`], 7 m / 30°, depth 7, `min_score`) and a least-squares refinement
+(the constraint builder's weights 20 / 10 / 1) give an inter-submap (loop-closure) constraint
+with a Huber loss. The pairs are matched on a background pool while local SLAM goes on
+([`background`]) and joined before the next pose graph is built, their constraints kept in the
+order the pairs were sampled, so the outcome does not depend on threads or timing.
+Every `optimize_every_n_nodes` nodes, and after `finish`, `pose_graph` hands out the graph:
+submap poses and node poses (the first submap fixed), intra- and inter-submap constraints, and
+between consecutive nodes their local-SLAM relative pose and their odometry.
+
+The node's point cloud for loop closure is read back from a one-scan grid the cell model writes
+alongside the submaps (cells above the layer default, at their centres), because the store
+contract passes no scans; it is then filtered by the loop-closure adaptive voxel filter.
+
+`pose` is the local pose, `map_pose` the global pose through the latest local-to-global
+transform, `trajectory` every processed scan hung from its node at the optimised node pose,
+and `output_grid` the submaps composed at their optimised poses.
+*/
+
+mod background;
+
+use std::sync::Arc;
+
+use rayon::prelude::*;
+use slam_core::grid::{GridView, TileKey, TiledGrid};
+use slam_core::stages::{
+    CellLayout, GraphEdge, HypothesisUpdate, InsertionTarget, MapStore, OptimizeReport, PoseGraph,
+    RobustKernel, StepInfo, TrajectoryPoint,
+};
+use slam_core::{Pose2, Result, SlamError, normalize_angle};
+use slam_scanmatch::branch_and_bound::{BnbOptions, PrecomputationStack};
+use slam_scanmatch::filter::{AdaptiveVoxel, Point, adaptive_voxel_filter};
+use slam_scanmatch::solver::{LsOptions, LsWeights};
+
+use crate::background::{Batch, PairTask};
+
+slam_core::params! {
+    /// Parameters of the submap graph (Cartographer 2D defaults): the `submap_graph` store's.
+    pub struct SubmapParams {
+        /// Cell side, metres. Default 0.05: `submaps.grid_options_2d.resolution`.
+        resolution: f64 = 0.05, range(0.01, 1.0);
+        /// Scans per submap before the next starts (finished at twice). Default 90:
+        /// `submaps.num_range_data`.
+        num_range_data: u32 = 90, range(1, 100000);
+        /// Motion filter: seconds. Default 5: `motion_filter.max_time_seconds`.
+        motion_filter_max_time: f64 = 5.0, range(0.0, 1e6);
+        /// Motion filter: metres. Default 0.2: `motion_filter.max_distance_meters`.
+        motion_filter_max_distance: f64 = 0.2, range(0.0, 1e6);
+        /// Motion filter: radians. Default 1° (0.01745): `motion_filter.max_angle_radians`.
+        motion_filter_max_angle: f64 = 0.017_453_292_519_943_295, range(0.0, 7.0);
+        /// Nodes between optimisations; 0 optimises only after `finish`. Default 90:
+        /// `pose_graph.optimize_every_n_nodes`.
+        optimize_every_n_nodes: u32 = 90, range(0, 1000000);
+        /// Share of candidate pairs per submap that are matched. Default 0.3:
+        /// `constraint_builder.sampling_ratio`.
+        sampling_ratio: f64 = 0.3, range(0.0, 1.0);
+        /// Pairs farther apart are not matched, metres. Default 15: `max_constraint_distance`.
+        max_constraint_distance: f64 = 15.0, range(0.0, 1e6);
+        /// Branch-and-bound score to accept a constraint. Default 0.55: `min_score`.
+        min_score: f64 = 0.55, range(0.1, 0.9);
+        /// Branch-and-bound window, metres. Default 7: `fast_correlative_scan_matcher.linear_search_window`.
+        linear_search_window: f64 = 7.0, range(0.0, 100.0);
+        /// Branch-and-bound window, radians. Default 30° (0.5236): `angular_search_window`.
+        angular_search_window: f64 = std::f64::consts::FRAC_PI_6, range(0.0, 3.15);
+        /// Precomputation levels. Default 7: `branch_and_bound_depth`.
+        branch_and_bound_depth: u32 = 7, range(1, 16);
+        /// Loop-closure adaptive voxel filter: largest edge, metres. Default 0.9:
+        /// `loop_closure_adaptive_voxel_filter.max_length`.
+        loop_closure_max_length: f64 = 0.9, range(0.0, 10.0);
+        /// Loop-closure adaptive voxel filter: points at least. Default 100.
+        loop_closure_min_num_points: u32 = 100, range(1, 100000);
+        /// Loop-closure adaptive voxel filter: range, metres. Default 50.
+        loop_closure_max_range: f64 = 50.0, range(0.1, 1000.0);
+        /// Refinement: occupied-space weight. Default 20: `constraint_builder.ceres_scan_matcher`.
+        constraint_occupied_space_weight: f64 = 20.0, range(0.0, 1e6);
+        /// Refinement: translation weight. Default 10.
+        constraint_translation_weight: f64 = 10.0, range(0.0, 1e6);
+        /// Refinement: rotation weight. Default 1.
+        constraint_rotation_weight: f64 = 1.0, range(0.0, 1e6);
+        /// Refinement: iterations. Default 10.
+        constraint_max_iterations: u32 = 10, range(1, 1000);
+        /// Loop-closure constraint translation weight. Default 1.1e4: `loop_closure_translation_weight`.
+        loop_closure_translation_weight: f64 = 1.1e4, range(0.0, 1e12);
+        /// Loop-closure constraint rotation weight. Default 1e5: `loop_closure_rotation_weight`.
+        loop_closure_rotation_weight: f64 = 1e5, range(0.0, 1e12);
+        /// Intra-submap constraint translation weight. Default 5e2: `matcher_translation_weight`.
+        matcher_translation_weight: f64 = 5e2, range(0.0, 1e12);
+        /// Intra-submap constraint rotation weight. Default 1.6e3: `matcher_rotation_weight`.
+        matcher_rotation_weight: f64 = 1.6e3, range(0.0, 1e12);
+        /// Consecutive nodes, local SLAM: translation weight. Default 1e5:
+        /// `optimization_problem.local_slam_pose_translation_weight`; 0 drops these edges.
+        local_slam_pose_translation_weight: f64 = 1e5, range(0.0, 1e12);
+        /// Consecutive nodes, local SLAM: rotation weight. Default 1e5.
+        local_slam_pose_rotation_weight: f64 = 1e5, range(0.0, 1e12);
+        /// Consecutive nodes, odometry: translation weight. Default 1e5:
+        /// `odometry_translation_weight`; 0 drops these edges.
+        odometry_translation_weight: f64 = 1e5, range(0.0, 1e12);
+        /// Consecutive nodes, odometry: rotation weight. Default 1e5.
+        odometry_rotation_weight: f64 = 1e5, range(0.0, 1e12);
+        /// Huber scale of loop-closure constraints. Default 10: `optimization_problem.huber_scale`.
+        huber_scale: f64 = 10.0, range(0.0, 1e12);
+        /// Probability read for unobserved cells by the loop-closure matchers. Default 0.1:
+        /// `kMinProbability`.
+        unknown_probability: f64 = 0.1, range(0.0, 1.0);
+        /// A loop-closure constraint counts as a true positive when the optimised poses
+        /// violate it by at most this, metres (Hess et al. 2016, Sec. VII: 20 cm).
+        precision_translation: f64 = 0.2, range(0.0, 100.0);
+        /// ... and by at most this, radians (1°).
+        precision_rotation: f64 = 0.017_453_292_519_943_295, range(0.0, 7.0);
+    }
+}
+
+/// Cartographer's `FixedRatioSampler`: of the pulses so far, let through a share `ratio`.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct FixedRatioSampler {
+    pulses: u64,
+    samples: u64,
+}
+
+impl FixedRatioSampler {
+    fn pulse(&mut self, ratio: f64) -> bool {
+        self.pulses += 1;
+        if (self.samples as f64) / (self.pulses as f64) < ratio {
+            self.samples += 1;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+/// Clones share what never changes once built (precomputation stacks, node clouds) and the
+/// grids' tiles, so a particle set of stores copies little at resampling.
+#[derive(Clone, Debug)]
+struct Submap {
+    /// The submap frame in the local frame: the robot position at creation, no rotation.
+    local: Pose2,
+    global: Pose2,
+    grid: TiledGrid,
+    num_range_data: u32,
+    finished: bool,
+    nodes: Vec<usize>,
+    /// Once finished and first matched against: its precomputation stack and its grid, both
+    /// shared with the background matches.
+    search: Option<(Arc<PrecomputationStack>, Arc<TiledGrid>)>,
+    sampler: FixedRatioSampler,
+}
+
+#[derive(Clone, Debug)]
+struct Node {
+    local: Pose2,
+    global: Pose2,
+    /// The scan's returns in the node frame, loop-closure filtered.
+    points: Arc<Vec<Point>>,
+    /// Odometry from the previous node to this one.
+    odometry: Option<Pose2>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Kind {
+    Intra,
+    Inter,
+}
+
+/// A constraint: node pose in the submap frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Constraint {
+    submap: usize,
+    node: usize,
+    relative: Pose2,
+    kind: Kind,
+    /// Whether the graph uses it. Always true here; a store holding several of these graphs
+    /// may reject loop closures ([`SubmapGraphStore::choose_loop_closures`]).
+    accepted: bool,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct ScanRecord {
+    scan_index: u64,
+    stamp: f64,
+    local: Pose2,
+    /// The latest node at or before this scan.
+    node: usize,
+}
+
+/// The `submap_graph` store.
+#[derive(Clone, Debug)]
+pub struct SubmapGraphStore {
+    p: SubmapParams,
+    layout: Option<CellLayout>,
+    submaps: Vec<Submap>,
+    /// Active submaps, older first.
+    active: Vec<usize>,
+    nodes: Vec<Node>,
+    scans: Vec<ScanRecord>,
+    constraints: Vec<Constraint>,
+    /// How many of `constraints` are loop closures (`Kind::Inter`).
+    loop_closures: usize,
+    pose: Pose2,
+    /// Odometry accumulated since the last node.
+    odometry_since_node: Pose2,
+    /// Motion filter: the last node's local pose and stamp.
+    last_node: Option<(Pose2, f64)>,
+    /// Set by `update` when the scan becomes a node; consumed by `end_step`.
+    new_node: bool,
+    newly_finished: Option<usize>,
+    /// The node's one-scan grid.
+    scratch: Option<TiledGrid>,
+    nodes_since_optimization: u32,
+    want_graph: bool,
+    /// Graph index → (is submap, index), for `apply_optimization`.
+    graph_nodes: Option<(usize, usize)>,
+    output: Option<TiledGrid>,
+    /// Constraint searches still running: each with the length `constraints` had when it was
+    /// sampled, where its constraints belong.
+    pending: Vec<(usize, Arc<Batch>)>,
+    /// Pending batches not yet handed to the pool ([`RELEASE_EVERY`]).
+    unreleased: Vec<Arc<Batch>>,
+    pairs_matched: u64,
+    bnb_evaluations: u64,
+    optimizations: u32,
+}
+
+/// Nodes whose pairs are handed to the pool together ([`background::release`]), ordered by
+/// submap: on FR079 every 30 nodes took 1–12 % less CPU time than every node (five paired
+/// runs), and 60 no less than 30. Only timing depends on it.
+const RELEASE_EVERY: usize = 30;
+
+impl SubmapGraphStore {
+    pub fn new(p: SubmapParams) -> Self {
+        SubmapGraphStore {
+            p,
+            layout: None,
+            submaps: Vec::new(),
+            active: Vec::new(),
+            nodes: Vec::new(),
+            scans: Vec::new(),
+            constraints: Vec::new(),
+            loop_closures: 0,
+            pose: Pose2::IDENTITY,
+            odometry_since_node: Pose2::IDENTITY,
+            last_node: None,
+            new_node: false,
+            newly_finished: None,
+            scratch: None,
+            nodes_since_optimization: 0,
+            want_graph: false,
+            graph_nodes: None,
+            output: None,
+            pending: Vec::new(),
+            unreleased: Vec::new(),
+            pairs_matched: 0,
+            bnb_evaluations: 0,
+            optimizations: 0,
+        }
+    }
+
+    /// Local-to-global transform from the newest submap (Cartographer's
+    /// `ComputeLocalToGlobalTransform`).
+    fn local_to_global(&self) -> Pose2 {
+        match self.submaps.last() {
+            Some(s) => s.global.compose(&s.local.inverse()),
+            None => Pose2::IDENTITY,
+        }
+    }
+
+    fn defaults(&self) -> Vec<f32> {
+        self.layout
+            .as_ref()
+            .map_or_else(|| vec![0.5], |l| l.defaults.clone())
+    }
+
+    /// Cartographer's `MotionFilter::IsSimilar`: whether the pose is too close to the last
+    /// node to become one.
+    fn is_similar(&self, stamp: f64, pose: &Pose2) -> bool {
+        let Some((last, t)) = self.last_node else {
+            return false;
+        };
+        stamp - t <= self.p.motion_filter_max_time
+            && (pose.x - last.x).hypot(pose.y - last.y) <= self.p.motion_filter_max_distance
+            && normalize_angle(pose.theta - last.theta).abs() <= self.p.motion_filter_max_angle
+    }
+
+    /// Adds a node at the current pose: submap bookkeeping and intra-submap constraints.
+    fn add_node(&mut self, stamp: f64) {
+        let local = self.pose;
+        let n = self.p.num_range_data;
+        if self.active.is_empty()
+            || self.submaps[*self.active.last().expect("non-empty")].num_range_data == n
+        {
+            if self.active.len() >= 2 {
+                self.active.remove(0);
+            }
+            let origin = Pose2::new(local.x, local.y, 0.0);
+            let global = self.local_to_global().compose(&origin);
+            self.submaps.push(Submap {
+                local: origin,
+                global,
+                grid: TiledGrid::new(self.p.resolution, self.defaults()),
+                num_range_data: 0,
+                finished: false,
+                nodes: Vec::new(),
+                search: None,
+                sampler: FixedRatioSampler::default(),
+            });
+            self.active.push(self.submaps.len() - 1);
+        }
+        let id = self.nodes.len();
+        let odometry = (id > 0).then_some(self.odometry_since_node);
+        self.nodes.push(Node {
+            local,
+            global: self.local_to_global().compose(&local),
+            points: Arc::default(),
+            odometry,
+        });
+        for &s in &self.active {
+            let sm = &mut self.submaps[s];
+            sm.num_range_data += 1;
+            sm.nodes.push(id);
+            self.constraints.push(Constraint {
+                submap: s,
+                node: id,
+                relative: sm.local.between(&local),
+                kind: Kind::Intra,
+                accepted: true,
+            });
+        }
+        let front = self.active[0];
+        if self.submaps[front].num_range_data == 2 * n {
+            self.submaps[front].finished = true;
+            self.newly_finished = Some(front);
+        }
+        self.last_node = Some((local, stamp));
+        self.odometry_since_node = Pose2::IDENTITY;
+        self.new_node = true;
+    }
+
+    /// The node's returns, from its one-scan grid: cells above the default, in the node frame.
+    fn node_points(&self, grid: &TiledGrid, local: &Pose2) -> Vec<Point> {
+        use slam_core::grid::TILE_SIDE;
+        let v = grid.view();
+        let default = v.defaults.as_slice()[0];
+        let g = v.geometry;
+        let inv = local.inverse();
+        let mut pts = Vec::new();
+        // Only the written tiles: the footprint is far larger than the hits.
+        for (slot, t) in v.tiles.as_slice().iter().enumerate() {
+            if t.0.is_null() {
+                continue;
+            }
+            let tx = g.tile_x0 + (slot % g.tiles_w as usize) as i32;
+            let ty = g.tile_y0 + (slot / g.tiles_w as usize) as i32;
+            for iy in ty * TILE_SIDE..(ty + 1) * TILE_SIDE {
+                for ix in tx * TILE_SIDE..(tx + 1) * TILE_SIDE {
+                    if v.occupancy(ix, iy) > default {
+                        let (cx, cy) = g.cell_center(ix, iy);
+                        pts.push(inv.transform_point(cx, cy));
+                    }
+                }
+            }
+        }
+        adaptive_voxel_filter(
+            &pts,
+            &AdaptiveVoxel {
+                max_length: self.p.loop_closure_max_length,
+                min_num_points: self.p.loop_closure_min_num_points as usize,
+                max_range: self.p.loop_closure_max_range,
+            },
+        )
+    }
+
+    /// Candidate pairs of this step, in Cartographer's order, after distance and sampler.
+    fn sample_pairs(&mut self) -> Vec<(usize, usize)> {
+        let mut pairs = Vec::new();
+        let mut consider = |store: &mut Self, node: usize, submap: usize| {
+            let rel = store.submaps[submap]
+                .global
+                .between(&store.nodes[node].global);
+            if rel.norm() > store.p.max_constraint_distance {
+                return;
+            }
+            if store.submaps[submap].sampler.pulse(store.p.sampling_ratio) {
+                pairs.push((node, submap));
+            }
+        };
+        if self.new_node {
+            let node = self.nodes.len() - 1;
+            for s in 0..self.submaps.len() {
+                if self.submaps[s].finished
+                    && Some(s) != self.newly_finished
+                    && !self.submaps[s].nodes.contains(&node)
+                {
+                    consider(self, node, s);
+                }
+            }
+        }
+        if let Some(s) = self.newly_finished {
+            for node in 0..self.nodes.len() {
+                if !self.submaps[s].nodes.contains(&node) {
+                    consider(self, node, s);
+                }
+            }
+        }
+        pairs
+    }
+
+    /// Starts matching the sampled pairs in the background ([`background`]); `join_constraints`
+    /// adds their constraints.
+    fn compute_constraints(&mut self, pairs: &[(usize, usize)]) {
+        if pairs.is_empty() {
+            return;
+        }
+        let unknown = self.p.unknown_probability as f32;
+        let depth = self.p.branch_and_bound_depth;
+        let mut need: Vec<usize> = pairs
+            .iter()
+            .map(|&(_, s)| s)
+            .filter(|&s| self.submaps[s].search.is_none())
+            .collect();
+        need.sort_unstable();
+        need.dedup();
+        let stacks: Vec<PrecomputationStack> = need
+            .par_iter()
+            .map(|&s| PrecomputationStack::new(&self.submaps[s].grid.view(), unknown, depth))
+            .collect();
+        for (s, st) in need.into_iter().zip(stacks) {
+            let sm = &mut self.submaps[s];
+            // Finished: the grid is not written again, so the copy shares every tile.
+            sm.search = Some((Arc::new(st), Arc::new(sm.grid.clone())));
+        }
+        let bnb = BnbOptions {
+            linear_search_window: self.p.linear_search_window,
+            angular_search_window: self.p.angular_search_window,
+            min_score: self.p.min_score,
+        };
+        let ls = LsOptions {
+            weights: LsWeights {
+                occupied_space: self.p.constraint_occupied_space_weight,
+                translation: self.p.constraint_translation_weight,
+                rotation: self.p.constraint_rotation_weight,
+            },
+            max_iterations: self.p.constraint_max_iterations,
+            unknown_probability: unknown,
+        };
+        let tasks = pairs
+            .iter()
+            .map(|&(node, s)| {
+                let sm = &self.submaps[s];
+                let nd = &self.nodes[node];
+                let (stack, grid) = sm.search.as_ref().expect("built above");
+                PairTask {
+                    node,
+                    submap: s,
+                    stack: Arc::clone(stack),
+                    grid: Arc::clone(grid),
+                    points: Arc::clone(&nd.points),
+                    submap_local: sm.local,
+                    initial: sm.local.compose(&sm.global.between(&nd.global)),
+                }
+            })
+            .collect();
+        self.pairs_matched += pairs.len() as u64;
+        let batch = Batch::new(tasks, bnb, ls);
+        self.pending
+            .push((self.constraints.len(), Arc::clone(&batch)));
+        self.unreleased.push(batch);
+        if self.unreleased.len() >= RELEASE_EVERY {
+            background::release(&std::mem::take(&mut self.unreleased));
+        }
+    }
+
+    /// Waits for the background searches and puts their constraints where matching in place
+    /// would have: after the constraints that existed when their pairs were sampled.
+    fn join_constraints(&mut self) {
+        if self.pending.is_empty() {
+            return;
+        }
+        background::release(&std::mem::take(&mut self.unreleased));
+        let old = std::mem::take(&mut self.constraints);
+        let mut merged = Vec::with_capacity(old.len());
+        let mut taken = 0;
+        for (at, batch) in std::mem::take(&mut self.pending) {
+            merged.extend_from_slice(&old[taken..at]);
+            taken = at;
+            for m in batch.wait() {
+                self.bnb_evaluations += m.evaluations;
+                let Some(relative) = m.relative else {
+                    continue;
+                };
+                self.loop_closures += 1;
+                merged.push(Constraint {
+                    submap: m.submap,
+                    node: m.node,
+                    relative,
+                    kind: Kind::Inter,
+                    accepted: true,
+                });
+            }
+        }
+        merged.extend_from_slice(&old[taken..]);
+        self.constraints = merged;
+    }
+
+    fn info(t: f64, r: f64) -> [f64; 6] {
+        [t * t, 0.0, 0.0, t * t, 0.0, r * r]
+    }
+
+    /// The graph: submaps first, then nodes.
+    fn build_graph(&self) -> PoseGraph {
+        let ns = self.submaps.len();
+        let mut g = PoseGraph {
+            poses: self.submaps.iter().map(|s| s.global).collect(),
+            fixed: vec![false; ns + self.nodes.len()],
+            edges: Vec::new(),
+        };
+        g.poses.extend(self.nodes.iter().map(|n| n.global));
+        if let Some(f) = g.fixed.first_mut() {
+            *f = true;
+        }
+        let p = &self.p;
+        for c in self.constraints.iter().filter(|c| c.accepted) {
+            let (info, robust) = match c.kind {
+                Kind::Intra => (
+                    Self::info(p.matcher_translation_weight, p.matcher_rotation_weight),
+                    RobustKernel::None,
+                ),
+                Kind::Inter => (
+                    Self::info(
+                        p.loop_closure_translation_weight,
+                        p.loop_closure_rotation_weight,
+                    ),
+                    RobustKernel::Huber(p.huber_scale),
+                ),
+            };
+            g.edges.push(GraphEdge {
+                from: c.submap as u32,
+                to: (ns + c.node) as u32,
+                measurement: c.relative,
+                information: info,
+                robust,
+            });
+        }
+        for i in 1..self.nodes.len() {
+            let (a, b) = ((ns + i - 1) as u32, (ns + i) as u32);
+            if p.local_slam_pose_translation_weight > 0.0 || p.local_slam_pose_rotation_weight > 0.0
+            {
+                g.edges.push(GraphEdge {
+                    from: a,
+                    to: b,
+                    measurement: self.nodes[i - 1].local.between(&self.nodes[i].local),
+                    information: Self::info(
+                        p.local_slam_pose_translation_weight,
+                        p.local_slam_pose_rotation_weight,
+                    ),
+                    robust: RobustKernel::None,
+                });
+            }
+            if let Some(odo) = self.nodes[i].odometry
+                && (p.odometry_translation_weight > 0.0 || p.odometry_rotation_weight > 0.0)
+            {
+                g.edges.push(GraphEdge {
+                    from: a,
+                    to: b,
+                    measurement: odo,
+                    information: Self::info(
+                        p.odometry_translation_weight,
+                        p.odometry_rotation_weight,
+                    ),
+                    robust: RobustKernel::None,
+                });
+            }
+        }
+        g
+    }
+
+    /// Loop-closure constraints the graph uses and how many the current poses satisfy within
+    /// the precision thresholds.
+    pub fn loop_closure_precision(&self) -> (usize, usize) {
+        let used: Vec<Pose2> = self
+            .loop_closure_errors()
+            .into_iter()
+            .filter_map(|(accepted, e)| accepted.then_some(e))
+            .collect();
+        let ok = used
+            .iter()
+            .filter(|e| {
+                e.norm() <= self.p.precision_translation
+                    && normalize_angle(e.theta).abs() <= self.p.precision_rotation
+            })
+            .count();
+        (used.len(), ok)
+    }
+
+    /// Lets `keep` decide, for every loop closure from the `from`-th on (numbered in the order
+    /// found), whether the pose graph uses it, in that order. Returns how many loop closures
+    /// have been found. Only the newest constraints are visited: they are at the end of the list.
+    pub fn choose_loop_closures(
+        &mut self,
+        from: usize,
+        mut keep: impl FnMut(usize) -> bool,
+    ) -> usize {
+        self.join_constraints();
+        let total = self.loop_closures;
+        let mut newest: Vec<&mut Constraint> = self
+            .constraints
+            .iter_mut()
+            .rev()
+            .filter(|c| c.kind == Kind::Inter)
+            .take(total.saturating_sub(from))
+            .collect();
+        newest.reverse();
+        for (k, c) in (from..total).zip(newest) {
+            c.accepted = keep(k);
+        }
+        total
+    }
+
+    /// Every loop-closure constraint, in the order found: whether the graph uses it, and how
+    /// far the current global poses are from it (measurement⁻¹ ⊕ current relative pose).
+    /// Searches still running are waited for; they come last, being the newest.
+    pub fn loop_closure_errors(&self) -> Vec<(bool, Pose2)> {
+        let error = |submap: usize, node: usize, relative: &Pose2| {
+            let now = self.submaps[submap]
+                .global
+                .between(&self.nodes[node].global);
+            relative.between(&now)
+        };
+        let settled = self
+            .constraints
+            .iter()
+            .filter(|c| c.kind == Kind::Inter)
+            .map(|c| (c.accepted, error(c.submap, c.node, &c.relative)));
+        let running = self
+            .pending
+            .iter()
+            .flat_map(|(_, b)| b.wait())
+            .filter_map(|m| Some((true, error(m.submap, m.node, &m.relative?))));
+        settled.chain(running).collect()
+    }
+
+    /// Number of nodes and submaps.
+    pub fn counts(&self) -> (usize, usize) {
+        (self.nodes.len(), self.submaps.len())
+    }
+
+    /// Global poses of the nodes.
+    pub fn node_poses(&self) -> Vec<Pose2> {
+        self.nodes.iter().map(|n| n.global).collect()
+    }
+
+    /// Composes the submaps at their global poses: per map cell, the sum of the submaps'
+    /// log-odds (p against 0.5), sampled at the nearest submap cell.
+    fn compose(&self) -> TiledGrid {
+        let defaults = self.defaults();
+        let res = self.p.resolution;
+        let mut out = TiledGrid::new(res, defaults.clone());
+        // Log-odds sums and observation counts per output cell, over a dense box.
+        let mut boxes = Vec::new();
+        for s in &self.submaps {
+            let v = s.grid.view();
+            let Some((x0, y0, x1, y1)) = v.written_bounds() else {
+                continue;
+            };
+            let t = s.global.compose(&s.local.inverse());
+            let corners = [(x0, y0), (x1, y0), (x0, y1), (x1, y1)].map(|(ix, iy)| {
+                let (x, y) = t.transform_point(ix as f64 * res, iy as f64 * res);
+                ((x / res).floor() as i32, (y / res).floor() as i32)
+            });
+            let bx0 = corners
+                .iter()
+                .map(|c| c.0)
+                .min()
+                .expect("4")
+                .saturating_sub(1);
+            let by0 = corners
+                .iter()
+                .map(|c| c.1)
+                .min()
+                .expect("4")
+                .saturating_sub(1);
+            let bx1 = corners
+                .iter()
+                .map(|c| c.0)
+                .max()
+                .expect("4")
+                .saturating_add(2);
+            let by1 = corners
+                .iter()
+                .map(|c| c.1)
+                .max()
+                .expect("4")
+                .saturating_add(2);
+            boxes.push((bx0, by0, bx1, by1));
+        }
+        let Some(&first) = boxes.first() else {
+            return out;
+        };
+        let (mut gx0, mut gy0, mut gx1, mut gy1) = first;
+        for &(a, b, c, d) in &boxes {
+            (gx0, gy0, gx1, gy1) = (gx0.min(a), gy0.min(b), gx1.max(c), gy1.max(d));
+        }
+        // The output grid holds at most MAX_TABLE_TILES tiles a side: compose no wider a box
+        // (around the first submap) than it can hold, so submaps scattered by a far or
+        // diverged pose cannot make the dense box below unbounded.
+        let max = slam_core::grid::MAX_TABLE_TILES * slam_core::grid::TILE_SIDE;
+        let window = |lo: i32, hi: i32, at: i32| {
+            if hi as i64 - lo as i64 <= max as i64 {
+                (lo, hi)
+            } else {
+                let a = (at as i64 - max as i64 / 2).clamp(lo as i64, hi as i64 - max as i64);
+                (a as i32, a as i32 + max)
+            }
+        };
+        (gx0, gx1) = window(gx0, gx1, first.0);
+        (gy0, gy1) = window(gy0, gy1, first.1);
+        let (w, h) = ((gx1 - gx0) as usize, (gy1 - gy0) as usize);
+        let mut logodds = vec![0.0f32; w * h];
+        let mut seen = vec![false; w * h];
+        let mut layers: Vec<Vec<f32>> = vec![Vec::new(); w * h];
+        let default0 = defaults[0];
+        for (s, &(bx0, by0, bx1, by1)) in self.submaps.iter().zip(&boxes) {
+            let v = s.grid.view();
+            let inv = s.global.compose(&s.local.inverse()).inverse();
+            for iy in by0.max(gy0)..by1.min(gy1) {
+                for ix in bx0.max(gx0)..bx1.min(gx1) {
+                    let (x, y) = ((ix as f64 + 0.5) * res, (iy as f64 + 0.5) * res);
+                    let (lx, ly) = inv.transform_point(x, y);
+                    let (cx, cy) = v.world_to_cell(lx, ly);
+                    let Some(cell) = v.cell(cx, cy) else {
+                        continue;
+                    };
+                    if cell[0] == default0 {
+                        continue;
+                    }
+                    let k = (iy - gy0) as usize * w + (ix - gx0) as usize;
+                    let p = cell[0].clamp(1e-3, 1.0 - 1e-3);
+                    logodds[k] += (p / (1.0 - p)).ln();
+                    seen[k] = true;
+                    layers[k] = cell.to_vec();
+                }
+            }
+        }
+        let mut keys: Vec<TileKey> = Vec::new();
+        for iy in gy0..gy1 {
+            for ix in gx0..gx1 {
+                if seen[(iy - gy0) as usize * w + (ix - gx0) as usize] {
+                    keys.push(TileKey {
+                        tx: ix >> slam_core::grid::TILE_SHIFT,
+                        ty: iy >> slam_core::grid::TILE_SHIFT,
+                    });
+                }
+            }
+        }
+        keys.sort_unstable();
+        keys.dedup();
+        {
+            let mut view = out.view_mut(&keys);
+            for iy in gy0..gy1 {
+                for ix in gx0..gx1 {
+                    let k = (iy - gy0) as usize * w + (ix - gx0) as usize;
+                    if seen[k]
+                        && let Some(cell) = view.cell_mut(ix, iy)
+                    {
+                        cell.copy_from_slice(&layers[k]);
+                        let o = logodds[k].exp();
+                        cell[0] = o / (1.0 + o);
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+impl MapStore for SubmapGraphStore {
+    fn init(&mut self, layout: &CellLayout, start: &Pose2) -> Result<()> {
+        if layout.defaults.is_empty() || layout.defaults.len() != layout.names.len() {
+            return Err(SlamError::new(format!(
+                "cell layout needs one default per layer and at least the occupancy layer (names {:?}, defaults {:?})",
+                layout.names, layout.defaults
+            )));
+        }
+        if !start.is_finite() {
+            return Err(SlamError::new(format!(
+                "start pose is not finite: {start:?}"
+            )));
+        }
+        let p = self.p.clone();
+        *self = SubmapGraphStore::new(p);
+        self.layout = Some(layout.clone());
+        self.pose = *start;
+        Ok(())
+    }
+
+    fn hypotheses(&self) -> usize {
+        1
+    }
+
+    fn pose(&self, _hypothesis: usize) -> Pose2 {
+        self.pose
+    }
+
+    fn map_pose(&self, _hypothesis: usize) -> Pose2 {
+        self.local_to_global().compose(&self.pose)
+    }
+
+    fn resolution(&self) -> f64 {
+        self.p.resolution
+    }
+
+    fn matching_grid(&self, hypothesis: usize) -> Option<GridView<'_>> {
+        if hypothesis != 0 {
+            return None;
+        }
+        let &front = self.active.first()?;
+        let s = &self.submaps[front];
+        (s.num_range_data > 0).then(|| s.grid.view())
+    }
+
+    fn update(&mut self, step: &StepInfo, updates: &[HypothesisUpdate]) -> Result<()> {
+        if self.layout.is_none() {
+            return Err(SlamError::new(
+                "the submap_graph store was updated before init",
+            ));
+        }
+        let [u] = updates else {
+            return Err(SlamError::new(format!(
+                "the submap_graph store takes one update per step, got {}",
+                updates.len()
+            )));
+        };
+        if !u.pose.is_finite() || !u.predicted.is_finite() {
+            return Err(SlamError::new(format!(
+                "step {}: pose is not finite: {:?}",
+                step.step, u.pose
+            )));
+        }
+        // The tracker predicted from the last pose: the increment is the odometry.
+        if !self.scans.is_empty() {
+            let inc = self.pose.between(&u.predicted);
+            self.odometry_since_node = self.odometry_since_node.compose(&inc);
+        }
+        self.pose = u.pose;
+        self.new_node = false;
+        self.newly_finished = None;
+        if !self.is_similar(step.stamp, &u.pose) {
+            self.add_node(step.stamp);
+        }
+        self.scans.push(ScanRecord {
+            scan_index: step.scan_index,
+            stamp: step.stamp,
+            local: u.pose,
+            node: self.nodes.len() - 1,
+        });
+        Ok(())
+    }
+
+    fn insertion_targets(
+        &mut self,
+        footprints: &[Vec<TileKey>],
+    ) -> Result<Vec<InsertionTarget<'_>>> {
+        let [fp] = footprints else {
+            return Err(SlamError::new(format!(
+                "the submap_graph store takes one footprint, got {}",
+                footprints.len()
+            )));
+        };
+        if !self.new_node {
+            return Ok(Vec::new());
+        }
+        let pose = self.pose;
+        self.scratch = Some(TiledGrid::new(self.p.resolution, self.defaults()));
+        let mut targets = Vec::new();
+        let active = self.active.clone();
+        for (i, s) in self.submaps.iter_mut().enumerate() {
+            if active.contains(&i) {
+                targets.push(InsertionTarget {
+                    hypothesis: 0,
+                    pose,
+                    quality: 1.0,
+                    grid: s.grid.view_mut(fp),
+                });
+            }
+        }
+        let scratch = self.scratch.as_mut().expect("just set");
+        targets.push(InsertionTarget {
+            hypothesis: 0,
+            pose,
+            quality: 1.0,
+            grid: scratch.view_mut(fp),
+        });
+        Ok(targets)
+    }
+
+    fn end_step(&mut self, _step: &StepInfo) -> Result<()> {
+        if !self.new_node {
+            return Ok(());
+        }
+        if let Some(g) = self.scratch.take() {
+            let id = self.nodes.len() - 1;
+            let pts = self.node_points(&g, &self.nodes[id].local);
+            self.nodes[id].points = Arc::new(pts);
+        }
+        let pairs = self.sample_pairs();
+        self.compute_constraints(&pairs);
+        self.nodes_since_optimization += 1;
+        let every = self.p.optimize_every_n_nodes;
+        if every > 0 && self.nodes_since_optimization >= every {
+            self.want_graph = true;
+        }
+        Ok(())
+    }
+
+    fn pose_graph(&mut self) -> Option<PoseGraph> {
+        if !self.want_graph || self.nodes.is_empty() {
+            return None;
+        }
+        self.join_constraints();
+        self.want_graph = false;
+        self.nodes_since_optimization = 0;
+        self.graph_nodes = Some((self.submaps.len(), self.nodes.len()));
+        Some(self.build_graph())
+    }
+
+    fn apply_optimization(&mut self, report: &OptimizeReport) -> Result<()> {
+        let Some((ns, nn)) = self.graph_nodes.take() else {
+            return Err(SlamError::new(
+                "apply_optimization without a pose graph handed out",
+            ));
+        };
+        if report.poses.len() != ns + nn {
+            return Err(SlamError::new(format!(
+                "the optimiser returned {} poses for a graph of {}",
+                report.poses.len(),
+                ns + nn
+            )));
+        }
+        if let Some(bad) = report.poses.iter().find(|p| !p.is_finite()) {
+            return Err(SlamError::new(format!(
+                "the optimiser returned a non-finite pose {bad:?}"
+            )));
+        }
+        for (s, p) in self.submaps.iter_mut().zip(&report.poses[..ns]) {
+            s.global = *p;
+        }
+        for (n, p) in self.nodes.iter_mut().zip(&report.poses[ns..]) {
+            n.global = *p;
+        }
+        self.optimizations += 1;
+        Ok(())
+    }
+
+    fn finish(&mut self) -> Result<()> {
+        self.join_constraints();
+        self.want_graph = !self.nodes.is_empty();
+        Ok(())
+    }
+
+    fn trajectory(&self, hypothesis: usize) -> Vec<TrajectoryPoint> {
+        if hypothesis != 0 {
+            return Vec::new();
+        }
+        self.scans
+            .iter()
+            .map(|r| {
+                let n = &self.nodes[r.node];
+                TrajectoryPoint {
+                    scan_index: r.scan_index,
+                    stamp: r.stamp,
+                    pose: n.global.compose(&n.local.between(&r.local)),
+                }
+            })
+            .collect()
+    }
+
+    fn output_grid(&mut self, _hypothesis: usize) -> GridView<'_> {
+        let g = self.compose();
+        self.output.insert(g).view()
+    }
+
+    fn stats(&self) -> Vec<(String, f64)> {
+        let (n, ok) = self.loop_closure_precision();
+        let bnb_evaluations = self.bnb_evaluations
+            + self
+                .pending
+                .iter()
+                .flat_map(|(_, b)| b.wait())
+                .map(|m| m.evaluations)
+                .sum::<u64>();
+        let stack_bytes: usize = self
+            .submaps
+            .iter()
+            .filter_map(|s| s.search.as_ref().map(|(stack, _)| stack))
+            .map(|s| s.bytes())
+            .sum();
+        let intra = self
+            .constraints
+            .iter()
+            .filter(|c| c.kind == Kind::Intra)
+            .count();
+        let mut out = vec![
+            ("nodes".into(), self.nodes.len() as f64),
+            ("submaps".into(), self.submaps.len() as f64),
+            ("intra_submap_constraints".into(), intra as f64),
+            ("loop_closure_constraints".into(), n as f64),
+            ("loop_closure_true_positives".into(), ok as f64),
+            ("candidate_pairs_matched".into(), self.pairs_matched as f64),
+            ("bnb_candidates_scored".into(), bnb_evaluations as f64),
+            ("precomputation_bytes".into(), stack_bytes as f64),
+            ("optimizations".into(), self.optimizations as f64),
+        ];
+        if n > 0 {
+            out.push(("loop_closure_precision".into(), ok as f64 / n as f64));
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests;
