@@ -7,10 +7,10 @@ It composes the two stores it is made of rather than re-implementing them:
 - each particle is a [`SubmapGraphStore`] (`slam-submaps`, the `submap_graph` store): local
   SLAM in the particle's local frame, two active submaps, motion filter, branch-and-bound
   constraint search, graph;
-- the set is GMapping's (`mapstore-particles`): log weights from the matcher's likelihood,
-  normalised as GMapping's `normalize` (`exp((l − l_max)/(ogain·N))`), selective low-variance
-  resampling when `N_eff < resample_threshold · N`, the best particle by its weight summed over
-  the run.
+- the set is GMapping's, as in the `particles` store (`slam-particles`): log weights from the
+  matcher's likelihood, normalised as GMapping's `normalize` (`exp((l − l_max)/(ogain·N))`),
+  selective low-variance resampling when `N_eff < resample_threshold · N`, the best particle by
+  its weight summed over the run.
 
 What is new is how loop closures enter the weights. When a particle's search finds a
 loop-closure constraint, the particle keeps it in its graph with probability
@@ -31,7 +31,6 @@ particle that is due for an optimisation gets one (`pose_graph` hands them out i
 order). Clones of a particle share its grids' tiles, precomputation stacks and node clouds.
 */
 
-use mapstore_particles::{low_variance_indexes, normalize};
 use rayon::prelude::*;
 use slam_core::grid::{GridView, TileKey, TiledGrid};
 use slam_core::params::{ParamSpec, ParamValues, Params};
@@ -41,6 +40,7 @@ use slam_core::stages::{
     TrajectoryPoint,
 };
 use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory, normalize_angle};
+use slam_particles::{low_variance_indexes, normalize};
 use slam_submaps::{SubmapGraphStore, SubmapParams};
 
 slam_core::params! {

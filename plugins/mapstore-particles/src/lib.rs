@@ -6,7 +6,8 @@ Each particle has a pose, a weight, a map and a node of a trajectory tree:
 - **Weights.** A particle's log weight accumulates the matcher's log-likelihood of each scan
   (`Particle::weight`, reset to 0 at resampling) and, for choosing the best particle, a sum
   that is never reset (`weightSum`). Normalised weights are GMapping's `normalize`:
-  `wᵢ ∝ exp((lᵢ − l_max) / (ogain · N))`, and `N_eff = 1 / Σ wᵢ²`.
+  `wᵢ ∝ exp((lᵢ − l_max) / (ogain · N))`, and `N_eff = 1 / Σ wᵢ²` ([`slam_particles`], which
+  the `particle_submap_graphs` store shares).
 - **Selective resampling.** Only when `N_eff < resample_threshold · N`, by low-variance
   (systematic) resampling with one uniform draw from the stream (seed, step)
   (`uniform_resampler::resampleIndexes`, `particlefilter/particlefilter.h`).
@@ -26,6 +27,7 @@ use slam_core::stages::{
     CellLayout, HypothesisUpdate, InsertionTarget, MapStore, StepInfo, TrajectoryPoint,
 };
 use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory};
+use slam_particles::{low_variance_indexes, normalize};
 
 slam_core::params! {
     /// Parameters of the `particles` map store.
@@ -98,45 +100,6 @@ pub struct ParticleStore {
     budget: Option<u64>,
     /// Upper bound of the bytes the particles' tiles hold (see `check_memory`).
     memory_bound: u64,
-}
-
-/// GMapping's `normalize`: weights ∝ exp((l − l_max)·gain), summing to 1, and N_eff.
-pub fn normalize(log_weights: &[f64], gain: f64) -> (Vec<f64>, f64) {
-    let lmax = log_weights
-        .iter()
-        .copied()
-        .fold(f64::NEG_INFINITY, f64::max);
-    let w: Vec<f64> = log_weights
-        .iter()
-        .map(|l| (gain * (l - lmax)).exp())
-        .collect();
-    let sum: f64 = w.iter().sum();
-    let w: Vec<f64> = w.iter().map(|x| x / sum).collect();
-    let neff = 1.0 / w.iter().map(|x| x * x).sum::<f64>();
-    (w, neff)
-}
-
-/// Low-variance (systematic) resampling with one uniform draw `u` in [0, 1): the indexes of
-/// the particles to copy, as GMapping's `uniform_resampler::resampleIndexes`.
-pub fn low_variance_indexes(weights: &[f64], u: f64) -> Vec<usize> {
-    let n = weights.len();
-    let total: f64 = weights.iter().sum();
-    let interval = total / n as f64;
-    let mut target = interval * u;
-    let mut cum = 0.0;
-    let mut out = Vec::with_capacity(n);
-    for (i, w) in weights.iter().enumerate() {
-        cum += w;
-        while cum > target && out.len() < n {
-            out.push(i);
-            target += interval;
-        }
-    }
-    // Rounding can leave the last slot unfilled; it belongs to the last weighted particle.
-    while out.len() < n {
-        out.push(weights.iter().rposition(|w| *w > 0.0).unwrap_or(n - 1));
-    }
-    out
 }
 
 impl ParticleStore {

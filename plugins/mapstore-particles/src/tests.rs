@@ -44,43 +44,6 @@ fn step(i: u64) -> StepInfo {
 }
 
 #[test]
-fn normalisation_is_gmappings() {
-    let (w, neff) = normalize(&[-10.0, -10.0 + 2f64.ln(), -1e9], 1.0);
-    assert!((w[0] - 1.0 / 3.0).abs() < 1e-12 && (w[1] - 2.0 / 3.0).abs() < 1e-12);
-    assert_eq!(w[2], 0.0);
-    assert!((neff - 1.0 / (1.0 / 9.0 + 4.0 / 9.0)).abs() < 1e-12);
-    // The gain flattens: with gain 1/2 the ratio is √2.
-    let (w, _) = normalize(&[0.0, 2f64.ln()], 0.5);
-    assert!((w[1] / w[0] - 2f64.sqrt()).abs() < 1e-12);
-}
-
-#[test]
-fn low_variance_resampling_copies_in_proportion_to_weight() {
-    // Weights 0.5, 0.25, 0.125, 0.125 of 8 draws: exactly 4, 2, 1, 1 copies for any u.
-    let w = [0.5, 0.25, 0.125, 0.125, 0.0, 0.0, 0.0, 0.0];
-    for u in [0.0, 0.3, 0.999] {
-        let idx = low_variance_indexes(&w, u);
-        let count = |k| idx.iter().filter(|&&i| i == k).count();
-        assert_eq!(idx.len(), 8);
-        assert_eq!(
-            (count(0), count(1), count(2), count(3), count(4)),
-            (4, 2, 1, 1, 0),
-            "u {u}: {idx:?}"
-        );
-        assert!(idx.windows(2).all(|p| p[0] <= p[1]), "sorted");
-    }
-    // Each particle gets ⌊N·w⌋ or ⌈N·w⌉ copies.
-    let w = [0.3, 0.05, 0.4, 0.25];
-    for k in 0..20 {
-        let idx = low_variance_indexes(&w, k as f64 / 20.0);
-        for (i, wi) in w.iter().enumerate() {
-            let c = idx.iter().filter(|&&j| j == i).count() as f64;
-            assert!(c >= (4.0 * wi).floor() && c <= (4.0 * wi).ceil());
-        }
-    }
-}
-
-#[test]
 fn selective_resampling_keeps_the_high_weight_particles() {
     let mut s = store(4, 0.5);
     // Balanced weights: N_eff = N, no resampling; log weights accumulate.
