@@ -110,9 +110,7 @@ fn bench(c: &mut Criterion) {
     slam_engine::run(&log, &mut stages, None).unwrap();
     stages.map_store.finish().unwrap();
     let graph = stages.map_store.pose_graph().expect("a final graph");
-    let mut opt = optimizer_sparse::SparsePoseAdjustment::new(
-        (&optimizer_sparse::SpaParams::default()).into(),
-    );
+    let mut opt = slam_posegraph::spa::SparsePoseAdjustment::new(Default::default());
     c.bench_function("sparse pose adjustment of the loop's graph", |b| {
         b.iter(|| opt.optimize(&graph.view()).unwrap())
     });

@@ -2,10 +2,10 @@
 //! cost lowered, the loop recovered, a wrong loop closure under a Huber kernel contained,
 //! identical answers, and bad graphs refused.
 
-use optimizer_none::graph_cost;
 use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraph, RobustKernel};
 use slam_core::{Pose2, Stage, StageKind, rng};
 use slam_host::Registry;
+use slam_posegraph::cost::graph_cost;
 
 use crate::report::{Check, create, no_panic};
 

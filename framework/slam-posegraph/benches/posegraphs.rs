@@ -3,11 +3,11 @@
 //! (manhattan, city10000, ais2klinik, kitti_00/02/05) only with `SLAM_BENCH_LARGE=1`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use optimizer_sparse::{RotationError, SpaSettings, SparsePoseAdjustment};
 use slam_core::datasets::require_dataset;
 use slam_posegraph::certificate::CertificateOptions;
 use slam_posegraph::io::read_graph;
 use slam_posegraph::solve::{Init, Objective, solve};
+use slam_posegraph::spa::{RotationError, SpaSettings, SparsePoseAdjustment};
 
 const SMALL: &[&str] = &["CSAIL", "intel", "kitti_06", "kitti_07", "kitti_09"];
 const LARGE: &[&str] = &[

@@ -7,9 +7,10 @@
 //! [`isotropic_graph`] builds that graph, which the `sparse_pose_adjustment` optimizer minimises
 //! with `rotation_error = "chordal"` (its cost is then F/2).
 
-use optimizer_none::{edge_error, whitened_sq};
 use slam_core::stages::{GraphEdge, PoseGraph};
 use slam_core::{Pose2, Result};
+
+use crate::cost::{edge_error, whitened_sq};
 
 /// (κ, τ) of an edge's g2o information.
 pub fn kappa_tau(information: &[f64; 6]) -> (f64, f64) {

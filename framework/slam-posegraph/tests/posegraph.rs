@@ -1,7 +1,6 @@
 //! File formats, information conventions, initialisation and the certificate, on constructed
 //! graphs and on the small published benchmark graphs.
 
-use optimizer_sparse::{RotationError, SpaSettings, SparsePoseAdjustment};
 use slam_core::datasets::require_dataset;
 use slam_core::stages::{GraphEdge, Optimizer, PoseGraph, RobustKernel};
 use slam_core::{Pose2, normalize_angle};
@@ -10,6 +9,7 @@ use slam_posegraph::init::{chordal, odometry};
 use slam_posegraph::io::{GraphFormat, g2o_text, parse_graph, read_graph};
 use slam_posegraph::sesync::{chi2, isotropic_graph, objective};
 use slam_posegraph::solve::{Init, Objective, solve};
+use slam_posegraph::spa::{RotationError, SpaSettings, SparsePoseAdjustment};
 
 fn sesync_optimizer() -> SparsePoseAdjustment {
     SparsePoseAdjustment::new(SpaSettings {

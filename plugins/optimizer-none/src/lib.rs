@@ -1,117 +1,25 @@
 /*!
 Optimizer plugin `"none"`: returns the poses unchanged, but reports the graph's true cost.
 
-The edge error is the usual pose-graph residual `e = t2v(Z⁻¹ · (Xᵢ⁻¹ · Xⱼ))`: the translation
-and wrapped heading of the discrepancy between measured and current relative pose (g2o's
-`EdgeSE2::computeError`). The reported cost is `½ Σ ρ(eᵀ Ω e)`, ρ the edge's robust kernel
-(identity for `RobustKernel::None`), the convention of `sparse_pose_adjustment` (and Ceres), so a
-no-op run reports the same figure a real optimiser would start from; [`graph_cost`] is the sum
-without the ½ (g2o's χ² for robust-free edges).
-[`edge_error`], [`edge_cost`] and [`graph_cost`] are public for other optimisers and tests.
+The reported cost is `½ Σ ρ(eᵀ Ω e)` over the usual pose-graph residual
+`e = t2v(Z⁻¹ · (Xᵢ⁻¹ · Xⱼ))`, ρ the edge's robust kernel (identity for `RobustKernel::None`),
+the convention of `sparse_pose_adjustment` (and Ceres), so a no-op run reports the same figure
+a real optimiser would start from. The residual, the cost ([`slam_posegraph::cost::graph_cost`],
+the sum without the ½) and the graph checks are the library's, which every optimiser shares.
 */
 
-use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraphView, RobustKernel};
-use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory, normalize_angle};
+use slam_core::stages::{OptimizeReport, Optimizer, PoseGraphView};
+use slam_core::{Result, Stage, StageKind, factory};
+use slam_posegraph::cost::{graph_cost, validate_graph};
 
 slam_core::params! {
     /// The `none` optimizer has no parameters.
     pub struct NoneParams {}
 }
 
-/// Residual of `edge` at `poses`: (dx, dy, dθ) of `measurement⁻¹ · (from⁻¹ · to)`, dθ in (−π, π].
-pub fn edge_error(poses: &[Pose2], edge: &GraphEdge) -> Result<[f64; 3]> {
-    let get = |i: u32| {
-        poses.get(i as usize).ok_or_else(|| {
-            SlamError::new(format!(
-                "edge {}→{}: node {i} is not in the graph ({} poses)",
-                edge.from,
-                edge.to,
-                poses.len()
-            ))
-        })
-    };
-    let (from, to) = (get(edge.from)?, get(edge.to)?);
-    let e = edge.measurement.inverse().compose(&from.between(to));
-    Ok([e.x, e.y, normalize_angle(e.theta)])
-}
-
-/// `eᵀ Ω e` with Ω given by its upper triangle (xx, xy, xθ, yy, yθ, θθ).
-pub fn whitened_sq(e: &[f64; 3], info: &[f64; 6]) -> f64 {
-    let [xx, xy, xt, yy, yt, tt] = *info;
-    let [x, y, t] = *e;
-    xx * x * x + yy * y * y + tt * t * t + 2.0 * (xy * x * y + xt * x * t + yt * y * t)
-}
-
-/// Robust loss of a squared whitened residual `s`. Huber with scale δ on the residual norm:
-/// `s` inside δ, `2δ√s − δ²` beyond (g2o's `RobustKernelHuber`, continuous with slope-matched tails).
-pub fn robust_loss(kernel: &RobustKernel, s: f64) -> f64 {
-    match *kernel {
-        RobustKernel::None => s,
-        RobustKernel::Huber(delta) => {
-            if s <= delta * delta {
-                s
-            } else {
-                2.0 * delta * s.sqrt() - delta * delta
-            }
-        }
-    }
-}
-
-/// Cost contribution of one edge: `ρ(eᵀ Ω e)`.
-pub fn edge_cost(poses: &[Pose2], edge: &GraphEdge) -> Result<f64> {
-    let e = edge_error(poses, edge)?;
-    Ok(robust_loss(
-        &edge.robust,
-        whitened_sq(&e, &edge.information),
-    ))
-}
-
-/// Total cost of a graph at its current poses.
-pub fn graph_cost(graph: &PoseGraphView<'_>) -> Result<f64> {
-    let poses = graph.poses.as_slice();
-    graph
-        .edges
-        .as_slice()
-        .iter()
-        .map(|e| edge_cost(poses, e))
-        .sum()
-}
-
 /// The `none` optimizer.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct NoneOptimizer;
-
-/// Checks what every optimiser relies on: one fixed flag per pose, finite poses, edges between
-/// existing nodes with finite measurements and information.
-pub fn validate_graph(graph: &PoseGraphView<'_>) -> Result<()> {
-    let n = graph.poses.len();
-    if graph.fixed.len() != n {
-        return Err(SlamError::new(format!(
-            "pose graph has {n} poses but {} fixed flags",
-            graph.fixed.len()
-        )));
-    }
-    if let Some(i) = graph.poses.iter().position(|p| !p.is_finite()) {
-        return Err(SlamError::new(format!(
-            "pose graph node {i} has a non-finite pose"
-        )));
-    }
-    for (k, e) in graph.edges.iter().enumerate() {
-        if e.from as usize >= n || e.to as usize >= n {
-            return Err(SlamError::new(format!(
-                "edge {k} ({}→{}) names a node outside the graph ({n} poses)",
-                e.from, e.to
-            )));
-        }
-        if !e.measurement.is_finite() || e.information.iter().any(|v| !v.is_finite()) {
-            return Err(SlamError::new(format!(
-                "edge {k} ({}→{}) has a non-finite measurement or information",
-                e.from, e.to
-            )));
-        }
-    }
-    Ok(())
-}
 
 impl Optimizer for NoneOptimizer {
     fn optimize(&mut self, graph: &PoseGraphView<'_>) -> Result<OptimizeReport> {
@@ -142,8 +50,9 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use slam_core::Pose2;
     use slam_core::params::ParamValues;
-    use slam_core::stages::PoseGraph;
+    use slam_core::stages::{GraphEdge, PoseGraph, RobustKernel};
     use std::f64::consts::FRAC_PI_2;
 
     fn edge(
@@ -206,24 +115,6 @@ mod tests {
     }
 
     #[test]
-    fn edge_errors_match_hand_computation() {
-        let g = graph();
-        let e0 = edge_error(&g.poses, &g.edges[0]).unwrap();
-        // Z⁻¹·(X₀⁻¹X₁) = (R(−π/2)·((1, 0) − (0.9, 0.1)), 0) = (−0.1, −0.1, 0).
-        assert!(
-            (e0[0] + 0.1).abs() < 1e-12 && (e0[1] + 0.1).abs() < 1e-12 && e0[2].abs() < 1e-12,
-            "{e0:?}"
-        );
-        let e1 = edge_error(&g.poses, &g.edges[1]).unwrap();
-        assert!(
-            e1[0].abs() < 1e-12 && e1[1].abs() < 1e-12 && (e1[2] + 0.2).abs() < 1e-12,
-            "{e1:?}"
-        );
-        let e2 = edge_error(&g.poses, &g.edges[2]).unwrap();
-        assert!(e2.iter().all(|v| v.abs() < 1e-12), "{e2:?}");
-    }
-
-    #[test]
     fn reports_unchanged_poses_and_true_cost() {
         let g = graph();
         let r = NoneOptimizer.optimize(&g.view()).unwrap();
@@ -233,28 +124,6 @@ mod tests {
         // ½(0.01 + 0.01 (edge 0) + 1.0 (edge 1) + 0 (edge 2)).
         assert!((r.initial_cost - 0.51).abs() < 1e-12, "{}", r.initial_cost);
         assert_eq!(r.initial_cost, r.final_cost);
-    }
-
-    #[test]
-    fn heading_error_wraps_and_huber_caps_growth() {
-        let poses = [Pose2::new(0.0, 0.0, 3.1), Pose2::new(0.0, 0.0, -3.1)];
-        let e = edge(
-            0,
-            1,
-            Pose2::IDENTITY,
-            [1.0, 0.0, 0.0, 1.0, 0.0, 1.0],
-            RobustKernel::None,
-        );
-        let err = edge_error(&poses, &e).unwrap();
-        assert!(
-            (err[2] - (std::f64::consts::TAU - 6.2)).abs() < 1e-12,
-            "{err:?}"
-        );
-        // Huber: quadratic inside δ, linear beyond, continuous at δ.
-        let k = RobustKernel::Huber(1.0);
-        assert_eq!(robust_loss(&k, 0.25), 0.25);
-        assert_eq!(robust_loss(&k, 1.0), 1.0);
-        assert!((robust_loss(&k, 9.0) - 5.0).abs() < 1e-12);
     }
 
     #[test]

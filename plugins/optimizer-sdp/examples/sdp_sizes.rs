@@ -7,10 +7,10 @@
 //! Run one size per process so that the peak RSS is that size's.
 
 use optimizer_sdp::{SdpRelaxation, SdpSettings};
-use optimizer_sparse::{RotationError, SpaSettings, SparsePoseAdjustment};
 use slam_posegraph::certificate::CertificateOptions;
 use slam_posegraph::io::{prefix, read_graph};
 use slam_posegraph::solve::{Init, Objective, solve};
+use slam_posegraph::spa::{RotationError, SpaSettings, SparsePoseAdjustment};
 
 fn peak_rss_mib() -> f64 {
     std::fs::read_to_string("/proc/self/status")

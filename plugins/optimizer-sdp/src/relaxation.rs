@@ -4,14 +4,15 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT::PSDTriangleConeT,
 };
-use optimizer_sparse::{RotationError, SpaSettings, SparsePoseAdjustment};
 use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraphView};
 use slam_core::{Pose2, Result, SlamError, normalize_angle};
 
 use crate::SdpSettings;
 use slam_posegraph::certificate::{assemble_q, edge_blocks};
+use slam_posegraph::cost::edge_cost;
 use slam_posegraph::init::translations;
 use slam_posegraph::sesync::{chordal_weights, isotropic_graph};
+use slam_posegraph::spa::{RotationError, SpaSettings, SparsePoseAdjustment, validate};
 use slam_posegraph::spd::SpdSolver;
 
 /// What one relaxation solve did, beyond the optimizer report.
@@ -402,15 +403,14 @@ fn inverse_sqrt_2x2(m: [[f64; 2]; 2]) -> Result<[[f64; 2]; 2]> {
 fn contract_cost(poses: &[Pose2], edges: &[GraphEdge]) -> Result<f64> {
     edges
         .iter()
-        .map(|e| optimizer_none::edge_cost(poses, e))
+        .map(|e| edge_cost(poses, e))
         .sum::<Result<f64>>()
         .map(|c| 0.5 * c)
 }
 
 impl Optimizer for SdpRelaxation {
     fn optimize(&mut self, graph: &PoseGraphView<'_>) -> Result<OptimizeReport> {
-        optimizer_sparse::validate(graph)
-            .map_err(|e| SlamError::new(format!("sdp_relaxation: {e}")))?;
+        validate(graph).map_err(|e| SlamError::new(format!("sdp_relaxation: {e}")))?;
         let n = graph.poses.len();
         let edges = graph.edges.as_slice();
         let initial_cost = contract_cost(graph.poses.as_slice(), edges)?;

@@ -3,7 +3,6 @@
 //! prefix of the intel benchmark graph, parameter and graph errors, determinism.
 
 use optimizer_sdp::{SdpParams, SdpRelaxation, SdpSettings};
-use optimizer_sparse::{RotationError, SpaSettings, SparsePoseAdjustment};
 use slam_core::datasets::require_dataset;
 use slam_core::params::{ParamValue, ParamValues, Params};
 use slam_core::stages::{Optimizer, PoseGraph};
@@ -12,6 +11,7 @@ use slam_posegraph::certificate::{CertificateOptions, certify};
 use slam_posegraph::io::{prefix, read_graph};
 use slam_posegraph::sesync::{isotropic_graph, objective};
 use slam_posegraph::solve::{Init, Objective, Outcome, solve};
+use slam_posegraph::spa::{RotationError, SpaSettings, SparsePoseAdjustment};
 
 fn local_optimizer() -> SparsePoseAdjustment {
     SparsePoseAdjustment::new(SpaSettings {

@@ -1,10 +1,11 @@
 //! Sparse pose adjustment on simulated loop graphs: recovery, robustness, gauge, errors, replay.
 
-use optimizer_sparse::{SpaSettings, SparsePoseAdjustment, plugins};
+use optimizer_sparse::plugins;
 use slam_core::params::ParamValues;
 use slam_core::rng::{standard_normal, stream};
 use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraph, RobustKernel};
 use slam_core::{Pose2, Stage};
+use slam_posegraph::spa::{SpaSettings, SparsePoseAdjustment};
 
 const INFO: [f64; 6] = [400.0, 0.0, 0.0, 400.0, 0.0, 2500.0]; // σ = 5 cm, 0.02 rad
 
