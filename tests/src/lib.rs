@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use slam_core::{Stage, StageKind, StampedPose};
+use slam_core::{Stage, StampedPose};
 use slam_engine::{RunOutput, Stages};
 use slam_host::{Registry, SearchPath, load_pipeline};
 use slam_io::Log;
@@ -29,20 +29,16 @@ pub fn resolve(
         .map_err(|e| e.to_string())
 }
 
-/// Builds the stages of a resolved pipeline, passing each through `wrap` (e.g. the ABI
-/// round trip).
+/// Builds the stages of a resolved pipeline as `slam run` does ([`slam_host::build_stages_with`]:
+/// host keys, `[optimizer] certify` and `fallback` included), passing each through `wrap` (e.g.
+/// the ABI round trip). Whether they fit together is left to the caller (and the engine).
 pub fn build(
     p: &slam_pipeline::ResolvedPipeline,
     registry: &Registry,
     seed: u64,
     wrap: impl Fn(Stage) -> Stage,
 ) -> Result<Stages, String> {
-    let stages = registry.build(p, seed).map_err(|e| e.to_string())?;
-    let names = StageKind::ALL.map(|k| p.stage(k).plugin.clone());
-    let mut stages = Stages::assemble(stages.into_iter().map(wrap).collect(), names)
-        .map_err(|e| e.to_string())?;
-    stages.apply_scan_matcher_keys(&p.stage(StageKind::ScanMatcher).host)?;
-    Ok(stages)
+    slam_host::build_stages_with(p, registry, seed, wrap)
 }
 
 /// Runs a pipeline file on a log, in process.

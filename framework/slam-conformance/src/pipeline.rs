@@ -2,7 +2,6 @@
 
 use slam_core::StageKind;
 use slam_core::params::ParamValues;
-use slam_engine::Stages;
 use slam_host::Registry;
 use slam_pipeline::{PluginCatalog, ResolvedPipeline, ResolvedStage};
 
@@ -90,15 +89,7 @@ fn run_on(
     seed: u64,
     threads: usize,
 ) -> PipelineOutcome {
-    let built = registry.build(pipeline, seed).map_err(|e| e.to_string());
-    let names = StageKind::ALL.map(|k| pipeline.stage(k).plugin.clone());
-    let assembled = built
-        .and_then(|s| Stages::assemble(s, names).map_err(|e| e.to_string()))
-        .and_then(|mut s| {
-            s.apply_scan_matcher_keys(&pipeline.stage(StageKind::ScanMatcher).host)?;
-            Ok(s)
-        });
-    let mut stages = match assembled {
+    let mut stages = match slam_host::build_stages(pipeline, registry, seed) {
         Ok(s) => s,
         Err(e) => return PipelineOutcome::Failed(e),
     };
