@@ -98,33 +98,314 @@ fn in_tile(ix: i32, iy: i32) -> usize {
     ((iy & TILE_MASK) * TILE_SIDE + (ix & TILE_MASK)) as usize
 }
 
-/// A read-only pointer to a tile's cells (`layers · 1024` values), or null for a tile that
-/// was never written: its cells read as the layer defaults.
-#[repr(transparent)]
-#[derive(StableAbi, Clone, Copy, Debug)]
-pub struct TilePtr(pub *const f32);
+/// Why [`GridView::new`] or [`GridViewMut::new`] refused the parts it was given.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct GridViewError(pub String);
 
-/// A writable pointer to a tile, or null for a tile this view may not write.
+impl std::fmt::Display for GridViewError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for GridViewError {}
+
+/// Checks what a view's reads rely on besides its tile pointers: at least one layer, one
+/// default per layer, one table slot per tile of the geometry, a usable resolution, and
+/// cell bounds that fit `i32`.
+fn check_parts(
+    geometry: &GridGeometry,
+    layers: usize,
+    defaults: usize,
+    slots: usize,
+) -> Result<(), GridViewError> {
+    let bad = |m: String| Err(GridViewError(m));
+    if layers == 0 || layers > u32::MAX as usize / TILE_CELLS {
+        return bad(format!(
+            "a grid view needs at least one layer (the occupancy) and at most {}; got {layers}",
+            u32::MAX as usize / TILE_CELLS
+        ));
+    }
+    if defaults != layers {
+        return bad(format!(
+            "a {layers}-layer grid view needs one default per layer; got {defaults}"
+        ));
+    }
+    let want = (geometry.tiles_w as usize).checked_mul(geometry.tiles_h as usize);
+    if want != Some(slots) {
+        return bad(format!(
+            "a table of {} × {} tiles has {} slots; got {slots}",
+            geometry.tiles_w,
+            geometry.tiles_h,
+            geometry.tiles_w as u64 * geometry.tiles_h as u64
+        ));
+    }
+    if !(geometry.resolution.is_finite() && geometry.resolution > 0.0) {
+        return bad(format!(
+            "a grid's resolution must be a positive number of metres per cell; got {}",
+            geometry.resolution
+        ));
+    }
+    let side = TILE_SIDE as i64;
+    let x = (
+        geometry.tile_x0 as i64,
+        geometry.tile_x0 as i64 + geometry.tiles_w as i64,
+    );
+    let y = (
+        geometry.tile_y0 as i64,
+        geometry.tile_y0 as i64 + geometry.tiles_h as i64,
+    );
+    let fits = |(lo, hi): (i64, i64)| lo * side >= i32::MIN as i64 && hi * side <= i32::MAX as i64;
+    if !(fits(x) && fits(y)) {
+        return bad(format!(
+            "a table of tiles from ({}, {}) spanning {} × {} has cell indices beyond i32",
+            geometry.tile_x0, geometry.tile_y0, geometry.tiles_w, geometry.tiles_h
+        ));
+    }
+    Ok(())
+}
+
+/// A panic for a layer a view does not have; out of line, so reads stay two loads.
+#[cold]
+#[inline(never)]
+fn no_such_layer(layer: u32, layers: u32) -> ! {
+    panic!("layer {layer} of a {layers}-layer grid view")
+}
+
+/// A read-only pointer to a tile's cells (`layers · TILE_CELLS` values of the view it sits
+/// in), or null for a tile that was never written: its cells read as the layer defaults.
+///
+/// The field is private, so safe code cannot make one: [`TiledGrid`] and the constructors of
+/// [`GridView`] do, and an unsafe caller can with [`TilePtr::from_raw`] under its stated
+/// conditions. That is what lets [`GridView::get`] read a cell with no length check.
+///
+/// ```compile_fail,E0603
+/// // Outside slam-core a tile pointer cannot be made from any pointer:
+/// let p = slam_core::grid::TilePtr(std::ptr::null());
+/// ```
 #[repr(transparent)]
 #[derive(StableAbi, Clone, Copy, Debug)]
-pub struct TilePtrMut(pub *mut f32);
+pub struct TilePtr(*const f32);
+
+impl TilePtr {
+    /// A tile that was never written.
+    pub const NULL: TilePtr = TilePtr(std::ptr::null());
+
+    /// # Safety
+    /// `ptr` is null, or points to `layers · TILE_CELLS` initialised `f32` values that nothing
+    /// writes while any view holding this pointer lives, for the `layers` of every view it is
+    /// put in (see [`GridView::from_raw_parts`]).
+    pub const unsafe fn from_raw(ptr: *const f32) -> TilePtr {
+        TilePtr(ptr)
+    }
+
+    #[inline]
+    pub fn is_null(self) -> bool {
+        self.0.is_null()
+    }
+
+    #[inline]
+    pub fn as_ptr(self) -> *const f32 {
+        self.0
+    }
+}
+
+/// A writable pointer to a tile, or null for a tile this view may not write. Like
+/// [`TilePtr`], only the grid code and unsafe callers ([`TilePtrMut::from_raw`]) make one.
+///
+/// ```compile_fail,E0603
+/// let p = slam_core::grid::TilePtrMut(std::ptr::null_mut());
+/// ```
+#[repr(transparent)]
+#[derive(StableAbi, Clone, Copy, Debug)]
+pub struct TilePtrMut(*mut f32);
+
+impl TilePtrMut {
+    /// A tile the view may not write.
+    pub const NULL: TilePtrMut = TilePtrMut(std::ptr::null_mut());
+
+    /// # Safety
+    /// `ptr` is null, or points to `layers · TILE_CELLS` initialised `f32` values that only
+    /// the one view holding this pointer reads or writes while it lives, for the `layers` of
+    /// that view (see [`GridViewMut::from_raw_parts`]).
+    pub const unsafe fn from_raw(ptr: *mut f32) -> TilePtrMut {
+        TilePtrMut(ptr)
+    }
+
+    #[inline]
+    pub fn is_null(self) -> bool {
+        self.0.is_null()
+    }
+
+    #[inline]
+    pub fn as_ptr(self) -> *mut f32 {
+        self.0
+    }
+}
 
 /// A read-only view of a grid, valid while the grid is borrowed.
+///
+/// Its fields are private: a view comes from [`TiledGrid::view`], from the checked
+/// [`GridView::new`], or from the unsafe [`GridView::from_raw_parts`], so every view's
+/// tile pointers hold what its `get` reads.
+///
+/// ```compile_fail,E0451
+/// use abi_stable::std_types::RSlice;
+/// use slam_core::grid::{GridGeometry, GridView};
+/// let geometry = GridGeometry { resolution: 0.05, tile_x0: 0, tile_y0: 0, tiles_w: 0, tiles_h: 0 };
+/// // Private fields: a view cannot be put together from arbitrary parts.
+/// let v = GridView { geometry, layers: 3, defaults: RSlice::from_slice(&[0.5]), tiles: RSlice::from_slice(&[]) };
+/// ```
+///
+/// The checked constructor refuses parts that do not fit together:
+///
+/// ```
+/// use slam_core::grid::{GridGeometry, GridView, TILE_CELLS};
+/// let geometry = GridGeometry { resolution: 0.05, tile_x0: 0, tile_y0: 0, tiles_w: 1, tiles_h: 1 };
+/// let cells = vec![0.25f32; TILE_CELLS];
+/// let mut table = Vec::new();
+/// let v = GridView::new(geometry, &[0.5], &[Some(&cells[..])], &mut table).unwrap();
+/// assert_eq!(v.get(0, 3, 4), 0.25);
+/// let mut table = Vec::new();
+/// assert!(GridView::new(geometry, &[0.5, 0.0], &[Some(&cells[..])], &mut table).is_err());
+/// ```
 #[repr(C)]
 #[derive(StableAbi, Clone, Copy, Debug)]
 pub struct GridView<'a> {
-    pub geometry: GridGeometry,
-    pub layers: u32,
+    geometry: GridGeometry,
+    layers: u32,
     /// One value per layer: what cells of never-written tiles hold.
-    pub defaults: RSlice<'a, f32>,
-    pub tiles: RSlice<'a, TilePtr>,
+    defaults: RSlice<'a, f32>,
+    tiles: RSlice<'a, TilePtr>,
 }
 
 // SAFETY: a view only reads memory that its borrow keeps alive and unchanged.
 unsafe impl Send for GridView<'_> {}
 unsafe impl Sync for GridView<'_> {}
 
-impl GridView<'_> {
+impl<'a> GridView<'a> {
+    /// A view of tiles the caller holds: `tiles[slot]` is the tile at
+    /// `(tile_x0 + slot % tiles_w, tile_y0 + slot / tiles_w)`, `None` for one never written,
+    /// each `defaults.len() · TILE_CELLS` values, cell-major (a cell's layers are
+    /// contiguous). `table` receives the tile pointers the view reads through. Refuses
+    /// parts that do not fit together (a wrong tile count or length, no layer, a resolution
+    /// that is not a positive number).
+    pub fn new(
+        geometry: GridGeometry,
+        defaults: &'a [f32],
+        tiles: &[Option<&'a [f32]>],
+        table: &'a mut Vec<TilePtr>,
+    ) -> Result<GridView<'a>, GridViewError> {
+        let layers = defaults.len();
+        check_parts(&geometry, layers, defaults.len(), tiles.len())?;
+        if let Some((slot, t)) = tiles
+            .iter()
+            .enumerate()
+            .find_map(|(s, t)| t.filter(|t| t.len() != layers * TILE_CELLS).map(|t| (s, t)))
+        {
+            return Err(GridViewError(format!(
+                "tile {slot} holds {} values; a {layers}-layer view needs {} per tile",
+                t.len(),
+                layers * TILE_CELLS
+            )));
+        }
+        table.clear();
+        table.extend(
+            tiles
+                .iter()
+                .map(|t| t.map_or(TilePtr::NULL, |t| TilePtr(t.as_ptr()))),
+        );
+        let table: &'a [TilePtr] = table;
+        Ok(GridView {
+            geometry,
+            layers: layers as u32,
+            defaults: RSlice::from_slice(defaults),
+            tiles: RSlice::from_slice(table),
+        })
+    }
+
+    /// A view over a tile-pointer table kept by the caller (as [`TiledGrid`] keeps its own),
+    /// with the checks of [`GridView::new`] on everything but the pointers.
+    ///
+    /// # Safety
+    /// Every non-null pointer of `tiles` points to `layers · TILE_CELLS` initialised `f32`
+    /// values that nothing writes for `'a`.
+    pub unsafe fn from_raw_parts(
+        geometry: GridGeometry,
+        layers: u32,
+        defaults: &'a [f32],
+        tiles: &'a [TilePtr],
+    ) -> Result<GridView<'a>, GridViewError> {
+        check_parts(&geometry, layers as usize, defaults.len(), tiles.len())?;
+        Ok(GridView {
+            geometry,
+            layers,
+            defaults: RSlice::from_slice(defaults),
+            tiles: RSlice::from_slice(tiles),
+        })
+    }
+
+    #[inline]
+    pub fn geometry(&self) -> GridGeometry {
+        self.geometry
+    }
+
+    /// Values per cell (at least 1: the occupancy).
+    #[inline]
+    pub fn layers(&self) -> u32 {
+        self.layers
+    }
+
+    /// One value per layer: what cells of never-written tiles hold.
+    #[inline]
+    pub fn defaults(&self) -> &'a [f32] {
+        self.defaults.as_slice()
+    }
+
+    /// The tile table, row-major from (`tile_x0`, `tile_y0`).
+    #[inline]
+    pub fn tiles(&self) -> &'a [TilePtr] {
+        self.tiles.as_slice()
+    }
+
+    /// The cells of the tile at `key` (`layers · TILE_CELLS` values, cell-major; cell
+    /// (ix, iy) of the tile at `((iy mod 32) · 32 + ix mod 32) · layers`), or None where the
+    /// tile was never written or lies outside the table.
+    #[inline]
+    pub fn tile(&self, key: TileKey) -> Option<&'a [f32]> {
+        let g = &self.geometry;
+        let (tx, ty) = (
+            key.tx as i64 - g.tile_x0 as i64,
+            key.ty as i64 - g.tile_y0 as i64,
+        );
+        if tx < 0 || ty < 0 || tx >= g.tiles_w as i64 || ty >= g.tiles_h as i64 {
+            return None;
+        }
+        self.slot_cells(ty as usize * g.tiles_w as usize + tx as usize)
+    }
+
+    /// The written tiles with their keys, in table order.
+    pub fn written_tiles(&self) -> impl Iterator<Item = (TileKey, &'a [f32])> + 'a {
+        let (g, view) = (self.geometry, *self);
+        (0..self.tiles.len()).filter_map(move |slot| {
+            let cells = view.slot_cells(slot)?;
+            let key = TileKey {
+                tx: g.tile_x0 + (slot % g.tiles_w as usize) as i32,
+                ty: g.tile_y0 + (slot / g.tiles_w as usize) as i32,
+            };
+            Some((key, cells))
+        })
+    }
+
+    #[inline]
+    fn slot_cells(&self, slot: usize) -> Option<&'a [f32]> {
+        let p = self.tiles.as_slice()[slot].0;
+        // SAFETY: a non-null tile of a view holds layers·TILE_CELLS values for 'a (the
+        // view's constructors and `TilePtr::from_raw` require it).
+        (!p.is_null())
+            .then(|| unsafe { std::slice::from_raw_parts(p, self.layers as usize * TILE_CELLS) })
+    }
+
     #[inline]
     pub fn resolution(&self) -> f64 {
         self.geometry.resolution
@@ -135,14 +416,18 @@ impl GridView<'_> {
         self.geometry.world_to_cell(x, y)
     }
 
-    /// Value of `layer` at cell (ix, iy); the layer default outside written tiles.
+    /// Value of `layer` at cell (ix, iy); the layer default outside written tiles. Panics
+    /// for a layer the view does not have.
     #[inline]
     pub fn get(&self, layer: u32, ix: i32, iy: i32) -> f32 {
-        debug_assert!(layer < self.layers);
+        if layer >= self.layers {
+            no_such_layer(layer, self.layers);
+        }
         if let Some(slot) = self.geometry.tile_slot(ix, iy) {
             let p = self.tiles.as_slice()[slot].0;
             if !p.is_null() {
-                // SAFETY: a non-null tile holds layers·TILE_CELLS values.
+                // SAFETY: a non-null tile holds layers·TILE_CELLS values, and
+                // layer < layers.
                 return unsafe { *p.add(in_tile(ix, iy) * self.layers as usize + layer as usize) };
             }
         }
@@ -151,7 +436,7 @@ impl GridView<'_> {
 
     /// All layers of a cell, or None where the tile was never written.
     #[inline]
-    pub fn cell(&self, ix: i32, iy: i32) -> Option<&[f32]> {
+    pub fn cell(&self, ix: i32, iy: i32) -> Option<&'a [f32]> {
         let slot = self.geometry.tile_slot(ix, iy)?;
         let p = self.tiles.as_slice()[slot].0;
         if p.is_null() {
@@ -216,20 +501,103 @@ impl GridView<'_> {
 }
 
 /// A writable view of the tiles a scan may touch. Other tiles are not writable through it
-/// (they may be shared with other hypotheses).
+/// (they may be shared with other hypotheses). Its fields are private, as [`GridView`]'s:
+/// it comes from [`TiledGrid::view_mut`], [`GridViewMut::new`] or the unsafe
+/// [`GridViewMut::from_raw_parts`].
+///
+/// ```compile_fail,E0451
+/// use abi_stable::std_types::RSlice;
+/// use slam_core::grid::{GridGeometry, GridViewMut};
+/// let geometry = GridGeometry { resolution: 0.05, tile_x0: 0, tile_y0: 0, tiles_w: 0, tiles_h: 0 };
+/// let v = GridViewMut { geometry, layers: 3, defaults: RSlice::from_slice(&[0.5]), tiles: RSlice::from_slice(&[]) };
+/// ```
 #[repr(C)]
 #[derive(StableAbi, Debug)]
 pub struct GridViewMut<'a> {
-    pub geometry: GridGeometry,
-    pub layers: u32,
-    pub defaults: RSlice<'a, f32>,
-    pub tiles: RSlice<'a, TilePtrMut>,
+    geometry: GridGeometry,
+    layers: u32,
+    defaults: RSlice<'a, f32>,
+    tiles: RSlice<'a, TilePtrMut>,
 }
 
 // SAFETY: the view is the only writer of its tiles while it lives (see `TiledGrid::view_mut`).
 unsafe impl Send for GridViewMut<'_> {}
 
-impl GridViewMut<'_> {
+impl<'a> GridViewMut<'a> {
+    /// A writable view of tiles the caller holds, laid out as for [`GridView::new`]; `None`
+    /// for a tile the view may not write. `table` receives the tile pointers. Refuses parts
+    /// that do not fit together.
+    pub fn new(
+        geometry: GridGeometry,
+        defaults: &'a [f32],
+        tiles: Vec<Option<&'a mut [f32]>>,
+        table: &'a mut Vec<TilePtrMut>,
+    ) -> Result<GridViewMut<'a>, GridViewError> {
+        let layers = defaults.len();
+        check_parts(&geometry, layers, defaults.len(), tiles.len())?;
+        if let Some((slot, n)) = tiles.iter().enumerate().find_map(|(s, t)| {
+            t.as_ref()
+                .filter(|t| t.len() != layers * TILE_CELLS)
+                .map(|t| (s, t.len()))
+        }) {
+            return Err(GridViewError(format!(
+                "tile {slot} holds {n} values; a {layers}-layer view needs {} per tile",
+                layers * TILE_CELLS
+            )));
+        }
+        table.clear();
+        table.extend(
+            tiles
+                .into_iter()
+                .map(|t| t.map_or(TilePtrMut::NULL, |t| TilePtrMut(t.as_mut_ptr()))),
+        );
+        let table: &'a [TilePtrMut] = table;
+        Ok(GridViewMut {
+            geometry,
+            layers: layers as u32,
+            defaults: RSlice::from_slice(defaults),
+            tiles: RSlice::from_slice(table),
+        })
+    }
+
+    /// A writable view over a tile-pointer table kept by the caller, with the checks of
+    /// [`GridViewMut::new`] on everything but the pointers.
+    ///
+    /// # Safety
+    /// Every non-null pointer of `tiles` points to `layers · TILE_CELLS` initialised `f32`
+    /// values that nothing else reads or writes for `'a`, and no two are the same.
+    pub unsafe fn from_raw_parts(
+        geometry: GridGeometry,
+        layers: u32,
+        defaults: &'a [f32],
+        tiles: &'a [TilePtrMut],
+    ) -> Result<GridViewMut<'a>, GridViewError> {
+        check_parts(&geometry, layers as usize, defaults.len(), tiles.len())?;
+        Ok(GridViewMut {
+            geometry,
+            layers,
+            defaults: RSlice::from_slice(defaults),
+            tiles: RSlice::from_slice(tiles),
+        })
+    }
+
+    #[inline]
+    pub fn geometry(&self) -> GridGeometry {
+        self.geometry
+    }
+
+    /// Values per cell (at least 1: the occupancy).
+    #[inline]
+    pub fn layers(&self) -> u32 {
+        self.layers
+    }
+
+    /// One value per layer: what cells of never-written tiles hold.
+    #[inline]
+    pub fn defaults(&self) -> &'a [f32] {
+        self.defaults.as_slice()
+    }
+
     #[inline]
     pub fn resolution(&self) -> f64 {
         self.geometry.resolution
@@ -253,13 +621,17 @@ impl GridViewMut<'_> {
         Some(unsafe { std::slice::from_raw_parts_mut(p.add(in_tile(ix, iy) * n), n) })
     }
 
-    /// Reads a cell (writable or not, tiles outside the footprint read as defaults).
+    /// Reads a cell (writable or not, tiles outside the footprint read as defaults). Panics
+    /// for a layer the view does not have.
     #[inline]
     pub fn get(&self, layer: u32, ix: i32, iy: i32) -> f32 {
+        if layer >= self.layers {
+            no_such_layer(layer, self.layers);
+        }
         if let Some(slot) = self.geometry.tile_slot(ix, iy) {
             let p = self.tiles.as_slice()[slot].0;
             if !p.is_null() {
-                // SAFETY: as in `cell_mut`.
+                // SAFETY: as in `cell_mut`, and layer < layers.
                 return unsafe { *p.add(in_tile(ix, iy) * self.layers as usize + layer as usize) };
             }
         }
@@ -782,6 +1154,128 @@ mod tests {
         assert_eq!(v.get(0, 0, 0), 0.5);
         assert_eq!(v.get(1, 10_000, -10_000), 0.0);
         assert_eq!(g.allocated_tiles(), 2);
+    }
+
+    fn geometry(tiles_w: u32, tiles_h: u32) -> GridGeometry {
+        GridGeometry {
+            resolution: 0.05,
+            tile_x0: -1,
+            tile_y0: 0,
+            tiles_w,
+            tiles_h,
+        }
+    }
+
+    #[test]
+    fn a_view_of_caller_held_tiles_reads_what_they_hold() {
+        let mut a = vec![0.5f32; 2 * TILE_CELLS];
+        // Cell (-32 + 3, 4) of tile (-1, 0), layer 1.
+        a[(4 * TILE_SIDE as usize + 3) * 2 + 1] = 7.0;
+        let mut table = Vec::new();
+        let v = GridView::new(
+            geometry(2, 1),
+            &[0.5, 0.0],
+            &[Some(&a[..]), None],
+            &mut table,
+        )
+        .unwrap();
+        assert_eq!(v.get(1, -29, 4), 7.0);
+        assert_eq!(v.get(1, 5, 5), 0.0, "an unwritten tile reads the defaults");
+        assert_eq!(v.get(0, 1000, 5), 0.5, "outside the table too");
+        assert_eq!(v.cell(-29, 4), Some(&[0.5, 7.0][..]));
+        assert_eq!(
+            v.tile(TileKey { tx: -1, ty: 0 }).map(<[f32]>::len),
+            Some(2 * TILE_CELLS)
+        );
+        assert!(v.tile(TileKey { tx: 0, ty: 0 }).is_none());
+        let keys: Vec<TileKey> = v.written_tiles().map(|(k, _)| k).collect();
+        assert_eq!(keys, [TileKey { tx: -1, ty: 0 }]);
+
+        let mut b = vec![0.5f32; TILE_CELLS];
+        let mut table = Vec::new();
+        let mut w = GridViewMut::new(
+            geometry(2, 1),
+            &[0.5],
+            vec![None, Some(&mut b[..])],
+            &mut table,
+        )
+        .unwrap();
+        assert!(w.cell_mut(-29, 4).is_none(), "not writable");
+        w.cell_mut(3, 4).unwrap()[0] = 0.9;
+        assert_eq!(w.get(0, 3, 4), 0.9);
+        assert_eq!(b[4 * TILE_SIDE as usize + 3], 0.9);
+    }
+
+    #[test]
+    fn the_checked_constructors_refuse_parts_that_do_not_fit_together() {
+        let one = vec![0.5f32; TILE_CELLS];
+        let two = vec![0.5f32; 2 * TILE_CELLS];
+        let refused = |g: GridGeometry, defaults: &[f32], tiles: &[Option<&[f32]>]| {
+            let mut table = Vec::new();
+            GridView::new(g, defaults, tiles, &mut table)
+                .map(|_| ())
+                .unwrap_err()
+                .to_string()
+        };
+        // A tile shorter than the view's layers need: reads of layer 1 would leave it.
+        let e = refused(geometry(1, 1), &[0.5, 0.0], &[Some(&one[..])]);
+        assert!(
+            e.contains("tile 0 holds 1024 values") && e.contains("2048"),
+            "{e}"
+        );
+        // A longer one is refused too: its cells would be read at the wrong places.
+        let e = refused(geometry(1, 1), &[0.5], &[Some(&two[..])]);
+        assert!(e.contains("tile 0 holds 2048"), "{e}");
+        // A table with fewer (or more) slots than the geometry's tiles.
+        let e = refused(geometry(2, 2), &[0.5], &[Some(&one[..])]);
+        assert!(e.contains("2 × 2 tiles has 4 slots; got 1"), "{e}");
+        let e = refused(geometry(0, 0), &[0.5], &[None]);
+        assert!(e.contains("got 1"), "{e}");
+        // No layer at all.
+        let e = refused(geometry(1, 1), &[], &[None]);
+        assert!(e.contains("at least one layer"), "{e}");
+        // A resolution reads cannot be placed with.
+        for r in [0.0, -0.05, f64::NAN, f64::INFINITY] {
+            let g = GridGeometry {
+                resolution: r,
+                ..geometry(1, 1)
+            };
+            let e = refused(g, &[0.5], &[None]);
+            assert!(e.contains("resolution"), "{r}: {e}");
+        }
+        // A table whose cell indices leave i32.
+        let g = GridGeometry {
+            tile_x0: i32::MAX - 1,
+            ..geometry(1, 1)
+        };
+        assert!(refused(g, &[0.5], &[None]).contains("beyond i32"));
+        // The unsafe constructor still checks what it can: one default per layer.
+        let ptrs = [TilePtr::NULL];
+        // SAFETY: the only tile pointer is null.
+        let e = unsafe { GridView::from_raw_parts(geometry(1, 1), 2, &[0.5], &ptrs) }
+            .map(|_| ())
+            .unwrap_err();
+        assert!(e.0.contains("one default per layer; got 1"), "{e}");
+        let mut short = vec![0.5f32; TILE_CELLS];
+        let mut table = Vec::new();
+        let e = GridViewMut::new(
+            geometry(1, 1),
+            &[0.5, 0.0],
+            vec![Some(&mut short[..])],
+            &mut table,
+        )
+        .map(|_| ())
+        .unwrap_err();
+        assert!(e.0.contains("tile 0 holds 1024 values"), "{e}");
+    }
+
+    #[test]
+    #[should_panic(expected = "layer 2 of a 2-layer grid view")]
+    fn reading_a_layer_the_view_does_not_have_panics() {
+        let mut g = TiledGrid::new(0.05, vec![0.5, 0.0]);
+        g.view_mut(&[TileKey { tx: 0, ty: 0 }]);
+        // The last cell of the tile: layer 2 would be past the tile's end.
+        g.view().get(2, TILE_SIDE - 1, TILE_SIDE - 1);
     }
 
     #[test]

@@ -193,11 +193,11 @@ impl CellModel for HitMean {
         pose: &Pose2,
         _quality: f32,
     ) -> Result<()> {
-        if grid.layers as usize != LAYERS {
+        if grid.layers() as usize != LAYERS {
             return Err(SlamError::new(format!(
                 "hit_mean needs a grid of its {LAYERS} layers ({}), this one has {}",
                 LAYER_NAMES.join(", "),
-                grid.layers
+                grid.layers()
             )));
         }
         if !pose.is_finite() {

@@ -243,7 +243,7 @@ impl CellModel for ProbabilityOdds {
         pose: &Pose2,
         _quality: f32,
     ) -> Result<()> {
-        if grid.layers < 1 {
+        if grid.layers() < 1 {
             return Err(SlamError::new("probability_odds needs an occupancy layer"));
         }
         if !pose.is_finite() {

@@ -285,7 +285,7 @@ impl CellModel for TinySlamBlend {
         pose: &Pose2,
         quality: f32,
     ) -> Result<()> {
-        if grid.layers < 1 {
+        if grid.layers() < 1 {
             return Err(SlamError::new("tinyslam_blend needs an occupancy layer"));
         }
         if !pose.is_finite() {
@@ -409,10 +409,10 @@ impl CellModel for MeanProbability {
         pose: &Pose2,
         quality: f32,
     ) -> Result<()> {
-        if grid.layers < 2 {
+        if grid.layers() < 2 {
             return Err(SlamError::new(format!(
                 "mean_probability needs the layers occupancy and weight_sum, the grid has {}",
-                grid.layers
+                grid.layers()
             )));
         }
         if !pose.is_finite() {

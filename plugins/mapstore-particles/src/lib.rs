@@ -189,9 +189,9 @@ impl ParticleStore {
         let mut total = 0;
         for p in &self.particles {
             let v = p.grid.view();
-            for t in v.tiles.as_slice() {
-                if !t.0.is_null() {
-                    distinct.push(t.0);
+            for t in v.tiles() {
+                if !t.is_null() {
+                    distinct.push(t.as_ptr());
                     total += 1;
                 }
             }

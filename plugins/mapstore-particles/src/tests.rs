@@ -214,7 +214,7 @@ fn wrong_counts_are_errors() {
     assert!(s.insertion_targets(&[vec![]]).is_err());
     let mut fresh = ParticleStore::new(ParticlesParams::default(), 0);
     assert!(fresh.update(&step(0), &updates(&[0.0])).is_err());
-    assert_eq!(fresh.output_grid(0).layers, 1);
+    assert_eq!(fresh.output_grid(0).layers(), 1);
 }
 
 #[test]

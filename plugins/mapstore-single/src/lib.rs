@@ -262,7 +262,7 @@ mod tests {
             assert_eq!(targets.len(), 1);
             let t = &mut targets[0];
             assert_eq!((t.hypothesis, t.pose, t.quality), (0, p0, 0.6));
-            assert_eq!(t.grid.layers, 2);
+            assert_eq!(t.grid.layers(), 2);
             t.grid.cell_mut(3, 40).unwrap()[0] = 0.9;
         }
         let g = s.matching_grid(0).expect("matchable after insertion");
@@ -339,7 +339,7 @@ mod tests {
         assert!(s.matching_grid(0).is_none());
         assert!(s.trajectory(0).is_empty());
         let g = s.output_grid(0);
-        assert_eq!((g.layers, g.get(0, 1, 1), g.resolution()), (1, 0.25, 0.1));
+        assert_eq!((g.layers(), g.get(0, 1, 1), g.resolution()), (1, 0.25, 0.1));
     }
 
     #[test]

@@ -356,17 +356,12 @@ impl SubmapGraphStore {
     fn node_points(&self, grid: &TiledGrid, local: &Pose2) -> Vec<Point> {
         use slam_core::grid::TILE_SIDE;
         let v = grid.view();
-        let default = v.defaults.as_slice()[0];
-        let g = v.geometry;
+        let default = v.defaults()[0];
+        let g = v.geometry();
         let inv = local.inverse();
         let mut pts = Vec::new();
         // Only the written tiles: the footprint is far larger than the hits.
-        for (slot, t) in v.tiles.as_slice().iter().enumerate() {
-            if t.0.is_null() {
-                continue;
-            }
-            let tx = g.tile_x0 + (slot % g.tiles_w as usize) as i32;
-            let ty = g.tile_y0 + (slot / g.tiles_w as usize) as i32;
+        for (TileKey { tx, ty }, _) in v.written_tiles() {
             for iy in ty * TILE_SIDE..(ty + 1) * TILE_SIDE {
                 for ix in tx * TILE_SIDE..(tx + 1) * TILE_SIDE {
                     if v.occupancy(ix, iy) > default {

@@ -30,7 +30,7 @@ of the two climbs is the result. A climb that ends above the fraction is returne
 and declares them in `required_layers` so a pipeline with another cell model is refused.
 */
 
-use slam_core::grid::{GridView, TILE_SHIFT, TILE_SIDE};
+use slam_core::grid::{GridView, TILE_SHIFT, TILE_SIDE, TileKey};
 use slam_core::stages::{MatchContext, MatchResult, ScanMatcher};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory, normalize_angle};
 
@@ -97,40 +97,29 @@ fn floor_i32(x: f64) -> i32 {
 struct Cells<'a> {
     map: &'a GridView<'a>,
     layers: usize,
-    cached: std::cell::Cell<(i32, i32, *const f32)>,
+    cached: std::cell::Cell<(i32, i32, Option<&'a [f32]>)>,
 }
 
 impl<'a> Cells<'a> {
     fn new(map: &'a GridView<'a>) -> Self {
         Cells {
             map,
-            layers: map.layers as usize,
-            cached: std::cell::Cell::new((i32::MIN, i32::MIN, std::ptr::null())),
+            layers: map.layers() as usize,
+            cached: std::cell::Cell::new((i32::MIN, i32::MIN, None)),
         }
     }
 
     #[inline(always)]
     fn get(&self, ix: i32, iy: i32) -> Option<&'a [f32]> {
         let (tx, ty) = (ix >> TILE_SHIFT, iy >> TILE_SHIFT);
-        let (ctx, cty, mut ptr) = self.cached.get();
+        let (ctx, cty, mut tile) = self.cached.get();
         if (tx, ty) != (ctx, cty) {
-            let g = &self.map.geometry;
-            let (sx, sy) = (tx - g.tile_x0, ty - g.tile_y0);
-            ptr = if sx < 0 || sy < 0 || sx as u32 >= g.tiles_w || sy as u32 >= g.tiles_h {
-                std::ptr::null()
-            } else {
-                self.map.tiles.as_slice()[sy as usize * g.tiles_w as usize + sx as usize].0
-            };
-            self.cached.set((tx, ty, ptr));
-        }
-        if ptr.is_null() {
-            return None;
+            tile = self.map.tile(TileKey { tx, ty });
+            self.cached.set((tx, ty, tile));
         }
         let mask = TILE_SIDE - 1;
         let at = ((iy & mask) * TILE_SIDE + (ix & mask)) as usize * self.layers;
-        // SAFETY: a non-null tile of the view holds layers · TILE_CELLS values, and the view
-        // borrows the grid for 'a.
-        Some(unsafe { std::slice::from_raw_parts(ptr.add(at), self.layers) })
+        tile.map(|t| &t[at..at + self.layers])
     }
 }
 
@@ -350,10 +339,10 @@ impl ScanMatcher for HillClimbMatcher {
         guess: &Pose2,
         _ctx: &MatchContext,
     ) -> Result<MatchResult> {
-        if map.layers != LAYERS {
+        if map.layers() != LAYERS {
             return Err(SlamError::new(format!(
                 "gmapping_hill_climb reads the {LAYERS} layers of the hit_mean cell model, the grid has {}",
-                map.layers
+                map.layers()
             )));
         }
         if !guess.is_finite() {

@@ -2,7 +2,7 @@
 //! probability: what the correlative matchers score against, one load per point and offset
 //! instead of a tile lookup (Cartographer's probability grids are dense arrays too).
 
-use slam_core::grid::{GridView, TILE_SHIFT, TILE_SIDE};
+use slam_core::grid::{GridView, TILE_SHIFT, TILE_SIDE, TileKey};
 
 /// `x.floor() as i32` without the libm call (exact for |x| < 2³¹).
 #[inline]
@@ -33,24 +33,16 @@ impl DenseWindow {
     pub fn new(grid: &GridView<'_>, unknown: f32, x0: i32, y0: i32, x1: i32, y1: i32) -> Self {
         let (w, h) = ((x1 - x0).max(0) as usize, (y1 - y0).max(0) as usize);
         let mut cells = vec![unknown; w * h + PADDING];
-        let g = grid.geometry;
-        let layers = grid.layers as usize;
-        let default = grid.defaults.as_slice()[0];
-        let tiles = grid.tiles.as_slice();
+        let g = grid.geometry();
+        let layers = grid.layers() as usize;
+        let default = grid.defaults()[0];
         if w > 0 && h > 0 {
             let (tx0, ty0) = (x0 >> TILE_SHIFT, y0 >> TILE_SHIFT);
             let (tx1, ty1) = ((x1 - 1) >> TILE_SHIFT, (y1 - 1) >> TILE_SHIFT);
             for ty in ty0.max(g.tile_y0)..=ty1.min(g.tile_y0 + g.tiles_h as i32 - 1) {
                 for tx in tx0.max(g.tile_x0)..=tx1.min(g.tile_x0 + g.tiles_w as i32 - 1) {
-                    let slot =
-                        (ty - g.tile_y0) as usize * g.tiles_w as usize + (tx - g.tile_x0) as usize;
-                    let p = tiles[slot].0;
-                    if p.is_null() {
+                    let Some(tile) = grid.tile(TileKey { tx, ty }) else {
                         continue;
-                    }
-                    // SAFETY: a non-null tile holds layers · TILE_CELLS values.
-                    let tile = unsafe {
-                        std::slice::from_raw_parts(p, layers * slam_core::grid::TILE_CELLS)
                     };
                     let (cx0, cy0) = (tx * TILE_SIDE, ty * TILE_SIDE);
                     let (lx0, lx1) = (cx0.max(x0), (cx0 + TILE_SIDE).min(x1));

@@ -13,11 +13,7 @@ use crate::filter::Point;
 #[inline]
 pub fn probability(grid: &GridView<'_>, unknown: f32, ix: i32, iy: i32) -> f32 {
     let v = grid.get(0, ix, iy);
-    if v == grid.defaults.as_slice()[0] {
-        unknown
-    } else {
-        v
-    }
+    if v == grid.defaults()[0] { unknown } else { v }
 }
 
 /// Catmull-Rom cubic through p0..p3 at −1, 0, 1, 2 (Ceres' `CubicHermiteSpline`): value and
