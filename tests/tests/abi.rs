@@ -4,7 +4,8 @@
 use slam_host::{PluginOrigin, Registry};
 use slam_pipeline::{PipelineDoc, resolve};
 use slam_tests::{
-    build, build_cdylib, build_fixture_cdylib, pipeline, repo_root, same_bits, simulate,
+    build, build_against_core_variant, build_cdylib, build_fixture_cdylib, pipeline, repo_root,
+    same_bits, simulate,
 };
 
 fn example_library() -> std::path::PathBuf {
@@ -168,6 +169,12 @@ fn a_library_built_against_another_abi_is_refused_in_one_line() {
         e.contains("incompatible") || e.contains("rebuild"),
         "says why: {e}"
     );
+    assert!(
+        e.contains(
+            "`SlamPluginLib`: another field: this host has `contract`, the library `plugins`"
+        ),
+        "names the type and field without --verbose: {e}"
+    );
     let verbose = registry
         .load_library(&lib, true)
         .expect_err("still refused")
@@ -175,6 +182,89 @@ fn a_library_built_against_another_abi_is_refused_in_one_line() {
     assert!(
         verbose.lines().count() > 10,
         "--verbose shows the layout report"
+    );
+}
+
+/// A library whose only difference is a semantic one: its slam-core has 16×16-cell tiles.
+/// Every type has the host's layout, so abi_stable accepts it; without the contract
+/// fingerprint it would load and read the wrong cell of every grid (simulator ATE 1.13 m
+/// instead of 0.025 m).
+#[test]
+fn a_library_built_against_another_tile_size_is_refused_in_one_line() {
+    let lib = build_against_core_variant("tile-shift-4", |path, text| {
+        if path != "src/grid.rs" {
+            return text;
+        }
+        let from = "pub const TILE_SHIFT: u32 = 5;";
+        assert!(text.contains(from), "grid.rs no longer says `{from}`");
+        text.replace(from, "pub const TILE_SHIFT: u32 = 4;")
+    });
+    let mut registry = Registry::with_builtins();
+    let e = registry
+        .load_library(&lib, false)
+        .expect_err("a library with other tiles is refused")
+        .to_string();
+    assert!(!e.contains('\n'), "one line: {e}");
+    assert!(
+        e.contains(&lib.display().to_string()),
+        "names the file: {e}"
+    );
+    assert!(
+        e.contains(
+            "built against slam-core with 16×16-cell tiles (TILE_SHIFT 4); this host uses 32×32-cell tiles (TILE_SHIFT 5)"
+        ) && e.ends_with("rebuild the plugin against this slam-core"),
+        "names the difference: {e}"
+    );
+    assert!(
+        registry
+            .plugins()
+            .all(|(i, _)| i.name != "core_variant_probe"),
+        "nothing of it is registered"
+    );
+}
+
+/// A library built against slam-core 0.2.0: abi_stable refuses every slam-core type in it.
+/// The line says so once and names a type, without `--verbose`.
+#[test]
+fn a_library_built_against_another_slam_core_version_is_refused_once_naming_a_type() {
+    let lib = build_against_core_variant("version-0.2", |path, text| {
+        if path != "Cargo.toml" {
+            return text;
+        }
+        let from = "\nversion.workspace = true\n";
+        assert!(
+            text.contains(from),
+            "slam-core's Cargo.toml no longer says `{from}`"
+        );
+        text.replace(from, "\nversion = \"0.2.0\"\n")
+    });
+    let mut registry = Registry::with_builtins();
+    let e = registry
+        .load_library(&lib, false)
+        .expect_err("a library of another slam-core version is refused")
+        .to_string();
+    assert!(!e.contains('\n'), "one line: {e}");
+    assert!(
+        e.contains(&lib.display().to_string()),
+        "names the file: {e}"
+    );
+    assert!(
+        e.matches("package version").count() <= 1,
+        "said once, not once per type: {e}"
+    );
+    assert!(
+        e.contains("its slam-core is version 0.2.0, this host's is 0.1.0"),
+        "names the package and both versions: {e}"
+    );
+    assert!(e.contains('`'), "names a type: {e}");
+    assert!(e.len() < 600, "a line, not a report: {e}");
+    let verbose = registry
+        .load_library(&lib, true)
+        .expect_err("still refused")
+        .to_string();
+    assert!(
+        verbose.lines().count() > 10,
+        "--verbose has the full report"
     );
 }
 

@@ -244,6 +244,8 @@ pub fn library(make: fn() -> Vec<Box<dyn PluginFactory>>) -> SlamPluginLibRef {
         std::panic::set_hook(Box::new(|_| {}));
     }
     SlamPluginLib {
+        // This library's own copy of slam-core computed it: what its code was compiled with.
+        contract: slam_core::contract::CONTRACT,
         plugins,
         create_tracker,
         create_scan_matcher,

@@ -10,7 +10,9 @@ write a cdylib crate whose whole source is `slam_abi::export_plugin!(my_crate::p
 * [`import`]: host side. Wraps mirrors back into native stages, so the engine cannot tell a
   loaded plugin from a built-in.
 * [`SlamPluginLibRef`]: the library's root module; abi_stable checks its whole type layout
-  and the crate version when the library is loaded.
+  and the crate version when the library is loaded, and the host then compares the
+  contract fingerprint it carries ([`slam_core::contract`]): the conventions compiled into
+  the plugin that no layout shows, such as the tile size.
 */
 #![allow(non_local_definitions)]
 
@@ -29,6 +31,7 @@ use abi_stable::{
     std_types::{RResult, RStr, RString, RVec},
 };
 
+use slam_core::contract::Contract;
 use traits::{CellModelBox, FusionBox, MapStoreBox, OptimizerBox, ScanMatcherBox, TrackerBox};
 
 /// The root module every plugin library exports.
@@ -37,6 +40,11 @@ use traits::{CellModelBox, FusionBox, MapStoreBox, OptimizerBox, ScanMatcherBox,
 #[sabi(kind(Prefix(prefix_ref = SlamPluginLibRef)))]
 #[sabi(missing_field(panic))]
 pub struct SlamPluginLib {
+    /// The contract fingerprint of the slam-core the library was built against
+    /// ([`slam_core::contract::CONTRACT`] as that copy computed it): the conventions its
+    /// compiled code bakes in that the layout check cannot see (tile size, layer encoding,
+    /// ...). The host refuses a library whose contract differs from its own.
+    pub contract: Contract,
     /// Descriptions of the plugins in this library.
     pub plugins: extern "C" fn() -> RVec<PluginInfoAbi>,
     /// Builds plugin `name` from parameters (a TOML table) and a seed.

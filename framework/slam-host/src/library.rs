@@ -2,9 +2,15 @@
 
 use std::path::{Path, PathBuf};
 
+use abi_stable::StableAbi;
+use abi_stable::abi_stability::abi_checking::{
+    AbiInstability, AbiInstabilityError, AbiInstabilityErrors, check_layout_compatibility,
+};
 use abi_stable::library::{LibraryError, lib_header_from_path};
 use abi_stable::std_types::RStr;
+use abi_stable::type_layout::TLFieldOrFunction;
 use slam_abi::{SlamPluginLibRef, import};
+use slam_core::contract::{CONTRACT, Contract};
 use slam_core::params::ParamValues;
 use slam_core::{PluginFactory, PluginInfo, Result, SlamError, Stage, StageKind};
 
@@ -114,6 +120,152 @@ pub(crate) fn describe_load_error(path: &Path, e: &LibraryError, verbose: bool) 
     format!("cannot load plugin library {}: {reason}", path.display())
 }
 
+/// abi_stable's layout errors in one phrase: differing package versions once per package
+/// (with how many types they affect and one of them), other differences by type and field,
+/// the first three of them.
+pub(crate) fn summarize_layout_errors(errors: &AbiInstabilityErrors) -> String {
+    // (package, host's version, library's version), types, the first type and where.
+    let mut versions: Vec<((String, String, String), usize, String)> = Vec::new();
+    let mut others: Vec<(u8, String)> = Vec::new();
+    for e in errors.errors.iter() {
+        let (ty, at) = location(errors, e);
+        for err in e.errs.iter() {
+            if let AbiInstability::PackageVersion(v) = err {
+                let package = e
+                    .stack_trace
+                    .last()
+                    .map_or(errors.interface.package(), |f| match &f.expected {
+                        TLFieldOrFunction::Field(f) => f.layout().package(),
+                        TLFieldOrFunction::Function(_) => errors.interface.package(),
+                    })
+                    .to_string();
+                let key = (package, v.expected.to_string(), v.found.to_string());
+                match versions.iter_mut().find(|(k, ..)| *k == key) {
+                    Some(g) => g.1 += 1,
+                    None => versions.push((key, 1, format!("`{ty}`{at}"))),
+                }
+                continue;
+            }
+            let line = format!("`{ty}`{at}: {}", instability(err));
+            if !others.iter().any(|(_, l)| *l == line) {
+                others.push((rank(err), line));
+            }
+        }
+    }
+    let mut parts: Vec<String> = versions
+        .into_iter()
+        .map(|((package, ours, theirs), n, ty)| {
+            format!(
+                "its {package} is version {theirs}, this host's is {ours} ({n} type{} from it, e.g. {ty})",
+                if n == 1 { "" } else { "s" }
+            )
+        })
+        .collect();
+    // What names a field or type first: sizes follow from those.
+    others.sort_by_key(|(r, _)| *r);
+    const SHOWN: usize = 3;
+    let more = others.len().saturating_sub(SHOWN);
+    parts.extend(others.into_iter().take(SHOWN).map(|(_, l)| l));
+    if more > 0 {
+        parts.push(format!(
+            "and {more} more difference{}",
+            if more == 1 { "" } else { "s" }
+        ));
+    }
+    if parts.is_empty() {
+        "layout mismatch".to_owned()
+    } else {
+        parts.join("; ")
+    }
+}
+
+/// The type an error is about and the field path that reaches it from the root module
+/// (" at `create_tracker.…`"; empty for the root module itself).
+fn location(errors: &AbiInstabilityErrors, e: &AbiInstabilityError) -> (String, String) {
+    let names: Vec<&str> = e
+        .stack_trace
+        .iter()
+        .map(|f| match &f.expected {
+            TLFieldOrFunction::Field(f) => f.name(),
+            TLFieldOrFunction::Function(f) => f.name.as_str(),
+        })
+        // The root module is reached through its prefix reference's field `0`.
+        .skip_while(|n| *n == "0")
+        .collect();
+    let ty = match e.stack_trace.last().map(|f| &f.expected) {
+        Some(TLFieldOrFunction::Field(f)) => f.layout().name().to_owned(),
+        Some(TLFieldOrFunction::Function(f)) => format!("fn {}", f.name),
+        None => errors.interface.name().to_owned(),
+    };
+    let at = if names.is_empty() {
+        String::new()
+    } else {
+        format!(" (at `{}`)", names.join("."))
+    };
+    (ty, at)
+}
+
+/// Which differences a summary shows first: those that name a field, a variant or a type.
+fn rank(err: &AbiInstability) -> u8 {
+    use AbiInstability as A;
+    match err {
+        A::UnexpectedField(_) | A::UnexpectedVariant(_) | A::Name(_) | A::Package(_) => 0,
+        A::FieldCountMismatch(_) | A::TooManyVariants(_) | A::MismatchedPrimitive(_) => 1,
+        _ => 2,
+    }
+}
+
+/// One layout difference, host's value first.
+fn instability(err: &AbiInstability) -> String {
+    use AbiInstability as A;
+    let ef = |what: &str, e: &dyn std::fmt::Display, f: &dyn std::fmt::Display| {
+        format!("{what}: this host has {e}, the library {f}")
+    };
+    match err {
+        A::Name(v) => ef("another type", &v.expected, &v.found),
+        A::Package(v) => ef("another package", &v.expected, &v.found),
+        A::Size(v) => ef("another size", &v.expected, &v.found),
+        A::Alignment(v) => ef("another alignment", &v.expected, &v.found),
+        A::FieldCountMismatch(v) => ef("another number of fields", &v.expected, &v.found),
+        A::UnexpectedField(v) => ef(
+            "another field",
+            &format!("`{}`", v.expected.name()),
+            &format!("`{}`", v.found.name()),
+        ),
+        A::FieldLifetimeMismatch(v) => ef(
+            "a field with other lifetimes",
+            &format!("`{}`", v.expected.name()),
+            &format!("`{}`", v.found.name()),
+        ),
+        A::TooManyVariants(v) => ef("another number of variants", &v.expected, &v.found),
+        A::UnexpectedVariant(v) => ef("another variant", &v.expected, &v.found),
+        A::MismatchedPrefixSize(v) => ef("another prefix length", &v.expected, &v.found),
+        A::MismatchedPrimitive(v) => ef(
+            "another primitive",
+            &format!("{:?}", v.expected),
+            &format!("{:?}", v.found),
+        ),
+        A::GenericParamCount(v) => ef(
+            "another number of generic parameters",
+            &v.expected,
+            &v.found,
+        ),
+        A::FnQualifierMismatch(v) => format!("function `{}` has other qualifiers", v.expected.name),
+        A::FnLifetimeMismatch(v) => format!("function `{}` has other lifetimes", v.expected.name),
+        A::PackageVersion(v) => ef("another package version", &v.expected, &v.found),
+        other => {
+            // The variant's name, without its (long) payload.
+            let d = format!("{other:?}");
+            let name = d
+                .split(['(', ' ', '{'])
+                .next()
+                .unwrap_or_default()
+                .to_owned();
+            format!("layout mismatch ({name})")
+        }
+    }
+}
+
 pub(crate) fn load(path: &Path, verbose: bool) -> std::result::Result<SlamPluginLibRef, String> {
     if !path.is_file() {
         return Err(format!(
@@ -122,9 +274,39 @@ pub(crate) fn load(path: &Path, verbose: bool) -> std::result::Result<SlamPlugin
         ));
     }
     let header = lib_header_from_path(path).map_err(|e| describe_load_error(path, &e, verbose))?;
-    header
+    let lib = header
         .init_root_module::<SlamPluginLibRef>()
-        .map_err(|e| describe_load_error(path, &e, verbose))
+        .map_err(|e| match (&e, header.layout()) {
+            // abi_stable's error is text by now (over a thousand lines, one `Error:` per
+            // nested type); checking again gives the structured errors to summarise.
+            (LibraryError::AbiInstability(_), Some(found)) if !verbose => {
+                match check_layout_compatibility(<SlamPluginLibRef as StableAbi>::LAYOUT, found) {
+                    Err(errors) => format!(
+                        "cannot load plugin library {}: it was built against an incompatible version of the plugin ABI: {}; rebuild it against this slam-abi and slam-core (details with --verbose)",
+                        path.display(),
+                        summarize_layout_errors(&errors)
+                    ),
+                    Ok(()) => describe_load_error(path, &e, verbose),
+                }
+            }
+            _ => describe_load_error(path, &e, verbose),
+        })?;
+    check_contract(path, &lib.contract())?;
+    Ok(lib)
+}
+
+/// Refuses a library whose slam-core contract fingerprint differs from the host's: the
+/// layouts matched, but its compiled code reads grids (or other conventions) otherwise.
+pub(crate) fn check_contract(path: &Path, theirs: &Contract) -> std::result::Result<(), String> {
+    let differences = theirs.differences(&CONTRACT);
+    if differences.is_empty() {
+        return Ok(());
+    }
+    Err(format!(
+        "cannot load plugin library {}: it was built against slam-core {}: rebuild the plugin against this slam-core",
+        path.display(),
+        differences.join(", and ")
+    ))
 }
 
 /// Infos of every plugin in a loaded library.
