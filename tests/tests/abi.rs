@@ -67,6 +67,17 @@ fn a_plugin_loaded_from_its_cdylib_matches_the_same_code_linked_statically() {
         ps.to_toml_string(),
         "the library reports the same parameter specs"
     );
+    let (dl, st) = (
+        &pd.stage(slam_core::StageKind::ScanMatcher).info,
+        &ps.stage(slam_core::StageKind::ScanMatcher).info,
+    );
+    assert_eq!(dl, st, "and the same description, capabilities included");
+    assert_eq!(
+        dl.capabilities
+            .get(slam_core::capabilities::Capability::ReportsLikelihood),
+        Some(false),
+        "declared capabilities cross the boundary"
+    );
     let a = slam_engine::run(&log, &mut build(&pd, &dynamic, 2, |s| s).unwrap(), None).unwrap();
     let b = slam_engine::run(&log, &mut build(&ps, &fixed, 2, |s| s).unwrap(), None).unwrap();
     assert!(

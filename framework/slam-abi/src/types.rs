@@ -4,6 +4,7 @@ use abi_stable::{
     StableAbi,
     std_types::{ROption, RString, RVec, Tuple2},
 };
+use slam_core::capabilities::{Capabilities, Capability};
 use slam_core::grid::GridViewMut;
 use slam_core::params::{ParamKind, ParamSpec, ParamValue};
 use slam_core::stages::{CellLayout, GraphEdge, InsertionTarget, OptimizeReport, PoseGraph};
@@ -151,6 +152,10 @@ pub struct PluginInfoAbi {
     pub version: RString,
     pub summary: RString,
     pub params: RVec<ParamSpecAbi>,
+    /// Declared capabilities by name ([`slam_core::capabilities::Capability::name`]), so
+    /// that a capability added later travels without a layout change; the host ignores
+    /// names it does not know.
+    pub capabilities: RVec<Tuple2<RString, bool>>,
 }
 
 fn kind_code(k: ParamKind) -> u8 {
@@ -200,6 +205,12 @@ impl From<&PluginInfo> for PluginInfoAbi {
                     }
                 })
                 .collect(),
+            capabilities: i
+                .capabilities
+                .declared()
+                .iter()
+                .map(|&(c, v)| Tuple2(RString::from(c.name()), v))
+                .collect(),
         }
     }
 }
@@ -237,6 +248,12 @@ impl TryFrom<&PluginInfoAbi> for PluginInfo {
             version: i.version.to_string(),
             summary: i.summary.to_string(),
             params,
+            capabilities: Capabilities::new(
+                &i.capabilities
+                    .iter()
+                    .filter_map(|t| Capability::from_name(t.0.as_str()).map(|c| (c, t.1)))
+                    .collect::<Vec<_>>(),
+            ),
         })
     }
 }

@@ -137,6 +137,8 @@ fn run_into(
 ) -> Result<(), Failure> {
     let started = Instant::now();
     let (pipeline, registry) = resolve_pipeline(&a.pipeline, verbose)?;
+    // Before anything runs, and whether or not --quiet: a warning says the run degenerates.
+    print_warnings(&pipeline, verbose);
     require_files(&[
         ("--relations", a.relations.as_deref()),
         (
@@ -305,14 +307,33 @@ fn sanitize(name: &str) -> String {
 
 pub fn check(a: &PipelineArgs, verbose: bool) -> Result<(), String> {
     let (pipeline, registry) = resolve_pipeline(a, verbose)?;
-    // Building the stages also checks what parameter ranges alone cannot (and catches
-    // plugins that fail to construct).
+    print_warnings(&pipeline, verbose);
     // Building the stages also checks what parameter specs alone cannot: that the stages
     // fit together, and that every plugin constructs.
     build_stages(&pipeline, &registry, 0)?;
     print!("{}", pipeline.to_toml_string());
-    eprintln!("{}: ok", a.pipeline.display());
+    match pipeline.warnings.len() {
+        0 => eprintln!("{}: ok", a.pipeline.display()),
+        n => eprintln!(
+            "{}: ok, with {n} warning{} (above)",
+            a.pipeline.display(),
+            if n == 1 { "" } else { "s" }
+        ),
+    }
     Ok(())
+}
+
+/// The pipeline's warnings on stderr, one line each (docs/compatibility.md), and with
+/// `--verbose` its notes.
+pub fn print_warnings(pipeline: &slam_pipeline::ResolvedPipeline, verbose: bool) {
+    for w in &pipeline.warnings {
+        eprintln!("warning: {w}");
+    }
+    if verbose {
+        for n in &pipeline.notes {
+            eprintln!("note: {n}");
+        }
+    }
 }
 
 #[derive(Args, Clone, Debug)]

@@ -291,6 +291,8 @@ pub struct RunReport {
     pub pipeline_files: Vec<String>,
     /// The pipeline with every default filled in, as a TOML file that reproduces the run.
     pub pipeline_toml: String,
+    /// What `slam check` warns about the pipeline (docs/compatibility.md), one line each.
+    pub pipeline_warnings: Vec<String>,
     pub stages: Vec<StageReport>,
     pub seed: u64,
     pub input: InputReport,
@@ -471,6 +473,7 @@ impl RunReport {
             pipeline_name: p.name.clone(),
             pipeline_files: p.files.iter().map(|f| f.display().to_string()).collect(),
             pipeline_toml: p.to_toml_string(),
+            pipeline_warnings: p.warnings.clone(),
             stages,
             seed,
             input: InputReport {

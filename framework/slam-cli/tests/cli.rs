@@ -130,6 +130,54 @@ fn check_prints_the_resolved_pipeline_and_refuses_bad_ones() {
 }
 
 #[test]
+fn check_and_run_warn_about_degenerate_combinations_before_running() {
+    let warning = "warning: ";
+    // `slam check`: one line per warning, naming both stages; the pipeline still passes.
+    let (_, err) = run_ok(
+        slam()
+            .arg("check")
+            .arg(repo().join("pipelines/gmapping.toml"))
+            .args(["--set", "tracker.plugin=odometry"]),
+    );
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with(warning)).collect();
+    assert!(
+        lines.len() == 1
+            && lines[0].contains("map store plugin `particles`")
+            && lines[0].contains("tracker plugin `odometry`")
+            && lines[0].ends_with("(identical-hypotheses)"),
+        "{err}"
+    );
+    assert!(err.contains("ok, with 1 warning"), "{err}");
+    // `slam run` says it before the run starts (first line, even with --quiet) and keeps it
+    // in run.json.
+    let dir = tempfile::tempdir().unwrap();
+    let (_, err) = run_ok(
+        slam()
+            .arg("run")
+            .arg(repo().join("pipelines/tinyslam.toml"))
+            .args(["--set", "optimizer.plugin=sparse_pose_adjustment"])
+            .args(["--max-scans", "20", "--quiet", "--out"])
+            .arg(dir.path()),
+    );
+    let first = err.lines().next().unwrap_or_default();
+    assert!(
+        first.starts_with(warning)
+            && first.contains("optimizer plugin `sparse_pose_adjustment` never runs")
+            && first.contains("map store plugin `single`"),
+        "{err}"
+    );
+    let recorded = run_json(dir.path())["pipeline_warnings"].to_string();
+    assert!(recorded.contains("optimizer-without-graphs"), "{recorded}");
+    // A shipped pipeline is quiet.
+    let (_, err) = run_ok(
+        slam()
+            .arg("check")
+            .arg(repo().join("pipelines/tinyslam.toml")),
+    );
+    assert!(!err.contains(warning), "{err}");
+}
+
+#[test]
 fn plugins_lists_every_stage_with_defaults() {
     let (out, _) = run_ok(slam().arg("plugins"));
     for t in [

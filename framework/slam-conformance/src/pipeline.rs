@@ -65,6 +65,8 @@ pub fn reference_pipeline(
         description: None,
         files: Vec::new(),
         stages,
+        warnings: Vec::new(),
+        notes: Vec::new(),
     })
 }
 

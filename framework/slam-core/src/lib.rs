@@ -9,6 +9,7 @@ statically linked built-ins and libraries loaded at run time.
 Shared types: [`Pose2`], scans as [`ScanView`]s of classified [`scan::Beam`]s, tiled layered
 grids ([`grid::TiledGrid`]) seen through [`grid::GridView`]s, seeded random streams ([`rng`]).
 */
+pub mod capabilities;
 pub mod contract;
 pub mod datasets;
 pub mod error;

@@ -4,6 +4,7 @@ use std::fmt;
 
 use abi_stable::StableAbi;
 
+use crate::capabilities::{Capabilities, Capability};
 use crate::error::{Result, SlamError};
 use crate::params::{ParamSpec, ParamValues, Params};
 use crate::stages::{CellModel, Fusion, MapStore, Optimizer, ScanMatcher, Tracker};
@@ -68,6 +69,10 @@ pub struct PluginInfo {
     pub version: String,
     pub summary: String,
     pub params: Vec<ParamSpec>,
+    /// What the plugin declares about its behaviour, for the compatibility rules that
+    /// `slam check` applies ([`crate::capabilities`]). Declared with
+    /// [`with_capabilities`](PluginFactory::with_capabilities).
+    pub capabilities: Capabilities,
 }
 
 /// A constructed stage.
@@ -99,6 +104,52 @@ pub trait PluginFactory: Send + Sync {
     fn create(&self, params: &ParamValues, seed: u64) -> Result<Stage>;
 }
 
+impl dyn PluginFactory {
+    /// The same factory, its plugin declaring `capabilities` (each true or false; a later
+    /// value for the same capability wins, and what was declared before is kept):
+    ///
+    /// ```
+    /// use slam_core::capabilities::Capability;
+    /// # slam_core::params! { pub struct P {} }
+    /// # fn make(_: P, _: u64) -> slam_core::Result<slam_core::Stage> { unimplemented!() }
+    /// let f = slam_core::factory::<P>(slam_core::StageKind::Tracker, "t", "1", "", make)
+    ///     .with_capabilities(&[(Capability::Stochastic, false)]);
+    /// assert_eq!(f.info().capabilities.get(Capability::Stochastic), Some(false));
+    /// ```
+    pub fn with_capabilities(
+        self: Box<Self>,
+        capabilities: &[(Capability, bool)],
+    ) -> Box<dyn PluginFactory> {
+        let mut declared = self.info().capabilities;
+        for &(c, v) in capabilities {
+            declared.set(c, v);
+        }
+        Box::new(Declared {
+            inner: self,
+            capabilities: declared,
+        })
+    }
+}
+
+/// A factory whose plugin declares capabilities ([`PluginFactory::with_capabilities`]).
+struct Declared {
+    inner: Box<dyn PluginFactory>,
+    capabilities: Capabilities,
+}
+
+impl PluginFactory for Declared {
+    fn info(&self) -> PluginInfo {
+        PluginInfo {
+            capabilities: self.capabilities.clone(),
+            ..self.inner.info()
+        }
+    }
+
+    fn create(&self, params: &ParamValues, seed: u64) -> Result<Stage> {
+        self.inner.create(params, seed)
+    }
+}
+
 struct TypedFactory<P> {
     kind: StageKind,
     name: &'static str,
@@ -115,6 +166,7 @@ impl<P: Params + 'static> PluginFactory for TypedFactory<P> {
             version: self.version.to_owned(),
             summary: self.summary.to_owned(),
             params: P::specs(),
+            capabilities: Capabilities::default(),
         }
     }
 

@@ -54,6 +54,21 @@ pub struct PipelineDoc {
     pub name: Option<String>,
     pub description: Option<String>,
     pub stages: BTreeMap<StageKind, StageTable>,
+    /// Parameters that a table lost because a later file or `--set` switched its plugin, in
+    /// the order of the switches ([`crate::resolve`] warns about them).
+    pub dropped: Vec<DroppedParams>,
+}
+
+/// What switching a table's plugin dropped: the parameters set for the previous plugin.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DroppedParams {
+    pub kind: StageKind,
+    /// The plugin before the switch, and the one switched to.
+    pub from: String,
+    pub to: String,
+    /// Where the switching `plugin =` was written.
+    pub origin: Origin,
+    pub params: BTreeMap<String, Setting>,
 }
 
 /// Keys allowed at the top level besides the stage tables.
@@ -326,6 +341,7 @@ impl PipelineDoc {
                 name: None,
                 description: None,
                 stages: BTreeMap::new(),
+                dropped: Vec::new(),
             },
         };
         if file.name.is_some() {
@@ -342,24 +358,37 @@ impl PipelineDoc {
 
     /// Later wins, key by key. A table that switches to another plugin drops the parameters
     /// set for the previous one (they belong to a different parameter list), but keeps the
-    /// host's keys of the table ([`crate::host_keys`]).
+    /// host's keys of the table ([`crate::host_keys`]); what it dropped is recorded in
+    /// [`PipelineDoc::dropped`].
     fn merge_stage(&mut self, kind: StageKind, table: StageTable) {
         match self.stages.get_mut(&kind) {
             None => {
                 self.stages.insert(kind, table);
             }
             Some(existing) => {
-                let switches = match (&existing.plugin, &table.plugin) {
-                    (Some(a), Some(b)) => a.value != b.value,
-                    _ => false,
+                let switch = match (&existing.plugin, &table.plugin) {
+                    (Some(a), Some(b)) if a.value != b.value => Some((a.clone(), b.clone())),
+                    _ => None,
                 };
-                if switches {
+                if let Some((from, to)) = switch {
                     // The host's own keys (e.g. [optimizer] certify) do not depend on the plugin.
                     let host = crate::resolve::host_keys(kind);
-                    existing
-                        .params
-                        .retain(|k, _| host.iter().any(|spec| &spec.name == k));
+                    let (kept, dropped): (BTreeMap<_, _>, BTreeMap<_, _>) =
+                        std::mem::take(&mut existing.params)
+                            .into_iter()
+                            .partition(|(k, _)| host.iter().any(|spec| &spec.name == k));
+                    existing.params = kept;
                     existing.library = None;
+                    if !dropped.is_empty() {
+                        let name = |s: &Setting| s.value.as_str().unwrap_or_default().to_owned();
+                        self.dropped.push(DroppedParams {
+                            kind,
+                            from: name(&from),
+                            to: name(&to),
+                            origin: to.origin,
+                            params: dropped,
+                        });
+                    }
                 }
                 existing.origin = table.origin;
                 if table.plugin.is_some() {
@@ -564,6 +593,19 @@ mod tests {
         assert_eq!(t.plugin.as_ref().unwrap().value.as_str(), Some("u"));
         assert!(t.params.is_empty());
         assert_eq!(doc.files.len(), 2);
+        // What the switch dropped is kept, with where the switch was written.
+        assert_eq!(doc.dropped.len(), 1);
+        let d = &doc.dropped[0];
+        assert_eq!(
+            (d.kind, d.from.as_str(), d.to.as_str()),
+            (StageKind::Tracker, "t", "u")
+        );
+        assert_eq!(d.params.keys().collect::<Vec<_>>(), ["x"]);
+        assert!(
+            d.origin.to_string().ends_with("child.toml:5:10"),
+            "{}",
+            d.origin
+        );
     }
 
     #[test]

@@ -20,7 +20,9 @@ for built-ins and for plugins loaded from libraries.
 mod document;
 mod resolve;
 
-pub use document::{Origin, PipelineDoc, Setting, StageTable, TOP_LEVEL_KEYS, names_a_file};
+pub use document::{
+    DroppedParams, Origin, PipelineDoc, Setting, StageTable, TOP_LEVEL_KEYS, names_a_file,
+};
 pub use resolve::{
     PipelineError, PluginCatalog, ResolvedPipeline, ResolvedStage, host_keys, resolve,
 };

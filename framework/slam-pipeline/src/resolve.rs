@@ -6,7 +6,9 @@ use std::path::PathBuf;
 use slam_core::params::{ParamSpec, ParamValue, ParamValues};
 use slam_core::{PluginInfo, StageKind};
 
-use crate::document::{LocatedError, Origin, PipelineDoc, ReadError};
+use slam_core::capabilities::Severity;
+
+use crate::document::{LocatedError, Origin, PipelineDoc, ReadError, Setting};
 
 /// What validation needs to know about plugins.
 pub trait PluginCatalog {
@@ -82,6 +84,13 @@ pub struct ResolvedPipeline {
     pub files: Vec<PathBuf>,
     /// In [`StageKind::ALL`] order.
     pub stages: Vec<ResolvedStage>,
+    /// One line each: combinations of plugins that run but degenerate
+    /// ([`slam_core::capabilities`]), and parameters a plugin switch dropped that the new
+    /// plugin also takes. `slam check` and `slam run` print them.
+    pub warnings: Vec<String>,
+    /// One line each: parameters a plugin switch dropped that the new plugin does not take
+    /// (they could not apply; `--verbose` shows them).
+    pub notes: Vec<String>,
 }
 
 impl ResolvedPipeline {
@@ -261,6 +270,18 @@ pub fn resolve(
         return Err(PipelineError(errors));
     }
     stages.sort_by_key(|s| s.kind);
+    let (mut warnings, notes) = dropped_params(doc, &stages);
+    let infos: Vec<PluginInfo> = stages.iter().map(|s| s.info.clone()).collect();
+    for f in slam_core::capabilities::check(&infos) {
+        let line = format!("{}: {}", file.display(), f.message);
+        match f.severity {
+            Severity::Refuse => errors.push(line),
+            Severity::Warn => warnings.push(line),
+        }
+    }
+    if !errors.is_empty() {
+        return Err(PipelineError(errors));
+    }
     Ok(ResolvedPipeline {
         name: doc.name.clone().unwrap_or_else(|| {
             file.file_stem()
@@ -270,7 +291,75 @@ pub fn resolve(
         description: doc.description.clone(),
         files: doc.files.clone(),
         stages,
+        warnings,
+        notes,
     })
+}
+
+/// Warnings and notes about what plugin switches dropped ([`PipelineDoc::dropped`]): a
+/// parameter the table's final plugin also takes, and that nothing set again, silently took
+/// that plugin's default (a warning); one it does not take could not have applied (a note).
+fn dropped_params(doc: &PipelineDoc, stages: &[ResolvedStage]) -> (Vec<String>, Vec<String>) {
+    let (mut warnings, mut notes) = (Vec::new(), Vec::new());
+    for d in &doc.dropped {
+        let (Some(table), Some(stage)) = (
+            doc.stages.get(&d.kind),
+            stages.iter().find(|s| s.kind == d.kind),
+        ) else {
+            continue;
+        };
+        let lost: Vec<(&String, &Setting)> = d
+            .params
+            .iter()
+            .filter(|(k, _)| !table.params.contains_key(*k))
+            .collect();
+        let (taken, foreign): (Vec<_>, Vec<_>) = lost
+            .into_iter()
+            .partition(|(k, _)| stage.info.params.iter().any(|s| &s.name == *k));
+        let head = format!(
+            "{}: [{}] switches plugin `{}` to `{}`",
+            d.origin,
+            d.kind.table(),
+            d.from,
+            d.to
+        );
+        if !taken.is_empty() {
+            let keys: Vec<String> = taken
+                .iter()
+                .map(|(k, s)| {
+                    let default = stage
+                        .params
+                        .0
+                        .get(*k)
+                        .map(|v| v.to_toml().to_string())
+                        .unwrap_or_default();
+                    format!(
+                        "{k} = {} (set at {}; `{}` now has its default {default})",
+                        s.value, s.origin, stage.plugin
+                    )
+                })
+                .collect();
+            warnings.push(format!(
+                "{head} and drops what was set for `{}` that `{}` also takes: {}; set {} again in [{}] to keep {}",
+                d.from,
+                stage.plugin,
+                keys.join(", "),
+                if taken.len() == 1 { "it" } else { "them" },
+                d.kind.table(),
+                if taken.len() == 1 { "it" } else { "them" },
+            ));
+        }
+        if !foreign.is_empty() {
+            let keys: Vec<&str> = foreign.iter().map(|(k, _)| k.as_str()).collect();
+            notes.push(format!(
+                "{head} and drops what was set for `{}` that `{}` does not take: {}",
+                d.from,
+                stage.plugin,
+                keys.join(", ")
+            ));
+        }
+    }
+    (warnings, notes)
 }
 
 #[cfg(test)]
@@ -290,6 +379,7 @@ mod tests {
                     ParamSpec::new("sigma", 0.1f64, "").range(0.0, 1.0),
                     ParamSpec::new("steps", 3u32, "").range(1.0, 10.0),
                 ],
+                capabilities: Default::default(),
             })
         }
         fn names(&self, _: StageKind) -> Vec<String> {

@@ -33,6 +33,7 @@ order). Clones of a particle share its grids' tiles, precomputation stacks and n
 use mapstore_particles::{low_variance_indexes, normalize};
 use mapstore_submaps::{SubmapGraphStore, SubmapParams};
 use rayon::prelude::*;
+use slam_core::capabilities::Capability;
 use slam_core::grid::{GridView, TileKey, TiledGrid};
 use slam_core::params::{ParamSpec, ParamValues, Params};
 use slam_core::rng::{stream, uniform01};
@@ -434,7 +435,15 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
         env!("CARGO_PKG_VERSION"),
         "particles that each carry a Cartographer submap graph; loop closures drawn per particle and weighted by their residuals",
         |p, seed| Ok(Stage::MapStore(Box::new(ParticleGraphStore::new(p, seed)))),
-    )]
+    )
+    .with_capabilities(&[
+        (Capability::KeepsHypotheses, true),
+        // Its particles also differ by the loop closures each one draws, and are weighed by
+        // their residuals as well as by the matcher's likelihood: neither alone degenerates it.
+        (Capability::NeedsStochasticTracker, false),
+        (Capability::NeedsLikelihood, false),
+        (Capability::SubmitsPoseGraphs, true),
+    ])]
 }
 
 #[cfg(test)]

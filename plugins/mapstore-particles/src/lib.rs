@@ -20,6 +20,7 @@ Each particle has a pose, a weight, a map and a node of a trajectory tree:
 
 use std::sync::Arc;
 
+use slam_core::capabilities::Capability;
 use slam_core::grid::{GridView, TileKey, TiledGrid};
 use slam_core::rng::{stream, uniform01};
 use slam_core::stages::{
@@ -487,13 +488,21 @@ impl MapStore for ParticleStore {
 
 /// The plugins of this crate, for the host to register.
 pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
-    vec![factory::<ParticlesParams>(
-        StageKind::MapStore,
-        "particles",
-        env!("CARGO_PKG_VERSION"),
-        "GMapping's particle set: per-particle maps and trajectory tree, selective resampling",
-        |p, seed| Ok(Stage::MapStore(Box::new(ParticleStore::new(p, seed)))),
-    )]
+    vec![
+        factory::<ParticlesParams>(
+            StageKind::MapStore,
+            "particles",
+            env!("CARGO_PKG_VERSION"),
+            "GMapping's particle set: per-particle maps and trajectory tree, selective resampling",
+            |p, seed| Ok(Stage::MapStore(Box::new(ParticleStore::new(p, seed)))),
+        )
+        .with_capabilities(&[
+            (Capability::KeepsHypotheses, true),
+            (Capability::NeedsStochasticTracker, true),
+            (Capability::NeedsLikelihood, true),
+            (Capability::SubmitsPoseGraphs, false),
+        ]),
+    ]
 }
 
 #[cfg(test)]

@@ -7,6 +7,7 @@ The store records the trajectory (one point per processed scan) and the insertio
 each scan; it matches against its grid as soon as one scan has been inserted.
 */
 
+use slam_core::capabilities::Capability;
 use slam_core::grid::{GridView, TileKey, TiledGrid};
 use slam_core::stages::{
     CellLayout, HypothesisUpdate, InsertionTarget, MapStore, StepInfo, TrajectoryPoint,
@@ -202,7 +203,13 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
         env!("CARGO_PKG_VERSION"),
         "One hypothesis on one tiled grid (tinySLAM, slam-constructor's single-hypothesis world)",
         |p, _seed| Ok(Stage::MapStore(Box::new(SingleMapStore::new(p)))),
-    )]
+    )
+    .with_capabilities(&[
+        (Capability::KeepsHypotheses, false),
+        (Capability::NeedsStochasticTracker, false),
+        (Capability::NeedsLikelihood, false),
+        (Capability::SubmitsPoseGraphs, false),
+    ])]
 }
 
 #[cfg(test)]

@@ -41,6 +41,7 @@ use std::sync::Arc;
 use matcher_least_squares::filter::{AdaptiveVoxel, Point, adaptive_voxel_filter};
 use matcher_least_squares::solver::{LsOptions, LsWeights};
 use rayon::prelude::*;
+use slam_core::capabilities::Capability;
 use slam_core::grid::{GridView, TileKey, TiledGrid};
 use slam_core::stages::{
     CellLayout, GraphEdge, HypothesisUpdate, InsertionTarget, MapStore, OptimizeReport, PoseGraph,
@@ -1036,7 +1037,13 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
         env!("CARGO_PKG_VERSION"),
         "Cartographer 2D: two active submaps, motion filter, branch-and-bound loop closure, pose graph",
         |p, _seed| Ok(Stage::MapStore(Box::new(SubmapGraphStore::new(p)))),
-    )]
+    )
+    .with_capabilities(&[
+        (Capability::KeepsHypotheses, false),
+        (Capability::NeedsStochasticTracker, false),
+        (Capability::NeedsLikelihood, false),
+        (Capability::SubmitsPoseGraphs, true),
+    ])]
 }
 
 #[cfg(test)]

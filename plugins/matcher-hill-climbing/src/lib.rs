@@ -30,6 +30,7 @@ of the two climbs is the result. A climb that ends above the fraction is returne
 and declares them in `required_layers` so a pipeline with another cell model is refused.
 */
 
+use slam_core::capabilities::Capability;
 use slam_core::grid::{GridView, TILE_SHIFT, TILE_SIDE, TileKey};
 use slam_core::stages::{MatchContext, MatchResult, ScanMatcher};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory, normalize_angle};
@@ -403,13 +404,16 @@ impl ScanMatcher for HillClimbMatcher {
 
 /// The plugins of this crate, for the host to register.
 pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
-    vec![factory::<HillClimbParams>(
-        StageKind::ScanMatcher,
-        "gmapping_hill_climb",
-        env!("CARGO_PKG_VERSION"),
-        "GMapping's greedy six-move search with step halving on the mean-hit score",
-        |p, _seed| Ok(Stage::ScanMatcher(Box::new(HillClimbMatcher::new(p)))),
-    )]
+    vec![
+        factory::<HillClimbParams>(
+            StageKind::ScanMatcher,
+            "gmapping_hill_climb",
+            env!("CARGO_PKG_VERSION"),
+            "GMapping's greedy six-move search with step halving on the mean-hit score",
+            |p, _seed| Ok(Stage::ScanMatcher(Box::new(HillClimbMatcher::new(p)))),
+        )
+        .with_capabilities(&[(Capability::ReportsLikelihood, true)]),
+    ]
 }
 
 #[cfg(test)]

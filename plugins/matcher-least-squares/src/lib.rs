@@ -23,6 +23,7 @@ pub mod dense;
 pub mod filter;
 pub mod solver;
 
+use slam_core::capabilities::Capability;
 use slam_core::grid::GridView;
 use slam_core::stages::{MatchContext, MatchResult, ScanMatcher};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory};
@@ -189,7 +190,8 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
         env!("CARGO_PKG_VERSION"),
         "Cartographer 2D local matching: adaptive voxel filter, optional real-time correlative search, least squares on the bicubic grid",
         |p, _seed| Ok(Stage::ScanMatcher(Box::new(LeastSquaresMatcher::new(p)?))),
-    )]
+    )
+    .with_capabilities(&[(Capability::ReportsLikelihood, false)])]
 }
 
 #[cfg(test)]

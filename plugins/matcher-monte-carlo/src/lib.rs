@@ -28,6 +28,7 @@ Every draw comes from `rng::stream(seed, [step, hypothesis])`, so a match is a p
 its inputs.
 */
 
+use slam_core::capabilities::Capability;
 use slam_core::grid::GridView;
 use slam_core::rng;
 use slam_core::stages::{MatchContext, MatchResult, ScanMatcher};
@@ -255,7 +256,8 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
                 p, seed,
             )?)))
         },
-    )]
+    )
+    .with_capabilities(&[(Capability::ReportsLikelihood, false)])]
 }
 
 #[cfg(test)]

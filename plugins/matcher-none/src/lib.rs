@@ -7,6 +7,7 @@ do not apply to it (docs/sweeps.md), and no time is spent scoring scans. Its sco
 every scan: there is nothing it measured.
 */
 
+use slam_core::capabilities::Capability;
 use slam_core::grid::GridView;
 use slam_core::stages::{MatchContext, MatchResult, ScanMatcher};
 use slam_core::{Pose2, Result, ScanView, Stage, StageKind, factory};
@@ -39,11 +40,14 @@ impl ScanMatcher for NoMatching {
 
 /// The plugins of this crate, for the host to register.
 pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
-    vec![factory::<NoneParams>(
-        StageKind::ScanMatcher,
-        "none",
-        env!("CARGO_PKG_VERSION"),
-        "No matching: returns the guess (for baselines whose fusion ignores matches)",
-        |_, _seed| Ok(Stage::ScanMatcher(Box::new(NoMatching))),
-    )]
+    vec![
+        factory::<NoneParams>(
+            StageKind::ScanMatcher,
+            "none",
+            env!("CARGO_PKG_VERSION"),
+            "No matching: returns the guess (for baselines whose fusion ignores matches)",
+            |_, _seed| Ok(Stage::ScanMatcher(Box::new(NoMatching))),
+        )
+        .with_capabilities(&[(Capability::ReportsLikelihood, false)]),
+    ]
 }

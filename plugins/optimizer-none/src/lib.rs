@@ -10,6 +10,7 @@ without the ½ (g2o's χ² for robust-free edges).
 [`edge_error`], [`edge_cost`] and [`graph_cost`] are public for other optimisers and tests.
 */
 
+use slam_core::capabilities::Capability;
 use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraphView, RobustKernel};
 use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory, normalize_angle};
 
@@ -130,13 +131,16 @@ impl Optimizer for NoneOptimizer {
 
 /// The plugins of this crate, for the host to register.
 pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
-    vec![factory::<NoneParams>(
-        StageKind::Optimizer,
-        "none",
-        env!("CARGO_PKG_VERSION"),
-        "Leaves the pose graph unchanged and reports its cost",
-        |_p, _seed| Ok(Stage::Optimizer(Box::new(NoneOptimizer))),
-    )]
+    vec![
+        factory::<NoneParams>(
+            StageKind::Optimizer,
+            "none",
+            env!("CARGO_PKG_VERSION"),
+            "Leaves the pose graph unchanged and reports its cost",
+            |_p, _seed| Ok(Stage::Optimizer(Box::new(NoneOptimizer))),
+        )
+        .with_capabilities(&[(Capability::Optimizes, false)]),
+    ]
 }
 
 #[cfg(test)]

@@ -40,6 +40,7 @@ information); what is minimised is F above (isotropic translation weight, chorda
 residual), robust kernels ignored. The data are scaled to unit mean diagonal before the solve.
 */
 
+use slam_core::capabilities::Capability;
 use slam_core::{Stage, StageKind, factory};
 
 // clarabel's PSD cone calls BLAS/LAPACK symbols that only the system OpenBLAS defines; naming
@@ -99,13 +100,16 @@ impl Default for SdpSettings {
 
 /// The plugins of this crate, for the host to register.
 pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
-    vec![factory::<SdpParams>(
-        StageKind::Optimizer,
-        "sdp_relaxation",
-        env!("CARGO_PKG_VERSION"),
-        SUMMARY,
-        build,
-    )]
+    vec![
+        factory::<SdpParams>(
+            StageKind::Optimizer,
+            "sdp_relaxation",
+            env!("CARGO_PKG_VERSION"),
+            SUMMARY,
+            build,
+        )
+        .with_capabilities(&[(Capability::Optimizes, true)]),
+    ]
 }
 
 #[cfg(feature = "sdp")]

@@ -25,6 +25,7 @@ pattern and reused across LM iterations and across calls on graphs with the same
 */
 
 use optimizer_none::{edge_error, robust_loss, whitened_sq};
+use slam_core::capabilities::Capability;
 use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraphView, RobustKernel};
 use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory, normalize_angle};
 use slam_posegraph::spd::{BlockPattern, SpdSolver};
@@ -471,15 +472,18 @@ impl Optimizer for SparsePoseAdjustment {
 
 /// The plugins of this crate, for the host to register.
 pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
-    vec![factory::<SpaParams>(
-        StageKind::Optimizer,
-        "sparse_pose_adjustment",
-        env!("CARGO_PKG_VERSION"),
-        "Sparse pose adjustment: Levenberg-Marquardt with sparse Cholesky, Huber edges",
-        |p, _seed| {
-            Ok(Stage::Optimizer(Box::new(SparsePoseAdjustment::new(
-                SpaSettings::from(&p),
-            ))))
-        },
-    )]
+    vec![
+        factory::<SpaParams>(
+            StageKind::Optimizer,
+            "sparse_pose_adjustment",
+            env!("CARGO_PKG_VERSION"),
+            "Sparse pose adjustment: Levenberg-Marquardt with sparse Cholesky, Huber edges",
+            |p, _seed| {
+                Ok(Stage::Optimizer(Box::new(SparsePoseAdjustment::new(
+                    SpaSettings::from(&p),
+                ))))
+            },
+        )
+        .with_capabilities(&[(Capability::Optimizes, true)]),
+    ]
 }

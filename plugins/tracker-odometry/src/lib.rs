@@ -17,6 +17,7 @@ increments is a tracker statistic in `run.json`.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use slam_core::capabilities::Capability;
 use slam_core::stages::{MotionInput, Tracker};
 use slam_core::{Pose2, Result, Stage, StageKind, factory, normalize_angle};
 use slam_motion::{MotionLimits, constant_velocity};
@@ -147,7 +148,8 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
         env!("CARGO_PKG_VERSION"),
         "Predicts pose ⊕ odometry increment (constant velocity without odometry), tinySLAM-style",
         |p, _seed| Ok(Stage::Tracker(Box::new(OdometryTracker::new(p)))),
-    )]
+    )
+    .with_capabilities(&[(Capability::Stochastic, false)])]
 }
 
 #[cfg(test)]

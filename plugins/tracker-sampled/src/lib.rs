@@ -32,6 +32,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use std::sync::Mutex;
 
+use slam_core::capabilities::Capability;
 use slam_core::rng::{standard_normal, stream};
 use slam_core::stages::{MotionInput, Tracker};
 use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory, normalize_angle};
@@ -210,13 +211,16 @@ impl Tracker for SampledOdometry {
 
 /// The plugins of this crate, for the host to register.
 pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
-    vec![factory::<SampledParams>(
-        StageKind::Tracker,
-        "sampled_odometry",
-        env!("CARGO_PKG_VERSION"),
-        "GMapping's odometry motion model: one noisy draw per particle, linear/angular gating",
-        |p, seed| Ok(Stage::Tracker(Box::new(SampledOdometry::new(p, seed)))),
-    )]
+    vec![
+        factory::<SampledParams>(
+            StageKind::Tracker,
+            "sampled_odometry",
+            env!("CARGO_PKG_VERSION"),
+            "GMapping's odometry motion model: one noisy draw per particle, linear/angular gating",
+            |p, seed| Ok(Stage::Tracker(Box::new(SampledOdometry::new(p, seed)))),
+        )
+        .with_capabilities(&[(Capability::Stochastic, true)]),
+    ]
 }
 
 #[cfg(test)]

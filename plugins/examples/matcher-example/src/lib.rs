@@ -13,6 +13,7 @@ that each ends in one line naming the plugin and the right exit status (docs/rel
 */
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use slam_core::capabilities::Capability;
 use slam_core::grid::GridView;
 use slam_core::stages::{MatchContext, MatchResult, ScanMatcher};
 use slam_core::{
@@ -157,7 +158,8 @@ pub fn plugins() -> Vec<Box<dyn PluginFactory>> {
             env!("CARGO_PKG_VERSION"),
             "example: exhaustive window search on bilinear occupancy",
             |p, _seed| Ok(Stage::ScanMatcher(Box::new(WindowSearch::new(p)))),
-        ),
+        )
+        .with_capabilities(&[(Capability::ReportsLikelihood, false)]),
         factory::<FaultyParams>(
             StageKind::ScanMatcher,
             "example_faulty",

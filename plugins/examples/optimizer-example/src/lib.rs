@@ -14,6 +14,7 @@ example and a reference for small graphs, not a back end for long runs.
 */
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+use slam_core::capabilities::Capability;
 use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraphView, RobustKernel};
 use slam_core::{
     PluginFactory, Pose2, Result, SlamError, Stage, StageKind, factory, normalize_angle, params,
@@ -230,7 +231,8 @@ pub fn plugins() -> Vec<Box<dyn PluginFactory>> {
         env!("CARGO_PKG_VERSION"),
         "Example: dense Levenberg–Marquardt pose-graph optimizer with Huber IRLS (small graphs)",
         |p, _seed| Ok(Stage::Optimizer(Box::new(DenseLm::new(p)))),
-    )]
+    )
+    .with_capabilities(&[(Capability::Optimizes, true)])]
 }
 
 #[cfg(test)]
