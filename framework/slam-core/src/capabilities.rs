@@ -179,7 +179,7 @@ const RULES: [Rule; 4] = [
         ],
         says: |store, matcher| {
             format!(
-                "{store} weighs its hypotheses by the scan matcher's log-likelihood, but {matcher} reports none: every weight stays equal and the hypotheses are never resampled (the result is one of them, chosen by none of the evidence)"
+                "{store} weighs its hypotheses by the scan matcher's log-likelihood, but {matcher} reports none: every weight stays equal and the hypotheses are never resampled (the result is one of independently sampled trajectories, not the one the scans support best)"
             )
         },
     },
