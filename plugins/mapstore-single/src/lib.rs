@@ -7,6 +7,7 @@ The store records the trajectory (one point per processed scan) and the insertio
 each scan; it matches against its grid as soon as one scan has been inserted.
 */
 
+use slam_core::capabilities::Capability;
 use slam_core::grid::{GridView, TileKey, TiledGrid};
 use slam_core::stages::{
     CellLayout, HypothesisUpdate, InsertionTarget, MapStore, StepInfo, TrajectoryPoint,
@@ -202,7 +203,13 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
         env!("CARGO_PKG_VERSION"),
         "One hypothesis on one tiled grid (tinySLAM, slam-constructor's single-hypothesis world)",
         |p, _seed| Ok(Stage::MapStore(Box::new(SingleMapStore::new(p)))),
-    )]
+    )
+    .with_capabilities(&[
+        (Capability::KeepsHypotheses, false),
+        (Capability::NeedsStochasticTracker, false),
+        (Capability::NeedsLikelihood, false),
+        (Capability::SubmitsPoseGraphs, false),
+    ])]
 }
 
 #[cfg(test)]
@@ -262,7 +269,7 @@ mod tests {
             assert_eq!(targets.len(), 1);
             let t = &mut targets[0];
             assert_eq!((t.hypothesis, t.pose, t.quality), (0, p0, 0.6));
-            assert_eq!(t.grid.layers, 2);
+            assert_eq!(t.grid.layers(), 2);
             t.grid.cell_mut(3, 40).unwrap()[0] = 0.9;
         }
         let g = s.matching_grid(0).expect("matchable after insertion");
@@ -339,7 +346,7 @@ mod tests {
         assert!(s.matching_grid(0).is_none());
         assert!(s.trajectory(0).is_empty());
         let g = s.output_grid(0);
-        assert_eq!((g.layers, g.get(0, 1, 1), g.resolution()), (1, 0.25, 0.1));
+        assert_eq!((g.layers(), g.get(0, 1, 1), g.resolution()), (1, 0.25, 0.1));
     }
 
     #[test]

@@ -6,6 +6,7 @@ The store is the library `slam-submaps` ([`SubmapGraphStore`], its parameters
 [`SubmapParams`]), which the `particle_submap_graphs` store shares; this crate registers it.
 */
 
+use slam_core::capabilities::Capability;
 use slam_core::{Stage, StageKind, factory};
 
 pub use slam_submaps::{SubmapGraphStore, SubmapParams};
@@ -18,7 +19,13 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
         env!("CARGO_PKG_VERSION"),
         "Cartographer 2D: two active submaps, motion filter, branch-and-bound loop closure, pose graph",
         |p, _seed| Ok(Stage::MapStore(Box::new(SubmapGraphStore::new(p)))),
-    )]
+    )
+    .with_capabilities(&[
+        (Capability::KeepsHypotheses, false),
+        (Capability::NeedsStochasticTracker, false),
+        (Capability::NeedsLikelihood, false),
+        (Capability::SubmitsPoseGraphs, true),
+    ])]
 }
 
 #[cfg(test)]

@@ -19,6 +19,7 @@ The algorithms are the library `slam-scanmatch`, which the submap store's loop c
 this crate is the plugin: its parameters, the filtered cloud and the order of the steps.
 */
 
+use slam_core::capabilities::Capability;
 use slam_core::grid::GridView;
 use slam_core::stages::{MatchContext, MatchResult, ScanMatcher};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory};
@@ -185,7 +186,8 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
         env!("CARGO_PKG_VERSION"),
         "Cartographer 2D local matching: adaptive voxel filter, optional real-time correlative search, least squares on the bicubic grid",
         |p, _seed| Ok(Stage::ScanMatcher(Box::new(LeastSquaresMatcher::new(p)?))),
-    )]
+    )
+    .with_capabilities(&[(Capability::ReportsLikelihood, false)])]
 }
 
 #[cfg(test)]

@@ -9,6 +9,7 @@ the sum without the ½) and the graph checks are the library's, which every opti
 */
 
 use slam_core::stages::{OptimizeReport, Optimizer, PoseGraphView};
+use slam_core::capabilities::Capability;
 use slam_core::{Result, Stage, StageKind, factory};
 use slam_posegraph::cost::{graph_cost, validate_graph};
 
@@ -44,7 +45,8 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
         env!("CARGO_PKG_VERSION"),
         "Leaves the pose graph unchanged and reports its cost",
         |_p, _seed| Ok(Stage::Optimizer(Box::new(NoneOptimizer))),
-    )]
+    )
+    .with_capabilities(&[(Capability::Optimizes, false)])]
 }
 
 #[cfg(test)]

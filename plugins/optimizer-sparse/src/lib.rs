@@ -9,6 +9,7 @@ also refines its rounding); this crate is the plugin: its parameters ([`SpaParam
 [`SpaSettings`]) and its registration.
 */
 
+use slam_core::capabilities::Capability;
 use slam_core::{Stage, StageKind, factory};
 use slam_posegraph::spa::{RotationError, SpaSettings, SparsePoseAdjustment};
 
@@ -65,7 +66,8 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
                 SpaSettings::from(&p),
             ))))
         },
-    )]
+    )
+    .with_capabilities(&[(Capability::Optimizes, true)])]
 }
 
 #[cfg(test)]
