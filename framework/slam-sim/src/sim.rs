@@ -8,7 +8,8 @@
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
-use slam_core::{Pose2, StampedPose, normalize_angle};
+use slam_core::{Pose2, Scan, StampedPose, normalize_angle};
+#[cfg(feature = "log")]
 use slam_io::{LaserScan, Log, Odometry};
 
 use crate::config::SimConfig;
@@ -27,6 +28,7 @@ const ODOM_STREAM: u64 = 2;
 const COUNT_EPS: f64 = 1e-6;
 
 /// What a simulation produces.
+#[cfg(feature = "log")]
 #[derive(Clone, Debug)]
 pub struct SimOutput {
     /// Scans and odometry as a log reader would return them.
@@ -37,10 +39,96 @@ pub struct SimOutput {
     pub world: World,
 }
 
+/// One simulated laser scan as the sensor read it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimScan {
+    pub stamp: f64,
+    pub angle_min: f64,
+    pub angle_increment: f64,
+    pub range_min: f32,
+    pub range_max: f32,
+    /// One reading per beam; no-returns read `range_max + 1`.
+    pub ranges: Vec<f32>,
+}
+
+impl SimScan {
+    /// The scan as stages see it (beams classified into hits and no-returns), exactly as the
+    /// engine builds it from a log's scan with the same readings.
+    pub fn to_scan(&self, index: u64, laser_offset: &Pose2) -> Scan {
+        Scan::from_readings(
+            self.stamp,
+            index,
+            laser_offset,
+            self.angle_min,
+            self.angle_increment,
+            self.range_min,
+            self.range_max,
+            &self.ranges,
+        )
+        .0
+    }
+}
+
+/// What a simulation's sensors produce, without the log container: what [`simulate`] wraps
+/// into a [`slam_io::Log`], and all that stage-level checks need (this part of the crate
+/// does not depend on slam-io, whose readers pull in the container formats' libraries).
+#[derive(Clone, Debug)]
+pub struct SimSensors {
+    pub scans: Vec<SimScan>,
+    /// Odometry poses, from the start through the first sample at or after the last scan.
+    pub odometry: Vec<StampedPose>,
+    /// True base pose (world frame) at each scan stamp, one per scan.
+    pub ground_truth: Vec<StampedPose>,
+    /// The laser's mounting pose on the base.
+    pub laser_offset: Pose2,
+    /// The floor plan simulated; its `path` is the path driven.
+    pub world: World,
+}
+
 /// Simulates `cfg`. The odometry frame coincides with the world frame at the start (the first
 /// odometry pose is the true start pose), so odometry, ground truth and [`crate::render_world`]
 /// share coordinates.
+#[cfg(feature = "log")]
 pub fn simulate(cfg: &SimConfig) -> Result<SimOutput, SimError> {
+    let s = simulate_sensors(cfg)?;
+    let log = Log {
+        source: format!("simulator:{} seed={}", cfg.world, cfg.seed),
+        scans: s
+            .scans
+            .into_iter()
+            .map(|r| LaserScan {
+                stamp: r.stamp,
+                acquired: r.stamp,
+                angle_min: r.angle_min,
+                angle_increment: r.angle_increment,
+                range_min: r.range_min,
+                range_max: r.range_max,
+                ranges: r.ranges,
+            })
+            .collect(),
+        odometry: s
+            .odometry
+            .into_iter()
+            .map(|o| Odometry {
+                stamp: o.stamp,
+                pose: o.pose,
+                speed: None,
+            })
+            .collect(),
+        laser_offset: s.laser_offset,
+        notes: Vec::new(),
+        detections: Vec::new(),
+        recorded_poses: Vec::new(),
+    };
+    Ok(SimOutput {
+        log,
+        ground_truth: s.ground_truth,
+        world: s.world,
+    })
+}
+
+/// Simulates `cfg`'s sensors: [`simulate`] without the log container.
+pub fn simulate_sensors(cfg: &SimConfig) -> Result<SimSensors, SimError> {
     cfg.validate().map_err(SimError::Invalid)?;
     let world = cfg.resolve_world()?;
     let trajectory =
@@ -72,9 +160,8 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimOutput, SimError> {
             &geom::compose(&base, &cfg.laser_offset),
             &mut laser_rng,
         );
-        scans.push(LaserScan {
+        scans.push(SimScan {
             stamp,
-            acquired: stamp,
             angle_min: laser.angle_min,
             angle_increment: laser.angle_increment,
             range_min: laser.range_min,
@@ -103,25 +190,17 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimOutput, SimError> {
             odom_pose = geom::compose(&odom_pose, &measured);
         }
         prev_true = true_pose;
-        odometry.push(Odometry {
+        odometry.push(StampedPose {
             stamp: cfg.start_stamp + t,
             pose: odom_pose,
-            speed: None,
         });
     }
 
-    let log = Log {
-        source: format!("simulator:{} seed={}", cfg.world, cfg.seed),
+    Ok(SimSensors {
         scans,
         odometry,
-        laser_offset: cfg.laser_offset,
-        notes: Vec::new(),
-        detections: Vec::new(),
-        recorded_poses: Vec::new(),
-    };
-    Ok(SimOutput {
-        log,
         ground_truth,
+        laser_offset: cfg.laser_offset,
         world,
     })
 }
