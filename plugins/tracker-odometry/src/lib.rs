@@ -18,7 +18,7 @@ increments is a tracker statistic in `run.json`.
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use slam_core::stages::{MotionInput, Tracker};
-use slam_core::{Pose2, Result, Stage, StageKind, factory, normalize_angle};
+use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory, normalize_angle};
 use slam_motion::{MotionLimits, constant_velocity};
 
 slam_core::params! {
@@ -117,6 +117,12 @@ impl Tracker for OdometryTracker {
     }
 
     fn predict(&self, motion: &MotionInput, poses: &mut [Pose2]) -> Result<()> {
+        if motion.has_odometry && !motion.odometry.is_finite() {
+            return Err(SlamError::new(format!(
+                "step {}: the odometry increment {:?} is not finite",
+                motion.step, motion.odometry
+            )));
+        }
         let (inc, clamped) = self.judged(motion);
         if clamped {
             self.clamped.fetch_add(1, Ordering::Relaxed);

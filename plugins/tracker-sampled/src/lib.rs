@@ -181,6 +181,12 @@ impl Tracker for SampledOdometry {
                 "sampled_odometry samples from odometry, and the log has none",
             ));
         }
+        if !motion.odometry.is_finite() {
+            return Err(SlamError::new(format!(
+                "step {}: the odometry increment {:?} is not finite",
+                motion.step, motion.odometry
+            )));
+        }
         let mut incs = self.increments(motion);
         let judged = self.limits.judge(motion);
         if judged.clamped {
