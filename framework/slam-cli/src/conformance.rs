@@ -80,6 +80,9 @@ pub fn conformance(a: &ConformanceArgs, verbose: bool) -> Result<bool, String> {
             .filter(|(i, _)| selected(i.kind, &i.name))
             .map(|(i, o)| (i.kind, i.name.clone(), o.to_string()))
             .collect();
+        if !a.json && chosen.iter().any(|(k, _, _)| *k != StageKind::Optimizer) {
+            print!("{}", reference_text(&registry, verbose)?);
+        }
         return in_children(a, &chosen, verbose);
     }
     let reports = slam_conformance::check_all(&registry, selected);
@@ -94,6 +97,30 @@ pub fn conformance(a: &ConformanceArgs, verbose: bool) -> Result<bool, String> {
         }
     }
     Ok(reports.iter().all(|r| r.passed()))
+}
+
+/// What the pipeline-level checks run on: the reference pipeline's file and stages (with
+/// `--verbose`, the whole resolved pipeline).
+fn reference_text(registry: &Registry, verbose: bool) -> Result<String, String> {
+    let p = slam_conformance::reference_pipeline(registry, &[])?;
+    let stages: Vec<String> = p
+        .stages
+        .iter()
+        .map(|s| format!("{} {}", s.kind.table(), s.plugin))
+        .collect();
+    let mut out = format!(
+        "reference pipeline: {} (as built into this slam; each checked stage replaces its own, \
+         with its defaults)\n  {}\n",
+        slam_conformance::REFERENCE_PIPELINE,
+        stages.join(", ")
+    );
+    if verbose {
+        for line in p.to_toml_string().lines() {
+            out.push_str(&format!("  | {line}\n"));
+        }
+    }
+    out.push('\n');
+    Ok(out)
 }
 
 /// Checks each plugin in a child process (`slam conformance --in-process --plugin K/N`), so
@@ -172,7 +199,7 @@ fn in_children(
             }));
         } else {
             println!(
-                "{kind} plugin `{name}` ({origin}): FAILS\n  FAIL {:<28} {detail}\n",
+                "{kind} plugin `{name}` ({origin}): FAILS\n  FAIL {:<32} {detail}\n",
                 "runs to completion"
             );
         }

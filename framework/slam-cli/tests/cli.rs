@@ -209,6 +209,17 @@ fn conformance_reports_and_its_exit_status_says_whether_plugins_conform() {
         "{text}"
     );
     assert!(text.contains("FAIL recovers a simulated loop"), "{text}");
+    // The pipeline the pipeline-level checks ran in, named before the reports.
+    assert!(
+        text.starts_with(
+            "reference pipeline: pipelines/tinyslam.toml (as built into this slam; each checked \
+             stage replaces its own, with its defaults)\n  tracker odometry, scan_matcher \
+             monte_carlo, cell_model tinyslam_blend, fusion matcher_pose, map_store single, \
+             optimizer none\n"
+        ),
+        "{text}"
+    );
+    assert!(text.contains("ok   writes only its footprint"), "{text}");
     assert!(
         text.contains("grid cell model plugin `tinyslam_blend` (built-in): conforms"),
         "{text}"
@@ -217,6 +228,14 @@ fn conformance_reports_and_its_exit_status_says_whether_plugins_conform() {
     let (json, _) = run_ok(slam().args(["conformance", "--plugin", "tracker/odometry", "--json"]));
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(v[0]["plugin"], "odometry");
+    assert!(
+        v[0]["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|c| c["name"] == "bad odometry is an error"),
+        "{json}"
+    );
     assert!(
         v[0]["checks"]
             .as_array()

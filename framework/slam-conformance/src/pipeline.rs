@@ -1,32 +1,24 @@
 //! A stage inside a reference pipeline on a simulated world with ground truth.
 
 use slam_core::StageKind;
-use slam_core::params::ParamValues;
 use slam_engine::Stages;
 use slam_host::Registry;
-use slam_pipeline::{PluginCatalog, ResolvedPipeline, ResolvedStage};
+use slam_pipeline::ResolvedPipeline;
 
 use crate::report::{Check, default_stage, no_panic};
 use crate::world::{Drive, office};
 
-/// The reference pipeline: tinySLAM as `pipelines/tinyslam.toml` configures it (odometry
-/// tracker, Monte-Carlo matcher, blended cells, the matcher's pose, one grid, no optimizer).
-const REFERENCE: [(StageKind, &str, &str); 6] = [
-    (StageKind::Tracker, "odometry", ""),
-    (
-        StageKind::ScanMatcher,
-        "monte_carlo",
-        "sigma_xy = 0.05\nsigma_theta = 0.2",
-    ),
-    (
-        StageKind::CellModel,
-        "tinyslam_blend",
-        "quality = 0.1953125\nhole_width = 0.6\nspan = 1",
-    ),
-    (StageKind::Fusion, "matcher_pose", ""),
-    (StageKind::MapStore, "single", ""),
-    (StageKind::Optimizer, "none", ""),
-];
+/// Where the reference pipeline comes from: the repository's tinySLAM pipeline, built into
+/// this crate so that an installed `slam` checks against the same file without the source
+/// tree. It is the pipeline the documentation names (docs/writing-a-plugin.md) and the one a
+/// plugin's own `pipeline.toml` (from `slam new-plugin`) extends, so a stage is checked in the
+/// pipeline its author runs: the same tracker gating (a scan is matched after 0.2 m or 0.1 rad
+/// of odometry), matcher window, cells and range cap. A reference that matched every scan
+/// instead told a matcher that reaches 0.020 m in tinySLAM that it fails at 0.644 m.
+pub const REFERENCE_PIPELINE: &str = "pipelines/tinyslam.toml";
+
+/// The text of [`REFERENCE_PIPELINE`] as this crate was built with it.
+pub const REFERENCE_PIPELINE_TOML: &str = include_str!("../../../pipelines/tinyslam.toml");
 
 /// Scans of the simulated office drive a pipeline check runs on.
 const SCANS: usize = 300;
@@ -35,37 +27,30 @@ const SCANS: usize = 300;
 /// the blended ones 0.087 m (measured); a stage that breaks mapping ends far beyond.
 const ATE_BOUND: f64 = 0.15;
 
-/// The reference pipeline with `substitutions` (stage kind, plugin with its defaults) applied.
+/// The reference pipeline ([`REFERENCE_PIPELINE`]) with `substitutions` (stage kind, plugin
+/// with its defaults) applied; a substituted stage keeps the table's host keys (e.g. the
+/// matcher's `range_limit`).
 pub fn reference_pipeline(
     registry: &Registry,
     substitutions: &[(StageKind, &str)],
 ) -> Result<ResolvedPipeline, String> {
-    let stages = REFERENCE
-        .iter()
-        .map(|&(kind, name, params)| {
-            if let Some((_, sub)) = substitutions.iter().find(|(k, _)| *k == kind) {
-                return default_stage(registry, kind, sub);
-            }
-            let info = registry
-                .find(kind, name)
-                .ok_or_else(|| format!("the reference {kind} plugin `{name}` is missing"))?;
-            let params = ParamValues::from_toml_str(params, &info.params)?;
-            Ok(ResolvedStage {
-                kind,
-                plugin: name.to_owned(),
-                library: None,
-                info,
-                params,
-                host: ParamValues::defaults(&slam_pipeline::host_keys(kind)),
-            })
-        })
-        .collect::<Result<Vec<_>, String>>()?;
-    Ok(ResolvedPipeline {
-        name: "conformance reference".into(),
-        description: None,
-        files: Vec::new(),
-        stages,
-    })
+    let doc = slam_pipeline::PipelineDoc::from_text(
+        std::path::Path::new(REFERENCE_PIPELINE),
+        REFERENCE_PIPELINE_TOML,
+    )
+    .map_err(|e| e.to_string())?;
+    let mut p = slam_pipeline::resolve(&doc, registry).map_err(|e| {
+        format!("the reference pipeline {REFERENCE_PIPELINE} does not resolve: {e}")
+    })?;
+    for stage in &mut p.stages {
+        if let Some((_, sub)) = substitutions.iter().find(|(k, _)| *k == stage.kind) {
+            let host = std::mem::take(&mut stage.host);
+            *stage = default_stage(registry, stage.kind, sub)?;
+            stage.host = host;
+        }
+    }
+    p.name = format!("conformance reference ({REFERENCE_PIPELINE})");
+    Ok(p)
 }
 
 /// How a pipeline fared.
@@ -152,7 +137,8 @@ pub(crate) fn checks(registry: &Registry, kind: StageKind, name: &str) -> Vec<Ch
         && let Ok(slam_core::Stage::ScanMatcher(m)) = crate::report::create(registry, kind, name, 1)
         && let Ok(layers) = no_panic(|| m.required_layers())
         && !layers.is_empty()
-        && let Some((cells, _)) = crate::matcher::cells_for(registry, &layers)
+        && let Some((cells, _)) =
+            slam_conformance_core::cells_for(&crate::report::RegistryPlugins(registry), &layers)
     {
         subs.push((StageKind::CellModel, cells));
     }
@@ -176,7 +162,7 @@ pub(crate) fn checks(registry: &Registry, kind: StageKind, name: &str) -> Vec<Ch
         ate <= ATE_BOUND,
         format!(
             "ATE RMSE {ate:.3} m on {SCANS} simulated office scans (bound {ATE_BOUND} m; \
-             replacing the reference {kind})"
+             replacing the {kind} of {REFERENCE_PIPELINE})"
         ),
     )];
     out.push(match run_substituted(registry, &subs, 1, 2) {

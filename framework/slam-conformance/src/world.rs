@@ -1,8 +1,6 @@
-//! The simulated world the checks measure against.
+//! The simulated drive the pipeline-level checks run on, as a log the engine reads.
 
-use slam_core::grid::TiledGrid;
-use slam_core::stages::CellModel;
-use slam_core::{Pose2, StampedPose};
+use slam_core::StampedPose;
 use slam_io::Log;
 use slam_sim::{SimConfig, simulate};
 
@@ -28,25 +26,4 @@ pub(crate) fn office(scans: usize, noisy: bool, seed: u64) -> Drive {
     log.scans.truncate(scans);
     truth.truncate(scans);
     Drive { log, truth }
-}
-
-/// A grid built by `cells` from the given scans of `drive` at their true poses.
-pub(crate) fn true_map(
-    cells: &dyn CellModel,
-    drive: &Drive,
-    scans: impl Iterator<Item = usize>,
-    resolution: f64,
-) -> Result<TiledGrid, String> {
-    let layout = cells.layout();
-    let mut grid = TiledGrid::new(resolution, layout.defaults.clone());
-    for k in scans {
-        let s = drive.log.scan(k).0;
-        let pose: Pose2 = drive.truth[k].pose;
-        let keys = cells.footprint(&s.view(), &pose, resolution);
-        let mut view = grid.view_mut(&keys);
-        cells
-            .integrate(&mut view, &s.view(), &pose, 1.0)
-            .map_err(|e| e.to_string())?;
-    }
-    Ok(grid)
 }

@@ -286,6 +286,14 @@ impl PipelineDoc {
         Self::load_chain(path, &mut chain, None)
     }
 
+    /// Reads a pipeline from `text` as if it were the file at `path` (messages name `path`, an
+    /// `extends` is read from disk relative to it): for pipelines built into a program, such
+    /// as the conformance kit's reference pipeline.
+    pub fn from_text(path: &Path, text: &str) -> Result<PipelineDoc, ReadError> {
+        let mut chain: Vec<PathBuf> = Vec::new();
+        Self::chain_from_text(path, text, &mut chain, None)
+    }
+
     fn load_chain(
         path: &Path,
         chain: &mut Vec<PathBuf>,
@@ -301,6 +309,15 @@ impl PipelineDoc {
                 message: e.to_string(),
             },
         })?;
+        Self::chain_from_text(path, &text, chain, named_at)
+    }
+
+    fn chain_from_text(
+        path: &Path,
+        text: &str,
+        chain: &mut Vec<PathBuf>,
+        named_at: Option<Origin>,
+    ) -> Result<PipelineDoc, ReadError> {
         let canonical = path.canonicalize().unwrap_or_else(|_| path.to_path_buf());
         if chain.contains(&canonical) {
             return Err(ReadError::Located(LocatedError {
@@ -313,7 +330,7 @@ impl PipelineDoc {
             }));
         }
         chain.push(canonical);
-        let file = parse_file(path, &text)?;
+        let file = parse_file(path, text)?;
         let mut doc = match &file.extends {
             Some((parent, origin)) => {
                 let parent_path = path.parent().unwrap_or(Path::new(".")).join(parent);
