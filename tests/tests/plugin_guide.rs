@@ -1,9 +1,10 @@
-//! The plugin author's path of `docs/writing-a-plugin.md`, for real: the example scan matcher
-//! and optimizer are built as cdylibs, loaded at run time (by path, and from a pipeline file),
-//! and pass the conformance checks exactly as their statically linked twins do; plugins that
-//! break a contract fail them.
+//! The plugin author's path of `docs/writing-a-plugin.md`, for real: the example plugins of
+//! every stage kind (scan matcher, optimizer, and the cell model, map store, tracker and fusion
+//! of `stages-example`) are built as cdylibs, loaded at run time (by path, and from a pipeline
+//! file), and pass the conformance checks exactly as their statically linked twins do; plugins
+//! that break a contract fail them.
 
-use slam_conformance::{Outcome, check_plugin};
+use slam_conformance::{Outcome, PipelineOutcome, check_plugin, run_substituted};
 use slam_core::StageKind;
 use slam_host::{PluginOrigin, Registry};
 use slam_tests::build_cdylib;
@@ -132,4 +133,64 @@ fn a_pipeline_loads_the_example_optimizer_by_path() {
     let e = slam_tests::resolve(&file, &[]).unwrap_err();
     assert!(e.contains("with-example-optimizer.toml:5"), "{e}");
     assert!(e.contains("max_iterations"), "{e}");
+}
+
+/// The conformance bound of the reference pipeline (docs/writing-a-plugin.md).
+const ATE_BOUND: f64 = 0.15;
+
+#[test]
+fn the_example_cell_model_map_store_tracker_and_fusion_work_loaded_as_linked() {
+    let loaded = with_library("stages-example-dylib", "slam_stages_example");
+    let mut linked = Registry::with_builtins();
+    for f in stages_example::plugins() {
+        linked.add(f, PluginOrigin::Builtin).unwrap();
+    }
+    for (kind, name) in [
+        (StageKind::CellModel, "example_beta_cells"),
+        (StageKind::MapStore, "example_keyframes"),
+        (StageKind::Tracker, "example_blended_odometry"),
+        (StageKind::Fusion, "example_gated_fusion"),
+    ] {
+        assert!(
+            matches!(loaded.origin(kind, name), Some(PluginOrigin::Library(_))),
+            "{kind} {name}"
+        );
+        // In the reference pipeline on 300 noisy simulated office scans, from the library and
+        // linked in: within the bound, and the same trajectory to the bit.
+        let from_library = run_substituted(&loaded, &[(kind, name)], 1, 1);
+        let from_code = run_substituted(&linked, &[(kind, name)], 1, 1);
+        let (
+            PipelineOutcome::Ran {
+                ate_rmse,
+                trajectory: a,
+            },
+            PipelineOutcome::Ran { trajectory: b, .. },
+        ) = (&from_library, &from_code)
+        else {
+            panic!("{kind} {name}: {from_library:?} / {from_code:?}");
+        };
+        println!("{kind} {name}: ATE RMSE {ate_rmse:.3} m");
+        assert!(
+            *ate_rmse <= ATE_BOUND,
+            "{kind} {name}: ATE RMSE {ate_rmse:.3} m"
+        );
+        assert!(
+            a.len() == 300 && slam_tests::same_bits(a, b),
+            "{kind} {name}"
+        );
+
+        // The conformance checks of its kind pass on the library, with the measurements of
+        // the linked code.
+        let report = check_plugin(&loaded, kind, name);
+        assert!(report.passed(), "{report}");
+        assert!(report.checks.len() >= 6, "{report}");
+        let twin = check_plugin(&linked, kind, name);
+        let details = |r: &slam_conformance::ConformanceReport| {
+            r.checks
+                .iter()
+                .map(|c| c.detail.replace(&r.origin, ""))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(details(&report), details(&twin), "{kind} {name}");
+    }
 }
