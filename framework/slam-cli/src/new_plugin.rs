@@ -9,7 +9,8 @@ use slam_host::Registry;
 
 #[derive(Args, Clone, Debug)]
 pub struct NewPluginArgs {
-    /// Stage kind: `scan_matcher` or `optimizer`.
+    /// Stage kind: `tracker`, `scan_matcher`, `cell_model`, `fusion`, `map_store` or
+    /// `optimizer`.
     pub kind: String,
     /// Plugin name, as pipelines will name it: lower case, digits and `_`, starting with a
     /// letter (also the library's name: `libNAME.so`).
@@ -17,8 +18,8 @@ pub struct NewPluginArgs {
     /// Directory to create (must not exist or be empty). Default: `./NAME` with `_` as `-`.
     #[arg(long)]
     pub dir: Option<PathBuf>,
-    /// The framework's source tree, whose `framework/slam-core`, `slam-abi`, `slam-host` and
-    /// `slam-conformance` the crate depends on by path. Default: the tree this `slam` was
+    /// The framework's source tree, whose `framework/slam-core`, `slam-abi` and
+    /// `slam-conformance-core` the crate depends on by path. Default: the tree this `slam` was
     /// built from.
     #[arg(long, value_name = "DIR")]
     pub framework: Option<PathBuf>,
@@ -36,12 +37,45 @@ struct Template {
     parent_name: &'static str,
 }
 
-const TEMPLATES: [Template; 2] = [
+/// One per stage kind, in [`StageKind::ALL`] order.
+const TEMPLATES: [Template; 6] = [
+    Template {
+        kind: StageKind::Tracker,
+        lib_rs: include_str!("../templates/tracker.rs.tmpl"),
+        extra_dependencies: "",
+        range_key: "min_travel",
+        parent: "tinyslam.toml",
+        parent_name: "tinySLAM",
+    },
     Template {
         kind: StageKind::ScanMatcher,
         lib_rs: include_str!("../templates/matcher.rs.tmpl"),
         extra_dependencies: "",
         range_key: "step_xy",
+        parent: "tinyslam.toml",
+        parent_name: "tinySLAM",
+    },
+    Template {
+        kind: StageKind::CellModel,
+        lib_rs: include_str!("../templates/cells.rs.tmpl"),
+        extra_dependencies: "",
+        range_key: "miss_weight",
+        parent: "tinyslam.toml",
+        parent_name: "tinySLAM",
+    },
+    Template {
+        kind: StageKind::Fusion,
+        lib_rs: include_str!("../templates/fusion.rs.tmpl"),
+        extra_dependencies: "",
+        range_key: "max_correction",
+        parent: "tinyslam.toml",
+        parent_name: "tinySLAM",
+    },
+    Template {
+        kind: StageKind::MapStore,
+        lib_rs: include_str!("../templates/mapstore.rs.tmpl"),
+        extra_dependencies: "",
+        range_key: "resolution",
         parent: "tinyslam.toml",
         parent_name: "tinySLAM",
     },
@@ -237,6 +271,26 @@ mod tests {
     #[test]
     fn templates_have_no_unfilled_placeholders_after_filling() {
         let dir = tempfile::tempdir().unwrap();
+        for t in &TEMPLATES {
+            let target = dir.path().join(t.kind.table());
+            new_plugin(&NewPluginArgs {
+                kind: t.kind.table().into(),
+                name: "my_plugin".into(),
+                dir: Some(target.clone()),
+                framework: None,
+            })
+            .unwrap();
+            for f in [
+                "Cargo.toml",
+                "src/lib.rs",
+                "tests/conformance.rs",
+                "pipeline.toml",
+                "README.md",
+            ] {
+                let text = std::fs::read_to_string(target.join(f)).unwrap();
+                assert!(!text.contains("{{"), "{} {f}: {text}", t.kind);
+            }
+        }
         let target = dir.path().join("x");
         new_plugin(&NewPluginArgs {
             kind: "optimizer".into(),
@@ -245,16 +299,6 @@ mod tests {
             framework: None,
         })
         .unwrap();
-        for f in [
-            "Cargo.toml",
-            "src/lib.rs",
-            "tests/conformance.rs",
-            "pipeline.toml",
-            "README.md",
-        ] {
-            let t = std::fs::read_to_string(target.join(f)).unwrap();
-            assert!(!t.contains("{{"), "{f}: {t}");
-        }
         // A second time into the same directory is refused.
         let e = new_plugin(&NewPluginArgs {
             kind: "optimizer".into(),
@@ -273,12 +317,15 @@ mod tests {
         .unwrap_err();
         assert!(e.contains("already called `none`"), "{e}");
         let e = new_plugin(&NewPluginArgs {
-            kind: "map_store".into(),
+            kind: "matcher".into(),
             name: "x".into(),
             dir: None,
             framework: None,
         })
         .unwrap_err();
-        assert!(e.contains("kinds: scan_matcher, optimizer"), "{e}");
+        assert!(
+            e.contains("kinds: tracker, scan_matcher, cell_model, fusion, map_store, optimizer"),
+            "{e}"
+        );
     }
 }

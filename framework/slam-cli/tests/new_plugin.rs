@@ -1,11 +1,12 @@
-//! `slam new-plugin` end to end, as a plugin author uses it: the generated crates (a scan
-//! matcher and an optimizer) build out of tree against the framework, pass their own
-//! conformance test, and their cdylibs are loaded by `slam plugins`, `slam conformance` and
+//! `slam new-plugin` end to end, as a plugin author uses it: the generated crates of every
+//! stage kind build out of tree against the framework, pass their own conformance test
+//! without building the host, the engine or the log readers (no faer, mcap or lz4 in their
+//! dependency tree), and their cdylibs are loaded by `slam plugins`, `slam conformance` and
 //! `slam run`.
 //!
-//! The crates are generated at a fixed place under the target directory and built with it as
-//! their target directory, so that their dependencies are compiled once per target directory
-//! (the first run of this test costs a few minutes of compiling; later runs seconds).
+//! The crates are generated at a fixed place under the target directory and built one after
+//! the other with it as their target directory, so that their dependencies are compiled once
+//! per target directory (the first kind's build compiles them; the others only their plugin).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -35,8 +36,9 @@ fn cargo(dir: &Path, args: &[&str]) -> Command {
     c
 }
 
-/// Generates, tests and builds a skeleton; returns (crate dir, library path).
-fn skeleton(kind: &str, name: &str) -> (PathBuf, PathBuf) {
+/// Generates, tests and builds a skeleton; returns (crate dir, library path, seconds of its
+/// `cargo test`).
+fn skeleton(kind: &str, name: &str) -> (PathBuf, PathBuf, f64) {
     let (target, profile) = target_dirs();
     let dir = target.join("new-plugin-skeletons").join(name);
     if dir.exists() {
@@ -61,14 +63,40 @@ fn skeleton(kind: &str, name: &str) -> (PathBuf, PathBuf) {
             .args(["fmt", "--check"])
             .current_dir(&dir),
     );
+    // Its dependencies: the plugin SDK and the slim conformance kit, not the framework.
+    let tree = run_ok(&mut cargo(
+        &dir,
+        &["tree", "-e", "normal,dev", "--prefix", "none"],
+    ));
+    for heavy in [
+        "faer",
+        "mcap",
+        "lz4",
+        "rusqlite",
+        "slam-io",
+        "slam-host",
+        "slam-engine",
+    ] {
+        assert!(
+            !tree.lines().any(|l| l.starts_with(&format!("{heavy} "))),
+            "{kind}: {heavy} in the skeleton's dependencies:\n{tree}"
+        );
+    }
+    assert!(tree.contains("slam-conformance-core"), "{tree}");
     // Its own test: the conformance checks on the statically linked plugin.
+    let started = std::time::Instant::now();
     let text = run_ok(&mut cargo(&dir, &["test"]));
+    let seconds = started.elapsed().as_secs_f64();
     assert!(
         text.contains(&format!("conforms_to_the_{kind}_contract ... ok")),
         "{text}"
     );
     assert!(
         text.contains("parameters_have_defaults_and_ranges ... ok"),
+        "{text}"
+    );
+    assert!(
+        text.contains("conforms_alike_through_the_abi_adapters ... ok"),
         "{text}"
     );
     run_ok(&mut cargo(&dir, &["build", "--lib"]));
@@ -78,7 +106,7 @@ fn skeleton(kind: &str, name: &str) -> (PathBuf, PathBuf) {
         std::env::consts::DLL_SUFFIX
     ));
     assert!(lib.is_file(), "{} was not built", lib.display());
-    (dir, lib)
+    (dir, lib, seconds)
 }
 
 /// The library through the host: listed with its parameters, conforming, and mapping.
@@ -90,6 +118,12 @@ fn through_the_host(name: &str, dir: &Path, lib: &Path, param: &str) -> serde_js
     let text = run_ok(slam().arg("conformance").arg(lib));
     assert!(
         text.contains(&format!("plugin `{name}` ({}): conforms", lib.display())),
+        "{text}"
+    );
+    // The pipeline the pipeline-level checks used (none for an optimizer, checked on graphs).
+    assert_eq!(
+        text.contains("reference pipeline: pipelines/tinyslam.toml"),
+        name != "my_optimizer",
         "{text}"
     );
 
@@ -118,36 +152,45 @@ fn through_the_host(name: &str, dir: &Path, lib: &Path, param: &str) -> serde_js
     run
 }
 
-#[test]
-fn a_generated_scan_matcher_builds_conforms_and_maps() {
-    let (dir, lib) = skeleton("scan_matcher", "my_matcher");
-    let run = through_the_host("my_matcher", &dir, &lib, "step_xy = 0.05");
-    // The conformance bound of the reference pipeline (docs/writing-a-plugin.md).
-    let ate = run["evaluation"]["ate"]["translation"]["rmse"]
-        .as_f64()
-        .unwrap();
-    assert!(ate <= 0.15, "ATE RMSE {ate:.3} m");
-}
+/// (kind, plugin name, a parameter `slam plugins` lists with its default).
+const SKELETONS: [(&str, &str, &str); 6] = [
+    ("tracker", "my_tracker", "min_travel = 0.2"),
+    ("scan_matcher", "my_matcher", "step_xy = 0.05"),
+    ("cell_model", "my_cells", "miss_weight = 1.0"),
+    ("fusion", "my_fusion", "max_correction = 0.3"),
+    ("map_store", "my_store", "resolution = 0.05"),
+    ("optimizer", "my_optimizer", "max_nodes = 1000"),
+];
 
 #[test]
-fn a_generated_optimizer_builds_conforms_and_closes_the_graph() {
-    let (dir, lib) = skeleton("optimizer", "my_optimizer");
-    let run = through_the_host("my_optimizer", &dir, &lib, "max_nodes = 1000");
-    assert!(run["optimizations"].as_u64().unwrap() >= 1, "{run}");
-    let ate = run["evaluation"]["ate"]["translation"]["rmse"]
-        .as_f64()
-        .unwrap();
-    assert!(ate <= 0.2, "ATE RMSE {ate:.3} m");
+fn a_generated_plugin_of_every_kind_builds_conforms_and_maps() {
+    let mut timings = Vec::new();
+    for (kind, name, param) in SKELETONS {
+        let (dir, lib, seconds) = skeleton(kind, name);
+        timings.push(format!("{kind} {seconds:.1} s"));
+        let run = through_the_host(name, &dir, &lib, param);
+        let ate = run["evaluation"]["ate"]["translation"]["rmse"]
+            .as_f64()
+            .unwrap();
+        if kind == "optimizer" {
+            // In Cartographer's pipeline: the graph is optimised.
+            assert!(run["optimizations"].as_u64().unwrap() >= 1, "{run}");
+            assert!(ate <= 0.2, "{kind}: ATE RMSE {ate:.3} m");
+        } else {
+            // The conformance bound of the reference pipeline (docs/writing-a-plugin.md).
+            assert!(ate <= 0.15, "{kind}: ATE RMSE {ate:.3} m");
+        }
+    }
+    // The first kind's `cargo test` compiles the shared dependencies, the others only their
+    // plugin and test.
+    println!("skeleton `cargo test` times: {}", timings.join(", "));
 }
 
 #[test]
 fn bad_requests_are_one_line_errors() {
     let dir = tempfile::tempdir().unwrap();
     for (args, expected) in [
-        (
-            vec!["map_store", "x"],
-            "no skeleton for stage kind `map_store`",
-        ),
+        (vec!["matcher", "x"], "no skeleton for stage kind `matcher`"),
         (vec!["scan_matcher", "My-Matcher"], "is not a plugin name"),
         (
             vec!["scan_matcher", "monte_carlo"],
