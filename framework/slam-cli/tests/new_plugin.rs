@@ -64,10 +64,11 @@ fn skeleton(kind: &str, name: &str) -> (PathBuf, PathBuf, f64) {
             .current_dir(&dir),
     );
     // Its dependencies: the plugin SDK and the slim conformance kit, not the framework.
-    let tree = run_ok(&mut cargo(
-        &dir,
-        &["tree", "-e", "normal,dev", "--prefix", "none"],
-    ));
+    let tree = run_ok(
+        Command::new(env!("CARGO"))
+            .args(["tree", "--offline", "-e", "normal,dev", "--prefix", "none"])
+            .current_dir(&dir),
+    );
     for heavy in [
         "faer",
         "mcap",
