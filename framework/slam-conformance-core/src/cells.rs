@@ -116,8 +116,11 @@ fn footprint(cells: &dyn CellModel, scan: &Scan, pose: &Pose2) -> Result<Vec<Til
     no_panic(|| cells.footprint(&scan.view(), pose, RESOLUTION))
 }
 
+/// A cell's indices.
+type Cell = (i32, i32);
+
 /// Per hit beam at least [`MIN_BEAM`] long: the cell of its end point and of its midpoint.
-fn beam_cells(scan: &Scan, pose: &Pose2) -> Vec<((i32, i32), (i32, i32))> {
+fn beam_cells(scan: &Scan, pose: &Pose2) -> Vec<(Cell, Cell)> {
     let v = scan.view();
     let cell = |x: f64, y: f64| {
         (
@@ -142,7 +145,7 @@ fn beam_cells(scan: &Scan, pose: &Pose2) -> Vec<((i32, i32), (i32, i32))> {
 }
 
 /// (end cells more occupied, midpoints freer) of one integrated scan.
-fn evidence(grid: &TiledGrid, default: f32, beams: &[((i32, i32), (i32, i32))]) -> (usize, usize) {
+fn evidence(grid: &TiledGrid, default: f32, beams: &[(Cell, Cell)]) -> (usize, usize) {
     let v = grid.view();
     let occupied = beams
         .iter()

@@ -18,6 +18,9 @@ slam_core::params! {
     pub struct NoParams {}
 }
 
+/// How a test plugin is built.
+type Make = fn(NoParams, u64) -> Result<Stage>;
+
 fn builtins() -> Vec<Box<dyn PluginFactory>> {
     let mut v = Vec::new();
     v.extend(tracker_odometry::plugins());
@@ -131,7 +134,7 @@ fn bad_tracker(fault: &'static str) -> Box<dyn PluginFactory> {
         "shrinking" => "bad_shrinking",
         _ => "bad_unseeded",
     };
-    let make: fn(NoParams, u64) -> Result<Stage> = match fault {
+    let make: Make = match fault {
         "panics" => |_, seed| Ok(Stage::Tracker(Box::new(bt("panics", seed)))),
         "silent" => |_, seed| Ok(Stage::Tracker(Box::new(bt("silent", seed)))),
         "biased" => |_, seed| Ok(Stage::Tracker(Box::new(bt("biased", seed)))),
@@ -237,7 +240,7 @@ impl CellModel for BadCells {
 }
 
 fn bad_cells(fault: &'static str) -> Box<dyn PluginFactory> {
-    let (name, make): (&'static str, fn(NoParams, u64) -> Result<Stage>) = match fault {
+    let (name, make): (&'static str, Make) = match fault {
         "inverted" => ("bad_inverted", |_, _| {
             Ok(Stage::CellModel(Box::new(bc("inverted"))))
         }),
@@ -295,7 +298,7 @@ impl Fusion for BadFusion {
 }
 
 fn bad_fusion(fault: &'static str) -> Box<dyn PluginFactory> {
-    let (name, make): (&'static str, fn(NoParams, u64) -> Result<Stage>) = match fault {
+    let (name, make): (&'static str, Make) = match fault {
         "origin" => ("bad_origin", |_, _| {
             Ok(Stage::Fusion(Box::new(BadFusion("origin"))))
         }),
@@ -373,7 +376,7 @@ fn bad_store(fault: &'static str) -> Box<dyn PluginFactory> {
             fault,
         })))
     }
-    let (name, make): (&'static str, fn(NoParams, u64) -> Result<Stage>) = match fault {
+    let (name, make): (&'static str, Make) = match fault {
         "drifting" => ("bad_drifting", |_, _| s("drifting")),
         "panics" => ("bad_panics", |_, _| s("panics")),
         "forgetful" => ("bad_forgetful", |_, _| s("forgetful")),
