@@ -194,3 +194,59 @@ fn the_example_cell_model_map_store_tracker_and_fusion_work_loaded_as_linked() {
         assert_eq!(details(&report), details(&twin), "{kind} {name}");
     }
 }
+
+#[test]
+fn the_example_matcher_and_optimizer_give_the_linked_codes_trajectory_when_loaded() {
+    // The matcher in the reference pipeline, from its library and linked in.
+    let loaded = with_library("matcher-example-dylib", "slam_matcher_example");
+    let mut linked = Registry::with_builtins();
+    for f in matcher_example::plugins() {
+        linked.add(f, PluginOrigin::Builtin).unwrap();
+    }
+    let sub = [(StageKind::ScanMatcher, "example_window_search")];
+    match (
+        run_substituted(&loaded, &sub, 1, 2),
+        run_substituted(&linked, &sub, 1, 2),
+    ) {
+        (
+            PipelineOutcome::Ran {
+                ate_rmse,
+                trajectory: a,
+            },
+            PipelineOutcome::Ran { trajectory: b, .. },
+        ) => {
+            assert!(ate_rmse <= ATE_BOUND, "ATE RMSE {ate_rmse:.3} m");
+            assert!(slam_tests::same_bits(&a, &b));
+        }
+        other => panic!("{other:?}"),
+    }
+
+    // The optimizer in Cartographer's pipeline, whose submap store submits pose graphs.
+    let lib = build_cdylib("optimizer-example-dylib", "slam_optimizer_example");
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("cartographer-with-example-optimizer.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "extends = \"{}\"\n[optimizer]\nplugin = \"example_dense_lm\"\nlibrary = \"{}\"\n",
+            slam_tests::pipeline("cartographer.toml").display(),
+            lib.display()
+        ),
+    )
+    .unwrap();
+    let (log, truth) = slam_tests::simulate("office", 1, Some(300));
+    let (p, from_library) = slam_tests::resolve(&file, &[]).unwrap();
+    let mut with_code = Registry::with_builtins();
+    for f in optimizer_example::plugins() {
+        with_code.add(f, PluginOrigin::Builtin).unwrap();
+    }
+    let mut runs = Vec::new();
+    for registry in [&from_library, &with_code] {
+        let mut stages = slam_tests::build(&p, registry, 1, |s| s).unwrap();
+        runs.push(slam_engine::run(&log, &mut stages, None).unwrap());
+    }
+    assert!(!runs[0].optimizations.is_empty());
+    let ate = slam_tests::ate_rmse(&truth, &runs[0].trajectory);
+    assert!(ate <= 0.2, "ATE RMSE {ate:.3} m");
+    assert!(slam_tests::same_run(&runs[0], &runs[1]));
+}

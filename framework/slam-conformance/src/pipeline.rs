@@ -14,7 +14,7 @@ use crate::world::{Drive, office};
 /// plugin's own `pipeline.toml` (from `slam new-plugin`) extends, so a stage is checked in the
 /// pipeline its author runs: the same tracker gating (a scan is matched after 0.2 m or 0.1 rad
 /// of odometry), matcher window, cells and range cap. A reference that matched every scan
-/// instead told a matcher that reaches 0.020 m in tinySLAM that it fails at 0.644 m.
+/// instead failed one matcher at 0.644 m that reaches 0.020 m in tinySLAM.
 pub const REFERENCE_PIPELINE: &str = "pipelines/tinyslam.toml";
 
 /// The text of [`REFERENCE_PIPELINE`] as this crate was built with it.
@@ -23,8 +23,9 @@ pub const REFERENCE_PIPELINE_TOML: &str = include_str!("../../../pipelines/tinys
 /// Scans of the simulated office drive a pipeline check runs on.
 const SCANS: usize = 300;
 /// ATE RMSE bound of a pipeline check, metres. On this drive the reference pipeline reaches
-/// 0.022 m, odometry alone (prediction-only fusion) 0.075 m, mean-probability cells in place of
-/// the blended ones 0.087 m (measured); a stage that breaks mapping ends far beyond.
+/// 0.019 m, odometry alone (prediction-only fusion) 0.075 m, mean-probability cells in place of
+/// the blended ones 0.072 m, the `odometry` tracker with its defaults (every scan matched)
+/// 0.022 m (measured); a stage that breaks mapping ends far beyond.
 const ATE_BOUND: f64 = 0.15;
 
 /// The reference pipeline ([`REFERENCE_PIPELINE`]) with `substitutions` (stage kind, plugin
