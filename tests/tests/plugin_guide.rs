@@ -1,9 +1,10 @@
-//! The plugin author's path of `docs/writing-a-plugin.md`, for real: the example scan matcher
-//! and optimizer are built as cdylibs, loaded at run time (by path, and from a pipeline file),
-//! and pass the conformance checks exactly as their statically linked twins do; plugins that
-//! break a contract fail them.
+//! The plugin author's path of `docs/writing-a-plugin.md`, for real: the example plugins of
+//! every stage kind (scan matcher, optimizer, and the cell model, map store, tracker and fusion
+//! of `stages-example`) are built as cdylibs, loaded at run time (by path, and from a pipeline
+//! file), and pass the conformance checks exactly as their statically linked twins do; plugins
+//! that break a contract fail them.
 
-use slam_conformance::{Outcome, check_plugin};
+use slam_conformance::{Outcome, PipelineOutcome, check_plugin, run_substituted};
 use slam_core::StageKind;
 use slam_host::{PluginOrigin, Registry};
 use slam_tests::build_cdylib;
@@ -132,4 +133,120 @@ fn a_pipeline_loads_the_example_optimizer_by_path() {
     let e = slam_tests::resolve(&file, &[]).unwrap_err();
     assert!(e.contains("with-example-optimizer.toml:5"), "{e}");
     assert!(e.contains("max_iterations"), "{e}");
+}
+
+/// The conformance bound of the reference pipeline (docs/writing-a-plugin.md).
+const ATE_BOUND: f64 = 0.15;
+
+#[test]
+fn the_example_cell_model_map_store_tracker_and_fusion_work_loaded_as_linked() {
+    let loaded = with_library("stages-example-dylib", "slam_stages_example");
+    let mut linked = Registry::with_builtins();
+    for f in stages_example::plugins() {
+        linked.add(f, PluginOrigin::Builtin).unwrap();
+    }
+    for (kind, name) in [
+        (StageKind::CellModel, "example_beta_cells"),
+        (StageKind::MapStore, "example_keyframes"),
+        (StageKind::Tracker, "example_blended_odometry"),
+        (StageKind::Fusion, "example_gated_fusion"),
+    ] {
+        assert!(
+            matches!(loaded.origin(kind, name), Some(PluginOrigin::Library(_))),
+            "{kind} {name}"
+        );
+        // In the reference pipeline on 300 noisy simulated office scans, from the library and
+        // linked in: within the bound, and the same trajectory to the bit.
+        let from_library = run_substituted(&loaded, &[(kind, name)], 1, 1);
+        let from_code = run_substituted(&linked, &[(kind, name)], 1, 1);
+        let (
+            PipelineOutcome::Ran {
+                ate_rmse,
+                trajectory: a,
+            },
+            PipelineOutcome::Ran { trajectory: b, .. },
+        ) = (&from_library, &from_code)
+        else {
+            panic!("{kind} {name}: {from_library:?} / {from_code:?}");
+        };
+        println!("{kind} {name}: ATE RMSE {ate_rmse:.3} m");
+        assert!(
+            *ate_rmse <= ATE_BOUND,
+            "{kind} {name}: ATE RMSE {ate_rmse:.3} m"
+        );
+        assert!(
+            a.len() == 300 && slam_tests::same_bits(a, b),
+            "{kind} {name}"
+        );
+
+        // The conformance checks of its kind pass on the library, with the measurements of
+        // the linked code.
+        let report = check_plugin(&loaded, kind, name);
+        assert!(report.passed(), "{report}");
+        assert!(report.checks.len() >= 6, "{report}");
+        let twin = check_plugin(&linked, kind, name);
+        let details = |r: &slam_conformance::ConformanceReport| {
+            r.checks
+                .iter()
+                .map(|c| c.detail.replace(&r.origin, ""))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(details(&report), details(&twin), "{kind} {name}");
+    }
+}
+
+#[test]
+fn the_example_matcher_and_optimizer_give_the_linked_codes_trajectory_when_loaded() {
+    // The matcher in the reference pipeline, from its library and linked in.
+    let loaded = with_library("matcher-example-dylib", "slam_matcher_example");
+    let mut linked = Registry::with_builtins();
+    for f in matcher_example::plugins() {
+        linked.add(f, PluginOrigin::Builtin).unwrap();
+    }
+    let sub = [(StageKind::ScanMatcher, "example_window_search")];
+    match (
+        run_substituted(&loaded, &sub, 1, 2),
+        run_substituted(&linked, &sub, 1, 2),
+    ) {
+        (
+            PipelineOutcome::Ran {
+                ate_rmse,
+                trajectory: a,
+            },
+            PipelineOutcome::Ran { trajectory: b, .. },
+        ) => {
+            assert!(ate_rmse <= ATE_BOUND, "ATE RMSE {ate_rmse:.3} m");
+            assert!(slam_tests::same_bits(&a, &b));
+        }
+        other => panic!("{other:?}"),
+    }
+
+    // The optimizer in Cartographer's pipeline, whose submap store submits pose graphs.
+    let lib = build_cdylib("optimizer-example-dylib", "slam_optimizer_example");
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("cartographer-with-example-optimizer.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "extends = \"{}\"\n[optimizer]\nplugin = \"example_dense_lm\"\nlibrary = \"{}\"\n",
+            slam_tests::pipeline("cartographer.toml").display(),
+            lib.display()
+        ),
+    )
+    .unwrap();
+    let (log, truth) = slam_tests::simulate("office", 1, Some(300));
+    let (p, from_library) = slam_tests::resolve(&file, &[]).unwrap();
+    let mut with_code = Registry::with_builtins();
+    for f in optimizer_example::plugins() {
+        with_code.add(f, PluginOrigin::Builtin).unwrap();
+    }
+    let mut runs = Vec::new();
+    for registry in [&from_library, &with_code] {
+        let mut stages = slam_tests::build(&p, registry, 1, |s| s).unwrap();
+        runs.push(slam_engine::run(&log, &mut stages, None).unwrap());
+    }
+    assert!(!runs[0].optimizations.is_empty());
+    let ate = slam_tests::ate_rmse(&truth, &runs[0].trajectory);
+    assert!(ate <= 0.2, "ATE RMSE {ate:.3} m");
+    assert!(slam_tests::same_run(&runs[0], &runs[1]));
 }

@@ -257,6 +257,17 @@ fn conformance_reports_and_its_exit_status_says_whether_plugins_conform() {
         "{text}"
     );
     assert!(text.contains("FAIL recovers a simulated loop"), "{text}");
+    // The pipeline the pipeline-level checks ran in, named before the reports.
+    assert!(
+        text.starts_with(
+            "reference pipeline: pipelines/tinyslam.toml (as built into this slam; each checked \
+             stage replaces its own, with its defaults)\n  tracker odometry, scan_matcher \
+             monte_carlo, cell_model tinyslam_blend, fusion matcher_pose, map_store single, \
+             optimizer none\n"
+        ),
+        "{text}"
+    );
+    assert!(text.contains("ok   writes only its footprint"), "{text}");
     assert!(
         text.contains("grid cell model plugin `tinyslam_blend` (built-in): conforms"),
         "{text}"
@@ -265,6 +276,14 @@ fn conformance_reports_and_its_exit_status_says_whether_plugins_conform() {
     let (json, _) = run_ok(slam().args(["conformance", "--plugin", "tracker/odometry", "--json"]));
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(v[0]["plugin"], "odometry");
+    assert!(
+        v[0]["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|c| c["name"] == "bad odometry is an error"),
+        "{json}"
+    );
     assert!(
         v[0]["checks"]
             .as_array()
@@ -333,7 +352,9 @@ fn without_the_sdp_feature_the_relaxation_is_refused_before_the_run() {
             e.contains("sdp_relaxation is not in this build")
                 && e.contains("libopenblas-dev")
                 && e.contains("--features sdp")
-                && e.trim().lines().count() == 1,
+                // One line of refusal; switching the plugin by --set may also warn about
+                // the keys of the plugin it replaces.
+                && e.trim().lines().filter(|l| !l.starts_with("warning:")).count() == 1,
             "{set}: {e}"
         );
         assert!(!dir.path().join("trajectory.tum").exists(), "{set}");

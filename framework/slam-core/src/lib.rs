@@ -18,6 +18,7 @@ pub mod grid;
 pub mod memory;
 pub mod params;
 pub mod plugin;
+pub mod pose_graph;
 pub mod rng;
 pub mod scan;
 pub mod stages;

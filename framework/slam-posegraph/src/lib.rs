@@ -9,7 +9,6 @@
 //! directly.
 
 pub mod certificate;
-pub mod cost;
 pub mod init;
 pub mod io;
 mod lsq;

@@ -10,7 +10,7 @@
 use slam_core::stages::{GraphEdge, PoseGraph};
 use slam_core::{Pose2, Result};
 
-use crate::cost::{edge_error, whitened_sq};
+use slam_core::pose_graph::{edge_error, whitened_sq};
 
 /// (κ, τ) of an edge's g2o information.
 pub fn kappa_tau(information: &[f64; 6]) -> (f64, f64) {

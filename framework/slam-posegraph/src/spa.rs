@@ -27,8 +27,8 @@
 use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraphView, RobustKernel};
 use slam_core::{Pose2, Result, SlamError, normalize_angle};
 
-use crate::cost::{edge_error, robust_loss, whitened_sq};
 use crate::spd::{BlockPattern, SpdSolver};
+use slam_core::pose_graph::{edge_error, robust_loss, whitened_sq};
 
 /// Heading residual of an edge.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -4,14 +4,14 @@ Optimizer plugin `"none"`: returns the poses unchanged, but reports the graph's 
 The reported cost is `½ Σ ρ(eᵀ Ω e)` over the usual pose-graph residual
 `e = t2v(Z⁻¹ · (Xᵢ⁻¹ · Xⱼ))`, ρ the edge's robust kernel (identity for `RobustKernel::None`),
 the convention of `sparse_pose_adjustment` (and Ceres), so a no-op run reports the same figure
-a real optimiser would start from. The residual, the cost ([`slam_posegraph::cost::graph_cost`],
+a real optimiser would start from. The residual, the cost ([`slam_core::pose_graph::graph_cost`],
 the sum without the ½) and the graph checks are the library's, which every optimiser shares.
 */
 
-use slam_core::stages::{OptimizeReport, Optimizer, PoseGraphView};
 use slam_core::capabilities::Capability;
+use slam_core::pose_graph::{graph_cost, validate_graph};
+use slam_core::stages::{OptimizeReport, Optimizer, PoseGraphView};
 use slam_core::{Result, Stage, StageKind, factory};
-use slam_posegraph::cost::{graph_cost, validate_graph};
 
 slam_core::params! {
     /// The `none` optimizer has no parameters.
@@ -39,14 +39,16 @@ impl Optimizer for NoneOptimizer {
 
 /// The plugins of this crate, for the host to register.
 pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
-    vec![factory::<NoneParams>(
-        StageKind::Optimizer,
-        "none",
-        env!("CARGO_PKG_VERSION"),
-        "Leaves the pose graph unchanged and reports its cost",
-        |_p, _seed| Ok(Stage::Optimizer(Box::new(NoneOptimizer))),
-    )
-    .with_capabilities(&[(Capability::Optimizes, false)])]
+    vec![
+        factory::<NoneParams>(
+            StageKind::Optimizer,
+            "none",
+            env!("CARGO_PKG_VERSION"),
+            "Leaves the pose graph unchanged and reports its cost",
+            |_p, _seed| Ok(Stage::Optimizer(Box::new(NoneOptimizer))),
+        )
+        .with_capabilities(&[(Capability::Optimizes, false)]),
+    ]
 }
 
 #[cfg(test)]

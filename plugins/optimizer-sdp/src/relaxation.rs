@@ -8,8 +8,8 @@ use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraphView};
 use slam_core::{Pose2, Result, SlamError, normalize_angle};
 
 use crate::SdpSettings;
+use slam_core::pose_graph::edge_cost;
 use slam_posegraph::certificate::{assemble_q, edge_blocks};
-use slam_posegraph::cost::edge_cost;
 use slam_posegraph::init::translations;
 use slam_posegraph::sesync::{chordal_weights, isotropic_graph};
 use slam_posegraph::spa::{RotationError, SpaSettings, SparsePoseAdjustment, validate};

@@ -56,18 +56,20 @@ impl From<&SpaParams> for SpaSettings {
 
 /// The plugins of this crate, for the host to register.
 pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
-    vec![factory::<SpaParams>(
-        StageKind::Optimizer,
-        "sparse_pose_adjustment",
-        env!("CARGO_PKG_VERSION"),
-        "Sparse pose adjustment: Levenberg-Marquardt with sparse Cholesky, Huber edges",
-        |p, _seed| {
-            Ok(Stage::Optimizer(Box::new(SparsePoseAdjustment::new(
-                SpaSettings::from(&p),
-            ))))
-        },
-    )
-    .with_capabilities(&[(Capability::Optimizes, true)])]
+    vec![
+        factory::<SpaParams>(
+            StageKind::Optimizer,
+            "sparse_pose_adjustment",
+            env!("CARGO_PKG_VERSION"),
+            "Sparse pose adjustment: Levenberg-Marquardt with sparse Cholesky, Huber edges",
+            |p, _seed| {
+                Ok(Stage::Optimizer(Box::new(SparsePoseAdjustment::new(
+                    SpaSettings::from(&p),
+                ))))
+            },
+        )
+        .with_capabilities(&[(Capability::Optimizes, true)]),
+    ]
 }
 
 #[cfg(test)]

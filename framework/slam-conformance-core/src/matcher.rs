@@ -2,16 +2,12 @@
 //! answers identically for identical input, and survives degenerate input.
 
 use slam_core::grid::TiledGrid;
-use slam_core::stages::{CellModel, MatchContext, ScanMatcher};
+use slam_core::stages::{MatchContext, ScanMatcher};
 use slam_core::{Pose2, Scan, Stage, StageKind, normalize_angle};
-use slam_host::Registry;
 
-use crate::report::{Check, create, no_panic};
+use crate::report::{Check, no_panic};
 use crate::world::{Drive, office, true_map};
-
-/// Cell models tried, in order, to build the matcher's map: the first whose layout has the
-/// layers the matcher reads.
-const PREFERRED_CELLS: &[&str] = &["mean_probability", "probability_odds", "hit_mean"];
+use crate::{Plugins, build, cells_for};
 
 /// Map resolution of the checks, metres (the default of the framework's map stores).
 const RESOLUTION: f64 = 0.05;
@@ -33,37 +29,16 @@ fn pose_error(a: &Pose2, b: &Pose2) -> f64 {
     (a.x - b.x).hypot(a.y - b.y) + 0.5 * normalize_angle(a.theta - b.theta).abs()
 }
 
-fn matcher(registry: &Registry, name: &str, seed: u64) -> Result<Box<dyn ScanMatcher>, String> {
-    match create(registry, StageKind::ScanMatcher, name, seed)? {
+fn matcher(plugins: &dyn Plugins, name: &str, seed: u64) -> Result<Box<dyn ScanMatcher>, String> {
+    match build(plugins, StageKind::ScanMatcher, name, seed)? {
         Stage::ScanMatcher(m) => Ok(m),
         _ => Err("not a scan matcher".into()),
     }
 }
 
-/// The first cell model that provides every layer in `layers`, built with its defaults.
-pub(crate) fn cells_for(
-    registry: &Registry,
-    layers: &[String],
-) -> Option<(String, Box<dyn CellModel>)> {
-    let mut names: Vec<String> = PREFERRED_CELLS.iter().map(|s| s.to_string()).collect();
-    names.extend(
-        registry
-            .plugins()
-            .filter(|(i, _)| i.kind == StageKind::CellModel)
-            .map(|(i, _)| i.name.clone()),
-    );
-    names.into_iter().find_map(|n| {
-        let Ok(Stage::CellModel(c)) = create(registry, StageKind::CellModel, &n, 1) else {
-            return None;
-        };
-        let layout = no_panic(|| c.layout()).ok()?;
-        layers.iter().all(|l| layout.has(l)).then_some((n, c))
-    })
-}
-
-pub(crate) fn checks(registry: &Registry, name: &str) -> Vec<Check> {
+pub(crate) fn checks(plugins: &dyn Plugins, name: &str) -> Vec<Check> {
     let mut out = Vec::new();
-    let m = match matcher(registry, name, 1) {
+    let m = match matcher(plugins, name, 1) {
         Ok(m) => m,
         Err(e) => return vec![Check::fail("builds", e)],
     };
@@ -71,7 +46,7 @@ pub(crate) fn checks(registry: &Registry, name: &str) -> Vec<Check> {
         Ok(l) => l,
         Err(e) => return vec![Check::fail("declares its layers", e)],
     };
-    let Some((cells_name, cells)) = cells_for(registry, &layers) else {
+    let Some((cells_name, cells)) = cells_for(plugins, &layers) else {
         out.push(Check::skip(
             "corrects perturbed guesses",
             format!(
@@ -93,7 +68,7 @@ pub(crate) fn checks(registry: &Registry, name: &str) -> Vec<Check> {
         }
     };
     out.push(corrects_guesses(&*m, &drive, &grid, &cells_name));
-    out.push(deterministic(registry, name, &*m, &drive, &grid));
+    out.push(deterministic(plugins, name, &*m, &drive, &grid));
     out.push(degenerate_input(
         &*m,
         &drive,
@@ -110,7 +85,7 @@ fn corrects_guesses(m: &dyn ScanMatcher, drive: &Drive, grid: &TiledGrid, cells:
     for (&k, &(dx, dy, dt)) in TEST_SCANS.iter().zip(&PERTURBATIONS) {
         let truth = drive.truth[k].pose;
         let guess = Pose2::new(truth.x + dx, truth.y + dy, truth.theta + dt);
-        let s = drive.log.scan(k).0;
+        let s = drive.scan(k).clone();
         let ctx = MatchContext {
             step: k as u64,
             hypothesis: 0,
@@ -141,7 +116,7 @@ fn corrects_guesses(m: &dyn ScanMatcher, drive: &Drive, grid: &TiledGrid, cells:
 }
 
 fn deterministic(
-    registry: &Registry,
+    plugins: &dyn Plugins,
     name: &str,
     m: &dyn ScanMatcher,
     drive: &Drive,
@@ -153,12 +128,12 @@ fn deterministic(
     let (dx, dy, dt) = PERTURBATIONS[0];
     let t = drive.truth[k].pose;
     let guess = Pose2::new(t.x + dx, t.y + dy, t.theta + dt);
-    let s = drive.log.scan(k).0;
+    let s = drive.scan(k).clone();
     let ctx = MatchContext {
         step: 7,
         hypothesis: 3,
     };
-    let again = match matcher(registry, name, 1) {
+    let again = match matcher(plugins, name, 1) {
         Ok(m) => m,
         Err(e) => return Check::fail(NAME, e),
     };
@@ -194,7 +169,7 @@ fn degenerate_input(
     let view = grid.view();
     let k = TEST_SCANS[0];
     let truth = drive.truth[k].pose;
-    let r = &drive.log.scans[k];
+    let r = &drive.readings[k];
     let ctx = MatchContext {
         step: 0,
         hypothesis: 0,
@@ -204,7 +179,7 @@ fn degenerate_input(
     let (no_hits, _) = Scan::from_readings(
         r.stamp,
         k as u64,
-        &drive.log.laser_offset,
+        &drive.laser_offset,
         r.angle_min,
         r.angle_increment,
         r.range_min,
@@ -212,7 +187,7 @@ fn degenerate_input(
         &blank,
     );
     let empty = TiledGrid::new(RESOLUTION, defaults.to_vec());
-    let s = drive.log.scan(k).0;
+    let s = drive.scan(k).clone();
     let nan = Pose2::new(f64::NAN, truth.y, truth.theta);
     let cases: [(&str, _, _, Pose2); 3] = [
         ("a scan without hits", no_hits.view(), view, truth),

@@ -2,12 +2,12 @@
 //! cost lowered, the loop recovered, a wrong loop closure under a Huber kernel contained,
 //! identical answers, and bad graphs refused.
 
+use slam_core::pose_graph::graph_cost;
 use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraph, RobustKernel};
 use slam_core::{Pose2, Stage, StageKind, rng};
-use slam_host::Registry;
-use slam_posegraph::cost::graph_cost;
 
-use crate::report::{Check, create, no_panic};
+use crate::report::{Check, no_panic};
+use crate::{Plugins, build};
 
 /// Nodes per lap of the 4 m square.
 const PER_LAP: usize = 40;
@@ -15,7 +15,7 @@ const ODOMETRY_INFO: [f64; 6] = [2500.0, 0.0, 0.0, 2500.0, 0.0, 10000.0];
 const LOOP_INFO: [f64; 6] = [400.0, 0.0, 0.0, 400.0, 0.0, 1600.0];
 
 /// A simulated graph: ground truth, the graph with dead-reckoned initial poses.
-pub(crate) struct LoopGraph {
+pub struct LoopGraph {
     pub truth: Vec<Pose2>,
     pub graph: PoseGraph,
 }
@@ -24,7 +24,7 @@ pub(crate) struct LoopGraph {
 /// fixed seed), loop closures with the true relative pose between the same corner of both
 /// laps every 4th node; node 0 fixed at the truth. `wrong_closure` adds one closure that
 /// claims two distant nodes coincide, under a Huber kernel.
-pub(crate) fn loop_graph(wrong_closure: bool) -> LoopGraph {
+pub fn loop_graph(wrong_closure: bool) -> LoopGraph {
     let side = PER_LAP / 4;
     let step = 4.0 / side as f64;
     let mut truth = Vec::with_capacity(2 * PER_LAP);
@@ -89,7 +89,7 @@ pub(crate) fn loop_graph(wrong_closure: bool) -> LoopGraph {
 }
 
 /// Root-mean-square position error against the truth (node 0 is fixed at it: no alignment).
-pub(crate) fn rms_error(poses: &[Pose2], truth: &[Pose2]) -> f64 {
+pub fn rms_error(poses: &[Pose2], truth: &[Pose2]) -> f64 {
     let s: f64 = poses
         .iter()
         .zip(truth)
@@ -98,15 +98,15 @@ pub(crate) fn rms_error(poses: &[Pose2], truth: &[Pose2]) -> f64 {
     (s / truth.len() as f64).sqrt()
 }
 
-fn optimizer(registry: &Registry, name: &str) -> Result<Box<dyn Optimizer>, String> {
-    match create(registry, StageKind::Optimizer, name, 1)? {
+fn optimizer(plugins: &dyn Plugins, name: &str) -> Result<Box<dyn Optimizer>, String> {
+    match build(plugins, StageKind::Optimizer, name, 1)? {
         Stage::Optimizer(o) => Ok(o),
         _ => Err("not an optimizer".into()),
     }
 }
 
-fn solve(registry: &Registry, name: &str, graph: &PoseGraph) -> Result<OptimizeReport, String> {
-    let mut o = optimizer(registry, name)?;
+fn solve(plugins: &dyn Plugins, name: &str, graph: &PoseGraph) -> Result<OptimizeReport, String> {
+    let mut o = optimizer(plugins, name)?;
     match no_panic(|| o.optimize(&graph.view()))? {
         Ok(r) if r.poses.len() == graph.poses.len() => Ok(r),
         Ok(r) => Err(format!(
@@ -118,10 +118,10 @@ fn solve(registry: &Registry, name: &str, graph: &PoseGraph) -> Result<OptimizeR
     }
 }
 
-pub(crate) fn checks(registry: &Registry, name: &str) -> Vec<Check> {
+pub(crate) fn checks(plugins: &dyn Plugins, name: &str) -> Vec<Check> {
     let mut out = Vec::new();
     let clean = loop_graph(false);
-    let report = match solve(registry, name, &clean.graph) {
+    let report = match solve(plugins, name, &clean.graph) {
         Ok(r) => r,
         Err(e) => return vec![Check::fail("optimises a loop graph", e)],
     };
@@ -161,7 +161,7 @@ pub(crate) fn checks(registry: &Registry, name: &str) -> Vec<Check> {
         ),
     ));
     let wrong = loop_graph(true);
-    out.push(match solve(registry, name, &wrong.graph) {
+    out.push(match solve(plugins, name, &wrong.graph) {
         Ok(r) => {
             let e = rms_error(&r.poses, &wrong.truth);
             Check::expect(
@@ -174,7 +174,7 @@ pub(crate) fn checks(registry: &Registry, name: &str) -> Vec<Check> {
         }
         Err(e) => Check::fail("contains a wrong closure", e),
     });
-    out.push(match solve(registry, name, &clean.graph) {
+    out.push(match solve(plugins, name, &clean.graph) {
         Ok(again) => {
             let same = again.poses.iter().zip(&report.poses).all(|(a, b)| {
                 a.x.to_bits() == b.x.to_bits()
@@ -193,11 +193,11 @@ pub(crate) fn checks(registry: &Registry, name: &str) -> Vec<Check> {
         }
         Err(e) => Check::fail("same input, same answer", e),
     });
-    out.push(refuses_bad_graphs(registry, name, &clean.graph));
+    out.push(refuses_bad_graphs(plugins, name, &clean.graph));
     out
 }
 
-fn refuses_bad_graphs(registry: &Registry, name: &str, good: &PoseGraph) -> Check {
+fn refuses_bad_graphs(plugins: &dyn Plugins, name: &str, good: &PoseGraph) -> Check {
     const NAME: &str = "refuses bad graphs";
     let mut dangling = good.clone();
     dangling.edges[0].to = 10_000;
@@ -211,7 +211,7 @@ fn refuses_bad_graphs(registry: &Registry, name: &str, good: &PoseGraph) -> Chec
         ("a NaN pose", nan),
         ("fewer fixed flags than poses", short),
     ] {
-        let mut o = match optimizer(registry, name) {
+        let mut o = match optimizer(plugins, name) {
             Ok(o) => o,
             Err(e) => return Check::fail(NAME, e),
         };

@@ -6,10 +6,10 @@
 //! for `RobustKernel::None`, Huber on the whitened norm otherwise); [`graph_cost`] is their sum,
 //! without the ½ of the optimizer contract's `½ Σ ρ(eᵀ Ω e)` (so g2o's χ² for robust-free edges).
 //! The optimizer plugins (`none`, `sparse_pose_adjustment`, `sdp_relaxation`), SE-Sync's
-//! objective ([`crate::sesync`]) and the conformance checks all read a graph through these.
+//! objective (`slam_posegraph::sesync`) and the conformance checks all read a graph through these.
 
-use slam_core::stages::{GraphEdge, PoseGraphView, RobustKernel};
-use slam_core::{Pose2, Result, SlamError, normalize_angle};
+use crate::stages::{GraphEdge, PoseGraphView, RobustKernel};
+use crate::{Pose2, Result, SlamError, normalize_angle};
 
 /// Residual of `edge` at `poses`: (dx, dy, dθ) of `measurement⁻¹ · (from⁻¹ · to)`, dθ in (−π, π].
 pub fn edge_error(poses: &[Pose2], edge: &GraphEdge) -> Result<[f64; 3]> {
@@ -105,7 +105,7 @@ pub fn validate_graph(graph: &PoseGraphView<'_>) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use slam_core::stages::PoseGraph;
+    use crate::stages::PoseGraph;
     use std::f64::consts::FRAC_PI_2;
 
     fn edge(
