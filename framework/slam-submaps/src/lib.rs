@@ -630,6 +630,31 @@ impl SubmapGraphStore {
         total
     }
 
+    /// What this graph's maps hold, as the addresses of its submaps' allocated tiles and of
+    /// its finished submaps' precomputation stacks with their sizes. Addresses rather than a
+    /// byte count, so that a caller holding many graphs that share tiles and stacks (the
+    /// particles of `particle_submap_graphs`, copied on resampling) counts each once.
+    pub fn memory_parts(&self, tiles: &mut Vec<usize>, stacks: &mut Vec<(usize, usize)>) {
+        for s in &self.submaps {
+            tiles.extend(
+                s.grid
+                    .view()
+                    .tiles()
+                    .iter()
+                    .filter(|t| !t.is_null())
+                    .map(|t| t.as_ptr() as usize),
+            );
+            if let Some((stack, _)) = &s.search {
+                stacks.push((Arc::as_ptr(stack) as usize, stack.bytes()));
+            }
+        }
+    }
+
+    /// Submaps that receive scans now.
+    pub fn active_submaps(&self) -> usize {
+        self.active.len()
+    }
+
     /// Every loop-closure constraint, in the order found: whether the graph uses it, and how
     /// far the current global poses are from it (measurement⁻¹ ⊕ current relative pose).
     /// Searches still running are waited for; they come last, being the newest.

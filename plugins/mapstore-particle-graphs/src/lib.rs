@@ -139,6 +139,12 @@ pub struct ParticleGraphStore {
     resamplings: usize,
     closures_accepted: usize,
     closures_rejected: usize,
+    /// The run's memory budget (`slam_core::memory::budget`), read at the first insertion.
+    budget: Option<u64>,
+    /// Upper bound of the bytes the particles' maps hold (see `check_memory`).
+    memory_bound: u64,
+    /// Cell layers of the grids, from the layout.
+    layers: usize,
 }
 
 impl ParticleGraphStore {
@@ -158,7 +164,68 @@ impl ParticleGraphStore {
             resamplings: 0,
             closures_accepted: 0,
             closures_rejected: 0,
+            budget: None,
+            memory_bound: 0,
+            layers: 1,
         }
+    }
+
+    /// Bytes the particles' maps hold, each tile and precomputation stack counted once
+    /// however many particles share it.
+    pub fn memory_bytes(&self) -> u64 {
+        let (mut tiles, mut stacks) = (Vec::new(), Vec::new());
+        for q in &self.particles {
+            q.graph.memory_parts(&mut tiles, &mut stacks);
+        }
+        tiles.sort_unstable();
+        tiles.dedup();
+        stacks.sort_unstable();
+        stacks.dedup();
+        tiles.len() as u64 * self.tile_bytes() + stacks.iter().map(|s| s.1 as u64).sum::<u64>()
+    }
+
+    fn tile_bytes(&self) -> u64 {
+        (self.layers * slam_core::grid::TILE_CELLS * std::mem::size_of::<f32>()) as u64
+    }
+
+    /// Refuses an insertion whose maps might not fit in the run's memory budget, before it
+    /// allocates anything, as the `particles` store does. Each particle writes the scan into
+    /// its active submaps and a one-scan grid, so a step may add up to (active submaps + 1) ×
+    /// footprint tiles per particle; the store keeps an upper bound of its memory (the last
+    /// exact count plus every step's worst case since) and counts exactly only when that bound
+    /// would pass the budget. Precomputation stacks of finished submaps are counted in the
+    /// exact count (they are built after a step's insertion, from tiles already counted).
+    fn check_memory(&mut self, footprints: &[Vec<TileKey>]) -> Result<()> {
+        use slam_core::memory::human;
+        let budget = *self.budget.get_or_insert_with(slam_core::memory::budget);
+        let tile = self.tile_bytes();
+        let worst = self
+            .particles
+            .iter()
+            .zip(footprints)
+            .map(|(q, f)| (q.graph.active_submaps().max(1) as u64 + 1) * f.len() as u64)
+            .sum::<u64>()
+            * tile;
+        if self.memory_bound + worst > budget {
+            self.memory_bound = self.memory_bytes();
+            if self.memory_bound + worst > budget {
+                return Err(SlamError::new(format!(
+                    "the submap graphs of {} particles hold {} and this scan may add up to {}, above the memory budget of {} (half the physical memory or address-space limit): use fewer particles or a coarser resolution",
+                    self.particles.len(),
+                    human(self.memory_bound),
+                    human(worst),
+                    human(budget)
+                )));
+            }
+        }
+        self.memory_bound += worst;
+        Ok(())
+    }
+
+    /// [`check_memory`](Self::check_memory) against a given budget, for tests.
+    #[cfg(test)]
+    pub(crate) fn set_budget(&mut self, bytes: u64) {
+        self.budget = Some(bytes);
     }
 
     /// Normalised weights.
@@ -208,6 +275,7 @@ impl MapStore for ParticleGraphStore {
         graph.init(layout, start)?;
         let n = self.p.set.particles;
         *self = ParticleGraphStore::new(self.p.clone(), self.seed);
+        self.layers = layout.names.len().max(1);
         self.particles = vec![
             Particle {
                 graph,
@@ -292,6 +360,7 @@ impl MapStore for ParticleGraphStore {
     ) -> Result<Vec<InsertionTarget<'_>>> {
         self.check("insertion targets")?;
         self.check_one_per_particle(footprints.len(), "footprints")?;
+        self.check_memory(footprints)?;
         let mut out = Vec::new();
         for (h, (q, fp)) in self.particles.iter_mut().zip(footprints).enumerate() {
             for mut t in q.graph.insertion_targets(std::slice::from_ref(fp))? {
@@ -409,6 +478,7 @@ impl MapStore for ParticleGraphStore {
             ("neff_min".to_owned(), self.neff_min),
             ("neff_mean".to_owned(), mean_neff),
             ("resamplings".to_owned(), self.resamplings as f64),
+            ("map_bytes".to_owned(), self.memory_bytes() as f64),
             ("processed_scans".to_owned(), self.updates as f64),
             (
                 "loop_closures_kept_by_draws".to_owned(),

@@ -120,3 +120,71 @@ fn particles_are_weighted_by_likelihood_and_resampled_with_their_graphs() {
     );
     assert!(s.apply_optimization(&OptimizeReport::default()).is_err());
 }
+
+/// Drives `s` through `steps` steps, each inserting `tiles` tiles of new ground, with equal
+/// likelihoods; stops at the first refused insertion and returns its error.
+fn drive(s: &mut ParticleGraphStore, steps: u64, tiles: i32) -> Result<()> {
+    for i in 0..steps {
+        let first = i as i32 * tiles;
+        let fp: Vec<Vec<TileKey>> = vec![
+            (first..first + tiles)
+                .map(|tx| TileKey { tx, ty: 0 })
+                .collect();
+            s.hypotheses()
+        ];
+        let info = StepInfo {
+            step: i,
+            scan_index: i,
+            stamp: i as f64,
+        };
+        let ups = vec![update(Pose2::new(0.3 * i as f64, 0.0, 0.0), 0.0); s.hypotheses()];
+        s.update(&info, &ups)?;
+        let mut targets = s.insertion_targets(&fp)?;
+        for t in &mut targets {
+            for tx in first..first + tiles {
+                let ix = tx * slam_core::grid::TILE_SIDE;
+                if let Some(c) = t.grid.cell_mut(ix, 0) {
+                    c[0] = 0.9;
+                }
+            }
+        }
+        drop(targets);
+        s.end_step(&info)?;
+    }
+    Ok(())
+}
+
+#[test]
+fn the_particles_maps_are_counted_once_and_refused_beyond_the_memory_budget() {
+    let p = ParticleGraphParams {
+        set: ParticleKeys {
+            particles: 4,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let tile = (slam_core::grid::TILE_CELLS * 4) as u64;
+    // Within the budget: the particles' submaps hold the 3 × 8 tiles each wrote.
+    let mut s = ParticleGraphStore::new(p.clone(), 3);
+    s.init(&layout(), &Pose2::IDENTITY).unwrap();
+    drive(&mut s, 3, 8).unwrap();
+    let bytes = s.memory_bytes();
+    assert!(bytes >= 24 * tile && bytes <= 4 * 2 * 24 * tile, "{bytes}");
+    // A budget the first scans fit in but the run does not: refused with one sentence, at an
+    // insertion, before it allocates.
+    let mut s = ParticleGraphStore::new(p, 3);
+    s.init(&layout(), &Pose2::IDENTITY).unwrap();
+    s.set_budget(4 * 3 * 8 * tile * 2);
+    let e = drive(&mut s, 50, 8).unwrap_err().to_string();
+    assert!(
+        e.contains("the submap graphs of 4 particles hold")
+            && e.contains("above the memory budget")
+            && e.contains("use fewer particles"),
+        "{e}"
+    );
+    assert!(
+        s.memory_bytes() <= 4 * 3 * 8 * tile * 2,
+        "{}",
+        s.memory_bytes()
+    );
+}
