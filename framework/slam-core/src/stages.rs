@@ -133,6 +133,26 @@ pub trait ScanMatcher: Send + Sync {
         guess: &Pose2,
         ctx: &MatchContext,
     ) -> Result<MatchResult>;
+
+    /// Matches starting from `start` where the tracker predicted `prediction`: how a chain
+    /// of matchers (the host's `[scan_matcher] plugin = "chain"`) calls every step after its
+    /// first, `start` being the pose the step before returned. A matcher whose cost holds the
+    /// pose towards the prediction (`least_squares`' translation residual, which Cartographer
+    /// anchors at the prediction even after its correlative search) keeps `prediction` for
+    /// that and starts its search at `start`. Default: [`ScanMatcher::match_scan`] from
+    /// `start`, for matchers without such a prior. Calls across the plugin ABI take the
+    /// default: a matcher in a plugin library sees `start` as its guess.
+    fn match_scan_from(
+        &self,
+        scan: &ScanView<'_>,
+        map: &GridView<'_>,
+        prediction: &Pose2,
+        start: &Pose2,
+        ctx: &MatchContext,
+    ) -> Result<MatchResult> {
+        let _ = prediction;
+        self.match_scan(scan, map, start, ctx)
+    }
 }
 
 // ---------------------------------------------------------------- grid cell model

@@ -431,9 +431,70 @@ pub struct PrecomputationStack {
 impl PrecomputationStack {
     /// Builds `depth` levels from layer 0 of a grid; unobserved cells read as `unknown`.
     pub fn new(grid: &GridView<'_>, unknown: f32, depth: u32) -> Self {
+        Self::new_within(grid, unknown, depth, None)
+    }
+
+    /// The stack one search from `initial` with options `o` can read, for a matcher that
+    /// searches a grid once: level 0 only over the cells a candidate of the window scores
+    /// (every rotated, discretised point shifted by up to the window's offsets), and no more
+    /// levels than the window uses (2^(depth−1) no wider than the window's 2·n + 1 cells, n
+    /// the window's half-width in cells). Branch and bound finds the same pose on this stack
+    /// as on the whole grid's: every candidate's exact score reads only those cells, and a
+    /// level's maxima over fewer cells still bound every candidate below it.
+    pub fn for_search(
+        grid: &GridView<'_>,
+        unknown: f32,
+        depth: u32,
+        points: &[Point],
+        initial: &Pose2,
+        o: &BnbOptions,
+    ) -> Self {
+        let s = discretize_at(grid.resolution(), points, initial, o);
+        let (mut x0, mut y0, mut x1, mut y1) = (i32::MAX, i32::MAX, i32::MIN, i32::MIN);
+        for &(x, y) in s.scans.iter().flatten() {
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+        }
+        let bounds = (x0 <= x1).then(|| {
+            (
+                x0.saturating_sub(s.n_lin),
+                y0.saturating_sub(s.n_lin),
+                x1.saturating_add(s.n_lin + 1),
+                y1.saturating_add(s.n_lin + 1),
+            )
+        });
+        let width = 2 * s.n_lin as i64 + 1;
+        let mut useful = 1u32;
+        while useful < 31 && (1i64 << (useful - 1)) < width {
+            useful += 1;
+        }
+        Self::new_within(
+            grid,
+            unknown,
+            depth.min(useful),
+            bounds.or(Some((0, 0, 0, 0))),
+        )
+    }
+
+    /// [`PrecomputationStack::new`] over the written cells inside `bounds` (x0, y0, x1, y1,
+    /// exclusive ends) only, or all of them.
+    fn new_within(
+        grid: &GridView<'_>,
+        unknown: f32,
+        depth: u32,
+        bounds: Option<(i32, i32, i32, i32)>,
+    ) -> Self {
         let outside = to_byte(unknown);
         let resolution = grid.resolution();
-        let Some((bx0, by0, bx1, by1)) = grid.written_bounds() else {
+        let written = grid
+            .written_bounds()
+            .and_then(|(bx0, by0, bx1, by1)| match bounds {
+                None => Some((bx0, by0, bx1, by1)),
+                Some((x0, y0, x1, y1)) => {
+                    let b = (bx0.max(x0), by0.max(y0), bx1.min(x1), by1.min(y1));
+                    (b.0 < b.2 && b.1 < b.3).then_some(b)
+                }
+            });
+        let Some((bx0, by0, bx1, by1)) = written else {
             return PrecomputationStack {
                 levels: Vec::new(),
                 widened: Vec::new(),
@@ -494,6 +555,32 @@ impl PrecomputationStack {
         self.levels.len()
     }
 
+    /// The score branch and bound gives the points at `pose` itself: the mean of their cells'
+    /// bytes on level 0, as a probability (cells outside the stack read as the unknown
+    /// probability). A search from `pose` scores this for its own candidate, so its answer
+    /// never scores below it.
+    pub fn score(&self, points: &[Point], pose: &Pose2) -> f64 {
+        if points.is_empty() {
+            return 0.0;
+        }
+        let res = self.resolution;
+        let cells: Vec<(i32, i32)> = points
+            .iter()
+            .map(|&(px, py)| {
+                let (x, y) = pose.transform_point(px, py);
+                (floor_i32(x / res), floor_i32(y / res))
+            })
+            .collect();
+        let sum = match self.levels.first() {
+            Some(level) => cells
+                .iter()
+                .map(|&(x, y)| level.get(x, y, self.outside) as u64)
+                .sum(),
+            None => self.outside as u64 * cells.len() as u64,
+        };
+        to_score(sum, points.len())
+    }
+
     /// Bytes held, for the run report.
     pub fn bytes(&self) -> usize {
         self.levels
@@ -545,7 +632,10 @@ fn discretize(
     initial: &Pose2,
     o: &BnbOptions,
 ) -> Search {
-    let res = stack.resolution;
+    discretize_at(stack.resolution, points, initial, o)
+}
+
+fn discretize_at(res: f64, points: &[Point], initial: &Pose2, o: &BnbOptions) -> Search {
     let step = angular_step(points, res);
     let n_ang = (o.angular_search_window / step).ceil() as i32;
     let n_lin = (o.linear_search_window / res).ceil() as i32;
@@ -655,6 +745,67 @@ enum Rotations {
     OneByOne,
 }
 
+/// Window scales of [`search_bnb_nearest`]'s second search, smallest first: the guess alone,
+/// then 1/64 of the window up to half of it.
+const NEAREST_SCALES: [f64; 7] = [0.0, 1.0 / 64.0, 1.0 / 32.0, 1.0 / 16.0, 0.125, 0.25, 0.5];
+
+/// [`search_bnb`] for a matcher that searches around a guess: the best score of the window,
+/// and among the poses that score within `tolerance` of it, one near `initial` rather than
+/// the first in (rotation, x, y) order. Such poses are looked for in windows around
+/// `initial` scaled by 0 (the initial pose alone), 1/64, 1/32, …, 1/2 of the window (linear
+/// and angular alike), the smallest that holds one deciding; in it the best pose wins, ties
+/// going to the smallest key as in [`search_bnb`]. With `tolerance` 0 only exact ties move.
+///
+/// Where a scan fits many poses alike (a corridor, the wide walls of a blended map, a score
+/// quantised to bytes), [`search_bnb`] returns the window's corner among them: right for loop
+/// closure, which has no guess to prefer, but a step along the corridor for a local matcher
+/// at every scan. The evaluations count every search.
+pub fn search_bnb_nearest(
+    stack: &PrecomputationStack,
+    points: &[Point],
+    initial: &Pose2,
+    o: &BnbOptions,
+    tolerance: f64,
+) -> (Option<BnbMatch>, u64) {
+    let (found, mut evaluations) = search_above(
+        stack,
+        points,
+        initial,
+        o,
+        Rotations::Grouped,
+        min_sum(o, points.len()),
+    );
+    let Some((best, sum)) = found else {
+        return (None, evaluations);
+    };
+    let slack =
+        (tolerance.max(0.0) * 255.0 / (MAX_P - MIN_P) as f64 * points.len() as f64).floor() as u64;
+    // A pose within the tolerance beats this (and min_score: it never drops below).
+    let bar = (sum - 1)
+        .saturating_sub(slack)
+        .max(min_sum(o, points.len()));
+    for f in NEAREST_SCALES {
+        let inner = BnbOptions {
+            linear_search_window: o.linear_search_window * f,
+            angular_search_window: o.angular_search_window * f,
+            min_score: o.min_score,
+        };
+        let (near, n) = search_above(stack, points, initial, &inner, Rotations::Grouped, bar);
+        evaluations += n;
+        if let Some((m, _)) = near {
+            return (Some(m), evaluations);
+        }
+    }
+    (Some(best), evaluations)
+}
+
+/// `min_score` as a byte sum over `n` points, which a candidate must beat strictly.
+fn min_sum(o: &BnbOptions, n: usize) -> u64 {
+    (((o.min_score - MIN_P as f64) * 255.0 / (MAX_P - MIN_P) as f64) * n as f64)
+        .max(0.0)
+        .floor() as u64
+}
+
 fn search(
     stack: &PrecomputationStack,
     points: &[Point],
@@ -662,15 +813,31 @@ fn search(
     o: &BnbOptions,
     rotations: Rotations,
 ) -> (Option<BnbMatch>, u64) {
+    let (found, evaluations) = search_above(
+        stack,
+        points,
+        initial,
+        o,
+        rotations,
+        min_sum(o, points.len()),
+    );
+    (found.map(|(m, _)| m), evaluations)
+}
+
+/// The search for the best candidate whose byte sum beats `min_sum`: the match and its sum.
+fn search_above(
+    stack: &PrecomputationStack,
+    points: &[Point],
+    initial: &Pose2,
+    o: &BnbOptions,
+    rotations: Rotations,
+    min_sum: u64,
+) -> (Option<(BnbMatch, u64)>, u64) {
     if points.is_empty() || stack.depth() == 0 {
         return (None, 0);
     }
     let s = discretize(stack, points, initial, o);
     let n = points.len();
-    // min_score as a byte sum: a candidate must beat it strictly.
-    let min_sum = (((o.min_score - MIN_P as f64) * 255.0 / (MAX_P - MIN_P) as f64) * n as f64)
-        .max(0.0)
-        .floor() as u64;
     let mut best = Best {
         sum: min_sum,
         key: None,
@@ -686,9 +853,12 @@ fn search(
     } else {
         plain_search(stack, &s, &mut best, &mut chunks, &mut evaluations);
     }
-    let found = best.key.map(|(scan, dx, dy)| BnbMatch {
-        pose: to_pose(&s, initial, stack.resolution, scan, dx, dy),
-        score: to_score(best.sum, n),
+    let found = best.key.map(|(scan, dx, dy)| {
+        let m = BnbMatch {
+            pose: to_pose(&s, initial, stack.resolution, scan, dx, dy),
+            score: to_score(best.sum, n),
+        };
+        (m, best.sum)
     });
     (found, evaluations)
 }

@@ -40,13 +40,107 @@ pub fn correlative_search(
     initial: &Pose2,
     o: &CorrelativeOptions,
 ) -> (Pose2, f64, u32) {
-    let res = grid.resolution();
-    if points.is_empty() {
+    let mut best = (*initial, f64::NEG_INFINITY);
+    let evaluations = score_window(points, grid, initial, o, |_, pose, score| {
+        if score > best.1 {
+            best = (pose(), score);
+        }
+    });
+    if evaluations == 0 {
         return (*initial, 0.0, 0);
+    }
+    (best.0, best.1, evaluations)
+}
+
+/// Window scales of [`correlative_search_near`], smallest first: the initial pose alone,
+/// then 1/64 of the window up to the whole (as `branch_and_bound::search_bnb_nearest`).
+const NEAR_SCALES: [f64; 8] = [
+    0.0,
+    1.0 / 64.0,
+    1.0 / 32.0,
+    1.0 / 16.0,
+    0.125,
+    0.25,
+    0.5,
+    1.0,
+];
+
+/// [`correlative_search`] for a matcher that trusts its guess on near ties: among the
+/// candidates that score within `tolerance` of the best, the best of the smallest window
+/// around `initial` that holds one, the window scaled by 0 (the initial pose alone), 1/64,
+/// 1/32, …, 1/2, 1 (linear and angular alike, in whole cells and angular steps, rounded up).
+/// Ties within it go to the first candidate, as in [`correlative_search`]; with `tolerance`
+/// 0 only exact ties of the best score move towards `initial`.
+pub fn correlative_search_near(
+    points: &[Point],
+    grid: &GridView<'_>,
+    initial: &Pose2,
+    o: &CorrelativeOptions,
+    tolerance: f64,
+) -> (Pose2, f64, u32) {
+    let tolerance = tolerance.max(0.0);
+    let Some((step, n_ang, n_lin)) = window_of(points, grid.resolution(), o) else {
+        return (*initial, 0.0, 0);
+    };
+    let limits: Vec<(i32, i32)> = NEAR_SCALES
+        .iter()
+        .map(|f| {
+            (
+                ((f * o.angular_search_window / step).ceil() as i32).min(n_ang),
+                ((f * o.linear_search_window / grid.resolution()).ceil() as i32).min(n_lin),
+            )
+        })
+        .collect();
+    // The best candidate first reached at each scale (inside its window, outside the ones
+    // before), and the best overall.
+    let mut by_scale: Vec<(Pose2, f64)> = vec![(*initial, f64::NEG_INFINITY); NEAR_SCALES.len()];
+    let mut top = f64::NEG_INFINITY;
+    let evaluations = score_window(points, grid, initial, o, |(k, dx, dy), pose, score| {
+        top = top.max(score);
+        let j = limits
+            .iter()
+            .position(|&(a, l)| k.abs() <= a && dx.abs() <= l && dy.abs() <= l)
+            .unwrap_or(NEAR_SCALES.len() - 1);
+        if score > by_scale[j].1 {
+            by_scale[j] = (pose(), score);
+        }
+    });
+    let mut best = (*initial, f64::NEG_INFINITY);
+    for &(pose, score) in &by_scale {
+        if score > best.1 {
+            best = (pose, score);
+        }
+        if best.1 >= top - tolerance {
+            break;
+        }
+    }
+    (best.0, best.1, evaluations)
+}
+
+/// The angular step and the window's half-widths in steps and cells; None without points.
+fn window_of(points: &[Point], res: f64, o: &CorrelativeOptions) -> Option<(f64, i32, i32)> {
+    if points.is_empty() {
+        return None;
     }
     let step = angular_step(points, res);
     let n_ang = (o.angular_search_window / step).ceil() as i32;
     let n_lin = (o.linear_search_window / res).ceil() as i32;
+    Some((step, n_ang, n_lin))
+}
+
+/// Scores every candidate of the window: `visit((k, dx, dy), pose, score)` in (rotation, y,
+/// x) order, `pose()` building the candidate's pose. Returns the number of candidates.
+fn score_window(
+    points: &[Point],
+    grid: &GridView<'_>,
+    initial: &Pose2,
+    o: &CorrelativeOptions,
+    mut visit: impl FnMut((i32, i32, i32), &dyn Fn() -> Pose2, f64),
+) -> u32 {
+    let res = grid.resolution();
+    let Some((step, n_ang, n_lin)) = window_of(points, res, o) else {
+        return 0;
+    };
     let side = (2 * n_lin + 1) as usize;
     // Discretised scans, one per angle.
     let n_scans = (2 * n_ang + 1) as usize;
@@ -71,7 +165,6 @@ pub fn correlative_search(
         (x1, y1) = (x0, y0);
     }
     let window = DenseWindow::new(grid, o.unknown_probability, x0, y0, x1, y1);
-    let mut best = (*initial, f64::NEG_INFINITY);
     let mut evaluations = 0u32;
     let mut sums = vec![0.0f32; side * side];
     // Translation part of the penalty, per offset.
@@ -99,20 +192,18 @@ pub fn correlative_search(
                 let (tx, ty) = (dx as f64 * res, dy as f64 * res);
                 let penalty = (translation_penalty[j * side + i] + rotation_penalty).powi(2);
                 let score = sums[j * side + i] as f64 / points.len() as f64 * (-penalty).exp();
-                if score > best.1 {
-                    best = (
-                        Pose2::new(
-                            initial.x + tx,
-                            initial.y + ty,
-                            normalize_angle(initial.theta + dth),
-                        ),
-                        score,
-                    );
-                }
+                let pose = || {
+                    Pose2::new(
+                        initial.x + tx,
+                        initial.y + ty,
+                        normalize_angle(initial.theta + dth),
+                    )
+                };
+                visit((k, dx, dy), &pose, score);
             }
         }
     }
-    (best.0, best.1, evaluations)
+    evaluations
 }
 
 /// Sums over the points of the window at every offset of an `S` × `S` square whose corner

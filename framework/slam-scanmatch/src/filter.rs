@@ -2,8 +2,37 @@
 
 use std::collections::HashSet;
 
+use slam_core::ScanView;
+
 /// A 2D point in the sensor's (base) frame, metres.
 pub type Point = (f64, f64);
+
+/// The cloud Cartographer's local trajectory builder matches (`AddAccumulatedRangeData`): the
+/// end points of the returns within [`min_range`, `max_range`], voxel-filtered, then
+/// adaptively voxel-filtered. The matcher plugins that take these keys (`least_squares`,
+/// `correlative`, `branch_and_bound`) match the same points for the same values.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScanCloud {
+    pub min_range: f64,
+    pub max_range: f64,
+    pub voxel_filter_size: f64,
+    pub adaptive: AdaptiveVoxel,
+}
+
+impl ScanCloud {
+    /// The filtered cloud of a scan, in the base frame.
+    pub fn points(&self, scan: &ScanView<'_>) -> Vec<Point> {
+        let raw: Vec<Point> = scan
+            .hits()
+            .filter(|b| (b.range as f64) >= self.min_range && (b.range as f64) <= self.max_range)
+            .map(|b| {
+                let (x, y) = scan.end_point(b);
+                (x as f64, y as f64)
+            })
+            .collect();
+        adaptive_voxel_filter(&voxel_filter(&raw, self.voxel_filter_size), &self.adaptive)
+    }
+}
 
 /// Keeps the first point of every `size`-sided voxel, in input order.
 pub fn voxel_filter(points: &[Point], size: f64) -> Vec<Point> {

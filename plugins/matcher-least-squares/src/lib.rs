@@ -9,7 +9,9 @@ Scan matcher `"least_squares"`: Cartographer 2D's local scan matching
    searches a 0.1 m / 20° window around the guess ([`slam_scanmatch::correlative`],
    `real_time_correlative_scan_matcher_2d.cc`).
 3. The least-squares matcher refines the pose on the bicubic-smoothed grid with the
-   occupied-space, translation-delta (towards the guess) and rotation-delta residuals
+   occupied-space, translation-delta (towards the guess: the tracker's prediction, also when
+   it runs after another matcher in a chain, `ScanMatcher::match_scan_from`) and
+   rotation-delta residuals
    (`ceres_scan_matcher_2d.cc`; 1 / 10 / 40, 20 iterations), solved by Levenberg–Marquardt
    with analytic Jacobians ([`slam_scanmatch::solver`]).
 
@@ -24,7 +26,7 @@ use slam_core::stages::{MatchContext, MatchResult, ScanMatcher};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory};
 
 use slam_scanmatch::correlative::{CorrelativeOptions, correlative_search};
-use slam_scanmatch::filter::{AdaptiveVoxel, Point, adaptive_voxel_filter, voxel_filter};
+use slam_scanmatch::filter::{AdaptiveVoxel, Point, ScanCloud};
 use slam_scanmatch::solver::{LsOptions, LsWeights, match_least_squares, mean_probability};
 
 slam_core::params! {
@@ -91,23 +93,17 @@ impl LeastSquaresMatcher {
     /// The filtered cloud the matcher uses, in the base frame.
     pub fn points(&self, scan: &ScanView<'_>) -> Vec<Point> {
         let p = &self.params;
-        let raw: Vec<Point> = scan
-            .hits()
-            .filter(|b| (b.range as f64) >= p.min_range && (b.range as f64) <= p.max_range)
-            .map(|b| {
-                let (x, y) = scan.end_point(b);
-                (x as f64, y as f64)
-            })
-            .collect();
-        let cloud = voxel_filter(&raw, p.voxel_filter_size);
-        adaptive_voxel_filter(
-            &cloud,
-            &AdaptiveVoxel {
+        ScanCloud {
+            min_range: p.min_range,
+            max_range: p.max_range,
+            voxel_filter_size: p.voxel_filter_size,
+            adaptive: AdaptiveVoxel {
                 max_length: p.adaptive_max_length,
                 min_num_points: p.adaptive_min_num_points as usize,
                 max_range: p.adaptive_max_range,
             },
-        )
+        }
+        .points(scan)
     }
 
     pub fn ls_options(&self) -> LsOptions {
@@ -124,16 +120,21 @@ impl LeastSquaresMatcher {
     }
 }
 
-impl ScanMatcher for LeastSquaresMatcher {
-    fn match_scan(
+impl LeastSquaresMatcher {
+    /// The match from `guess` with the translation residual towards `prediction`'s
+    /// translation (Cartographer's `target_translation`); both are the guess when the
+    /// matcher runs alone.
+    fn solve(
         &self,
         scan: &ScanView<'_>,
         map: &GridView<'_>,
+        prediction: &Pose2,
         guess: &Pose2,
-        _ctx: &MatchContext,
     ) -> Result<MatchResult> {
-        if !guess.is_finite() {
-            return Err(SlamError::new(format!("guess is not finite: {guess:?}")));
+        for (what, pose) in [("guess", guess), ("prediction", prediction)] {
+            if !pose.is_finite() {
+                return Err(SlamError::new(format!("{what} is not finite: {pose:?}")));
+            }
         }
         let p = &self.params;
         let unknown = p.unknown_probability as f32;
@@ -166,7 +167,8 @@ impl ScanMatcher for LeastSquaresMatcher {
             start = pose;
             evaluations += n;
         }
-        let r = match_least_squares(&points, map, (guess.x, guess.y), &start, &self.ls_options());
+        let target = (prediction.x, prediction.y);
+        let r = match_least_squares(&points, map, target, &start, &self.ls_options());
         Ok(MatchResult {
             pose: r.pose,
             score: mean_probability(&points, map, unknown, &r.pose),
@@ -174,6 +176,32 @@ impl ScanMatcher for LeastSquaresMatcher {
             log_likelihood: 0.0,
             evaluations: evaluations + r.iterations,
         })
+    }
+}
+
+impl ScanMatcher for LeastSquaresMatcher {
+    fn match_scan(
+        &self,
+        scan: &ScanView<'_>,
+        map: &GridView<'_>,
+        guess: &Pose2,
+        _ctx: &MatchContext,
+    ) -> Result<MatchResult> {
+        self.solve(scan, map, guess, guess)
+    }
+
+    /// In a chain: the search starts where the step before ended, the translation residual
+    /// still pulls towards the prediction, as `use_online_correlative_scan_matching` has it
+    /// (so `correlative` then `least_squares` is `least_squares` with the online search).
+    fn match_scan_from(
+        &self,
+        scan: &ScanView<'_>,
+        map: &GridView<'_>,
+        prediction: &Pose2,
+        start: &Pose2,
+        _ctx: &MatchContext,
+    ) -> Result<MatchResult> {
+        self.solve(scan, map, prediction, start)
     }
 }
 

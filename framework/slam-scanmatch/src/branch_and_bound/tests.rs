@@ -226,3 +226,125 @@ fn children_scored_together_equal_children_scored_alone() {
         }
     }
 }
+
+/// A stack built for one search (its window's cells, no level wider than the window) gives
+/// the pose and score of the whole grid's stack, or the same rejection, and scores the
+/// initial pose as the search scores its own candidate.
+#[test]
+fn a_stack_for_one_search_gives_the_answer_of_the_whole_grids() {
+    let (mut matched, mut smaller) = (0, 0);
+    for seed in 0..24u64 {
+        let g = random_grid(seed + 100);
+        let mut rng = stream(seed, &[4]);
+        let mut draw = |lo: f64, hi: f64| lo + (hi - lo) * uniform01(&mut rng);
+        let reach = draw(0.3, 1.5);
+        let points: Vec<Point> = (0..(10 + seed as usize * 5))
+            .map(|_| (draw(-reach, reach), draw(-reach, reach)))
+            .collect();
+        let depth = 1 + seed as u32 % 8;
+        let o = BnbOptions {
+            linear_search_window: draw(0.0, 0.8),
+            angular_search_window: draw(0.0, 0.5),
+            min_score: draw(0.2, 0.7),
+        };
+        let initial = Pose2::new(draw(-1.0, 1.0), draw(-1.0, 1.0), draw(-3.0, 3.0));
+        let whole = PrecomputationStack::new(&g.view(), 0.1, depth);
+        let own = PrecomputationStack::for_search(&g.view(), 0.1, depth, &points, &initial, &o);
+        let (a, _) = search_bnb(&whole, &points, &initial, &o);
+        let (b, _) = search_bnb(&own, &points, &initial, &o);
+        assert_eq!(a, b, "seed {seed} depth {depth} {o:?}");
+        assert_eq!(
+            whole.score(&points, &initial),
+            own.score(&points, &initial),
+            "seed {seed}"
+        );
+        // The initial pose is a candidate of its own search: its score is the exhaustive
+        // search's for offset 0 and rotation 0, never above the answer.
+        let s = discretize(&whole, &points, &initial, &o);
+        let mut chunks = vec![0u32; points.len().div_ceil(CHUNK)];
+        let at_initial = whole.sum(0, &s.scans[s.n_ang as usize], (0, 0), 0, &mut chunks);
+        assert_eq!(
+            whole.score(&points, &initial),
+            to_score(at_initial, points.len())
+        );
+        if let Some(m) = a {
+            assert!(m.score >= own.score(&points, &initial), "seed {seed}");
+            matched += 1;
+        }
+        if own.bytes() < whole.bytes() {
+            smaller += 1;
+        }
+    }
+    assert!(
+        matched >= 6 && smaller >= 12,
+        "{matched} matched, {smaller} smaller"
+    );
+}
+
+/// On an empty grid, or for an empty cloud, there is nothing to search.
+#[test]
+fn a_stack_for_one_search_of_nothing_is_empty() {
+    let empty = TiledGrid::new(0.05, vec![0.5]);
+    let o = BnbOptions {
+        linear_search_window: 1.0,
+        angular_search_window: 0.3,
+        min_score: 0.2,
+    };
+    let points = [(1.0, 0.0), (0.0, 1.0)];
+    let stack =
+        PrecomputationStack::for_search(&empty.view(), 0.1, 7, &points, &Pose2::IDENTITY, &o);
+    assert_eq!(stack.depth(), 0);
+    assert_eq!(search_bnb(&stack, &points, &Pose2::IDENTITY, &o), (None, 0));
+    assert!((stack.score(&points, &Pose2::IDENTITY) - 0.1).abs() < 1e-6);
+    let g = random_grid(1);
+    let none = PrecomputationStack::for_search(&g.view(), 0.1, 7, &[], &Pose2::IDENTITY, &o);
+    assert_eq!(none.depth(), 0);
+}
+
+/// The nearest search scores what the plain one scores and, among the poses of that score,
+/// returns one no farther from the initial pose; where every pose ties, the initial pose.
+#[test]
+fn the_nearest_search_keeps_the_best_score_and_prefers_the_initial_pose() {
+    let flat = grid_of(|| 0.7);
+    let points: Vec<Point> = (0..30).map(|i| (0.02 * i as f64 - 0.3, 0.1)).collect();
+    let o = BnbOptions {
+        linear_search_window: 0.3,
+        angular_search_window: 0.1,
+        min_score: 0.5,
+    };
+    let initial = Pose2::new(0.05, -0.1, 0.2);
+    let stack = PrecomputationStack::new(&flat.view(), 0.1, 5);
+    let (corner, _) = search_bnb(&stack, &points, &initial, &o);
+    let (near, _) = search_bnb_nearest(&stack, &points, &initial, &o, 0.0);
+    assert_ne!(
+        corner.unwrap().pose,
+        initial,
+        "the plain search goes to the corner"
+    );
+    assert_eq!(near.unwrap().pose, initial);
+    assert_eq!(near.unwrap().score, corner.unwrap().score);
+    let window = |p: &Pose2| {
+        ((p.x - initial.x).abs().max((p.y - initial.y).abs()) / o.linear_search_window)
+            .max(normalize_angle(p.theta - initial.theta).abs() / o.angular_search_window)
+    };
+    for seed in 0..12u64 {
+        let g = random_grid(seed + 200);
+        let mut rng = stream(seed, &[5]);
+        let mut draw = |lo: f64, hi: f64| lo + (hi - lo) * uniform01(&mut rng);
+        let points: Vec<Point> = (0..40)
+            .map(|_| (draw(-1.5, 1.5), draw(-1.5, 1.5)))
+            .collect();
+        let o = BnbOptions {
+            linear_search_window: draw(0.2, 0.8),
+            angular_search_window: draw(0.05, 0.4),
+            min_score: 0.3,
+        };
+        let initial = Pose2::new(draw(-0.5, 0.5), draw(-0.5, 0.5), draw(-3.0, 3.0));
+        let stack = PrecomputationStack::new(&g.view(), 0.1, 1 + seed as u32 % 7);
+        let (a, _) = search_bnb(&stack, &points, &initial, &o);
+        let (b, _) = search_bnb_nearest(&stack, &points, &initial, &o, 0.0);
+        let (a, b) = (a.expect("a match above 0.3"), b.expect("the same"));
+        assert_eq!(a.score, b.score, "seed {seed}");
+        assert!(window(&b.pose) <= window(&a.pose) + 1e-9, "seed {seed}");
+    }
+}
