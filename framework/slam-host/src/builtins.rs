@@ -23,5 +23,8 @@ pub fn factories() -> Vec<Box<dyn PluginFactory>> {
     all.extend(mapstore_particles::plugins());
     all.extend(mapstore_particle_graphs::plugins());
     all.extend(tracker_sampled::plugins());
+    // Scan matchers any pipeline can use as its local matcher or chain.
+    all.extend(matcher_correlative::plugins());
+    all.extend(matcher_branch_and_bound::plugins());
     all
 }
