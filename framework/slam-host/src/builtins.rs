@@ -26,5 +26,7 @@ pub fn factories() -> Vec<Box<dyn PluginFactory>> {
     // Scan matchers any pipeline can use as its local matcher or chain.
     all.extend(matcher_correlative::plugins());
     all.extend(matcher_branch_and_bound::plugins());
+    // The host's composition of scan matchers (`crate::chain`).
+    all.extend(crate::chain::plugins());
     all
 }

@@ -135,10 +135,46 @@ impl Registry {
     /// Builds a stage. Its seed is derived from the run seed and the stage, so stages draw
     /// independent streams and changing one stage's plugin leaves the others' draws alone.
     pub fn create(&self, stage: &ResolvedStage, run_seed: u64) -> Result<Stage, HostError> {
+        let seed = derive_seed_str(run_seed, stage.kind.table());
+        if slam_pipeline::is_chain(stage.kind, &stage.plugin)
+            && self.origin(stage.kind, &stage.plugin) == Some(&PluginOrigin::Builtin)
+        {
+            return self.create_chain(stage, seed);
+        }
+        self.create_seeded(stage, seed)
+    }
+
+    /// A chain's steps, each built as a stage of its own (seeds as `crate::chain` says).
+    fn create_chain(&self, chain: &ResolvedStage, seed: u64) -> Result<Stage, HostError> {
+        let steps = slam_pipeline::chain_steps(chain, self).map_err(HostError)?;
+        let mut built = Vec::with_capacity(steps.len());
+        for (i, step) in steps.iter().enumerate() {
+            let step_seed = match i {
+                0 => seed,
+                _ => derive_seed_str(seed, &format!("{}.{i}", slam_pipeline::STEPS)),
+            };
+            let stage = self
+                .create_seeded(step, step_seed)
+                .map_err(|e| HostError(format!("[scan_matcher] steps.{i}: {e}")))?;
+            match stage {
+                Stage::ScanMatcher(m) => built.push((step.plugin.clone(), m)),
+                other => {
+                    return Err(HostError(format!(
+                        "[scan_matcher] steps.{i}: plugin `{}` built a {}, not a scan matcher",
+                        step.plugin,
+                        other.kind()
+                    )));
+                }
+            }
+        }
+        let chain = crate::chain::ChainMatcher::new(built).map_err(|e| HostError(e.to_string()))?;
+        Ok(Stage::ScanMatcher(Box::new(chain)))
+    }
+
+    fn create_seeded(&self, stage: &ResolvedStage, seed: u64) -> Result<Stage, HostError> {
         let e = self.entry(stage.kind, &stage.plugin).ok_or_else(|| {
             HostError(format!("unknown {} plugin `{}`", stage.kind, stage.plugin))
         })?;
-        let seed = derive_seed_str(run_seed, stage.kind.table());
         let label = format!("{} plugin `{}`", stage.kind, stage.plugin);
         match catch_unwind(AssertUnwindSafe(|| e.factory.create(&stage.params, seed))) {
             Ok(Ok(s)) => Ok(s),
@@ -191,8 +227,12 @@ pub fn load_pipeline(
     }
     let mut registry = Registry::with_builtins();
     for table in doc.stages.values() {
-        if let Some(lib) = &table.library {
-            let name = lib.value.as_str().unwrap_or_default();
+        // The stage's library and its chain steps' (`steps.N.library`).
+        for lib in table.libraries() {
+            // Not a string: resolving reports it.
+            let Some(name) = lib.value.as_str() else {
+                continue;
+            };
             registry
                 .load_named(name, search, verbose)
                 .map_err(|e| HostError(format!("{}: {e}", lib.origin)))?;

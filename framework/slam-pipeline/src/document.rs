@@ -144,6 +144,62 @@ fn to_value(src: &Source<'_>, v: &Spanned<DeValue<'_>>) -> Result<toml::Value, L
     })
 }
 
+/// A library path as written in `file`: a file path relative to the file's directory, a
+/// name (looked up on the plugin search path) as it is.
+fn relative_to(file: &Path, library: &str) -> String {
+    if names_a_file(library) && Path::new(library).is_relative() {
+        file.parent()
+            .unwrap_or(Path::new("."))
+            .join(library)
+            .to_string_lossy()
+            .into_owned()
+    } else {
+        library.to_owned()
+    }
+}
+
+/// The tables of a non-empty array of tables (`[[stage.steps]]`, or an inline array of
+/// inline tables); None for any other value.
+fn array_of_tables<'a, 'b>(v: &'a Spanned<DeValue<'b>>) -> Option<Vec<&'a DeTable<'b>>> {
+    let DeValue::Array(a) = v.get_ref() else {
+        return None;
+    };
+    let tables: Vec<&DeTable<'b>> = a
+        .iter()
+        .filter_map(|e| match e.get_ref() {
+            DeValue::Table(t) => Some(t),
+            _ => None,
+        })
+        .collect();
+    (!a.is_empty() && tables.len() == a.len()).then_some(tables)
+}
+
+/// `name.N.key` (N a step index written without leading zeros) as (name, N, key): how an
+/// array of tables' settings are named ([`StageTable::params`]).
+pub fn split_step_key(key: &str) -> Option<(&str, usize, &str)> {
+    let mut parts = key.splitn(3, '.');
+    let (name, index, rest) = (parts.next()?, parts.next()?, parts.next()?);
+    let canonical = !index.is_empty()
+        && index.bytes().all(|b| b.is_ascii_digit())
+        && (index == "0" || !index.starts_with('0'));
+    canonical
+        .then(|| index.parse().ok())
+        .flatten()
+        .map(|i| (name, i, rest))
+}
+
+impl StageTable {
+    /// Every plugin library the table names: its own and its steps' (`steps.N.library`).
+    pub fn libraries(&self) -> impl Iterator<Item = &Setting> {
+        self.library.iter().chain(
+            self.params
+                .iter()
+                .filter(|(k, _)| split_step_key(k).is_some_and(|(_, _, key)| key == "library"))
+                .map(|(_, s)| s),
+        )
+    }
+}
+
 /// One file, without following `extends`.
 struct FileDoc {
     extends: Option<(String, Origin)>,
@@ -207,11 +263,40 @@ fn parse_file(path: &Path, text: &str) -> Result<FileDoc, LocatedError> {
                     params: BTreeMap::new(),
                 };
                 for (pk, pv) in table {
+                    let name = pk.get_ref().as_ref();
+                    if let Some(steps) = array_of_tables(pv) {
+                        // `[[scan_matcher.steps]]`: one setting per key of each table, named
+                        // `steps.N.KEY` as `--set` addresses it, at the key's own position.
+                        for (i, step) in steps.iter().enumerate() {
+                            for (sk, sv) in *step {
+                                let key = sk.get_ref().as_ref();
+                                let mut value = to_value(&src, sv)?;
+                                if key == "library"
+                                    && let toml::Value::String(rel) = &value
+                                {
+                                    value = toml::Value::String(relative_to(path, rel));
+                                }
+                                // As in a stage table: a plugin or library at its value, a
+                                // parameter at its key.
+                                let span = match key {
+                                    "plugin" | "library" => sv.span(),
+                                    _ => sk.span(),
+                                };
+                                stage.params.insert(
+                                    format!("{name}.{i}.{key}"),
+                                    Setting {
+                                        value,
+                                        origin: src.origin(span),
+                                    },
+                                );
+                            }
+                        }
+                        continue;
+                    }
                     let setting = Setting {
                         value: to_value(&src, pv)?,
                         origin: src.origin(pv.span()),
                     };
-                    let name = pk.get_ref().as_ref();
                     match name {
                         "plugin" | "library" => {
                             if !setting.value.is_str() {
@@ -224,18 +309,8 @@ fn parse_file(path: &Path, text: &str) -> Result<FileDoc, LocatedError> {
                             } else {
                                 // Library paths are relative to the file that names them.
                                 let rel = setting.value.as_str().unwrap_or_default();
-                                let resolved = if names_a_file(rel) && Path::new(rel).is_relative()
-                                {
-                                    path.parent()
-                                        .unwrap_or(Path::new("."))
-                                        .join(rel)
-                                        .to_string_lossy()
-                                        .into_owned()
-                                } else {
-                                    rel.to_owned()
-                                };
                                 stage.library = Some(Setting {
-                                    value: toml::Value::String(resolved),
+                                    value: toml::Value::String(relative_to(path, rel)),
                                     origin: setting.origin,
                                 });
                             }
@@ -343,12 +418,33 @@ impl PipelineDoc {
     /// Later wins, key by key. A table that switches to another plugin drops the parameters
     /// set for the previous one (they belong to a different parameter list), but keeps the
     /// host's keys of the table ([`crate::host_keys`]).
+    ///
+    /// An array of tables (a chain's `[[scan_matcher.steps]]`) written in a file replaces the
+    /// one of the file it extends as a whole; `--set stage.steps.N.key=value` changes one key
+    /// of one step, and `--set stage.steps.N.plugin=…` that switches the step's plugin drops
+    /// the step's other keys, as a table's plugin switch does.
     fn merge_stage(&mut self, kind: StageKind, table: StageTable) {
         match self.stages.get_mut(&kind) {
             None => {
                 self.stages.insert(kind, table);
             }
             Some(existing) => {
+                let mut replaced: Vec<String> = Vec::new();
+                for (key, setting) in &table.params {
+                    let Some((name, index, rest)) = split_step_key(key) else {
+                        continue;
+                    };
+                    if matches!(setting.origin, Origin::File { .. }) {
+                        replaced.push(format!("{name}."));
+                    } else if rest == "plugin"
+                        && existing.params.get(key).map(|s| &s.value) != Some(&setting.value)
+                    {
+                        replaced.push(format!("{name}.{index}."));
+                    }
+                }
+                existing
+                    .params
+                    .retain(|k, _| !replaced.iter().any(|prefix| k.starts_with(prefix)));
                 let switches = match (&existing.plugin, &table.plugin) {
                     (Some(a), Some(b)) => a.value != b.value,
                     _ => false,

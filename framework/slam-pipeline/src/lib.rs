@@ -14,13 +14,21 @@ Loading is strict. Every problem is reported as `file:line:column: message`: TOM
 unknown tables or keys (with the valid keys listed), wrong types, values out of range, unknown
 plugins. Overrides from the command line (`--set stage.key=value`) are applied last.
 
+A scan matcher table may instead chain matchers: `plugin = "chain"` and one
+`[[scan_matcher.steps]]` table per matcher, each with its plugin and that plugin's keys
+([`chain`](crate::chain_steps), addressed as `scan_matcher.steps.N.KEY` by `--set` and sweeps).
+
 This crate knows plugins only through the [`PluginCatalog`] trait, so validation works the same
 for built-ins and for plugins loaded from libraries.
 */
+mod chain;
 mod document;
 mod resolve;
 
-pub use document::{Origin, PipelineDoc, Setting, StageTable, TOP_LEVEL_KEYS, names_a_file};
+pub use chain::{CHAIN, STEPS, chain_steps, is_chain};
+pub use document::{
+    Origin, PipelineDoc, Setting, StageTable, TOP_LEVEL_KEYS, names_a_file, split_step_key,
+};
 pub use resolve::{
     PipelineError, PluginCatalog, ResolvedPipeline, ResolvedStage, host_keys, resolve,
 };

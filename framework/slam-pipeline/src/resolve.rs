@@ -106,7 +106,25 @@ impl ResolvedPipeline {
                 t.insert("library".into(), toml::Value::String(l.clone()));
             }
             for (k, v) in s.params.0.iter().chain(&s.host.0) {
-                t.insert(k.clone(), v.to_toml());
+                // A chain's `steps.N.KEY` as its [[scan_matcher.steps]] tables.
+                match crate::document::split_step_key(k) {
+                    Some((array, i, key)) => {
+                        let steps = t
+                            .entry(array.to_owned())
+                            .or_insert_with(|| toml::Value::Array(Vec::new()));
+                        if let toml::Value::Array(steps) = steps {
+                            if steps.len() <= i {
+                                steps.resize_with(i + 1, || toml::Value::Table(toml::Table::new()));
+                            }
+                            if let toml::Value::Table(step) = &mut steps[i] {
+                                step.insert(key.to_owned(), v.to_toml());
+                            }
+                        }
+                    }
+                    None => {
+                        t.insert(k.clone(), v.to_toml());
+                    }
+                }
             }
             root.insert(s.kind.table().into(), toml::Value::Table(t));
         }
@@ -183,10 +201,29 @@ pub fn resolve(
             ));
             continue;
         };
-        let mut values = ParamValues::defaults(&info.params);
+        let chain = crate::chain::is_chain(*kind, name);
+        let mut info = info;
+        let mut values = if chain {
+            ParamValues::default()
+        } else {
+            ParamValues::defaults(&info.params)
+        };
         let host_specs = host_keys(*kind);
         let mut host = ParamValues::defaults(&host_specs);
         for (key, setting) in &table.params {
+            if let Some((array, _, _)) = crate::document::split_step_key(key) {
+                if !(chain && array == crate::chain::STEPS) {
+                    errors.push(at(
+                        &setting.origin,
+                        format!(
+                            "unknown key `{key}` for {kind} plugin `{name}`: only `[scan_matcher] plugin = \"{}\"` takes an array of tables ([[scan_matcher.{}]])",
+                            crate::chain::CHAIN,
+                            crate::chain::STEPS
+                        ),
+                    ));
+                }
+                continue;
+            }
             if let Some(spec) = host_specs.iter().find(|s| &s.name == key) {
                 let checked = ParamValue::from_toml(&setting.value, spec.kind)
                     .and_then(|v| spec.check(&v).map(|_| v));
@@ -217,6 +254,23 @@ pub fn resolve(
                 }
                 continue;
             }
+            if chain {
+                let mut valid: Vec<&str> = host_specs.iter().map(|s| s.name.as_str()).collect();
+                valid.push("[[scan_matcher.steps]]");
+                let why = if key == crate::chain::STEPS || key.starts_with("steps.") {
+                    format!(
+                        "[scan_matcher] {key}: expected the chain's steps as an array of tables ([[scan_matcher.steps]], or steps.N.KEY with N = 0, 1, … in --set), found {}",
+                        setting.value.type_str()
+                    )
+                } else {
+                    format!(
+                        "unknown key `{key}` for scan matcher plugin `chain` (a step's keys go in its [[scan_matcher.steps]] table); valid keys: plugin, {}",
+                        valid.join(", ")
+                    )
+                };
+                errors.push(at(&setting.origin, why));
+                continue;
+            }
             let Some(spec) = info.params.iter().find(|s| &s.name == key) else {
                 let valid: Vec<&str> = host_specs
                     .iter()
@@ -244,6 +298,11 @@ pub fn resolve(
                     format!("[{}] {key}: {e}", kind.table()),
                 )),
             }
+        }
+        if chain {
+            let (specs, steps) = crate::chain::resolve_steps(table, catalog, &mut errors);
+            info.params = specs;
+            values = steps;
         }
         stages.push(ResolvedStage {
             kind: *kind,
