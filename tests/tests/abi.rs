@@ -213,3 +213,89 @@ fn missing_and_foreign_libraries_are_clear_errors() {
         "{e}"
     );
 }
+
+/// A chain's steps are ordinary stages: one from a plugin library, named by path in its
+/// `[[scan_matcher.steps]]` table, runs as the same code linked statically does, and the whole
+/// chain passes the ABI adapters unchanged.
+#[test]
+fn a_chain_step_from_a_plugin_library_matches_the_same_code_linked_statically() {
+    let lib = example_library();
+    let (log, _) = simulate("office", 5, Some(120));
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("chain.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "extends = \"{}\"\n[scan_matcher]\nplugin = \"chain\"\n\n[[scan_matcher.steps]]\nplugin = \"example_window_search\"\nlibrary = \"{}\"\nwindow_xy = 0.06\nwindow_theta = 0.03\n\n[[scan_matcher.steps]]\nplugin = \"monte_carlo\"\nsigma_xy = 0.02\n",
+            pipeline("tinyslam.toml").display(),
+            lib.display()
+        ),
+    )
+    .unwrap();
+    let (pd, dynamic) = slam_tests::resolve(&file, &[]).unwrap();
+    assert!(matches!(
+        dynamic.origin(slam_core::StageKind::ScanMatcher, "example_window_search"),
+        Some(PluginOrigin::Library(_))
+    ));
+    let mut fixed = Registry::with_builtins();
+    for f in matcher_example::plugins() {
+        fixed.add(f, PluginOrigin::Builtin).unwrap();
+    }
+    let ps = tinyslam_with(
+        &fixed,
+        &[
+            "scan_matcher.plugin=chain",
+            "scan_matcher.steps.0.plugin=example_window_search",
+            "scan_matcher.steps.0.window_xy=0.06",
+            "scan_matcher.steps.0.window_theta=0.03",
+            "scan_matcher.steps.1.plugin=monte_carlo",
+            "scan_matcher.steps.1.sigma_xy=0.02",
+        ]
+        .map(String::from),
+    );
+    let run = |p: &slam_pipeline::ResolvedPipeline,
+               r: &Registry,
+               wrap: fn(slam_core::Stage) -> slam_core::Stage| {
+        slam_engine::run(&log, &mut build(p, r, 2, wrap).unwrap(), None).unwrap()
+    };
+    let a = run(&pd, &dynamic, |s| s);
+    let b = run(&ps, &fixed, |s| s);
+    let c = run(&ps, &fixed, slam_abi::import::round_trip);
+    assert!(
+        same_bits(&a.trajectory, &b.trajectory),
+        "dlopen'ed and static step disagree"
+    );
+    assert!(
+        same_bits(&b.trajectory, &c.trajectory),
+        "the chain through the ABI adapters differs"
+    );
+}
+
+#[test]
+fn a_failing_step_of_a_chain_is_an_error_naming_the_step_and_its_plugin() {
+    let mut registry = Registry::with_builtins();
+    registry.load_library(&example_library(), false).unwrap();
+    let (log, _) = simulate("office", 1, Some(40));
+    for mode in ["panic", "error"] {
+        let p = tinyslam_with(
+            &registry,
+            &[
+                "scan_matcher.plugin=chain".to_owned(),
+                "scan_matcher.steps.0.plugin=monte_carlo".to_owned(),
+                "scan_matcher.steps.1.plugin=example_faulty".to_owned(),
+                "scan_matcher.steps.1.on_call=3".to_owned(),
+                format!("scan_matcher.steps.1.mode={mode}"),
+            ],
+        );
+        let mut stages = build(&p, &registry, 0, |s| s).unwrap();
+        let e = slam_engine::run(&log, &mut stages, None)
+            .expect_err("the faulty step fails the run")
+            .to_string();
+        assert!(
+            e.contains("scan matcher plugin `chain`")
+                && e.contains("steps.1 (`example_faulty`)")
+                && e.contains("on call 3"),
+            "{mode}: {e}"
+        );
+    }
+}

@@ -54,10 +54,11 @@ fn builtin(kind: StageKind) -> Vec<String> {
 #[test]
 fn every_matcher_with_every_cell_model_and_map_store_maps_or_is_refused() {
     let (log, truth) = simulate("office", 1, Some(SCANS));
-    // `none` returns its guess: it is the matcher of baselines, with nothing to combine.
+    // `none` returns its guess: it is the matcher of baselines, with nothing to combine. The
+    // chain is made of the others (its own test is below).
     let matchers: Vec<String> = builtin(StageKind::ScanMatcher)
         .into_iter()
-        .filter(|m| m != "none")
+        .filter(|m| m != "none" && m != slam_pipeline::CHAIN)
         .collect();
     let cells = builtin(StageKind::CellModel);
     let mut table = Vec::new();
@@ -112,5 +113,85 @@ fn every_matcher_with_every_cell_model_and_map_store_maps_or_is_refused() {
         table.join("\n")
     );
     // Every store ran with at least one matcher–cell pair, and the matrix had refusals to make.
+    assert!(table.iter().any(|r| r.contains("refused")));
+}
+
+/// Chains of matchers, each in every map store's own pipeline with that pipeline's cell model:
+/// a coarse search then a refining one. A chain reads every layer its steps read, so one with
+/// GMapping's hill climber is refused wherever the cells are not GMapping's.
+const CHAINS: [(&str, &[&str]); 4] = [
+    (
+        "correlative → least_squares",
+        &["correlative", "least_squares"],
+    ),
+    (
+        "branch_and_bound → least_squares",
+        &["branch_and_bound", "least_squares"],
+    ),
+    ("correlative → monte_carlo", &["correlative", "monte_carlo"]),
+    (
+        "branch_and_bound → gmapping_hill_climb",
+        &["branch_and_bound", "gmapping_hill_climb"],
+    ),
+];
+
+/// Chains whose run maps worse than the bound, with the bound they are held to.
+const KNOWN_WEAK_CHAINS: [(&str, &str, f64); 0] = [];
+
+#[test]
+fn chains_of_matchers_map_or_are_refused_in_every_map_store() {
+    let (log, truth) = simulate("office", 1, Some(SCANS));
+    let mut table = Vec::new();
+    let mut bad = Vec::new();
+    for (base, extra) in BASES {
+        for (label, steps) in CHAINS {
+            let mut overrides: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+            overrides.push("scan_matcher.plugin=chain".into());
+            for (i, step) in steps.iter().enumerate() {
+                overrides.push(format!("scan_matcher.steps.{i}.plugin={step}"));
+            }
+            // A local window for the coarse search: half a metre, 30°.
+            if steps[0] == "branch_and_bound" {
+                overrides.push("scan_matcher.steps.0.linear_search_window=0.5".into());
+            }
+            let refs: Vec<&str> = overrides.iter().map(String::as_str).collect();
+            let (p, registry) = resolve(&pipeline(base), &refs).unwrap_or_else(|e| panic!("{e}"));
+            let store = p.stage(StageKind::MapStore).plugin.clone();
+            let cells = p.stage(StageKind::CellModel).plugin.clone();
+            let mut stages = build(&p, &registry, 1, |s| s).unwrap_or_else(|e| panic!("{e}"));
+            let row = format!("{store:>22} × {label:>38} × {cells:>17}");
+            match stages.check_compatibility() {
+                Err(e) => {
+                    let e = e.to_string();
+                    if !(e.contains("chain") && e.contains("needs") && e.contains(cells.as_str())) {
+                        bad.push(format!("{row}: unclear refusal: {e}"));
+                    }
+                    table.push(format!("{row}: refused ({e})"));
+                }
+                Ok(_) => match slam_engine::run(&log, &mut stages, None) {
+                    Err(e) => bad.push(format!("{row}: failed: {e}")),
+                    Ok(out) => {
+                        let ate = ate_rmse(&truth, &out.trajectory);
+                        let bound = KNOWN_WEAK_CHAINS
+                            .iter()
+                            .find(|(s, l, _)| *s == store && *l == label)
+                            .map_or(ATE_BOUND, |k| k.2);
+                        if ate.is_nan() || ate > bound {
+                            bad.push(format!("{row}: ATE {ate:.3} m > {bound} m"));
+                        }
+                        table.push(format!("{row}: ATE {ate:.3} m"));
+                    }
+                },
+            }
+        }
+    }
+    println!("{}", table.join("\n"));
+    assert!(
+        bad.is_empty(),
+        "{}\n\nall:\n{}",
+        bad.join("\n"),
+        table.join("\n")
+    );
+    // The hill-climber chain is refused on every store but GMapping's own cells.
     assert!(table.iter().any(|r| r.contains("refused")));
 }
