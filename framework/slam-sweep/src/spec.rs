@@ -506,13 +506,23 @@ pub fn parse_sweep(path: &Path, text: &str) -> Result<Sweep, String> {
     let mut params = Vec::new();
     for (k, vals) in &raw.params {
         let key = k.get_ref();
-        let ok = key
-            .split_once('.')
-            .is_some_and(|(s, n)| !s.is_empty() && !n.is_empty() && !n.contains('.'));
+        // `stage.key`, or a key of a chain's step: `scan_matcher.steps.N.key`.
+        let ok = key.split_once('.').is_some_and(|(s, n)| {
+            let parts: Vec<&str> = n.split('.').collect();
+            !s.is_empty()
+                && parts.iter().all(|p| !p.is_empty())
+                && match parts.len() {
+                    1 => true,
+                    3 => parts[1].bytes().all(|b| b.is_ascii_digit()),
+                    _ => false,
+                }
+        });
         if !ok {
             return Err(loc.err(
                 k.span(),
-                format!("parameter `{key}`: expected \"stage.key\""),
+                format!(
+                    "parameter `{key}`: expected \"stage.key\" (or \"scan_matcher.steps.N.key\" for a step of a chain)"
+                ),
             ));
         }
         if vals.get_ref().is_empty() {
