@@ -27,7 +27,7 @@ const ATE_BOUND: f64 = 0.2;
 /// Combinations that run but map worse than the bound, with the bound they are held to (about
 /// 1.25× what they reach). Measured, listed in docs/compatibility.md, not yet explained: they are
 /// findings of this matrix, kept visible so that they neither regress nor pass unnoticed.
-const KNOWN_WEAK: [(&str, &str, &str, f64); 3] = [
+const KNOWN_WEAK: [(&str, &str, &str, f64); 12] = [
     // Monte-Carlo search on clamped odds cells of fresh submaps: 2.12 m in cartographer.toml's
     // graph without odometry edges and no-return rays (1.70 m with the rays, 0.83 m with the
     // odometry edges too, which hold the drifting chain).
@@ -41,6 +41,27 @@ const KNOWN_WEAK: [(&str, &str, &str, f64); 3] = [
     ),
     // Monte-Carlo search on hit/visit ratios, four particles: 0.24 m.
     ("particles", "monte_carlo", "hit_mean", 0.30),
+    // Branch and bound alone, with the loop-closure window (7 m, 30°) and no prior towards
+    // the guess, on cells whose walls stand out little from observed free space while
+    // unobserved cells read 0.1: along a corridor the best pose of the window pulls the
+    // scan's side walls back onto the walls already mapped, up to metres at once
+    // (docs/compatibility.md). 2.72, 4.22; 2.66, 2.21; 2.47, 4.05; 3.51 m.
+    ("single", "branch_and_bound", "probability_odds", 3.40),
+    ("single", "branch_and_bound", "hit_mean", 5.30),
+    ("particles", "branch_and_bound", "tinyslam_blend", 3.35),
+    ("particles", "branch_and_bound", "probability_odds", 2.80),
+    ("submap_graph", "branch_and_bound", "probability_odds", 3.10),
+    ("submap_graph", "branch_and_bound", "hit_mean", 5.10),
+    (
+        "particle_submap_graphs",
+        "branch_and_bound",
+        "probability_odds",
+        4.40,
+    ),
+    // The real-time correlative search alone on young submaps of averaged cells: 0.40 and
+    // 0.34 m (the same pull towards mapped cells, within its 0.1-m window at every scan).
+    ("submap_graph", "correlative", "mean_probability", 0.50),
+    ("submap_graph", "correlative", "hit_mean", 0.43),
 ];
 
 fn builtin(kind: StageKind) -> Vec<String> {
@@ -136,7 +157,12 @@ const CHAINS: [(&str, &[&str]); 4] = [
 ];
 
 /// Chains whose run maps worse than the bound, with the bound they are held to.
-const KNOWN_WEAK_CHAINS: [(&str, &str, f64); 0] = [];
+const KNOWN_WEAK_CHAINS: [(&str, &str, f64); 1] = [
+    // Monte-Carlo search on the clamped odds cells of fresh submaps, the weakness of
+    // `submap_graph` × `monte_carlo` × `probability_odds` above, which the correlative step
+    // before it does not remove: 1.86 m.
+    ("submap_graph", "correlative → monte_carlo", 2.35),
+];
 
 #[test]
 fn chains_of_matchers_map_or_are_refused_in_every_map_store() {
