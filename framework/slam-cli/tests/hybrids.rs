@@ -7,27 +7,37 @@ use std::collections::BTreeMap;
 mod common;
 use common::{repo, run, run_ok, slam};
 
-/// The plugin of each stage of a pipeline, as `slam check` resolves it.
-fn stage_plugins(pipeline: &str) -> BTreeMap<String, String> {
+/// The plugin of each stage of a pipeline, as `slam check` resolves it, and the plugins of
+/// its chained scan matcher's steps (`[[scan_matcher.steps]]`), if it has one.
+fn stage_plugins(pipeline: &str) -> (BTreeMap<String, String>, Vec<String>) {
     let (ok, text) = run(slam()
         .arg("check")
         .arg(repo().join("pipelines").join(pipeline)));
     assert!(ok, "slam check {pipeline}:\n{text}");
     let mut section = String::new();
     let mut plugins = BTreeMap::new();
+    let mut steps = Vec::new();
     for line in text.lines() {
-        if let Some(s) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+        if let Some(s) = line.strip_prefix("[[").and_then(|l| l.strip_suffix("]]")) {
+            section = s.to_owned();
+        } else if let Some(s) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
             section = s.to_owned();
         } else if let Some(v) = line.strip_prefix("plugin = ") {
-            plugins.insert(section.clone(), v.trim_matches('"').to_owned());
+            let v = v.trim_matches('"').to_owned();
+            if section == "scan_matcher.steps" {
+                steps.push(v);
+            } else {
+                plugins.insert(section.clone(), v);
+            }
         }
     }
     assert_eq!(plugins.len(), 6, "{pipeline}: {text}");
-    plugins
+    assert_eq!(plugins["scan_matcher"] == "chain", !steps.is_empty(), "{text}");
+    (plugins, steps)
 }
 
 /// (hybrid, its two parents).
-const HYBRIDS: [(&str, &str, &str); 5] = [
+const HYBRIDS: [(&str, &str, &str); 6] = [
     (
         "hybrids/tinyslam-loops.toml",
         "tinyslam.toml",
@@ -53,6 +63,20 @@ const HYBRIDS: [(&str, &str, &str); 5] = [
         "gmapping.toml",
         "cartographer.toml",
     ),
+    (
+        "hybrids/tinyslam-correlative.toml",
+        "tinyslam.toml",
+        "cartographer.toml",
+    ),
+];
+
+/// Scan matchers a chain's step may take from a parent that runs the same algorithm inside
+/// another plugin: (step plugin, the parent's plugin it comes from).
+const TAKEN_FROM: [(&str, &str); 2] = [
+    // least_squares' online search (use_online_correlative_scan_matching).
+    ("correlative", "least_squares"),
+    // the submap store's loop-closure search.
+    ("branch_and_bound", "submap_graph"),
 ];
 
 /// Plugins that are neither parent's but compose one plugin of each parent for the same stage:
@@ -85,10 +109,27 @@ fn every_hybrid_says_what_it_tests_and_mixes_two_parents() {
             header.contains("What it tests:") && header.contains("Compare with"),
             "{hybrid}: its header comment says what it tests and against what"
         );
-        let (h, pa, pb) = (stage_plugins(hybrid), stage_plugins(a), stage_plugins(b));
+        let ((h, steps), (pa, _), (pb, _)) =
+            (stage_plugins(hybrid), stage_plugins(a), stage_plugins(b));
+        // What the hybrid takes: a plugin per stage, or for a chain each step's plugin.
+        let mut taken: Vec<(String, String)> = h
+            .iter()
+            .filter(|(s, p)| !(s.as_str() == "scan_matcher" && p.as_str() == "chain"))
+            .map(|(s, p)| (s.clone(), p.clone()))
+            .collect();
+        taken.extend(steps.iter().map(|p| ("scan_matcher".to_owned(), p.clone())));
+        // A parent gives (stage, plugin) if it has that plugin there, or (for a chain's step)
+        // runs its algorithm inside one of its plugins.
+        let gives = |parent: &BTreeMap<String, String>, stage: &str, plugin: &str| {
+            parent[stage] == plugin
+                || (stage == "scan_matcher"
+                    && TAKEN_FROM
+                        .iter()
+                        .any(|(step, from)| *step == plugin && parent.values().any(|v| v == from)))
+        };
         // Every stage comes from one of the parents, and each parent gives at least one stage
         // the other does not have.
-        for (stage, plugin) in &h {
+        for (stage, plugin) in &taken {
             let composed = COMPOSED.iter().any(|(s, p, parts)| {
                 s == stage
                     && p == plugin
@@ -96,14 +137,16 @@ fn every_hybrid_says_what_it_tests_and_mixes_two_parents() {
                     && parts.contains(&pb[stage].as_str())
             });
             assert!(
-                &pa[stage] == plugin || &pb[stage] == plugin || composed,
+                gives(&pa, stage, plugin) || gives(&pb, stage, plugin) || composed,
                 "{hybrid}: {stage} = {plugin} is in neither {a} nor {b}"
             );
         }
         for (parent, other) in [(&pa, &pb), (&pb, &pa)] {
             assert!(
-                h.iter().any(|(s, p)| &parent[s] == p && &other[s] != p),
-                "{hybrid} takes no stage of its own from one of {a}, {b}: {h:?}"
+                taken
+                    .iter()
+                    .any(|(s, p)| gives(parent, s, p) && !gives(other, s, p)),
+                "{hybrid} takes no stage of its own from one of {a}, {b}: {taken:?}"
             );
         }
     }
@@ -190,6 +233,16 @@ fn the_hybrid_sweeps_list_their_runs() {
     // The three reference pipelines on FR079 with its odometry direction repaired.
     let text = list("fr079-twist.toml");
     assert!(text.contains(": 11 runs"), "{text}");
+
+    // The chain hybrid against its parents: 2 random pipelines × 3 logs × 5 seeds, and 2
+    // without a random stage × 3 logs.
+    let text = list("hybrids-chains.toml");
+    assert!(text.contains(": 36 runs"), "{text}");
+    assert_eq!(
+        text.matches("\ttinySLAM+correlative\t").count(),
+        15,
+        "{text}"
+    );
 
     // A partial file runs some of the whole sweep's runs: the same ids, so its results land
     // in the same output directory.
