@@ -3,6 +3,7 @@
 //! parameters a derived pipeline's plugin switch drops, and the shipped pipelines, which pass
 //! without warnings but for the one docs/hybrids.md explains.
 
+use slam_core::StageKind;
 use slam_core::capabilities::{Capability, rule_names};
 use slam_host::Registry;
 use slam_tests::{pipeline, repo_root, resolve};
@@ -106,6 +107,10 @@ fn a_sampling_tracker_in_front_of_one_hypothesis_is_warned_about() {
 fn every_builtin_plugin_of_a_judged_stage_declares_what_the_rules_read() {
     let registry = Registry::with_builtins();
     for (info, _) in registry.plugins() {
+        // A chain's capabilities are its steps' (slam_pipeline's `chain_capabilities`).
+        if info.kind == StageKind::ScanMatcher && info.name == slam_pipeline::CHAIN {
+            continue;
+        }
         for c in Capability::ALL
             .into_iter()
             .filter(|c| c.kind() == info.kind)
@@ -211,6 +216,33 @@ fn a_plugin_switch_that_drops_keys_the_new_plugin_takes_says_which() {
         w.len() == 1
             && w[0].starts_with("--set cell_model.plugin=probability_odds: [cell_model] switches plugin `hit_mean` to `probability_odds`")
             && w[0].contains("max_range = 0.0"),
+        "{w:?}"
+    );
+}
+
+#[test]
+fn a_chain_reports_a_likelihood_when_one_of_its_steps_does() {
+    // Only GMapping's hill climber computes a scan likelihood: a chain ending in least squares
+    // leaves the particles unweighted, a chain refined by the hill climber weights them.
+    let unweighted = [
+        "scan_matcher.plugin=chain",
+        "scan_matcher.steps.0.plugin=correlative",
+        "scan_matcher.steps.1.plugin=least_squares",
+    ];
+    one_warning(
+        "gmapping.toml",
+        &unweighted,
+        "unweighted-hypotheses",
+        &["map store plugin `particles`"],
+    );
+    let weighted = [
+        "scan_matcher.plugin=chain",
+        "scan_matcher.steps.0.plugin=correlative",
+        "scan_matcher.steps.1.plugin=gmapping_hill_climb",
+    ];
+    let w = warnings(&pipeline("gmapping.toml"), &weighted);
+    assert!(
+        !w.iter().any(|w| w.contains("unweighted-hypotheses")),
         "{w:?}"
     );
 }

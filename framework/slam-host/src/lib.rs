@@ -9,9 +9,13 @@ when loaded. A library is loaded only when a pipeline names it.
 [`build_stages`] turns a resolved pipeline into the engine's [`slam_engine::Stages`], host keys
 (`[optimizer] certify` and `fallback`, the `[scan_matcher]` retry and range keys) applied: the
 one assembly the CLI, the conformance checks and the tests share.
+
+The registry also composes the chained scan matcher ([`chain`], `[scan_matcher] plugin =
+"chain"`) from the scan matchers its steps name, built in or from libraries.
 */
 mod assemble;
 pub mod builtins;
+pub mod chain;
 mod library;
 mod registry;
 

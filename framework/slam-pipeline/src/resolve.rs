@@ -115,7 +115,25 @@ impl ResolvedPipeline {
                 t.insert("library".into(), toml::Value::String(l.clone()));
             }
             for (k, v) in s.params.0.iter().chain(&s.host.0) {
-                t.insert(k.clone(), v.to_toml());
+                // A chain's `steps.N.KEY` as its [[scan_matcher.steps]] tables.
+                match crate::document::split_step_key(k) {
+                    Some((array, i, key)) => {
+                        let steps = t
+                            .entry(array.to_owned())
+                            .or_insert_with(|| toml::Value::Array(Vec::new()));
+                        if let toml::Value::Array(steps) = steps {
+                            if steps.len() <= i {
+                                steps.resize_with(i + 1, || toml::Value::Table(toml::Table::new()));
+                            }
+                            if let toml::Value::Table(step) = &mut steps[i] {
+                                step.insert(key.to_owned(), v.to_toml());
+                            }
+                        }
+                    }
+                    None => {
+                        t.insert(k.clone(), v.to_toml());
+                    }
+                }
             }
             root.insert(s.kind.table().into(), toml::Value::Table(t));
         }
@@ -192,10 +210,29 @@ pub fn resolve(
             ));
             continue;
         };
-        let mut values = ParamValues::defaults(&info.params);
+        let chain = crate::chain::is_chain(*kind, name);
+        let mut info = info;
+        let mut values = if chain {
+            ParamValues::default()
+        } else {
+            ParamValues::defaults(&info.params)
+        };
         let host_specs = host_keys(*kind);
         let mut host = ParamValues::defaults(&host_specs);
         for (key, setting) in &table.params {
+            if let Some((array, _, _)) = crate::document::split_step_key(key) {
+                if !(chain && array == crate::chain::STEPS) {
+                    errors.push(at(
+                        &setting.origin,
+                        format!(
+                            "unknown key `{key}` for {kind} plugin `{name}`: only `[scan_matcher] plugin = \"{}\"` takes an array of tables ([[scan_matcher.{}]])",
+                            crate::chain::CHAIN,
+                            crate::chain::STEPS
+                        ),
+                    ));
+                }
+                continue;
+            }
             if let Some(spec) = host_specs.iter().find(|s| &s.name == key) {
                 let checked = ParamValue::from_toml(&setting.value, spec.kind)
                     .and_then(|v| spec.check(&v).map(|_| v));
@@ -226,6 +263,23 @@ pub fn resolve(
                 }
                 continue;
             }
+            if chain {
+                let mut valid: Vec<&str> = host_specs.iter().map(|s| s.name.as_str()).collect();
+                valid.push("[[scan_matcher.steps]]");
+                let why = if key == crate::chain::STEPS || key.starts_with("steps.") {
+                    format!(
+                        "[scan_matcher] {key}: expected the chain's steps as an array of tables ([[scan_matcher.steps]], or steps.N.KEY with N = 0, 1, … in --set), found {}",
+                        setting.value.type_str()
+                    )
+                } else {
+                    format!(
+                        "unknown key `{key}` for scan matcher plugin `chain` (a step's keys go in its [[scan_matcher.steps]] table); valid keys: plugin, {}",
+                        valid.join(", ")
+                    )
+                };
+                errors.push(at(&setting.origin, why));
+                continue;
+            }
             let Some(spec) = info.params.iter().find(|s| &s.name == key) else {
                 let valid: Vec<&str> = host_specs
                     .iter()
@@ -254,6 +308,11 @@ pub fn resolve(
                 )),
             }
         }
+        if chain {
+            let (specs, steps) = crate::chain::resolve_steps(table, catalog, &mut errors);
+            info.params = specs;
+            values = steps;
+        }
         stages.push(ResolvedStage {
             kind: *kind,
             plugin: name.to_owned(),
@@ -271,7 +330,16 @@ pub fn resolve(
     }
     stages.sort_by_key(|s| s.kind);
     let (mut warnings, notes) = dropped_params(doc, &stages);
-    let infos: Vec<PluginInfo> = stages.iter().map(|s| s.info.clone()).collect();
+    let infos: Vec<PluginInfo> = stages
+        .iter()
+        .map(|s| {
+            let mut info = s.info.clone();
+            if crate::chain::is_chain(s.kind, &s.plugin) {
+                info.capabilities = chain_capabilities(s, catalog);
+            }
+            info
+        })
+        .collect();
     for f in slam_core::capabilities::check(&infos) {
         let line = format!("{}: {}", file.display(), f.message);
         match f.severity {
@@ -503,4 +571,28 @@ mod tests {
             "{e}"
         );
     }
+}
+
+/// What a chain of scan matchers declares: it reports a likelihood when one of its steps does
+/// (its log-likelihood is the last reporting step's), it does not when every step declares it
+/// does not, and it is undeclared otherwise (so the rules that read it stay silent).
+fn chain_capabilities(
+    chain: &ResolvedStage,
+    catalog: &dyn PluginCatalog,
+) -> slam_core::capabilities::Capabilities {
+    use slam_core::capabilities::{Capabilities, Capability};
+    let mut out = Capabilities::default();
+    let Ok(steps) = crate::chain::chain_steps(chain, catalog) else {
+        return out;
+    };
+    let declared: Vec<Option<bool>> = steps
+        .iter()
+        .map(|s| s.info.capabilities.get(Capability::ReportsLikelihood))
+        .collect();
+    if declared.contains(&Some(true)) {
+        out.set(Capability::ReportsLikelihood, true);
+    } else if declared.iter().all(|d| *d == Some(false)) {
+        out.set(Capability::ReportsLikelihood, false);
+    }
+    out
 }
