@@ -430,6 +430,30 @@ fn dropped_params(doc: &PipelineDoc, stages: &[ResolvedStage]) -> (Vec<String>, 
     (warnings, notes)
 }
 
+/// What a chain of scan matchers declares: it reports a likelihood when one of its steps does
+/// (its log-likelihood is the last reporting step's), it does not when every step declares it
+/// does not, and it is undeclared otherwise (so the rules that read it stay silent).
+fn chain_capabilities(
+    chain: &ResolvedStage,
+    catalog: &dyn PluginCatalog,
+) -> slam_core::capabilities::Capabilities {
+    use slam_core::capabilities::{Capabilities, Capability};
+    let mut out = Capabilities::default();
+    let Ok(steps) = crate::chain::chain_steps(chain, catalog) else {
+        return out;
+    };
+    let declared: Vec<Option<bool>> = steps
+        .iter()
+        .map(|s| s.info.capabilities.get(Capability::ReportsLikelihood))
+        .collect();
+    if declared.contains(&Some(true)) {
+        out.set(Capability::ReportsLikelihood, true);
+    } else if declared.iter().all(|d| *d == Some(false)) {
+        out.set(Capability::ReportsLikelihood, false);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -571,28 +595,4 @@ mod tests {
             "{e}"
         );
     }
-}
-
-/// What a chain of scan matchers declares: it reports a likelihood when one of its steps does
-/// (its log-likelihood is the last reporting step's), it does not when every step declares it
-/// does not, and it is undeclared otherwise (so the rules that read it stay silent).
-fn chain_capabilities(
-    chain: &ResolvedStage,
-    catalog: &dyn PluginCatalog,
-) -> slam_core::capabilities::Capabilities {
-    use slam_core::capabilities::{Capabilities, Capability};
-    let mut out = Capabilities::default();
-    let Ok(steps) = crate::chain::chain_steps(chain, catalog) else {
-        return out;
-    };
-    let declared: Vec<Option<bool>> = steps
-        .iter()
-        .map(|s| s.info.capabilities.get(Capability::ReportsLikelihood))
-        .collect();
-    if declared.contains(&Some(true)) {
-        out.set(Capability::ReportsLikelihood, true);
-    } else if declared.iter().all(|d| *d == Some(false)) {
-        out.set(Capability::ReportsLikelihood, false);
-    }
-    out
 }
