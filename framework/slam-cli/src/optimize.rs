@@ -149,6 +149,12 @@ pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
         return Err(format!("plugin `{}` is not an optimizer", a.optimizer));
     };
     let file = read_graph(&a.graph).map_err(|e| e.to_string())?;
+    if let Some(line) = file.unterminated_line {
+        eprintln!(
+            "warning: {}:{line}: the file does not end with a newline; if it was cut short, the last number of this line was read shorter than written",
+            a.graph.display()
+        );
+    }
     let cert = (!a.no_certify).then(CertificateOptions::default);
     let out = solve(
         &file.graph,

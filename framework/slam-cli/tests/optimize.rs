@@ -96,7 +96,14 @@ fn optimize_with_the_relaxation_reaches_the_local_optimum_and_refuses_big_graphs
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("above max_nodes = 3") && err.trim().lines().count() == 1,
+        // One line of refusal (gtsam's file has no final newline, which is warned about).
+        err.contains("above max_nodes = 3")
+            && err
+                .trim()
+                .lines()
+                .filter(|l| !l.starts_with("warning:"))
+                .count()
+                == 1,
         "{err}"
     );
 }

@@ -70,6 +70,10 @@ pub struct GraphFile {
     pub format: GraphFormat,
     /// `EQUIV` lines ignored.
     pub ignored_equiv: usize,
+    /// The line of the last number when the text does not end with a newline: a file cut
+    /// short mid-number reads as a valid shorter number there, which no reader can tell from
+    /// a file written without a final newline, so callers say so rather than refuse.
+    pub unterminated_line: Option<usize>,
 }
 
 /// The subgraph of the first `n` nodes and the edges between them (for size studies: a prefix of
@@ -295,6 +299,8 @@ pub fn parse_graph(text: &str) -> Result<GraphFile> {
         has_vertices,
         format,
         ignored_equiv,
+        unterminated_line: (!text.is_empty() && !text.ends_with('\n'))
+            .then(|| text.lines().count()),
     })
 }
 
@@ -323,4 +329,21 @@ pub fn g2o_text(graph: &PoseGraph, ids: &[i64]) -> String {
 pub fn write_g2o(path: &Path, graph: &PoseGraph, ids: &[i64]) -> Result<()> {
     std::fs::write(path, g2o_text(graph, ids))
         .map_err(|e| SlamError::new(format!("cannot write {}: {e}", path.display())))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GRAPH: &str = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\n";
+
+    #[test]
+    fn a_file_without_a_final_newline_names_the_line_whose_last_number_may_be_cut() {
+        assert_eq!(parse_graph(GRAPH).unwrap().unterminated_line, None);
+        // Cut inside the last number: "1" of the θθ information still parses.
+        let cut = &GRAPH[..GRAPH.len() - 1];
+        let f = parse_graph(cut).unwrap();
+        assert_eq!(f.unterminated_line, Some(3));
+        assert_eq!(f.graph.edges.len(), 1);
+    }
 }
