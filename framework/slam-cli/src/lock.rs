@@ -2,7 +2,9 @@
 //! run twice at once and write the same records. A sweep holds an exclusive lock on
 //! `DIR/sweep.lock` for as long as it runs; the shards of one sweep (`--shard K/N`, the Slurm
 //! array's tasks) share it and each holds its own `DIR/shard-K-of-N.lock`. The locks are the
-//! operating system's (`flock`): they end with the process, however it ends.
+//! operating system's (`flock`): they end with the process, however it ends. They are tested across processes
+//! (`tests/sweep.rs`): within one process, filesystems that emulate `flock` with POSIX record
+//! locks (NFS among them) let a second descriptor take a lock the first holds.
 
 use std::fs::{File, OpenOptions, TryLockError};
 use std::io::{Read, Seek, Write};
@@ -101,36 +103,5 @@ pub fn lock_sweep_dir(out: &Path, shard: Option<Shard>) -> Result<SweepLock, Str
                 Err(TryLockError::Error(e)) => Err(format!("{}: {e}", shard_path.display())),
             }
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn shard(index: usize, count: usize) -> Option<Shard> {
-        Some(Shard { index, count })
-    }
-
-    #[test]
-    fn one_sweep_or_the_shards_of_one_sweep_hold_a_directory() {
-        let dir = tempfile::tempdir().unwrap();
-        let first = lock_sweep_dir(dir.path(), None).unwrap();
-        let e = lock_sweep_dir(dir.path(), None).err().unwrap();
-        assert!(
-            e.contains("is in use by pid") && e.contains(&std::process::id().to_string()),
-            "{e}"
-        );
-        assert!(lock_sweep_dir(dir.path(), shard(1, 2)).is_err());
-        drop(first);
-        // Shards share the directory, each shard once.
-        let a = lock_sweep_dir(dir.path(), shard(1, 2)).unwrap();
-        let b = lock_sweep_dir(dir.path(), shard(2, 2)).unwrap();
-        let e = lock_sweep_dir(dir.path(), shard(2, 2)).err().unwrap();
-        assert!(e.contains("is in use by pid"), "{e}");
-        let e = lock_sweep_dir(dir.path(), None).err().unwrap();
-        assert!(e.contains("shards of a sweep"), "{e}");
-        drop((a, b));
-        lock_sweep_dir(dir.path(), None).unwrap();
     }
 }

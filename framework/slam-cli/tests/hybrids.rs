@@ -238,10 +238,10 @@ fn the_hybrid_sweeps_list_their_runs() {
     let text = list("fr079-twist.toml");
     assert!(text.contains(": 11 runs"), "{text}");
 
-    // The chain hybrid against its parents: 2 random pipelines × 3 logs × 5 seeds, and 2
+    // The chain hybrid against its parents: 2 random pipelines × 3 logs × 5 seeds, and 3
     // without a random stage × 3 logs.
     let text = list("hybrids-chains.toml");
-    assert!(text.contains(": 36 runs"), "{text}");
+    assert!(text.contains(": 39 runs"), "{text}");
     assert_eq!(
         text.matches("\ttinySLAM+correlative\t").count(),
         15,
@@ -264,19 +264,40 @@ fn the_hybrid_sweeps_list_their_runs() {
     }
 }
 
-/// The pipelines that `hybrids.toml` runs with one seed have no random stage: two seeds give
+/// The pipelines that `hybrids.toml` and `hybrids-chains.toml` run with one seed have no random
+/// stage: two seeds give
 /// byte-identical trajectories (the first 400 scans of ACES: the simulator takes its noise from
 /// the run's seed, so a simulated input would differ between seeds).
 #[test]
 fn single_seed_pipelines_of_the_hybrid_sweep_do_not_depend_on_the_seed() {
     let aces = slam_core::datasets::require_dataset("bags/benchmark/aces.orig.bag");
     let sweep = slam_sweep::read_sweep(&repo().join("pipelines/sweeps/hybrids.toml")).unwrap();
-    let single: Vec<_> = sweep
+    let mut single: Vec<_> = sweep
         .pipelines
         .iter()
         .filter(|p| p.seeds.len() == 1)
+        .cloned()
         .collect();
     assert_eq!(single.len(), 3, "{:?}", sweep.pipelines);
+    // The chain sweep's single-seed pipeline that hybrids.toml does not have.
+    let chains =
+        slam_sweep::read_sweep(&repo().join("pipelines/sweeps/hybrids-chains.toml")).unwrap();
+    let labels: Vec<String> = chains
+        .pipelines
+        .iter()
+        .filter(|p| p.seeds.len() == 1)
+        .map(|p| p.label.clone())
+        .collect();
+    assert_eq!(
+        labels,
+        ["tinySLAM+LSQ", "Cartographer", "Cartographer wide window"]
+    );
+    single.extend(
+        chains
+            .pipelines
+            .into_iter()
+            .filter(|p| p.label == "Cartographer wide window"),
+    );
     let dir = tempfile::tempdir().unwrap();
     for p in single {
         let trajectory = |seed: &str| {

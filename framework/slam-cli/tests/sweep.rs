@@ -612,3 +612,58 @@ fn a_second_sweep_on_the_same_directory_is_refused_and_names_the_first() {
     );
     assert!(out.join("sweep.json").exists());
 }
+
+/// The shards of one sweep share its directory, each shard once: a running shard (its lock
+/// held by this process, as `slam sweep --shard` holds it) refuses the same shard and a whole
+/// sweep, and lets the other shard run.
+#[test]
+fn the_shards_of_one_sweep_share_a_directory_each_shard_once() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sweep = small_sweep(tmp.path());
+    let out = tmp.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    let open = |name: &str| {
+        std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(out.join(name))
+            .unwrap()
+    };
+    let dir_lock = open("sweep.lock");
+    dir_lock.try_lock_shared().unwrap();
+    let shard_lock = open("shard-2-of-2.lock");
+    shard_lock.try_lock().unwrap();
+    std::fs::write(
+        out.join("shard-2-of-2.lock"),
+        "pid 4243 on testhost since 2026-12-24T10:00:00Z: slam sweep small.toml --shard 2/2",
+    )
+    .unwrap();
+    let shard = |k: &str| {
+        let mut cmd = slam();
+        cmd.arg("sweep")
+            .arg(&sweep)
+            .args(["--shard", k, "--plan-only", "--out"])
+            .arg(&out);
+        run(&mut cmd)
+    };
+    let (ok, err) = shard("2/2");
+    assert!(
+        !ok && err.trim().lines().count() == 1 && err.contains("is in use by pid 4243"),
+        "{err}"
+    );
+    let (ok, err) = run(slam().arg("sweep").arg(&sweep).arg("--out").arg(&out).arg("-q"));
+    assert!(!ok && err.contains("shards of a sweep"), "{err}");
+    assert!(!out.join("runs").exists());
+    let (ok, err) = shard("1/2");
+    assert!(ok, "{err}");
+    drop((dir_lock, shard_lock));
+    run_ok(
+        slam()
+            .arg("sweep")
+            .arg(&sweep)
+            .args(["--plan-only", "--out"])
+            .arg(&out),
+    );
+}

@@ -76,10 +76,12 @@ impl ScanMatcher for ChainMatcher {
     fn required_layers(&self) -> Vec<String> {
         let mut layers: Vec<String> = Vec::new();
         for i in 0..self.steps.len() {
-            // Layer names are few; a panic here is the step's, like a match's.
-            let step = self
-                .step(i, |m| Ok(m.required_layers()))
-                .unwrap_or_default();
+            // A step that panics here panics the chain's call, with the step named: the caller
+            // (the engine's compatibility check) reports it as the chain's panic.
+            let step = match self.step(i, |m| Ok(m.required_layers())) {
+                Ok(layers) => layers,
+                Err(e) => panic!("{e}"),
+            };
             for l in step {
                 if !layers.contains(&l) {
                     layers.push(l);
@@ -148,7 +150,7 @@ fn info() -> PluginInfo {
         StageKind::ScanMatcher,
         CHAIN,
         env!("CARGO_PKG_VERSION"),
-        "Scan matchers run in order, each from the pose the step before returned (e.g. a wide branch_and_bound search refined by least_squares): one [[scan_matcher.steps]] table per step with plugin = \"…\" and that plugin's keys; --set and sweeps address them as scan_matcher.steps.N.KEY. Pose from the last step, initial_score from the first, score from the last step that scored a pose, log_likelihood from the last that reports one, evaluations summed (docs/architecture.md)",
+        "Scan matchers run in order, each from the pose the step before returned (e.g. branch_and_bound, then least_squares): one [[scan_matcher.steps]] table per step; pose from the last step, initial_score from the first, score from the last that scored a pose, log_likelihood from the last that reports one (docs/architecture.md)",
         |_: ChainParams, _| Err(SlamError::new("unreachable")),
     )
     .info();
@@ -166,7 +168,7 @@ fn info() -> PluginInfo {
         slam_core::params::ParamSpec::new(
             "steps.N.KEY",
             String::new(),
-            "Every parameter of step N's plugin, as `slam plugins` lists it for that plugin, validated against its specs",
+            "Every parameter of step N's plugin, as `slam plugins` lists it for that plugin, validated against its specs; --set and sweeps address it as scan_matcher.steps.N.KEY",
         ),
     ];
     info

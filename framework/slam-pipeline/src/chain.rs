@@ -33,6 +33,10 @@ pub const CHAIN: &str = "chain";
 /// The key of a chain's array of steps (`[[scan_matcher.steps]]`).
 pub const STEPS: &str = "steps";
 
+/// Steps a chain may have: far more than any search needs, and a bound on what a key such as
+/// `steps.4000000000.plugin` could make the reader allocate.
+pub const MAX_STEPS: usize = 64;
+
 /// Whether a stage's plugin is the chain the host composes from its steps.
 pub fn is_chain(kind: StageKind, plugin: &str) -> bool {
     kind == StageKind::ScanMatcher && plugin == CHAIN
@@ -69,6 +73,13 @@ pub(crate) fn resolve_steps(
         let Some((STEPS, index, rest)) = split_step_key(key) else {
             continue;
         };
+        if index >= MAX_STEPS {
+            errors.push(at(
+                &setting.origin,
+                format!("[scan_matcher] {key}: a chain has at most {MAX_STEPS} steps"),
+            ));
+            continue;
+        }
         if steps.len() <= index {
             steps.resize_with(index + 1, || None);
         }
@@ -230,7 +241,8 @@ pub fn chain_steps(
     chain: &ResolvedStage,
     catalog: &dyn PluginCatalog,
 ) -> Result<Vec<ResolvedStage>, String> {
-    let mut steps: Vec<(String, Option<String>, ParamValues)> = Vec::new();
+    let mut steps: std::collections::BTreeMap<usize, (String, Option<String>, ParamValues)> =
+        std::collections::BTreeMap::new();
     for (key, value) in &chain.params.0 {
         let Some((STEPS, index, rest)) = split_step_key(key) else {
             if key.starts_with(&format!("{STEPS}.N.")) {
@@ -241,10 +253,7 @@ pub fn chain_steps(
                 "[scan_matcher] plugin `{CHAIN}`: `{key}` is not a step's key ({STEPS}.N.KEY with N = 0, 1, …)"
             ));
         };
-        if steps.len() <= index {
-            steps.resize_with(index + 1, || (String::new(), None, ParamValues::default()));
-        }
-        let step = &mut steps[index];
+        let step = steps.entry(index).or_default();
         match (rest, value) {
             ("plugin", ParamValue::Str(p)) => step.0 = p.clone(),
             ("library", ParamValue::Str(l)) => step.1 = Some(l.clone()),
@@ -258,8 +267,13 @@ pub fn chain_steps(
             "[scan_matcher] plugin `{CHAIN}` has no steps: it is built from the scan matchers of its [[scan_matcher.{STEPS}]] tables"
         ));
     }
+    if let Some((i, _)) = steps.keys().enumerate().find(|(i, k)| i != *k) {
+        return Err(format!(
+            "[scan_matcher] {STEPS}.{i}: the chain's steps are numbered 0, 1, … without gaps, and it has no step {i}"
+        ));
+    }
     steps
-        .into_iter()
+        .into_values()
         .enumerate()
         .map(|(i, (plugin, library, params))| {
             let info: PluginInfo =
@@ -520,6 +534,11 @@ mod tests {
         let e = errors(&CHAIN_FILE.replace("\"chain\"", "\"mc\""), &[]);
         assert!(
             e.contains("pipe.toml:17:10: unknown key `steps.0.plugin` for scan matcher plugin `mc`: only `[scan_matcher] plugin = \"chain\"` takes an array of tables"),
+            "{e}"
+        );
+        let e = errors(CHAIN_FILE, &["scan_matcher.steps.4000000000.plugin=lsq"]);
+        assert!(
+            e.contains("--set scan_matcher.steps.4000000000.plugin=lsq: [scan_matcher] steps.4000000000.plugin: a chain has at most 64 steps"),
             "{e}"
         );
         let e = errors(CHAIN_FILE, &["scan_matcher.steps.N.plugin=lsq"]);

@@ -1,5 +1,6 @@
 //! Checking a document against the plugins' parameter specs.
 
+use std::collections::BTreeMap;
 use std::fmt;
 use std::path::PathBuf;
 
@@ -114,26 +115,26 @@ impl ResolvedPipeline {
             if let Some(l) = &s.library {
                 t.insert("library".into(), toml::Value::String(l.clone()));
             }
+            // A chain's `steps.N.KEY` as its [[scan_matcher.steps]] tables, in step order.
+            let mut arrays: BTreeMap<&str, BTreeMap<usize, toml::Table>> = BTreeMap::new();
             for (k, v) in s.params.0.iter().chain(&s.host.0) {
-                // A chain's `steps.N.KEY` as its [[scan_matcher.steps]] tables.
                 match crate::document::split_step_key(k) {
                     Some((array, i, key)) => {
-                        let steps = t
-                            .entry(array.to_owned())
-                            .or_insert_with(|| toml::Value::Array(Vec::new()));
-                        if let toml::Value::Array(steps) = steps {
-                            if steps.len() <= i {
-                                steps.resize_with(i + 1, || toml::Value::Table(toml::Table::new()));
-                            }
-                            if let toml::Value::Table(step) = &mut steps[i] {
-                                step.insert(key.to_owned(), v.to_toml());
-                            }
-                        }
+                        arrays
+                            .entry(array)
+                            .or_default()
+                            .entry(i)
+                            .or_default()
+                            .insert(key.to_owned(), v.to_toml());
                     }
                     None => {
                         t.insert(k.clone(), v.to_toml());
                     }
                 }
+            }
+            for (array, steps) in arrays {
+                let steps = steps.into_values().map(toml::Value::Table).collect();
+                t.insert(array.to_owned(), toml::Value::Array(steps));
             }
             root.insert(s.kind.table().into(), toml::Value::Table(t));
         }
