@@ -7,7 +7,7 @@ use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use slam_core::{Pose2, StageKind};
 use slam_host::Registry;
-use slam_io::{BeamAngles, Detect, ReadOptions};
+use slam_io::{BeamAngles, Detect, MapMode, ReadOptions};
 
 use crate::PipelineArgs;
 use crate::assemble::{build_stages, resolve_pipeline};
@@ -102,6 +102,17 @@ pub struct RunArgs {
     /// what was done.
     #[arg(long, value_name = "FILE.toml")]
     pub faults: Option<PathBuf>,
+    /// map_server modes to write the map in besides the trinary `map.pgm`: `scale`
+    /// (`map_scale.png`, grey 255·(1 − p), unknown transparent) and `raw` (`map_raw.pgm`,
+    /// the occupancy percentage, 255 unknown); both keep the probabilities and load in ROS
+    /// map_server and nav2's map_server.
+    #[arg(long, value_name = "scale,raw", value_delimiter = ',', value_parser = parse_map_mode)]
+    pub map_modes: Vec<MapMode>,
+}
+
+fn parse_map_mode(s: &str) -> Result<MapMode, String> {
+    MapMode::from_name(s)
+        .ok_or_else(|| format!("'{s}' is not a map_server mode (trinary, scale, raw)"))
 }
 
 /// `--ground-truth` value that evaluates against the poses the log records with its scans.
@@ -247,7 +258,7 @@ fn run_into(
         }
     }
 
-    let files = report::write_outputs(&out_dir, &output, gt.as_deref())?;
+    let files = report::write_outputs(&out_dir, &output, gt.as_deref(), &a.map_modes)?;
     let summary = report::RunReport::new(
         provenance.clone(),
         &pipeline,

@@ -12,7 +12,10 @@ use slam_eval::{
     evaluate_relations, evaluate_rpe, read_relations, relation_errors,
 };
 use slam_host::Registry;
-use slam_io::{OccupancyImage, atomic_write, write_map_png, write_map_server, write_tum};
+use slam_io::{
+    MapMode, OccupancyImage, atomic_write, write_map_png, write_map_server, write_map_server_mode,
+    write_tum,
+};
 use slam_pipeline::ResolvedPipeline;
 
 use crate::input::Input;
@@ -239,13 +242,17 @@ pub fn host_name() -> String {
 }
 
 /// The files a run writes into its directory (run.json last).
-pub const RUN_OUTPUTS: [&str; 7] = [
+pub const RUN_OUTPUTS: [&str; 11] = [
     "trajectory.tum",
     "trajectory_online.tum",
     "ground_truth.tum",
     "map.pgm",
     "map.yaml",
     "map.png",
+    "map_scale.png",
+    "map_scale.yaml",
+    "map_raw.pgm",
+    "map_raw.yaml",
     "run.json",
 ];
 
@@ -519,10 +526,14 @@ fn json_stats(stats: &[(String, f64)]) -> serde_json::Map<String, serde_json::Va
 
 /// Writes trajectories and maps; returns the file names written. Every file is written
 /// atomically, and `run.json` (written last, by [`write_run_json`]) marks a complete run.
+///
+/// The map is always written trinary (`map.pgm`, as `map_saver` writes it); each of
+/// `map_modes` besides adds `map_<mode>.{png|pgm}` with its YAML (probabilities kept).
 pub fn write_outputs(
     dir: &Path,
     out: &RunOutput,
     ground_truth: Option<&[StampedPose]>,
+    map_modes: &[MapMode],
 ) -> Result<Vec<String>, String> {
     let err = |f: &str, e: &dyn std::fmt::Display| format!("{}: {e}", dir.join(f).display());
     let mut files = Vec::new();
@@ -548,6 +559,13 @@ pub fn write_outputs(
         write_map_server(dir, "map", &img).map_err(|e| err("map.pgm", &e))?;
         files.push("map.pgm".to_owned());
         files.push("map.yaml".to_owned());
+        for &mode in map_modes.iter().filter(|&&m| m != MapMode::Trinary) {
+            let stem = format!("map_{}", mode.name());
+            let image = format!("{stem}.{}", mode.extension());
+            write_map_server_mode(dir, &stem, &img, mode).map_err(|e| err(&image, &e))?;
+            files.push(image);
+            files.push(format!("{stem}.yaml"));
+        }
         let traj: Vec<Pose2> = out.trajectory.iter().map(|p| p.pose).collect();
         let gt: Vec<Pose2> = ground_truth
             .map(|g| g.iter().map(|p| p.pose).collect())

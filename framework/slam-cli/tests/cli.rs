@@ -88,6 +88,91 @@ fn run_on_the_simulator_writes_every_output() {
     );
 }
 
+/// `--map-modes scale,raw` writes the map in map_server's other modes beside the trinary one:
+/// both read back to the run's probabilities, and classified by the YAML's thresholds they
+/// give the trinary map cell for cell.
+#[test]
+fn the_map_is_written_in_every_map_server_mode_asked_for() {
+    let dir = tempfile::tempdir().unwrap();
+    run_ok(
+        slam()
+            .arg("run")
+            .arg(repo().join("pipelines/tinyslam.toml"))
+            .args([
+                "--max-scans",
+                "60",
+                "-q",
+                "--map-modes",
+                "scale,raw",
+                "--out",
+            ])
+            .arg(dir.path()),
+    );
+    let json = run_json(dir.path());
+    let files: Vec<&str> = json["outputs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f.as_str().unwrap())
+        .collect();
+    for f in [
+        "map_scale.png",
+        "map_scale.yaml",
+        "map_raw.pgm",
+        "map_raw.yaml",
+    ] {
+        assert!(
+            files.contains(&f) && dir.path().join(f).exists(),
+            "{f}: {files:?}"
+        );
+    }
+    let read = |f: &str| slam_io::read_map_server(&dir.path().join(f)).unwrap().0;
+    let (trinary, scale, raw) = (
+        read("map.yaml"),
+        read("map_scale.yaml"),
+        read("map_raw.yaml"),
+    );
+    let classes = |m: &slam_io::OccupancyImage| -> Vec<i8> {
+        m.cells
+            .iter()
+            .map(|&p| match p {
+                p if p > 0.65 => 1,
+                p if p < 0.196 => 0,
+                _ => -1,
+            })
+            .collect()
+    };
+    assert_eq!(raw.cells.len(), trinary.cells.len());
+    let (t, r) = (classes(&trinary), classes(&raw));
+    let differ = t.iter().zip(&r).filter(|(a, b)| a != b).count();
+    // Only cells within raw's 0.005 rounding of a threshold may change class.
+    assert!(differ * 1000 <= t.len(), "{differ} of {} cells", t.len());
+    let between = raw.cells.iter().filter(|p| **p > 0.2 && **p < 0.65).count();
+    assert!(
+        between > 0,
+        "raw keeps the probabilities between the thresholds"
+    );
+    let unknown_differ = scale
+        .cells
+        .iter()
+        .zip(&raw.cells)
+        .filter(|(a, b)| a.is_nan() != b.is_nan())
+        .count();
+    assert_eq!(unknown_differ, 0, "scale and raw have the same unknown cells");
+    let worst = scale
+        .cells
+        .iter()
+        .zip(&raw.cells)
+        .filter(|(a, b)| !a.is_nan() && !b.is_nan())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    // Raw rounds to 0.005, scale to 1/510.
+    assert!(
+        worst <= 0.005 + 1.0 / 510.0 + 1e-6,
+        "scale and raw agree to their rounding: {worst}"
+    );
+}
+
 #[test]
 fn same_seed_gives_byte_identical_trajectory_file() {
     let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());

@@ -41,7 +41,10 @@ pub use atomic::atomic_write;
 pub use detect::{BeamAngles, Detect, Detection};
 pub use error::IoError;
 pub use log::{LaserScan, Log, Odometry, acquisition_times};
-pub use map::{OccupancyImage, write_map_png, write_map_server};
+pub use map::{
+    MapMode, OccupancyImage, read_map_server, write_map_png, write_map_server,
+    write_map_server_mode,
+};
 pub use rosmsg::yaw_from_quaternion;
 pub use tum::{read_tum, write_tum};
 

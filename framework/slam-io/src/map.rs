@@ -74,10 +74,64 @@ fn trinary(p: f32) -> u8 {
     }
 }
 
+/// How a map_server image encodes occupancy: its YAML's `mode` key (ROS `map_server` and
+/// nav2's `nav2_map_server` read all three).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum MapMode {
+    /// `map_saver`'s three grey levels: occupied, free, unknown. Probabilities are lost.
+    Trinary,
+    /// Grey level 255·(1 − p), alpha 0 where unknown (a grey+alpha PNG: PGM has no alpha);
+    /// map_server maps p between the thresholds linearly to 0–99.
+    Scale,
+    /// The occupancy percentage itself, round(100·p), 255 where unknown (nav2: ≥ 101 is
+    /// unknown; ROS map_server: 255 is −1 as a signed byte): probabilities to 0.5 %.
+    Raw,
+}
+
+impl MapMode {
+    pub const ALL: [MapMode; 3] = [MapMode::Trinary, MapMode::Scale, MapMode::Raw];
+
+    /// The YAML's `mode` value.
+    pub fn name(self) -> &'static str {
+        match self {
+            MapMode::Trinary => "trinary",
+            MapMode::Scale => "scale",
+            MapMode::Raw => "raw",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<MapMode> {
+        MapMode::ALL.into_iter().find(|m| m.name() == name)
+    }
+
+    /// The image file's extension: `png` for scale (it needs an alpha channel), else `pgm`.
+    pub fn extension(self) -> &'static str {
+        match self {
+            MapMode::Scale => "png",
+            MapMode::Trinary | MapMode::Raw => "pgm",
+        }
+    }
+}
+
+/// Raw mode's value of an unknown cell.
+const RAW_UNKNOWN: u8 = 255;
+
 /// Writes `dir/stem.pgm` (binary P5, top row = highest y) and `dir/stem.yaml` for ROS
-/// `map_server`, both atomically.
+/// `map_server`, trinary as `map_saver` writes them, both atomically.
 pub fn write_map_server(dir: &Path, stem: &str, map: &OccupancyImage) -> Result<(), IoError> {
-    let pgm_path = dir.join(format!("{stem}.pgm"));
+    write_map_server_mode(dir, stem, map, MapMode::Trinary)
+}
+
+/// Writes `dir/stem.{pgm|png}` and `dir/stem.yaml` in the given map_server mode, both
+/// atomically; the image's top row is the highest y.
+pub fn write_map_server_mode(
+    dir: &Path,
+    stem: &str,
+    map: &OccupancyImage,
+    mode: MapMode,
+) -> Result<(), IoError> {
+    let image_name = format!("{stem}.{}", mode.extension());
+    let image_path = dir.join(&image_name);
     let yaml_path = dir.join(format!("{stem}.yaml"));
     if stem.is_empty() || stem.contains(['/', '\\', '\n', ':', '#']) {
         return Err(IoError::format(
@@ -85,33 +139,146 @@ pub fn write_map_server(dir: &Path, stem: &str, map: &OccupancyImage) -> Result<
             format!("unusable map name '{stem}'"),
         ));
     }
-    map.validate(&pgm_path)?;
-    let mut px = Vec::with_capacity(map.cells.len());
-    for r in 0..map.height {
-        for i in 0..map.width {
-            px.push(trinary(map.at_image(i, r)));
+    map.validate(&image_path)?;
+    let (w, h) = (map.width as u32, map.height as u32);
+    let cells = (0..map.height).flat_map(|r| (0..map.width).map(move |i| map.at_image(i, r)));
+    let buf = match mode {
+        MapMode::Trinary | MapMode::Raw => {
+            let px: Vec<u8> = if mode == MapMode::Trinary {
+                cells.map(trinary).collect()
+            } else {
+                cells
+                    .map(|p| {
+                        if p.is_nan() {
+                            RAW_UNKNOWN
+                        } else {
+                            (100.0 * p.clamp(0.0, 1.0)).round() as u8
+                        }
+                    })
+                    .collect()
+            };
+            // Explicit P5 subtype: the default PNM encoding of a grey image is PAM (P7),
+            // which map_server cannot read.
+            let mut buf = Vec::new();
+            PnmEncoder::new(&mut buf)
+                .with_subtype(PnmSubtype::Graymap(SampleEncoding::Binary))
+                .write_image(&px, w, h, ExtendedColorType::L8)
+                .map_err(|e| IoError::format(&image_path, format!("PGM encoding failed: {e}")))?;
+            buf
         }
-    }
-    // Explicit P5 subtype: the default PNM encoding of a grey image is PAM (P7), which
-    // map_server cannot read.
-    let mut buf = Vec::new();
-    PnmEncoder::new(&mut buf)
-        .with_subtype(PnmSubtype::Graymap(SampleEncoding::Binary))
-        .write_image(
-            &px,
-            map.width as u32,
-            map.height as u32,
-            ExtendedColorType::L8,
-        )
-        .map_err(|e| IoError::format(&pgm_path, format!("PGM encoding failed: {e}")))?;
-    atomic_write(&pgm_path, &buf).map_err(|e| IoError::io(&pgm_path, &e))?;
+        MapMode::Scale => {
+            let px: Vec<u8> = cells
+                .flat_map(|p| {
+                    if p.is_nan() {
+                        [UNKNOWN_GREY, 0]
+                    } else {
+                        [(255.0 * (1.0 - p.clamp(0.0, 1.0))).round() as u8, 255]
+                    }
+                })
+                .collect();
+            let mut buf = Cursor::new(Vec::new());
+            image::codecs::png::PngEncoder::new(&mut buf)
+                .write_image(&px, w, h, ExtendedColorType::La8)
+                .map_err(|e| IoError::format(&image_path, format!("PNG encoding failed: {e}")))?;
+            buf.into_inner()
+        }
+    };
+    atomic_write(&image_path, &buf).map_err(|e| IoError::io(&image_path, &e))?;
 
     // `{:?}` prints the shortest round-tripping decimal and always a decimal point.
     let yaml = format!(
-        "image: {stem}.pgm\nresolution: {:?}\norigin: [{:?}, {:?}, 0.0]\nnegate: 0\noccupied_thresh: {OCCUPIED_THRESH}\nfree_thresh: {FREE_THRESH}\nmode: trinary\n",
-        map.resolution, map.origin_x, map.origin_y
+        "image: {image_name}\nresolution: {:?}\norigin: [{:?}, {:?}, 0.0]\nnegate: 0\noccupied_thresh: {OCCUPIED_THRESH}\nfree_thresh: {FREE_THRESH}\nmode: {}\n",
+        map.resolution,
+        map.origin_x,
+        map.origin_y,
+        mode.name()
     );
     atomic_write(&yaml_path, yaml.as_bytes()).map_err(|e| IoError::io(&yaml_path, &e))
+}
+
+/// A map_server YAML's keys (ROS `map_server`, nav2): `mode` defaults to trinary.
+#[derive(serde::Deserialize)]
+struct MapServerYaml {
+    image: String,
+    resolution: f64,
+    origin: Vec<f64>,
+    #[serde(default)]
+    negate: i64,
+    occupied_thresh: f64,
+    free_thresh: f64,
+    #[serde(default)]
+    mode: Option<String>,
+}
+
+/// Reads a map_server map (`FILE.yaml` and the image it names, relative to the YAML) into
+/// occupancy probabilities as map_server interprets them: trinary and scale cells are
+/// p = (255 − grey)/255 (x/255 with `negate`), trinary snapped to 1 (occupied), 0 (free) or
+/// unknown by the thresholds, scale unknown where alpha < 255; raw cells are the value/100,
+/// unknown above 100. The map this module writes in raw mode reads back to within 0.005.
+pub fn read_map_server(yaml_path: &Path) -> Result<(OccupancyImage, MapMode), IoError> {
+    let text = std::fs::read_to_string(yaml_path).map_err(|e| IoError::io(yaml_path, &e))?;
+    let y: MapServerYaml = serde_yaml_ng::from_str(&text).map_err(|e| {
+        let at = e
+            .location()
+            .map(|l| format!("line {}: ", l.line()))
+            .unwrap_or_default();
+        IoError::format(yaml_path, format!("{at}not a map_server YAML: {e}"))
+    })?;
+    let mode = match y.mode.as_deref() {
+        None => MapMode::Trinary,
+        Some(m) => MapMode::from_name(m).ok_or_else(|| {
+            IoError::format(
+                yaml_path,
+                format!("mode '{m}' is not one of trinary, scale, raw"),
+            )
+        })?,
+    };
+    let [ox, oy, ..] = y.origin[..] else {
+        return Err(IoError::format(
+            yaml_path,
+            format!(
+                "origin has {} numbers, expected [x, y, yaw]",
+                y.origin.len()
+            ),
+        ));
+    };
+    let image_path = yaml_path.parent().unwrap_or(Path::new(".")).join(&y.image);
+    let img = image::ImageReader::open(&image_path)
+        .and_then(|r| r.with_guessed_format())
+        .map_err(|e| IoError::io(&image_path, &e))?
+        .decode()
+        .map_err(|e| IoError::format(&image_path, format!("unreadable map image: {e}")))?
+        .into_luma_alpha8();
+    let (width, height) = (img.width() as usize, img.height() as usize);
+    let mut cells = vec![f32::NAN; width * height];
+    for (i, r, px) in img.enumerate_pixels() {
+        let [grey, alpha] = px.0;
+        let p = if y.negate != 0 {
+            f64::from(grey) / 255.0
+        } else {
+            (255.0 - f64::from(grey)) / 255.0
+        };
+        let value = match mode {
+            MapMode::Trinary if p > y.occupied_thresh => 1.0,
+            MapMode::Trinary if p < y.free_thresh => 0.0,
+            MapMode::Trinary => f32::NAN,
+            MapMode::Scale if alpha < 255 => f32::NAN,
+            MapMode::Scale => p as f32,
+            MapMode::Raw if grey > 100 => f32::NAN,
+            MapMode::Raw => f32::from(grey) / 100.0,
+        };
+        cells[(height - 1 - r as usize) * width + i as usize] = value;
+    }
+    let map = OccupancyImage {
+        width,
+        height,
+        resolution: y.resolution,
+        origin_x: ox,
+        origin_y: oy,
+        cells,
+    };
+    map.validate(&image_path)?;
+    Ok((map, mode))
 }
 
 const UNKNOWN_GREY: u8 = 128;
@@ -573,6 +740,77 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names.len(), 2, "temp files left: {names:?}");
+    }
+
+    /// Every mode reads back as map_server reads it: raw keeps each probability to 0.005,
+    /// scale to 1/510 with unknown cells transparent, trinary keeps the three classes.
+    #[test]
+    fn every_map_mode_reads_back_as_map_server_reads_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let map = tiny();
+        for mode in MapMode::ALL {
+            let stem = format!("m_{}", mode.name());
+            write_map_server_mode(dir.path(), &stem, &map, mode).unwrap();
+            let (back, read_mode) =
+                read_map_server(&dir.path().join(format!("{stem}.yaml"))).unwrap();
+            assert_eq!(read_mode, mode);
+            assert_eq!(
+                (
+                    back.width,
+                    back.height,
+                    back.resolution,
+                    back.origin_x,
+                    back.origin_y
+                ),
+                (3, 2, 0.05, -1.5, 2.0)
+            );
+            let expected: Vec<f32> = match mode {
+                MapMode::Trinary => vec![1.0, 0.0, f32::NAN, f32::NAN, 1.0, 0.0],
+                _ => map.cells.clone(),
+            };
+            let tolerance = if mode == MapMode::Raw {
+                0.005
+            } else {
+                1.0 / 510.0
+            };
+            for (k, (got, want)) in back.cells.iter().zip(&expected).enumerate() {
+                assert!(
+                    (got.is_nan() && want.is_nan()) || (got - want).abs() <= tolerance,
+                    "{mode:?} cell {k}: {got} against {want}"
+                );
+            }
+        }
+        let yaml = std::fs::read_to_string(dir.path().join("m_scale.yaml")).unwrap();
+        assert!(yaml.starts_with("image: m_scale.png\n") && yaml.ends_with("mode: scale\n"));
+        let raw = std::fs::read(dir.path().join("m_raw.pgm")).unwrap();
+        assert!(raw.ends_with(&[50, 65, 20, 90, 10, 255]), "{raw:?}");
+    }
+
+    #[test]
+    fn unreadable_map_server_files_are_one_line_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let yaml = dir.path().join("m.yaml");
+        std::fs::write(&yaml, "image: m.pgm\nresolution: 0.05\n").unwrap();
+        let e = read_map_server(&yaml).unwrap_err().to_string();
+        assert!(
+            e.contains("m.yaml") && e.contains("not a map_server YAML"),
+            "{e}"
+        );
+        std::fs::write(
+            &yaml,
+            "image: m.pgm\nresolution: 0.05\norigin: [0, 0, 0]\noccupied_thresh: 0.65\nfree_thresh: 0.196\nmode: fancy\n",
+        )
+        .unwrap();
+        let e = read_map_server(&yaml).unwrap_err().to_string();
+        assert!(e.contains("mode 'fancy'"), "{e}");
+        std::fs::write(
+            &yaml,
+            "image: m.pgm\nresolution: 0.05\norigin: [0, 0, 0]\noccupied_thresh: 0.65\nfree_thresh: 0.196\n",
+        )
+        .unwrap();
+        std::fs::write(dir.path().join("m.pgm"), b"P5\n3 2 255\n\x00").unwrap();
+        let e = read_map_server(&yaml).unwrap_err().to_string();
+        assert!(e.contains("m.pgm") && !e.contains('\n'), "{e}");
     }
 
     #[test]

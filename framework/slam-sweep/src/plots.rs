@@ -437,45 +437,16 @@ fn file_stem(s: &str) -> String {
 /// Reads `map.pgm` + `map.yaml` of a run into occupied cell centres, subsampled to keep
 /// the plot light.
 fn read_map(dir: &Path) -> Option<(Vec<(f64, f64)>, f64)> {
-    let yaml = std::fs::read_to_string(dir.join("map.yaml")).ok()?;
-    let field = |k: &str| -> Option<String> {
-        yaml.lines()
-            .find_map(|l| l.strip_prefix(k).map(|v| v.trim().to_owned()))
-    };
-    let res: f64 = field("resolution:")?.parse().ok()?;
-    let origin = field("origin:")?;
-    let nums: Vec<f64> = origin
-        .trim_matches(|c| c == '[' || c == ']')
-        .split(',')
-        .filter_map(|s| s.trim().parse().ok())
-        .collect();
-    let (ox, oy) = (*nums.first()?, *nums.get(1)?);
-    let pgm = std::fs::read(dir.join("map.pgm")).ok()?;
-    // P5 header: magic, width, height, maxval, each separated by whitespace.
-    let mut fields = Vec::new();
-    let mut i = 0;
-    while fields.len() < 4 && i < pgm.len() {
-        while i < pgm.len() && pgm[i].is_ascii_whitespace() {
-            i += 1;
-        }
-        let start = i;
-        while i < pgm.len() && !pgm[i].is_ascii_whitespace() {
-            i += 1;
-        }
-        fields.push(String::from_utf8_lossy(&pgm[start..i]).into_owned());
-    }
-    if fields.first().map(String::as_str) != Some("P5") {
-        return None;
-    }
-    let (w, h): (usize, usize) = (fields[1].parse().ok()?, fields[2].parse().ok()?);
-    let data = pgm.get(i + 1..i + 1 + w * h)?;
+    let (map, _) = slam_io::read_map_server(&dir.join("map.yaml")).ok()?;
+    let (w, h, res) = (map.width, map.height, map.resolution);
     let stride = ((w * h) as f64 / 250_000.0).sqrt().ceil().max(1.0) as usize;
     let mut occ = Vec::new();
-    for row in (0..h).step_by(stride) {
-        for col in (0..w).step_by(stride) {
-            if data[row * w + col] < 100 {
-                let x = ox + (col as f64 + 0.5) * res;
-                let y = oy + ((h - 1 - row) as f64 + 0.5) * res;
+    for j in (0..h).step_by(stride) {
+        for i in (0..w).step_by(stride) {
+            // Occupied as map_server reads the trinary image (unknown cells are NaN).
+            if map.cells[j * w + i] >= 0.5 {
+                let x = map.origin_x + (i as f64 + 0.5) * res;
+                let y = map.origin_y + (j as f64 + 0.5) * res;
                 occ.push((x, y));
             }
         }
