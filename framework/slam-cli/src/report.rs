@@ -307,6 +307,9 @@ pub struct RunReport {
     pub processed_scans: usize,
     pub beams_invalid: usize,
     pub beams_no_return: usize,
+    /// Of `beams_no_return`: hits at or beyond the run's `[scan_matcher] range_limit`
+    /// (docs/reliability.md).
+    pub beams_beyond_range_limit: usize,
     pub optimizations: usize,
     /// `[optimizer] certify`: the certificate of each optimisation's result.
     #[serde(skip_serializing_if = "Vec::is_empty")]
@@ -497,6 +500,7 @@ impl RunReport {
             processed_scans: out.processed_scans,
             beams_invalid: out.beams_invalid,
             beams_no_return: out.beams_no_return,
+            beams_beyond_range_limit: out.beams_beyond_range_limit,
             optimizations: out.optimizations.len(),
             certificates: out.certificates.iter().map(Into::into).collect(),
             map_store_stats: json_stats(&out.store_stats),

@@ -137,6 +137,11 @@ fn every_pipeline_survives_extreme_ranges_with_a_small_map() {
         let (invalid, no_return) = find_counts(&run);
         assert_eq!(invalid, 2 * scans as u64, "{name}: {text}");
         assert_eq!(no_return, 3 * scans as u64, "{name}: {text}");
+        assert_eq!(
+            run["beams_beyond_range_limit"],
+            2 * scans as u64,
+            "{name}: the cap's share of the no-returns"
+        );
         // The map spans the corridor and, at most, rays to the 80-m cap: at 5 cm per cell
         // 3200 cells and the tile slack, not the 4e7 cells a reading at 1e6 m asked for.
         let (w, h) = pgm_size(&out.join("map.pgm"));
