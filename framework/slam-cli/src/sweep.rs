@@ -348,6 +348,7 @@ fn execute(
         seconds_per_scan: None,
         peak_memory_mib: None,
         scans: None,
+        pipeline_warnings: Vec::new(),
         host: crate::report::host_name(),
         started_at: unix_now(),
         finished_at: 0.0,
@@ -472,6 +473,14 @@ fn run_child(
     rec.seconds_per_scan = json["seconds_per_processed_scan"].as_f64();
     rec.peak_memory_mib = json["peak_memory_mib"].as_f64();
     rec.scans = json["scans"].as_u64().map(|n| n as usize);
+    rec.pipeline_warnings = json["pipeline_warnings"]
+        .as_array()
+        .map(|w| {
+            w.iter()
+                .filter_map(|x| x.as_str().map(str::to_owned))
+                .collect()
+        })
+        .unwrap_or_default();
     // The run's own record of its input's laser mounting (every `slam run` writes it).
     let laser_offset = crate::commands::laser_offset_in(&json, &json_path)?;
     let gt_path = match &run.ground_truth {

@@ -158,7 +158,10 @@ fn the_map_is_written_in_every_map_server_mode_asked_for() {
         .zip(&raw.cells)
         .filter(|(a, b)| a.is_nan() != b.is_nan())
         .count();
-    assert_eq!(unknown_differ, 0, "scale and raw have the same unknown cells");
+    assert_eq!(
+        unknown_differ, 0,
+        "scale and raw have the same unknown cells"
+    );
     let worst = scale
         .cells
         .iter()

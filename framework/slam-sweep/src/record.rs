@@ -108,6 +108,9 @@ pub struct RunRecord {
     pub peak_memory_mib: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub scans: Option<usize>,
+    /// What `slam check` warned about the run's pipeline (run.json's `pipeline_warnings`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pipeline_warnings: Vec<String>,
     #[serde(default)]
     pub host: String,
     /// When the run started and ended, seconds since the Unix epoch.

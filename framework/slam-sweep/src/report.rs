@@ -641,6 +641,25 @@ pub fn report_md(m: &Merged, plots: &[String]) -> String {
         .map(|(r, _)| r)
         .filter(|r| r.status == Status::Failed)
         .collect();
+    // Each pipeline's warnings once (every run of a pipeline resolves it the same way, up to
+    // the swept keys).
+    let mut warnings: BTreeMap<(&str, &str), usize> = BTreeMap::new();
+    for (r, _) in &m.records {
+        for w in &r.pipeline_warnings {
+            *warnings
+                .entry((r.run.pipeline.as_str(), w.as_str()))
+                .or_default() += 1;
+        }
+    }
+    if !warnings.is_empty() {
+        let _ = writeln!(s, "## Pipeline warnings\n");
+        s += &table_row(&["pipeline".into(), "warning".into(), "runs".into()]);
+        s += &table_row(&["---".into(), "---".into(), "---".into()]);
+        for ((pipeline, w), n) in warnings {
+            s += &table_row(&[pipeline.into(), w.replace('|', "\\|"), n.to_string()]);
+        }
+        s.push('\n');
+    }
     if !failed.is_empty() {
         let _ = writeln!(s, "## Failed runs\n");
         s += &table_row(&["run".into(), "error".into()]);
@@ -1116,6 +1135,25 @@ mod table_tests {
             md.contains("## Failed runs") && md.contains("`broken--"),
             "{md}"
         );
+    }
+
+    /// A pipeline's warnings are listed once, with the number of its runs that had them.
+    #[test]
+    fn pipeline_warnings_are_listed_once_per_pipeline() {
+        let mut m = study(false);
+        let w = "particle store with a deterministic tracker: identical hypotheses";
+        for (r, _) in m
+            .records
+            .iter_mut()
+            .filter(|(r, _)| r.run.pipeline == "tinySLAM")
+        {
+            r.pipeline_warnings = vec![w.to_owned()];
+        }
+        let md = report_md(&m, &[]);
+        let rows = section(&md, "Pipeline warnings");
+        assert_eq!(rows.len(), 3, "{md}");
+        assert_eq!(rows[2], format!("| tinySLAM | {w} | 4 |"), "{md}");
+        assert!(!report_md(&study(false), &[]).contains("Pipeline warnings"));
     }
 
     #[test]
