@@ -52,12 +52,44 @@ pub struct GridGeometry {
     pub tiles_h: u32,
 }
 
+/// `v.floor() as i32`, bit for bit (NaN gives 0, values beyond `i32` saturate), without the
+/// call to libm's `floor` that the baseline x86-64 target (no SSE4.1 `roundsd`) compiles
+/// `f64::floor` to: that call was 15 % of tinySLAM's run time (docs/performance.md). The
+/// truncation `as i32` rounds towards zero; one is taken off where that rounded up, i.e. for
+/// negative non-integers.
+#[inline(always)]
+pub fn floor_to_i32(v: f64) -> i32 {
+    let t = v as i32;
+    t.saturating_sub(i32::from((t as f64) > v))
+}
+
+/// Bound of [`floor_to_cell`]'s result, cells: 32 times [`MAX_TILE_COORD`]'s cells, so a cell
+/// at or beyond it lies outside every grid's table, as a saturated `i32` does.
+pub const FAR_CELL: i32 = 1 << 30;
+const _: () = assert!((MAX_TILE_COORD as i64 + 1) * (TILE_SIDE as i64) < FAR_CELL as i64);
+
+/// The cell index of a coordinate in cells, for lookups: `v.floor() as i32` where that is
+/// within ±[`FAR_CELL`], else ±`FAR_CELL` (NaN: −`FAR_CELL`). A cell that far is outside
+/// every grid's table and reads the layer default, as the saturated `floor() as i32` does,
+/// so a lookup through either reads the same value (except for NaN, which `floor() as i32`
+/// takes to cell 0). Unlike [`floor_to_i32`] it needs no saturation, so a loop of it
+/// vectorises (the truncation is one `cvttpd2dq`).
+#[inline(always)]
+pub fn floor_to_cell(v: f64) -> i32 {
+    let far = FAR_CELL as f64;
+    // `max` before `min`: a NaN becomes −far.
+    let v = v.max(-far).min(far);
+    // SAFETY: `v` is within ±2^30, not NaN, so its truncation is an `i32`.
+    let t = unsafe { v.to_int_unchecked::<i32>() };
+    t - i32::from((t as f64) > v)
+}
+
 impl GridGeometry {
     #[inline]
     pub fn world_to_cell(&self, x: f64, y: f64) -> (i32, i32) {
         (
-            (x / self.resolution).floor() as i32,
-            (y / self.resolution).floor() as i32,
+            floor_to_i32(x / self.resolution),
+            floor_to_i32(y / self.resolution),
         )
     }
 
@@ -973,7 +1005,7 @@ pub fn cells_on_segment(
     let Some((x0, y0, x1, y1)) = clip_to_square(x0, y0, x1, y1, lim) else {
         return;
     };
-    let cell_of = |x: f64, y: f64| ((x / res).floor() as i32, (y / res).floor() as i32);
+    let cell_of = |x: f64, y: f64| (floor_to_i32(x / res), floor_to_i32(y / res));
     let (mut ix, mut iy) = cell_of(x0, y0);
     let (ex, ey) = cell_of(x1, y1);
     let (gx0, gy0, dx, dy) = (x0 / res, y0 / res, (x1 - x0) / res, (y1 - y0) / res);
@@ -1133,6 +1165,78 @@ pub fn scan_footprint(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn floor_to_i32_is_floor_as_i32_bit_for_bit() {
+        let mut specials = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            -1.0 + f64::EPSILON,
+            -1e-300,
+            2147483647.0,
+            2147483647.5,
+            2147483648.0,
+            -2147483648.0,
+            -2147483648.5,
+            -2147483649.0,
+            1e300,
+            -1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            f64::MIN_POSITIVE,
+        ];
+        // Cell coordinates around every boundary of a 5 cm grid, as `world_to_cell` sees them.
+        let mut x = -3.0f64;
+        while x < 3.0 {
+            specials.extend([x, x / 0.05, (x / 0.05).next_up(), (x / 0.05).next_down()]);
+            x += 0.0137;
+        }
+        for v in specials {
+            assert_eq!(floor_to_i32(v), v.floor() as i32, "{v:e}");
+            let far = FAR_CELL as f64;
+            if v.abs() <= far {
+                assert_eq!(floor_to_cell(v), v.floor() as i32, "{v:e}");
+            } else if !v.is_nan() {
+                assert_eq!(floor_to_cell(v), FAR_CELL * v.signum() as i32, "{v:e}");
+            }
+        }
+        assert_eq!(floor_to_cell(f64::NAN), -FAR_CELL);
+        // Beyond ±FAR_CELL both read the default of a grid that has tiles far out.
+        let mut g = TiledGrid::new(0.05, vec![0.5]);
+        let edge = [
+            TileKey {
+                tx: MAX_TILE_COORD,
+                ty: 0,
+            },
+            TileKey {
+                tx: -MAX_TILE_COORD,
+                ty: 0,
+            },
+        ];
+        let mut v = g.view_mut(&edge[..1]);
+        v.cell_mut(MAX_TILE_COORD * TILE_SIDE, 0).unwrap()[0] = 0.9;
+        let view = g.view();
+        for x in [1e12, -1e12, f64::INFINITY, f64::NEG_INFINITY] {
+            assert_eq!(
+                view.get(0, floor_to_cell(x), 0),
+                view.get(0, x.floor() as i32, 0)
+            );
+            assert_eq!(view.get(0, floor_to_cell(x), 0), 0.5);
+        }
+        assert_eq!(
+            view.get(
+                0,
+                floor_to_cell((MAX_TILE_COORD * TILE_SIDE) as f64 + 0.5),
+                0
+            ),
+            0.9
+        );
+    }
 
     #[test]
     fn written_cells_read_back_and_unwritten_read_defaults() {

@@ -16,7 +16,7 @@ Both models trace their rays once more in `footprint`, with the very same arithm
 footprint holds exactly the tiles `integrate` writes.
 */
 
-use slam_core::grid::{GridViewMut, TILE_SHIFT, TileKey, cells_on_segment};
+use slam_core::grid::{GridViewMut, TILE_SHIFT, TileKey, cells_on_segment, floor_to_i32};
 use slam_core::scan::Beam;
 use slam_core::stages::{CellLayout, CellModel};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory, normalize_angle};
@@ -73,7 +73,7 @@ slam_core::params! {
 /// The cell of a world point: the same arithmetic as `GridGeometry::world_to_cell`.
 #[inline]
 fn cell_of(x: f64, y: f64, res: f64) -> (i32, i32) {
-    ((x / res).floor() as i32, (y / res).floor() as i32)
+    (floor_to_i32(x / res), floor_to_i32(y / res))
 }
 
 #[inline]

@@ -28,8 +28,10 @@ Every draw comes from `rng::stream(seed, [step, hypothesis])`, so a match is a p
 its inputs.
 */
 
+use std::cmp::Ordering;
+
 use slam_core::capabilities::Capability;
-use slam_core::grid::GridView;
+use slam_core::grid::{GridView, TILE_CELLS, TILE_SHIFT, TILE_SIDE, floor_to_cell};
 use slam_core::rng;
 use slam_core::stages::{MatchContext, MatchResult, ScanMatcher};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory, normalize_angle};
@@ -120,6 +122,219 @@ pub fn mean_occupancy_with(
     sum / points.len() as f64
 }
 
+/// Layer 0 of a map as the score reads it: the view's tile table, with every tile that was
+/// never written pointing at one tile of defaults. A read is then a bounds test, one table
+/// load and one cell load: no null test and no layer test, about half the instructions of
+/// [`GridView::occupancy`], which bounded the score loop once its cells were cheap to
+/// compute. It reads the very same values: a written tile's cell, the default elsewhere.
+struct Occupancy {
+    table: Vec<*const f32>,
+    tile_x0: i32,
+    tile_y0: i32,
+    tiles_w: u32,
+    tiles_h: u32,
+    layers: usize,
+    default: f32,
+    resolution: f64,
+    /// The tile of defaults unwritten tiles point at.
+    _fill: Vec<f32>,
+}
+
+impl Occupancy {
+    /// Costs one pointer per tile of the table, once per match (a match reads thousands of
+    /// candidates' worth of cells).
+    fn new(map: &GridView<'_>) -> Self {
+        let layers = map.layers() as usize;
+        let fill: Vec<f32> = map
+            .defaults()
+            .iter()
+            .copied()
+            .cycle()
+            .take(layers * TILE_CELLS)
+            .collect();
+        let table = map
+            .tiles()
+            .iter()
+            .map(|t| {
+                if t.is_null() {
+                    fill.as_ptr()
+                } else {
+                    t.as_ptr()
+                }
+            })
+            .collect();
+        let g = map.geometry();
+        Occupancy {
+            table,
+            tile_x0: g.tile_x0,
+            tile_y0: g.tile_y0,
+            tiles_w: g.tiles_w,
+            tiles_h: g.tiles_h,
+            layers,
+            default: map.defaults()[0],
+            resolution: map.resolution(),
+            _fill: fill,
+        }
+    }
+
+    /// `GridView::occupancy(ix, iy)` of the view this was made from, for cells within
+    /// ±`FAR_CELL` (what `floor_to_cell` gives).
+    #[inline(always)]
+    fn at(&self, ix: i32, iy: i32) -> f32 {
+        // No overflow: |ix >> 5| ≤ 2^25 and the table's origin is within ±2^20 tiles.
+        let tx = ((ix >> TILE_SHIFT) - self.tile_x0) as u32;
+        let ty = ((iy >> TILE_SHIFT) - self.tile_y0) as u32;
+        if tx < self.tiles_w && ty < self.tiles_h {
+            let cell = (((iy & (TILE_SIDE - 1)) << TILE_SHIFT) | (ix & (TILE_SIDE - 1))) as usize;
+            // SAFETY: the slot is inside the table (tx < w, ty < h, table = w·h pointers);
+            // each pointer is a tile of `layers · TILE_CELLS` values (a tile of the view,
+            // which outlives this struct's use in `match_scan`, or `_fill`), and
+            // cell < TILE_CELLS.
+            unsafe {
+                let tile = *self
+                    .table
+                    .get_unchecked(ty as usize * self.tiles_w as usize + tx as usize);
+                *tile.add(cell * self.layers)
+            }
+        } else {
+            self.default
+        }
+    }
+}
+
+/// The score's end points (base frame) as two arrays, so that a candidate's transform of
+/// all of them is one loop the compiler vectorises.
+struct Points {
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    /// Whether the CPU runs the AVX2 build of the score.
+    avx2: bool,
+}
+
+/// Points scored per block between two checks of the early-rejection bound.
+const BLOCK: usize = 32;
+
+/// Slack of the early-rejection bound, in summed occupancy: far above the rounding of a sum
+/// of a few thousand values in [0, 1] (≈ 1e-12), far below what separates two scores.
+const BOUND_SLACK: f64 = 1e-6;
+
+impl Points {
+    fn new(points: &[(f64, f64)]) -> Self {
+        Points {
+            xs: points.iter().map(|p| p.0).collect(),
+            ys: points.iter().map(|p| p.1).collect(),
+            #[cfg(target_arch = "x86_64")]
+            avx2: std::arch::is_x86_feature_detected!("avx2"),
+            #[cfg(not(target_arch = "x86_64"))]
+            avx2: false,
+        }
+    }
+
+    /// [`mean_occupancy`] of `pose`, the very same sum in the same order, or `None` as soon as
+    /// the sum can no longer exceed `beat`: every cell's occupancy is at most 1 (the grid
+    /// contract, checked for every cell model by `slam conformance`), so a partial sum plus
+    /// one per point still unread bounds the whole. A candidate that is rejected would not
+    /// have been better than `beat`, so the search takes the same path; it reads only
+    /// what it needs.
+    fn mean_occupancy_above(&self, map: &Occupancy, pose: &Pose2, beat: f64) -> Option<f64> {
+        self.scores_above(map, &[*pose], beat)[0]
+    }
+
+    /// [`Points::mean_occupancy_above`] of `B` poses at once. Each pose's sum runs in the
+    /// reference order, but the `B` sums are interleaved: one sum is a chain of dependent
+    /// additions (4 cycles each), which is what bounded the score loop once the cells were
+    /// cheap to compute; `B` independent chains overlap.
+    fn scores_above<const B: usize>(
+        &self,
+        map: &Occupancy,
+        poses: &[Pose2; B],
+        beat: f64,
+    ) -> [Option<f64>; B] {
+        #[cfg(target_arch = "x86_64")]
+        if self.avx2 {
+            // SAFETY: `avx2` is set only where the CPU has AVX2 (`Points::new`).
+            return unsafe { self.scores_above_avx2(map, poses, beat) };
+        }
+        self.scores_above_body(map, poses, beat)
+    }
+
+    /// The same code compiled for AVX2: four points per instruction in the transform (the
+    /// baseline x86-64 target has two), with exactly the same IEEE operations, so the same
+    /// cells and sums.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn scores_above_avx2<const B: usize>(
+        &self,
+        map: &Occupancy,
+        poses: &[Pose2; B],
+        beat: f64,
+    ) -> [Option<f64>; B] {
+        self.scores_above_body(map, poses, beat)
+    }
+
+    #[inline(always)]
+    fn scores_above_body<const B: usize>(
+        &self,
+        map: &Occupancy,
+        poses: &[Pose2; B],
+        beat: f64,
+    ) -> [Option<f64>; B] {
+        let n = self.xs.len();
+        let need = beat * n as f64 - BOUND_SLACK;
+        let trig: [(f64, f64); B] = poses.map(|p| p.theta.sin_cos());
+        let res = map.resolution;
+        let mut cells = [[(0i32, 0i32); BLOCK]; B];
+        // -0.0, as `Iterator::sum` starts: the sign of an all-zero sum matches too.
+        let mut sums = [-0.0f64; B];
+        let mut alive = [true; B];
+        let mut start = 0;
+        while start < n {
+            let end = (start + BLOCK).min(n);
+            let (xs, ys) = (&self.xs[start..end], &self.ys[start..end]);
+            for j in 0..B {
+                if !alive[j] {
+                    continue;
+                }
+                let (pose, (s, c)) = (&poses[j], trig[j]);
+                // The same arithmetic as `mean_occupancy_with`, term for term (no
+                // reassociation: the cell of a point on a boundary must not change).
+                // `floor_to_cell` reads the same cells as `world_to_cell`'s
+                // `floor() as i32` for every finite coordinate (candidates and points are).
+                for ((cell, &px), &py) in cells[j].iter_mut().zip(xs).zip(ys) {
+                    let x = pose.x + c * px - s * py;
+                    let y = pose.y + s * px + c * py;
+                    *cell = (floor_to_cell(x / res), floor_to_cell(y / res));
+                }
+            }
+            for i in 0..end - start {
+                // A rejected pose's chain goes on over stale cells, unused: cheaper than a
+                // branch per read.
+                for (sum, cells) in sums.iter_mut().zip(&cells) {
+                    let (ix, iy) = cells[i];
+                    *sum += map.at(ix, iy) as f64;
+                }
+            }
+            start = end;
+            if start < n {
+                let bound = (n - start) as f64;
+                for j in 0..B {
+                    // `partial_cmp`: a NaN sum or bar is never rejected here (nor better
+                    // than anything, as in the reference).
+                    let below = (sums[j] + bound).partial_cmp(&need);
+                    alive[j] &= !matches!(below, Some(Ordering::Less | Ordering::Equal));
+                }
+                if !alive.contains(&true) {
+                    break;
+                }
+            }
+        }
+        std::array::from_fn(|j| alive[j].then(|| sums[j] / n as f64))
+    }
+}
+
+/// Candidates scored together (see [`Points::scores_above`]).
+const LANES: usize = 4;
+
 impl MonteCarloMatcher {
     pub fn new(params: MonteCarloParams, seed: u64) -> Result<Self> {
         let variant = match params.variant.as_str() {
@@ -187,52 +402,97 @@ impl ScanMatcher for MonteCarloMatcher {
         }
         let p = &self.params;
         let mut rng = rng::stream(self.seed, &[ctx.step, ctx.hypothesis as u64]);
-        let score = |q: &Pose2| mean_occupancy_with(&points, map, q, self.bilinear);
+        let fast = (!self.bilinear).then(|| (Points::new(&points), Occupancy::new(map)));
+        // The candidates' mean occupancies where they beat `beat`; `None` where one cannot
+        // (nearest reads: rejected early, see `Points::mean_occupancy_above`).
+        let score_above = |q: &[Pose2; LANES], beat: f64| match &fast {
+            Some((f, occ)) => f.scores_above(occ, q, beat),
+            None => q.map(|q| Some(mean_occupancy_with(&points, map, &q, true))),
+        };
         let (mut sigma_xy, mut sigma_theta) = (p.sigma_xy, p.sigma_theta);
-        let initial = score(guess);
+        let initial = match &fast {
+            Some((f, occ)) => f.mean_occupancy_above(occ, guess, f64::NEG_INFINITY),
+            None => Some(mean_occupancy_with(&points, map, guess, true)),
+        }
+        .expect("nothing beats −∞ without a score");
         let (mut best, mut best_score) = (*guess, initial);
         // tinySLAM's `lastbestpos`: the centre candidates are drawn around.
         let (mut centre, mut centre_score) = (*guess, initial);
         let (mut failures, mut attempts) = (0u32, 0u32);
         let third = p.max_failures / 3;
-        while failures < p.max_failures && (p.max_attempts == 0 || attempts < p.max_attempts) {
+        let go_on = |failures: u32, attempts: u32| {
+            failures < p.max_failures && (p.max_attempts == 0 || attempts < p.max_attempts)
+        };
+        // The next standard-normal triples of the stream, drawn ahead (x, y, θ per
+        // candidate, as both references draw them) so that `LANES` candidates are scored at
+        // once. A candidate is the centre (or best) plus σ times its triple, so the triples
+        // stay valid when the centre or σ change; the candidates made from them do not, and
+        // are made again.
+        let mut draws = [[0.0f64; 3]; LANES];
+        let mut drawn = 0;
+        'search: while go_on(failures, attempts) {
+            while drawn < LANES {
+                draws[drawn] = [(); 3].map(|_| rng::standard_normal(&mut rng));
+                drawn += 1;
+            }
             let around = match self.variant {
                 Variant::TinySlam => centre,
                 Variant::SlamConstructor => best,
             };
-            // Draw order x, y, θ, as both references.
-            let cand = Pose2::new(
-                around.x + sigma_xy * rng::standard_normal(&mut rng),
-                around.y + sigma_xy * rng::standard_normal(&mut rng),
-                normalize_angle(around.theta + sigma_theta * rng::standard_normal(&mut rng)),
-            );
-            attempts += 1;
-            let s = score(&cand);
-            let improved = s > best_score;
-            if improved {
-                best = cand;
-                best_score = s;
-            } else {
-                failures += 1;
-            }
-            match self.variant {
-                Variant::TinySlam => {
-                    if failures > third && best_score > centre_score {
-                        centre = best;
-                        centre_score = best_score;
-                        failures = 0;
-                        sigma_xy *= 0.5;
-                        sigma_theta *= 0.5;
-                    }
+            let cands: [Pose2; LANES] = draws.map(|z| {
+                Pose2::new(
+                    around.x + sigma_xy * z[0],
+                    around.y + sigma_xy * z[1],
+                    normalize_angle(around.theta + sigma_theta * z[2]),
+                )
+            });
+            // Against the best score before the batch: a later candidate that cannot beat
+            // it cannot beat a better one either, and one that can is compared below with
+            // the best as it then is.
+            let scores = score_above(&cands, best_score);
+            let mut used = 0;
+            for (cand, s) in cands.into_iter().zip(scores) {
+                if !go_on(failures, attempts) {
+                    break 'search;
                 }
-                Variant::SlamConstructor => {
-                    if improved && failures > third {
-                        failures = 0;
-                        sigma_xy *= 0.5;
-                        sigma_theta *= 0.5;
+                used += 1;
+                attempts += 1;
+                let improved = s.is_some_and(|s| s > best_score);
+                if improved {
+                    best = cand;
+                    best_score = s.expect("an improvement has a score");
+                } else {
+                    failures += 1;
+                }
+                // Whether the candidates still to come in this batch were drawn around the
+                // wrong pose or with the wrong σ.
+                let moved = match self.variant {
+                    Variant::TinySlam => {
+                        let recentre = failures > third && best_score > centre_score;
+                        if recentre {
+                            centre = best;
+                            centre_score = best_score;
+                            failures = 0;
+                            sigma_xy *= 0.5;
+                            sigma_theta *= 0.5;
+                        }
+                        recentre
                     }
+                    Variant::SlamConstructor => {
+                        if improved && failures > third {
+                            failures = 0;
+                            sigma_xy *= 0.5;
+                            sigma_theta *= 0.5;
+                        }
+                        improved
+                    }
+                };
+                if moved {
+                    break;
                 }
             }
+            draws.copy_within(used.., 0);
+            drawn -= used;
         }
         Ok(MatchResult {
             pose: best,

@@ -492,3 +492,145 @@ fn bilinear_scores_interpolate_between_cells_and_recover_the_pose() {
     let specs = MonteCarloParams::specs();
     assert!(ParamValues::from_toml_str("interpolation = \"cubic\"", &specs).is_err());
 }
+
+/// The search as it was before the score was batched and rejected early (commit c42046e):
+/// every candidate scored in full by `mean_occupancy_with`.
+fn reference_search(
+    m: &MonteCarloMatcher,
+    pts: &[(f64, f64)],
+    map: &GridView<'_>,
+    guess: &Pose2,
+    ctx: &MatchContext,
+) -> (Pose2, f64, u32) {
+    let p = m.params();
+    let mut rng = rng::stream(m.seed, &[ctx.step, ctx.hypothesis as u64]);
+    let score = |q: &Pose2| mean_occupancy_with(pts, map, q, false);
+    let (mut sigma_xy, mut sigma_theta) = (p.sigma_xy, p.sigma_theta);
+    let initial = score(guess);
+    let (mut best, mut best_score) = (*guess, initial);
+    let (mut centre, mut centre_score) = (*guess, initial);
+    let (mut failures, mut attempts) = (0u32, 0u32);
+    let third = p.max_failures / 3;
+    while failures < p.max_failures && (p.max_attempts == 0 || attempts < p.max_attempts) {
+        let around = match m.variant {
+            Variant::TinySlam => centre,
+            Variant::SlamConstructor => best,
+        };
+        let cand = Pose2::new(
+            around.x + sigma_xy * rng::standard_normal(&mut rng),
+            around.y + sigma_xy * rng::standard_normal(&mut rng),
+            normalize_angle(around.theta + sigma_theta * rng::standard_normal(&mut rng)),
+        );
+        attempts += 1;
+        let s = score(&cand);
+        let improved = s > best_score;
+        if improved {
+            best = cand;
+            best_score = s;
+        } else {
+            failures += 1;
+        }
+        match m.variant {
+            Variant::TinySlam => {
+                if failures > third && best_score > centre_score {
+                    centre = best;
+                    centre_score = best_score;
+                    failures = 0;
+                    sigma_xy *= 0.5;
+                    sigma_theta *= 0.5;
+                }
+            }
+            Variant::SlamConstructor => {
+                if improved && failures > third {
+                    failures = 0;
+                    sigma_xy *= 0.5;
+                    sigma_theta *= 0.5;
+                }
+            }
+        }
+    }
+    (best, best_score, attempts + 1)
+}
+
+#[test]
+fn the_early_rejected_score_is_the_full_score_bit_for_bit() {
+    let g = room_grid();
+    let s = room_scan(&TRUTH);
+    let pts = matcher(1).score_points(&s.view());
+    let fast = Points::new(&pts);
+    let view = g.view();
+    let occ = Occupancy::new(&view);
+    let mut r = rng::stream(7, &[0]);
+    let (mut rejected, mut kept) = (0, 0);
+    for _ in 0..2000 {
+        let q = Pose2::new(
+            TRUTH.x + 0.3 * rng::standard_normal(&mut r),
+            TRUTH.y + 0.3 * rng::standard_normal(&mut r),
+            TRUTH.theta + 0.5 * rng::standard_normal(&mut r),
+        );
+        let full = mean_occupancy(&pts, &g.view(), &q);
+        let all = fast.mean_occupancy_above(&occ, &q, f64::NEG_INFINITY);
+        assert_eq!(all.map(f64::to_bits), Some(full.to_bits()), "{q:?}");
+        // Against a bar near the score, as the search sets it: a rejection only when the
+        // full score would not have beaten it, and the same score otherwise.
+        let beat = full + 0.1 * rng::standard_normal(&mut r);
+        // Batched with three other poses, it is the same again.
+        let others = [0.1, -0.2, 0.3].map(|d| Pose2::new(q.x + d, q.y - d, q.theta + d));
+        let batch = fast.scores_above(&occ, &[others[0], q, others[1], others[2]], beat);
+        let single = fast.mean_occupancy_above(&occ, &q, beat);
+        assert_eq!(batch[1].map(f64::to_bits), single.map(f64::to_bits));
+        match single {
+            None => {
+                assert!(full <= beat, "rejected {full} against {beat}");
+                rejected += 1;
+            }
+            Some(v) => {
+                assert_eq!(v.to_bits(), full.to_bits());
+                kept += 1;
+            }
+        }
+    }
+    assert!(
+        rejected > 100 && kept > 100,
+        "{rejected} rejected, {kept} kept"
+    );
+}
+
+#[test]
+fn the_search_takes_the_reference_path_bit_for_bit() {
+    let g = room_grid();
+    let s = room_scan(&TRUTH);
+    for variant in ["tinyslam", "slam_constructor"] {
+        let m = MonteCarloMatcher::new(
+            MonteCarloParams {
+                variant: variant.into(),
+                max_attempts: if variant == "tinyslam" { 0 } else { 400 },
+                ..MonteCarloParams::default()
+            },
+            3,
+        )
+        .unwrap();
+        let pts = m.score_points(&s.view());
+        for step in 0..6u64 {
+            let guess = Pose2::new(
+                TRUTH.x + 0.02 * step as f64,
+                TRUTH.y - 0.1,
+                TRUTH.theta + 0.05,
+            );
+            let c = ctx(step);
+            let r = m.match_scan(&s.view(), &g.view(), &guess, &c).unwrap();
+            let (pose, score, evaluations) = reference_search(&m, &pts, &g.view(), &guess, &c);
+            assert_eq!(
+                (
+                    r.pose.x.to_bits(),
+                    r.pose.y.to_bits(),
+                    r.pose.theta.to_bits()
+                ),
+                (pose.x.to_bits(), pose.y.to_bits(), pose.theta.to_bits()),
+                "{variant}, step {step}"
+            );
+            assert_eq!(r.score.to_bits(), score.to_bits());
+            assert_eq!(r.evaluations, evaluations);
+        }
+    }
+}
