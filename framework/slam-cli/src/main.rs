@@ -6,6 +6,7 @@ mod commands;
 mod conformance;
 mod failure;
 mod input;
+mod inspect;
 mod lock;
 mod new_plugin;
 mod optimize;
@@ -72,6 +73,9 @@ enum Command {
     Plugins(commands::PluginsArgs),
     /// Evaluate a trajectory against relations or a ground-truth trajectory.
     Eval(commands::EvalArgs),
+    /// Read a log as `slam run` would, check it and summarise it: streams, scans, beams,
+    /// rates, stamp gaps, odometry coverage, and how long reading took.
+    Inspect(inspect::InspectArgs),
     /// Check plugins (from libraries, or built in) against their stage's contract on
     /// simulated data; exits with status 1 if one does not conform.
     Conformance(conformance::ConformanceArgs),
@@ -101,6 +105,7 @@ impl Command {
             Command::Check(a) => format!("checking {}", pipeline(a)),
             Command::Plugins(_) => "listing plugins".to_owned(),
             Command::Eval(a) => format!("evaluating {}", a.trajectory.display()),
+            Command::Inspect(a) => format!("inspecting {}", a.log.display()),
             Command::Conformance(_) => "checking plugins' conformance".to_owned(),
             Command::Sweep(a) => format!("running the sweep {}", a.sweep.display()),
             Command::Report(_) => "writing the sweep report".to_owned(),
@@ -137,6 +142,7 @@ fn dispatch(command: Command, verbose: bool) -> Result<(), Failure> {
         Command::Check(a) => Ok(commands::check(&a, verbose)?),
         Command::Plugins(a) => Ok(commands::plugins(&a, verbose)?),
         Command::Eval(a) => Ok(commands::eval(&a)?),
+        Command::Inspect(a) => Ok(inspect::inspect(&a)?),
         Command::Conformance(a) => match conformance::conformance(&a, verbose)? {
             true => Ok(()),
             false => Err(Failure::Runtime(

@@ -28,6 +28,7 @@ mod atomic;
 pub mod carmen;
 pub mod detect;
 mod error;
+pub mod inspect;
 mod log;
 mod map;
 mod ros;
@@ -132,7 +133,50 @@ pub fn read_log(path: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
 /// for) in acquisition order, which needs the format's recording order. No other correction,
 /// and not truncated: what [`prepare`] then works on (fault injection goes in between).
 pub fn read_raw(path: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
+    read_format(path, opts).map(|(log, _)| log)
+}
+
+/// One message stream of a log: a ROS topic, or a CARMEN message type.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Stream {
+    /// Topic name (ROS), or the message keyword (CARMEN: `FLASER`, `ODOM`, …).
+    pub name: String,
+    /// Message type (ROS: e.g. `sensor_msgs/LaserScan`; CARMEN: "CARMEN text").
+    pub type_name: String,
+    pub messages: usize,
+}
+
+/// [`read_raw`], and every message stream the log holds (read or not), for `slam inspect`.
+pub fn read_raw_with_streams(
+    path: &Path,
+    opts: &ReadOptions,
+) -> Result<(Log, Vec<Stream>), IoError> {
     read_format(path, opts)
+}
+
+/// Message counts per CARMEN keyword (the first word of every message line), in the order
+/// first seen.
+fn carmen_streams(text: &[u8]) -> Vec<Stream> {
+    let mut streams: Vec<Stream> = Vec::new();
+    for line in text.split(|&b| b == b'\n') {
+        let line = line.trim_ascii();
+        if line.is_empty() || line[0] == b'#' {
+            continue;
+        }
+        let word = line
+            .split(|b| b.is_ascii_whitespace())
+            .next()
+            .unwrap_or_default();
+        match streams.iter_mut().find(|s| s.name.as_bytes() == word) {
+            Some(s) => s.messages += 1,
+            None => streams.push(Stream {
+                name: String::from_utf8_lossy(word).into_owned(),
+                type_name: "CARMEN text".into(),
+                messages: 1,
+            }),
+        }
+    }
+    streams
 }
 
 /// The corrections every log gets, each recorded as a [`Detection`] and noted: CARMEN beam
@@ -198,7 +242,7 @@ pub fn prepare(log: &mut Log, opts: &ReadOptions) -> Result<(), IoError> {
     Ok(())
 }
 
-fn read_format(path: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
+fn read_format(path: &Path, opts: &ReadOptions) -> Result<(Log, Vec<Stream>), IoError> {
     if path.is_dir() {
         return match detect_dir(path) {
             Some(LogFormat::Rosbag2Dir) => ros2::read_dir(path, opts),
@@ -213,7 +257,7 @@ fn read_format(path: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
     match detect_bytes(path, &bytes)? {
         LogFormat::Ros1Bag => ros1::read(path, &bytes, opts),
         LogFormat::Mcap => ros2::read_file(path, &bytes, opts),
-        LogFormat::Carmen => carmen::read(path, &bytes, opts),
+        LogFormat::Carmen => Ok((carmen::read(path, &bytes, opts)?, carmen_streams(&bytes))),
         LogFormat::CarmenGz => {
             let mut text = Vec::new();
             flate2::read::MultiGzDecoder::new(bytes.as_slice())
@@ -224,7 +268,7 @@ fn read_format(path: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
             if text.is_empty() {
                 return Err(IoError::format(path, "empty file (gzip holds no data)"));
             }
-            carmen::read(path, &text, opts)
+            Ok((carmen::read(path, &text, opts)?, carmen_streams(&text)))
         }
         // Only directories are rosbag2 bags; detect_bytes never says so for a file.
         LogFormat::Rosbag2Dir => ros2::read_dir(path, opts),

@@ -86,6 +86,18 @@ impl Collector {
         }
     }
 
+    /// Every topic with its type and message count, in the order first seen.
+    pub fn streams(&self) -> Vec<crate::Stream> {
+        self.topics
+            .iter()
+            .map(|t| crate::Stream {
+                name: t.name.clone(),
+                type_name: t.type_name.clone(),
+                messages: t.count,
+            })
+            .collect()
+    }
+
     /// Messages added, decoded or not.
     pub fn messages(&self) -> usize {
         self.topics.iter().map(|t| t.count).sum()
@@ -218,7 +230,8 @@ pub(crate) fn assemble_cut(
     opts: &ReadOptions,
     notes: Vec<String>,
     cuts: Vec<Cut>,
-) -> Result<Log, IoError> {
+) -> Result<(Log, Vec<crate::Stream>), IoError> {
+    let streams = col.streams();
     let mut log = assemble(path, format, col, opts, notes).map_err(|e| match cuts.first() {
         Some(c) => e.context(&format!(
             "(the {} {} is cut off at byte {})",
@@ -232,7 +245,7 @@ pub(crate) fn assemble_cut(
         let note = c.note(&log);
         log.notes.push(note);
     }
-    Ok(log)
+    Ok((log, streams))
 }
 
 /// A transform link child→parent: either fixed or a time series.

@@ -281,7 +281,11 @@ impl Scan {
     }
 }
 
-pub(crate) fn read(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log, IoError> {
+pub(crate) fn read(
+    path: &Path,
+    bytes: &[u8],
+    opts: &ReadOptions,
+) -> Result<(Log, Vec<crate::Stream>), IoError> {
     let (col, notes, cut) = walk_bag(path, bytes)?;
     ros::assemble_cut(
         path,

@@ -55,7 +55,10 @@ fn split_key(p: &Path) -> (String, Option<u64>, String) {
     }
 }
 
-pub(crate) fn read_dir(dir: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
+pub(crate) fn read_dir(
+    dir: &Path,
+    opts: &ReadOptions,
+) -> Result<(Log, Vec<crate::Stream>), IoError> {
     let mcap = storage_files(dir, "mcap")?;
     let db3 = storage_files(dir, "db3")?;
     if !mcap.is_empty() && !db3.is_empty() {
@@ -95,7 +98,11 @@ pub(crate) fn read_dir(dir: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
     ros::assemble_cut(dir, format, col, opts, notes, cuts)
 }
 
-pub(crate) fn read_file(path: &Path, bytes: &[u8], opts: &ReadOptions) -> Result<Log, IoError> {
+pub(crate) fn read_file(
+    path: &Path,
+    bytes: &[u8],
+    opts: &ReadOptions,
+) -> Result<(Log, Vec<crate::Stream>), IoError> {
     let mut col = Collector::default();
     let cut = collect_mcap(path, bytes, &mut col)?;
     if let Some(c) = &cut
@@ -124,11 +131,18 @@ fn before_first(c: &Cut) -> IoError {
 }
 
 /// A bare rosbag2 sqlite3 file.
-pub(crate) fn read_db3(path: &Path, opts: &ReadOptions) -> Result<Log, IoError> {
+pub(crate) fn read_db3(
+    path: &Path,
+    opts: &ReadOptions,
+) -> Result<(Log, Vec<crate::Stream>), IoError> {
     let mut col = Collector::default();
     let mut notes = Vec::new();
     collect_db3(path, &mut col, &mut notes)?;
-    ros::assemble(path, "rosbag2 sqlite3", col, opts, notes)
+    let streams = col.streams();
+    Ok((
+        ros::assemble(path, "rosbag2 sqlite3", col, opts, notes)?,
+        streams,
+    ))
 }
 
 /// One stored message into the collector, the same for both storages: only `cdr` is decoded;
