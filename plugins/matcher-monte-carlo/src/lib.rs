@@ -133,6 +133,8 @@ struct Occupancy {
     tile_y0: i32,
     tiles_w: u32,
     tiles_h: u32,
+    /// log2 of the table's row length.
+    row_shift: u32,
     layers: usize,
     default: f32,
     resolution: f64,
@@ -152,24 +154,24 @@ impl Occupancy {
             .cycle()
             .take(layers * TILE_CELLS)
             .collect();
-        let table = map
-            .tiles()
-            .iter()
-            .map(|t| {
-                if t.is_null() {
-                    fill.as_ptr()
-                } else {
-                    t.as_ptr()
-                }
-            })
-            .collect();
         let g = map.geometry();
+        // Rows padded to a power of two, so that a slot is a shift and an or, not a
+        // multiplication; the padding is never read (the bounds test is on `tiles_w`).
+        let row_shift = g.tiles_w.next_power_of_two().trailing_zeros();
+        let mut table = vec![fill.as_ptr(); (g.tiles_h as usize) << row_shift];
+        for (slot, t) in map.tiles().iter().enumerate() {
+            if !t.is_null() {
+                let (tx, ty) = (slot % g.tiles_w as usize, slot / g.tiles_w as usize);
+                table[(ty << row_shift) | tx] = t.as_ptr();
+            }
+        }
         Occupancy {
             table,
             tile_x0: g.tile_x0,
             tile_y0: g.tile_y0,
             tiles_w: g.tiles_w,
             tiles_h: g.tiles_h,
+            row_shift,
             layers,
             default: map.defaults()[0],
             resolution: map.resolution(),
@@ -179,22 +181,25 @@ impl Occupancy {
 
     /// `GridView::occupancy(ix, iy)` of the view this was made from, for cells within
     /// ±`FAR_CELL` (what `floor_to_cell` gives).
+    /// `ONE`: the map has one layer (tinySLAM's cells), so a cell's offset needs no
+    /// multiplication.
     #[inline(always)]
-    fn at(&self, ix: i32, iy: i32) -> f32 {
+    fn at<const ONE: bool>(&self, ix: i32, iy: i32) -> f32 {
         // No overflow: |ix >> 5| ≤ 2^25 and the table's origin is within ±2^20 tiles.
         let tx = ((ix >> TILE_SHIFT) - self.tile_x0) as u32;
         let ty = ((iy >> TILE_SHIFT) - self.tile_y0) as u32;
         if tx < self.tiles_w && ty < self.tiles_h {
             let cell = (((iy & (TILE_SIDE - 1)) << TILE_SHIFT) | (ix & (TILE_SIDE - 1))) as usize;
-            // SAFETY: the slot is inside the table (tx < w, ty < h, table = w·h pointers);
-            // each pointer is a tile of `layers · TILE_CELLS` values (a tile of the view,
-            // which outlives this struct's use in `match_scan`, or `_fill`), and
-            // cell < TILE_CELLS.
+            let offset = if ONE { cell } else { cell * self.layers };
+            // SAFETY: the slot is inside the table (tx < w ≤ 2^row_shift, ty < h, table =
+            // h·2^row_shift pointers); each pointer is a tile of `layers · TILE_CELLS`
+            // values (a tile of the view, which outlives this struct's use in `match_scan`,
+            // or `_fill`); cell < TILE_CELLS, and `ONE` only where layers = 1.
             unsafe {
                 let tile = *self
                     .table
-                    .get_unchecked(ty as usize * self.tiles_w as usize + tx as usize);
-                *tile.add(cell * self.layers)
+                    .get_unchecked(((ty as usize) << self.row_shift) | tx as usize);
+                *tile.add(offset)
             }
         } else {
             self.default
@@ -250,12 +255,23 @@ impl Points {
         poses: &[Pose2; B],
         beat: f64,
     ) -> [Option<f64>; B] {
+        let one = map.layers == 1;
         #[cfg(target_arch = "x86_64")]
         if self.avx2 {
             // SAFETY: `avx2` is set only where the CPU has AVX2 (`Points::new`).
-            return unsafe { self.scores_above_avx2(map, poses, beat) };
+            return unsafe {
+                if one {
+                    self.scores_above_avx2::<B, true>(map, poses, beat)
+                } else {
+                    self.scores_above_avx2::<B, false>(map, poses, beat)
+                }
+            };
         }
-        self.scores_above_body(map, poses, beat)
+        if one {
+            self.scores_above_body::<B, true>(map, poses, beat)
+        } else {
+            self.scores_above_body::<B, false>(map, poses, beat)
+        }
     }
 
     /// The same code compiled for AVX2: four points per instruction in the transform (the
@@ -263,17 +279,17 @@ impl Points {
     /// cells and sums.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn scores_above_avx2<const B: usize>(
+    unsafe fn scores_above_avx2<const B: usize, const ONE: bool>(
         &self,
         map: &Occupancy,
         poses: &[Pose2; B],
         beat: f64,
     ) -> [Option<f64>; B] {
-        self.scores_above_body(map, poses, beat)
+        self.scores_above_body::<B, ONE>(map, poses, beat)
     }
 
     #[inline(always)]
-    fn scores_above_body<const B: usize>(
+    fn scores_above_body<const B: usize, const ONE: bool>(
         &self,
         map: &Occupancy,
         poses: &[Pose2; B],
@@ -283,7 +299,9 @@ impl Points {
         let need = beat * n as f64 - BOUND_SLACK;
         let trig: [(f64, f64); B] = poses.map(|p| p.theta.sin_cos());
         let res = map.resolution;
-        let mut cells = [[(0i32, 0i32); BLOCK]; B];
+        // Cell columns and rows apart: the transform stores them without shuffles.
+        let mut cx = [[0i32; BLOCK]; B];
+        let mut cy = [[0i32; BLOCK]; B];
         // -0.0, as `Iterator::sum` starts: the sign of an all-zero sum matches too.
         let mut sums = [-0.0f64; B];
         let mut alive = [true; B];
@@ -300,18 +318,17 @@ impl Points {
                 // reassociation: the cell of a point on a boundary must not change).
                 // `floor_to_cell` reads the same cells as `world_to_cell`'s
                 // `floor() as i32` for every finite coordinate (candidates and points are).
-                for ((cell, &px), &py) in cells[j].iter_mut().zip(xs).zip(ys) {
+                for (((ix, iy), &px), &py) in cx[j].iter_mut().zip(&mut cy[j]).zip(xs).zip(ys) {
                     let x = pose.x + c * px - s * py;
                     let y = pose.y + s * px + c * py;
-                    *cell = (floor_to_cell(x / res), floor_to_cell(y / res));
+                    (*ix, *iy) = (floor_to_cell(x / res), floor_to_cell(y / res));
                 }
             }
             for i in 0..end - start {
                 // A rejected pose's chain goes on over stale cells, unused: cheaper than a
                 // branch per read.
-                for (sum, cells) in sums.iter_mut().zip(&cells) {
-                    let (ix, iy) = cells[i];
-                    *sum += map.at(ix, iy) as f64;
+                for ((sum, cx), cy) in sums.iter_mut().zip(&cx).zip(&cy) {
+                    *sum += map.at::<ONE>(cx[i], cy[i]) as f64;
                 }
             }
             start = end;

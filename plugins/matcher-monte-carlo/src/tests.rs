@@ -634,3 +634,44 @@ fn the_search_takes_the_reference_path_bit_for_bit() {
         }
     }
 }
+
+#[test]
+fn a_map_of_several_layers_scores_as_the_reference_too() {
+    // The room's occupancy in layer 0 of a two-layer grid, the other layer holding what
+    // a hit/visit cell model might: the score reads layer 0 only.
+    let one = room_grid();
+    let mut two = TiledGrid::new(RES, vec![0.5, 0.0]);
+    let keys: Vec<TileKey> = one.view().written_tiles().map(|(k, _)| k).collect();
+    {
+        let mut v = two.view_mut(&keys);
+        for k in &keys {
+            for iy in k.ty * TILE_SIDE..(k.ty + 1) * TILE_SIDE {
+                for ix in k.tx * TILE_SIDE..(k.tx + 1) * TILE_SIDE {
+                    let cell = v.cell_mut(ix, iy).unwrap();
+                    cell[0] = one.view().occupancy(ix, iy);
+                    cell[1] = 7.0;
+                }
+            }
+        }
+    }
+    let s = room_scan(&TRUTH);
+    let pts = matcher(1).score_points(&s.view());
+    let fast = Points::new(&pts);
+    let view = two.view();
+    let occ = Occupancy::new(&view);
+    let mut r = rng::stream(11, &[0]);
+    for _ in 0..300 {
+        let q = Pose2::new(
+            TRUTH.x + 0.5 * rng::standard_normal(&mut r),
+            TRUTH.y + 0.5 * rng::standard_normal(&mut r),
+            TRUTH.theta + rng::standard_normal(&mut r),
+        );
+        let full = mean_occupancy(&pts, &view, &q);
+        assert_eq!(
+            full.to_bits(),
+            mean_occupancy(&pts, &one.view(), &q).to_bits()
+        );
+        let fast = fast.mean_occupancy_above(&occ, &q, f64::NEG_INFINITY);
+        assert_eq!(fast.map(f64::to_bits), Some(full.to_bits()), "{q:?}");
+    }
+}
