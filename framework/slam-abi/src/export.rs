@@ -9,14 +9,15 @@ use std::sync::OnceLock;
 use abi_stable::{
     prefix_type::PrefixTypeTrait,
     sabi_extern_fn,
-    sabi_trait::TD_Opaque,
+    sabi_trait::{TD_CanDowncast, TD_Opaque},
     std_types::{RErr, ROk, ROption, RResult, RSlice, RSliceMut, RStr, RString, RVec, Tuple2},
 };
 use slam_core::grid::{GridView, GridViewMut, TileKey};
 use slam_core::params::ParamValues;
 use slam_core::stages::{
-    CellModel, Fused, Fusion, HypothesisUpdate, MapStore, MatchContext, MatchResult, MotionInput,
-    Optimizer, PoseGraphView, ScanMatcher, StepInfo, Tracker, TrajectoryPoint,
+    CellModel, CloudPoint, Fused, Fusion, HypothesisUpdate, MapStore, MatchContext, MatchResult,
+    MotionInput, Optimizer, PoseGraphView, PreparedMap, ScanMatcher, StepInfo, Tracker,
+    TrajectoryPoint,
 };
 use slam_core::{PluginFactory, Pose2, ScanView, Stage, StageKind};
 
@@ -86,6 +87,49 @@ impl ScanMatcherAbi for FfiScanMatcher {
         ctx: &MatchContext,
     ) -> AbiResult<MatchResult> {
         guard(|| self.0.match_scan(scan, map, guess, ctx).map_err(|e| e.0))
+    }
+    fn prepare(&self, map: &GridView<'_>) -> AbiResult<ROption<PreparedMapBox>> {
+        guard(|| {
+            let prepared = self.0.prepare(map).map_err(|e| e.0)?;
+            ok(prepared
+                .map(|p| PreparedMapAbi_TO::from_value(FfiPreparedMap(p), TD_CanDowncast))
+                .into())
+        })
+    }
+    fn match_cloud(
+        &self,
+        cloud: RSlice<'_, CloudPoint>,
+        map: &GridView<'_>,
+        prepared: ROption<&PreparedMapBox>,
+        guess: &Pose2,
+        ctx: &MatchContext,
+    ) -> AbiResult<MatchResult> {
+        guard(|| {
+            let prepared = match prepared.into_option() {
+                None => None,
+                Some(handle) => Some(
+                    &handle
+                        .obj
+                        .downcast_as::<FfiPreparedMap>()
+                        .map_err(|_| {
+                            "the prepared map was not made by a scan matcher of this library"
+                                .to_owned()
+                        })?
+                        .0,
+                ),
+            };
+            self.0
+                .match_cloud(cloud.as_slice(), map, prepared, guess, ctx)
+                .map_err(|e| e.0)
+        })
+    }
+}
+
+/// A precomputation as it leaves the library that made it.
+pub struct FfiPreparedMap(pub PreparedMap);
+impl PreparedMapAbi for FfiPreparedMap {
+    fn bytes(&self) -> usize {
+        self.0.bytes()
     }
 }
 

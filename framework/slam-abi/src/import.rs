@@ -4,12 +4,12 @@
 //! error (a caught panic) panics in the host with that message, where the host's stage guard
 //! turns it into an error naming the plugin.
 
-use abi_stable::std_types::{RResult, RSlice, RSliceMut, RString, RVec};
+use abi_stable::std_types::{ROption, RResult, RSlice, RSliceMut, RString, RVec};
 use slam_core::grid::{GridView, GridViewMut, TileKey};
 use slam_core::stages::{
-    CellLayout, CellModel, Fused, Fusion, HypothesisUpdate, InsertionTarget, MapStore,
+    CellLayout, CellModel, CloudPoint, Fused, Fusion, HypothesisUpdate, InsertionTarget, MapStore,
     MatchContext, MatchResult, MotionInput, OptimizeReport, Optimizer, PoseGraph, PoseGraphView,
-    ScanMatcher, StepInfo, Tracker, TrajectoryPoint,
+    PreparedMap, ScanMatcher, StepInfo, Tracker, TrajectoryPoint,
 };
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage};
 
@@ -67,6 +67,33 @@ impl ScanMatcher for DynScanMatcher {
         ctx: &MatchContext,
     ) -> Result<MatchResult> {
         res(self.0.match_scan(scan, map, guess, ctx))
+    }
+    fn prepare(&self, map: &GridView<'_>) -> Result<Option<PreparedMap>> {
+        let handle = res(self.0.prepare(map))?.into_option();
+        Ok(handle.map(|h| {
+            let bytes = h.bytes();
+            PreparedMap::new(h, bytes)
+        }))
+    }
+    fn match_cloud(
+        &self,
+        cloud: &[CloudPoint],
+        map: &GridView<'_>,
+        prepared: Option<&PreparedMap>,
+        guess: &Pose2,
+        ctx: &MatchContext,
+    ) -> Result<MatchResult> {
+        let handle = match prepared {
+            None => ROption::RNone,
+            Some(p) => ROption::RSome(p.downcast_ref::<PreparedMapBox>().ok_or_else(|| {
+                SlamError::new(
+                    "the prepared map was not made by this plugin library's scan matcher",
+                )
+            })?),
+        };
+        res(self
+            .0
+            .match_cloud(RSlice::from_slice(cloud), map, handle, guess, ctx))
     }
 }
 

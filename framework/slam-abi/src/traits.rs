@@ -8,7 +8,8 @@ use abi_stable::{
 };
 use slam_core::grid::{GridView, GridViewMut, TileKey};
 use slam_core::stages::{
-    Fused, HypothesisUpdate, MatchContext, MatchResult, MotionInput, StepInfo, TrajectoryPoint,
+    CloudPoint, Fused, HypothesisUpdate, MatchContext, MatchResult, MotionInput, StepInfo,
+    TrajectoryPoint,
 };
 use slam_core::{Pose2, ScanView};
 
@@ -38,8 +39,29 @@ pub trait ScanMatcherAbi: Send + Sync {
         guess: &Pose2,
         ctx: &MatchContext,
     ) -> AbiResult<MatchResult>;
+    /// `ScanMatcher::prepare`: the precomputation stays in the library, behind the handle.
+    fn prepare(&self, map: &GridView<'_>) -> AbiResult<ROption<PreparedMapBox>>;
+    /// `ScanMatcher::match_cloud`, with a handle this matcher's `prepare` returned.
+    fn match_cloud(
+        &self,
+        cloud: RSlice<'_, CloudPoint>,
+        map: &GridView<'_>,
+        prepared: ROption<&PreparedMapBox>,
+        guess: &Pose2,
+        ctx: &MatchContext,
+    ) -> AbiResult<MatchResult>;
 }
 pub type ScanMatcherBox = ScanMatcherAbi_TO<'static, RBox<()>>;
+
+/// A scan matcher's precomputation over one map (`slam_core::stages::PreparedMap`), owned by
+/// the library that made it; only that library's matcher reads what it holds (it downcasts
+/// the handle back to its own type).
+#[sabi_trait]
+pub trait PreparedMapAbi: Send + Sync {
+    #[sabi(last_prefix_field)]
+    fn bytes(&self) -> usize;
+}
+pub type PreparedMapBox = PreparedMapAbi_TO<'static, RBox<()>>;
 
 #[sabi_trait]
 pub trait CellModelAbi: Send + Sync {

@@ -390,7 +390,46 @@ pub fn plugins(a: &PluginsArgs, verbose: bool) -> Result<(), String> {
         }
         println!();
     }
+    print_loop_closure(&registry);
     Ok(())
+}
+
+/// The loop-closure role as `slam plugins` lists it: which stores take it, its keys and its
+/// default.
+fn print_loop_closure(registry: &Registry) {
+    use slam_core::params::Params;
+    let table = slam_pipeline::LOOP_CLOSURE;
+    let mut stores: Vec<&str> = registry
+        .plugins()
+        .filter(|(i, _)| {
+            i.capabilities
+                .get(slam_core::capabilities::Capability::ClosesLoops)
+                == Some(true)
+        })
+        .map(|(i, _)| i.name.as_str())
+        .collect();
+    stores.sort_unstable();
+    println!(
+        "[{table}]  (loop closure: the constraint search of the map stores that close loops: {})",
+        stores.join(", ")
+    );
+    println!(
+        "  steps: one [[{table}.steps]] table per scan matcher above (any but the chain): steps.0 searches from the node's pose, its score gated by min_score; every later step refines from the pose before. Default: branch_and_bound (score_tolerance 0), then least_squares (20 / 10 / 1, 10 iterations)"
+    );
+    for p in slam_core::loop_closure::LoopClosureParams::specs() {
+        let range = match (p.min, p.max) {
+            (Some(lo), Some(hi)) => format!(" [{lo}, {hi}]"),
+            _ => String::new(),
+        };
+        println!(
+            "      {} = {}  ({}{range})  {}",
+            p.name,
+            p.default,
+            p.kind,
+            p.doc.replace('\n', " ")
+        );
+    }
+    println!();
 }
 
 #[derive(Copy, Clone, Debug, ValueEnum)]

@@ -4,7 +4,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use serde::Serialize;
-use slam_core::{Pose2, StampedPose};
+use slam_core::{Pose2, StageKind, StampedPose};
 use slam_engine::RunOutput;
 use slam_eval::{
     Alignment, AteOptions, AteReport, DeltaUnit, Relation, RelationError, RelationsOptions,
@@ -132,6 +132,22 @@ pub struct StageReport {
     pub origin: String,
     pub params: serde_json::Map<String, serde_json::Value>,
     pub seconds: f64,
+}
+
+/// The loop-closure role of a run: its own keys and its steps, in order.
+#[derive(Serialize)]
+pub struct LoopClosureReport {
+    /// Whether the pipeline wrote `[loop_closure]` (false: the store's default).
+    pub written: bool,
+    pub params: serde_json::Map<String, serde_json::Value>,
+    pub steps: Vec<LoopClosureStepReport>,
+}
+
+#[derive(Serialize)]
+pub struct LoopClosureStepReport {
+    pub plugin: String,
+    pub origin: String,
+    pub params: serde_json::Map<String, serde_json::Value>,
 }
 
 #[derive(Serialize)]
@@ -294,6 +310,9 @@ pub struct RunReport {
     /// What `slam check` warns about the pipeline (docs/compatibility.md), one line each.
     pub pipeline_warnings: Vec<String>,
     pub stages: Vec<StageReport>,
+    /// The map store's loop closure (`[loop_closure]`), if it closes loops.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loop_closure: Option<LoopClosureReport>,
     pub seed: u64,
     pub input: InputReport,
     pub scans: usize,
@@ -475,6 +494,33 @@ impl RunReport {
             pipeline_toml: p.to_toml_string(),
             pipeline_warnings: p.warnings.clone(),
             stages,
+            loop_closure: p.loop_closure.as_ref().map(|lc| LoopClosureReport {
+                written: lc.written,
+                params: lc
+                    .params
+                    .0
+                    .iter()
+                    .map(|(k, v)| (k.clone(), json_value(v)))
+                    .collect(),
+                steps: lc
+                    .step_stages(registry)
+                    .unwrap_or_default()
+                    .into_iter()
+                    .map(|s| LoopClosureStepReport {
+                        origin: registry
+                            .origin(StageKind::ScanMatcher, &s.plugin)
+                            .map(|o| o.to_string())
+                            .unwrap_or_default(),
+                        plugin: s.plugin,
+                        params: s
+                            .params
+                            .0
+                            .iter()
+                            .map(|(k, v)| (k.clone(), json_value(v)))
+                            .collect(),
+                    })
+                    .collect(),
+            }),
             seed,
             input: InputReport {
                 spec: input.spec.clone(),

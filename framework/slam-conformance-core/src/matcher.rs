@@ -1,8 +1,10 @@
 //! Checks of a scan matcher: it corrects perturbed guesses on a map built at the true poses,
-//! answers identically for identical input, and survives degenerate input.
+//! answers identically for identical input, matches a prepared map as it matches the grid (as
+//! a loop closure's step, `ScanMatcher::prepare` / `match_cloud`), and survives degenerate
+//! input.
 
 use slam_core::grid::TiledGrid;
-use slam_core::stages::{MatchContext, ScanMatcher};
+use slam_core::stages::{CloudPoint, MatchContext, ScanMatcher};
 use slam_core::{Pose2, Scan, Stage, StageKind, normalize_angle};
 
 use crate::report::{Check, no_panic};
@@ -69,6 +71,7 @@ pub(crate) fn checks(plugins: &dyn Plugins, name: &str) -> Vec<Check> {
     };
     out.push(corrects_guesses(&*m, &drive, &grid, &cells_name));
     out.push(deterministic(plugins, name, &*m, &drive, &grid));
+    out.push(prepared_as_grid(&*m, &drive, &grid));
     out.push(degenerate_input(
         &*m,
         &drive,
@@ -156,6 +159,67 @@ fn deterministic(
             "repeated matches of the same scan, guess, map and context differ",
         ),
         _ => Check::fail(NAME, "a repeated match failed"),
+    }
+}
+
+/// As a loop closure calls a step: the scan's hits as a cloud, matched against the map once
+/// with what `prepare` made of it and once without; the two answers must agree bit for bit.
+fn prepared_as_grid(m: &dyn ScanMatcher, drive: &Drive, grid: &TiledGrid) -> Check {
+    const NAME: &str = "a prepared map matches as the grid";
+    let view = grid.view();
+    let k = TEST_SCANS[1];
+    let (dx, dy, dt) = PERTURBATIONS[1];
+    let t = drive.truth[k].pose;
+    let guess = Pose2::new(t.x + dx, t.y + dy, t.theta + dt);
+    let s = drive.scan(k).clone();
+    let sv = s.view();
+    let cloud: Vec<CloudPoint> = sv
+        .hits()
+        .map(|b| {
+            let (x, y) = sv.end_point(b);
+            CloudPoint {
+                x: x as f64,
+                y: y as f64,
+            }
+        })
+        .collect();
+    let ctx = MatchContext {
+        step: 11,
+        hypothesis: 2,
+    };
+    let prepared = match no_panic(|| m.prepare(&view)) {
+        Ok(Ok(p)) => p,
+        Ok(Err(e)) => return Check::fail(NAME, format!("prepare: error: {e}")),
+        Err(p) => return Check::fail(NAME, format!("prepare: {p}")),
+    };
+    let answer = |p| match no_panic(|| m.match_cloud(&cloud, &view, p, &guess, &ctx)) {
+        Ok(Ok(r)) => Ok([r.pose.x, r.pose.y, r.pose.theta, r.score].map(f64::to_bits)),
+        Ok(Err(e)) => Err(format!("error: {e}")),
+        Err(p) => Err(p),
+    };
+    let unprepared = match answer(None) {
+        Ok(a) => a,
+        Err(e) => return Check::fail(NAME, format!("match_cloud on the grid: {e}")),
+    };
+    let Some(prepared) = prepared else {
+        return Check::pass(
+            NAME,
+            "prepares nothing (match_cloud reads the grid); a loop closure may run it",
+        );
+    };
+    match answer(Some(&prepared)) {
+        Ok(a) if a == unprepared => Check::pass(
+            NAME,
+            format!(
+                "pose and score bit for bit, with a precomputation of {} bytes",
+                prepared.bytes()
+            ),
+        ),
+        Ok(_) => Check::fail(
+            NAME,
+            "match_cloud against the prepared map differs from match_cloud against the grid: a loop closure's constraints would depend on when a map was prepared",
+        ),
+        Err(e) => Check::fail(NAME, format!("match_cloud on the prepared map: {e}")),
     }
 }
 

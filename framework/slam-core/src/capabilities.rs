@@ -28,6 +28,9 @@ pub enum Capability {
     NeedsLikelihood,
     /// Map store: hands pose graphs to the optimizer.
     SubmitsPoseGraphs,
+    /// Map store: searches loop-closure constraints through the host's `[loop_closure]` role
+    /// ([`crate::loop_closure`]); only such a store takes that table.
+    ClosesLoops,
     /// Scan matcher: reports a log-likelihood of the scan at its pose
     /// ([`MatchResult::log_likelihood`](crate::stages::MatchResult)).
     ReportsLikelihood,
@@ -38,11 +41,12 @@ pub enum Capability {
 }
 
 impl Capability {
-    pub const ALL: [Capability; 7] = [
+    pub const ALL: [Capability; 8] = [
         Capability::KeepsHypotheses,
         Capability::NeedsStochasticTracker,
         Capability::NeedsLikelihood,
         Capability::SubmitsPoseGraphs,
+        Capability::ClosesLoops,
         Capability::ReportsLikelihood,
         Capability::Stochastic,
         Capability::Optimizes,
@@ -55,6 +59,7 @@ impl Capability {
             Capability::NeedsStochasticTracker => "needs_stochastic_tracker",
             Capability::NeedsLikelihood => "needs_likelihood",
             Capability::SubmitsPoseGraphs => "submits_pose_graphs",
+            Capability::ClosesLoops => "closes_loops",
             Capability::ReportsLikelihood => "reports_likelihood",
             Capability::Stochastic => "stochastic",
             Capability::Optimizes => "optimizes",
@@ -71,7 +76,8 @@ impl Capability {
             Capability::KeepsHypotheses
             | Capability::NeedsStochasticTracker
             | Capability::NeedsLikelihood
-            | Capability::SubmitsPoseGraphs => StageKind::MapStore,
+            | Capability::SubmitsPoseGraphs
+            | Capability::ClosesLoops => StageKind::MapStore,
             Capability::ReportsLikelihood => StageKind::ScanMatcher,
             Capability::Stochastic => StageKind::Tracker,
             Capability::Optimizes => StageKind::Optimizer,

@@ -29,7 +29,10 @@ use crate::grid::{MAX_TILE_COORD, TILE_SHIFT};
 /// Raised by hand when a convention of the stage contracts changes that no item of
 /// [`CONTRACT`] names: what a field means, the order of stage calls, a unit. Plugins built
 /// before the change are then refused at load time instead of misreading the new meaning.
-pub const CONTRACT_VERSION: u32 = 1;
+///
+/// Version 2: scan matchers may prepare a map and match clouds against it
+/// (`ScanMatcher::prepare`, `match_cloud`), and map stores take the loop-closure role.
+pub const CONTRACT_VERSION: u32 = 2;
 
 /// How cells lay out their layers: [`CELL_MAJOR_OCCUPANCY_FIRST`] is the only encoding so far.
 pub const LAYER_ENCODING: u64 = CELL_MAJOR_OCCUPANCY_FIRST;
@@ -166,7 +169,9 @@ mod tests {
         };
         assert_eq!(
             older.differences(&CONTRACT),
-            ["with stage contract version 0; this host uses version 1"]
+            [format!(
+                "with stage contract version 0; this host uses version {CONTRACT_VERSION}"
+            )]
         );
     }
 }

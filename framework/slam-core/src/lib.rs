@@ -15,6 +15,7 @@ pub mod datasets;
 pub mod error;
 pub mod geometry;
 pub mod grid;
+pub mod loop_closure;
 pub mod memory;
 pub mod params;
 pub mod plugin;

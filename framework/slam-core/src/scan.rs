@@ -140,6 +140,33 @@ impl Scan {
     }
 }
 
+impl Scan {
+    /// A scan whose hits end at `points` (base frame, laser at the origin): how a matcher
+    /// that only reads scans is handed a cloud ([`crate::stages::ScanMatcher::match_cloud`]).
+    /// Directions and ranges are f32, so end points round to f32; a point at the origin has no
+    /// direction and is dropped.
+    pub fn from_points(points: &[crate::stages::CloudPoint]) -> Scan {
+        let beams: Vec<Beam> = points
+            .iter()
+            .filter_map(|p| {
+                let r = p.x.hypot(p.y);
+                (r > 0.0 && r.is_finite()).then(|| Beam {
+                    dir_x: (p.x / r) as f32,
+                    dir_y: (p.y / r) as f32,
+                    range: r as f32,
+                    hit: true,
+                })
+            })
+            .collect();
+        let range_max = beams.iter().map(|b| b.range).fold(0.0f32, f32::max);
+        Scan {
+            range_max: range_max.next_up(),
+            beams,
+            ..Scan::default()
+        }
+    }
+}
+
 /// The range cap of a run when its pipeline sets none, metres: the reach of the SICK LMS
 /// lasers of the benchmark logs (`range_max` 80 m), the longest of the scanners the project
 /// reads (Hokuyos reach 30 m). Every stage sees ranges within the cap, so a reading or a

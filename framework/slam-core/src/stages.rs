@@ -119,7 +119,57 @@ pub const GAP_MOTION: f64 = 0.1;
 /// counted as low in `run.json` (`match_stats.low_matches`).
 pub const LOW_MATCH_RATIO: f64 = 0.5;
 
+/// A point of a cloud a caller has already filtered (a loop-closure node's cloud), metres,
+/// in the frame of the pose it is matched at.
+#[repr(C)]
+#[derive(StableAbi, Clone, Copy, Debug, PartialEq)]
+pub struct CloudPoint {
+    pub x: f64,
+    pub y: f64,
+}
+
+/// What a scan matcher precomputed over one map that it will match many clouds against
+/// ([`ScanMatcher::prepare`]), e.g. branch and bound's multi-resolution stack of a finished
+/// submap. Opaque to everyone but the matcher that made it, which reads it back with
+/// [`PreparedMap::downcast_ref`].
+pub struct PreparedMap {
+    data: Box<dyn std::any::Any + Send + Sync>,
+    bytes: usize,
+}
+
+impl PreparedMap {
+    /// Wraps a matcher's precomputation holding `bytes` bytes (for the run report).
+    pub fn new<T: std::any::Any + Send + Sync>(data: T, bytes: usize) -> Self {
+        PreparedMap {
+            data: Box::new(data),
+            bytes,
+        }
+    }
+
+    /// Bytes the precomputation holds.
+    pub fn bytes(&self) -> usize {
+        self.bytes
+    }
+
+    /// The precomputation, if it is a `T`.
+    pub fn downcast_ref<T: std::any::Any>(&self) -> Option<&T> {
+        self.data.downcast_ref()
+    }
+}
+
+impl std::fmt::Debug for PreparedMap {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "PreparedMap of {} bytes", self.bytes)
+    }
+}
+
 /// Corrects a predicted pose by matching a scan against a grid.
+///
+/// A matcher that a loop closure runs (`[loop_closure]`, [`crate::loop_closure`]) is also
+/// asked to [`prepare`](ScanMatcher::prepare) each finished map once and to match many node
+/// clouds against it ([`match_cloud`](ScanMatcher::match_cloud)); the defaults prepare
+/// nothing and match the cloud as a scan, so a matcher that only implements `match_scan`
+/// works there too.
 pub trait ScanMatcher: Send + Sync {
     /// Layers (besides occupancy) the matcher reads, by the names cell models give them.
     fn required_layers(&self) -> Vec<String> {
@@ -152,6 +202,32 @@ pub trait ScanMatcher: Send + Sync {
     ) -> Result<MatchResult> {
         let _ = prediction;
         self.match_scan(scan, map, start, ctx)
+    }
+
+    /// Precomputes, for a map that will not change (a finished submap), what matching many
+    /// clouds against it shares. Default: nothing, and [`ScanMatcher::match_cloud`] reads the
+    /// grid. Across the plugin ABI the precomputation stays in the library that made it.
+    fn prepare(&self, map: &GridView<'_>) -> Result<Option<PreparedMap>> {
+        let _ = map;
+        Ok(None)
+    }
+
+    /// Matches `cloud` (points the caller filtered, in the frame of `guess`) against `map`,
+    /// with what [`ScanMatcher::prepare`] returned for that same map, if anything. The result
+    /// must not depend on `prepared`: matching a prepared map gives what matching the grid
+    /// gives (the conformance kit checks it). Default: the cloud as a scan of hits from the
+    /// base origin (ranges and directions in f32), through [`ScanMatcher::match_scan`].
+    fn match_cloud(
+        &self,
+        cloud: &[CloudPoint],
+        map: &GridView<'_>,
+        prepared: Option<&PreparedMap>,
+        guess: &Pose2,
+        ctx: &MatchContext,
+    ) -> Result<MatchResult> {
+        let _ = prepared;
+        let scan = crate::scan::Scan::from_points(cloud);
+        self.match_scan(&scan.view(), map, guess, ctx)
     }
 }
 
@@ -321,6 +397,20 @@ pub trait MapStore: Send + Sync {
     /// Named figures for the run report (e.g. effective sample size, resamplings).
     fn stats(&self) -> Vec<(String, f64)> {
         Vec::new()
+    }
+
+    /// Takes the loop-closure role the host built from the pipeline's `[loop_closure]`
+    /// ([`crate::loop_closure`]): the matchers every constraint search of the store runs. The
+    /// host hands it only to stores that declare `closes_loops`, before `init`. Default:
+    /// refused, for stores that search no loop closures.
+    fn attach_loop_closure(
+        &mut self,
+        loop_closure: std::sync::Arc<crate::loop_closure::LoopClosure>,
+    ) -> Result<()> {
+        let _ = loop_closure;
+        Err(crate::SlamError::new(
+            "this map store searches no loop closures, so it takes no [loop_closure]",
+        ))
     }
 }
 

@@ -8,7 +8,8 @@ use slam_pipeline::{PluginCatalog, ResolvedPipeline, ResolvedStage};
 
 use crate::Registry;
 
-/// Builds the six stages of a pipeline and applies the host's keys of its tables: the
+/// Builds the six stages of a pipeline, and the loop closure its map store searches with
+/// (`[loop_closure]`, handed to the store), and applies the host's keys of its tables: the
 /// `[scan_matcher]` keys (`retry_below`, `retry_after_odometry_gap`, `range_limit`) and the
 /// `[optimizer]` keys `certify` and `fallback` (the fallback plugin built with its default
 /// parameters and the run's seed).
@@ -35,6 +36,21 @@ pub fn build_stages_with(
     let names = StageKind::ALL.map(|k| p.stage(k).plugin.clone());
     let mut stages = Stages::assemble(stages.into_iter().map(&wrap).collect(), names)
         .map_err(|e| e.to_string())?;
+    if let Some(lc) = &p.loop_closure {
+        let role = registry
+            .create_loop_closure(lc, seed, &wrap)
+            .map_err(|e| e.to_string())?;
+        stages
+            .map_store
+            .attach_loop_closure(std::sync::Arc::new(role))
+            .map_err(|e| {
+                format!(
+                    "[{}]: map store `{}`: {e}",
+                    slam_pipeline::LOOP_CLOSURE,
+                    p.stage(StageKind::MapStore).plugin
+                )
+            })?;
+    }
     stages.apply_scan_matcher_keys(&p.stage(StageKind::ScanMatcher).host)?;
     let host = &p.stage(StageKind::Optimizer).host;
     stages.certify = host.get::<bool>("certify", false)?;

@@ -171,6 +171,41 @@ impl Registry {
         Ok(Stage::ScanMatcher(Box::new(chain)))
     }
 
+    /// The loop-closure role of a pipeline: every step built as a scan matcher stage (built in
+    /// or from its library), passed through `wrap` as the pipeline's stages are, each with the
+    /// seed derived from the run seed and `loop_closure.steps.N`.
+    pub fn create_loop_closure(
+        &self,
+        lc: &slam_pipeline::ResolvedLoopClosure,
+        run_seed: u64,
+        wrap: &dyn Fn(Stage) -> Stage,
+    ) -> Result<slam_core::loop_closure::LoopClosure, HostError> {
+        use slam_core::params::Params;
+        let table = slam_pipeline::LOOP_CLOSURE;
+        let steps = lc.step_stages(self).map_err(HostError)?;
+        let mut built = Vec::with_capacity(steps.len());
+        for (i, step) in steps.iter().enumerate() {
+            let seed = derive_seed_str(run_seed, &format!("{table}.{}.{i}", slam_pipeline::STEPS));
+            let stage = self
+                .create_seeded(step, seed)
+                .map_err(|e| HostError(format!("[{table}] steps.{i}: {e}")))?;
+            match wrap(stage) {
+                Stage::ScanMatcher(m) => built.push((step.plugin.clone(), m)),
+                other => {
+                    return Err(HostError(format!(
+                        "[{table}] steps.{i}: plugin `{}` built a {}, not a scan matcher",
+                        step.plugin,
+                        other.kind()
+                    )));
+                }
+            }
+        }
+        let params = slam_core::loop_closure::LoopClosureParams::from_values(&lc.params)
+            .map_err(|e| HostError(format!("[{table}] {e}")))?;
+        slam_core::loop_closure::LoopClosure::new(params, built)
+            .map_err(|e| HostError(format!("[{table}] {e}")))
+    }
+
     fn create_seeded(&self, stage: &ResolvedStage, seed: u64) -> Result<Stage, HostError> {
         let e = self.entry(stage.kind, &stage.plugin).ok_or_else(|| {
             HostError(format!("unknown {} plugin `{}`", stage.kind, stage.plugin))
@@ -226,7 +261,7 @@ pub fn load_pipeline(
         doc.apply_override(o).map_err(HostError)?;
     }
     let mut registry = Registry::with_builtins();
-    for table in doc.stages.values() {
+    for table in doc.stages.values().chain(&doc.loop_closure) {
         // The stage's library and its chain steps' (`steps.N.library`).
         for lib in table.libraries() {
             // Not a string: resolving reports it.

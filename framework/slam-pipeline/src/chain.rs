@@ -63,11 +63,26 @@ struct WrittenStep<'a> {
 /// `steps.N.KEY`. Returns the specs and values of the resolved chain, every step's keys under
 /// `steps.N.`: `steps.N.plugin`, `steps.N.library` (if set), then each parameter of the step's
 /// plugin with its default filled in. Problems go to `errors`, located.
+/// Whose steps these are, for messages: the table and what it is ("chain", "loop closure").
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct StepsOf {
+    pub table: &'static str,
+    pub what: &'static str,
+}
+
+/// A chain's steps.
+pub(crate) const CHAIN_STEPS: StepsOf = StepsOf {
+    table: "scan_matcher",
+    what: "chain",
+};
+
 pub(crate) fn resolve_steps(
     table: &StageTable,
     catalog: &dyn PluginCatalog,
     errors: &mut Vec<String>,
+    of: StepsOf,
 ) -> (Vec<ParamSpec>, ParamValues) {
+    let StepsOf { table: t, what } = of;
     let mut steps: Vec<Option<WrittenStep<'_>>> = Vec::new();
     for (key, setting) in &table.params {
         let Some((STEPS, index, rest)) = split_step_key(key) else {
@@ -76,7 +91,7 @@ pub(crate) fn resolve_steps(
         if index >= MAX_STEPS {
             errors.push(at(
                 &setting.origin,
-                format!("[scan_matcher] {key}: a chain has at most {MAX_STEPS} steps"),
+                format!("[{t}] {key}: a {what} has at most {MAX_STEPS} steps"),
             ));
             continue;
         }
@@ -101,7 +116,12 @@ pub(crate) fn resolve_steps(
         errors.push(at(
             &table.origin,
             format!(
-                "[scan_matcher] plugin `{CHAIN}` needs its steps: one [[scan_matcher.{STEPS}]] table per matcher, in order, each with `plugin = \"…\"` and that plugin's keys"
+                "{}: one [[{t}.{STEPS}]] table per matcher, in order, each with `plugin = \"…\"` and that plugin's keys",
+                if t == StageKind::ScanMatcher.table() {
+                    format!("[{t}] plugin `{CHAIN}` needs its steps")
+                } else {
+                    format!("[{t}] needs its steps")
+                }
             ),
         ));
         return (specs, values);
@@ -116,7 +136,7 @@ pub(crate) fn resolve_steps(
             errors.push(at(
                 later.unwrap_or(&table.origin),
                 format!(
-                    "[scan_matcher] {STEPS}.{i}: the chain's steps are numbered 0, 1, … without gaps, and it has no step {i}"
+                    "[{t}] {STEPS}.{i}: the {what}'s steps are numbered 0, 1, … without gaps, and it has no step {i}"
                 ),
             ));
             continue;
@@ -125,7 +145,7 @@ pub(crate) fn resolve_steps(
         let Some((plugin, plugin_at)) = step.plugin else {
             errors.push(at(
                 step.origin,
-                format!("[scan_matcher] {prefix} has no `plugin` key"),
+                format!("[{t}] {prefix} has no `plugin` key"),
             ));
             continue;
         };
@@ -133,7 +153,7 @@ pub(crate) fn resolve_steps(
             errors.push(at(
                 plugin_at,
                 format!(
-                    "[scan_matcher] {prefix}.plugin: expected string, found {}",
+                    "[{t}] {prefix}.plugin: expected string, found {}",
                     plugin.type_str()
                 ),
             ));
@@ -143,7 +163,7 @@ pub(crate) fn resolve_steps(
             errors.push(at(
                 plugin_at,
                 format!(
-                    "[scan_matcher] {prefix}.plugin: a step of a chain cannot be a chain (list its steps here instead)"
+                    "[{t}] {prefix}.plugin: a step of a {what} cannot be a chain (list its steps here instead)"
                 ),
             ));
             continue;
@@ -165,7 +185,7 @@ pub(crate) fn resolve_steps(
         specs.push(ParamSpec::new(
             &format!("{prefix}.plugin"),
             name.to_owned(),
-            "The plugin of this step of the chain",
+            "The plugin of this step",
         ));
         values
             .0
@@ -185,7 +205,7 @@ pub(crate) fn resolve_steps(
                 None => errors.push(at(
                     library_at,
                     format!(
-                        "[scan_matcher] {prefix}.library: expected string, found {}",
+                        "[{t}] {prefix}.library: expected string, found {}",
                         library.type_str()
                     ),
                 )),
@@ -200,9 +220,10 @@ pub(crate) fn resolve_steps(
         for &(key, setting) in &step.keys {
             let Some(spec) = info.params.iter().find(|s| s.name == key) else {
                 let valid: Vec<&str> = info.params.iter().map(|s| s.name.as_str()).collect();
-                let host = if host_keys(StageKind::ScanMatcher)
-                    .iter()
-                    .any(|h| h.name == key)
+                let host = if t == StageKind::ScanMatcher.table()
+                    && host_keys(StageKind::ScanMatcher)
+                        .iter()
+                        .any(|h| h.name == key)
                 {
                     format!(" (`{key}` is a key of [scan_matcher] itself, for the whole chain)")
                 } else {
@@ -211,7 +232,7 @@ pub(crate) fn resolve_steps(
                 errors.push(at(
                     &setting.origin,
                     format!(
-                        "unknown key `{prefix}.{key}` for scan matcher plugin `{name}` (step {i} of the chain){host}; valid keys: plugin, library{}{}",
+                        "unknown key `{prefix}.{key}` for scan matcher plugin `{name}` (step {i} of the {what}){host}; valid keys: plugin, library{}{}",
                         if valid.is_empty() { "" } else { ", " },
                         valid.join(", ")
                     ),
@@ -224,10 +245,7 @@ pub(crate) fn resolve_steps(
                 Ok(v) => {
                     values.0.insert(format!("{prefix}.{key}"), v);
                 }
-                Err(e) => errors.push(at(
-                    &setting.origin,
-                    format!("[scan_matcher] {prefix}.{key}: {e}"),
-                )),
+                Err(e) => errors.push(at(&setting.origin, format!("[{t}] {prefix}.{key}: {e}"))),
             }
         }
     }
@@ -241,16 +259,26 @@ pub fn chain_steps(
     chain: &ResolvedStage,
     catalog: &dyn PluginCatalog,
 ) -> Result<Vec<ResolvedStage>, String> {
+    steps_of(&chain.params, catalog, CHAIN_STEPS)
+}
+
+/// The steps whose keys `params` holds under `steps.N.`, as stages to build.
+pub(crate) fn steps_of(
+    params: &ParamValues,
+    catalog: &dyn PluginCatalog,
+    of: StepsOf,
+) -> Result<Vec<ResolvedStage>, String> {
+    let StepsOf { table: t, what } = of;
     let mut steps: std::collections::BTreeMap<usize, (String, Option<String>, ParamValues)> =
         std::collections::BTreeMap::new();
-    for (key, value) in &chain.params.0 {
+    for (key, value) in &params.0 {
         let Some((STEPS, index, rest)) = split_step_key(key) else {
             if key.starts_with(&format!("{STEPS}.N.")) {
                 // The placeholders `slam plugins` lists (a chain built from its defaults).
                 continue;
             }
             return Err(format!(
-                "[scan_matcher] plugin `{CHAIN}`: `{key}` is not a step's key ({STEPS}.N.KEY with N = 0, 1, …)"
+                "[{t}]: `{key}` is not a step's key ({STEPS}.N.KEY with N = 0, 1, …)"
             ));
         };
         let step = steps.entry(index).or_default();
@@ -264,12 +292,12 @@ pub fn chain_steps(
     }
     if steps.is_empty() {
         return Err(format!(
-            "[scan_matcher] plugin `{CHAIN}` has no steps: it is built from the scan matchers of its [[scan_matcher.{STEPS}]] tables"
+            "[{t}] has no steps: the {what} is built from the scan matchers of its [[{t}.{STEPS}]] tables"
         ));
     }
     if let Some((i, _)) = steps.keys().enumerate().find(|(i, k)| i != *k) {
         return Err(format!(
-            "[scan_matcher] {STEPS}.{i}: the chain's steps are numbered 0, 1, … without gaps, and it has no step {i}"
+            "[{t}] {STEPS}.{i}: the {what}'s steps are numbered 0, 1, … without gaps, and it has no step {i}"
         ));
     }
     steps
@@ -280,9 +308,7 @@ pub fn chain_steps(
                 catalog
                     .find(StageKind::ScanMatcher, &plugin)
                     .ok_or_else(|| {
-                        format!(
-                            "[scan_matcher] {STEPS}.{i}: unknown scan matcher plugin `{plugin}`"
-                        )
+                        format!("[{t}] {STEPS}.{i}: unknown scan matcher plugin `{plugin}`")
                     })?;
             Ok(ResolvedStage {
                 kind: StageKind::ScanMatcher,

@@ -54,6 +54,9 @@ pub struct PipelineDoc {
     pub name: Option<String>,
     pub description: Option<String>,
     pub stages: BTreeMap<StageKind, StageTable>,
+    /// The `[loop_closure]` table, if a file or `--set` wrote one: the role's own keys and its
+    /// steps (`steps.N.KEY`, as a chain's), no plugin of its own.
+    pub loop_closure: Option<StageTable>,
     /// Parameters that a table lost because a later file or `--set` switched its plugin, in
     /// the order of the switches ([`crate::resolve`] warns about them).
     pub dropped: Vec<DroppedParams>,
@@ -221,11 +224,13 @@ struct FileDoc {
     name: Option<String>,
     description: Option<String>,
     stages: BTreeMap<StageKind, StageTable>,
+    loop_closure: Option<StageTable>,
 }
 
 fn valid_top_level_keys() -> String {
     let mut keys: Vec<&str> = TOP_LEVEL_KEYS.to_vec();
     keys.extend(StageKind::ALL.iter().map(|k| k.table()));
+    keys.push(crate::loop_closure::LOOP_CLOSURE);
     keys.join(", ")
 }
 
@@ -240,6 +245,7 @@ fn parse_file(path: &Path, text: &str) -> Result<FileDoc, LocatedError> {
         name: None,
         description: None,
         stages: BTreeMap::new(),
+        loop_closure: None,
     };
     for (key, value) in doc.get_ref() {
         let k = key.get_ref().as_ref();
@@ -258,6 +264,18 @@ fn parse_file(path: &Path, text: &str) -> Result<FileDoc, LocatedError> {
             "extends" => out.extends = Some((string_value("extends")?, src.origin(value.span()))),
             "name" => out.name = Some(string_value("name")?),
             "description" => out.description = Some(string_value("description")?),
+            crate::loop_closure::LOOP_CLOSURE => {
+                let table = parse_table(&src, path, k, key.span(), value)?;
+                if let Some(s) = table.plugin.as_ref().or(table.library.as_ref()) {
+                    return Err(LocatedError {
+                        origin: s.origin.clone(),
+                        message: format!(
+                            "[{k}] has no plugin of its own: its matchers are its steps, one [[{k}.steps]] table each with `plugin = \"…\"`"
+                        ),
+                    });
+                }
+                out.loop_closure = Some(table);
+            }
             _ => {
                 let Some(kind) = StageKind::from_table(k) else {
                     return Err(src.error(
@@ -268,83 +286,108 @@ fn parse_file(path: &Path, text: &str) -> Result<FileDoc, LocatedError> {
                         ),
                     ));
                 };
-                let DeValue::Table(table) = value.get_ref() else {
-                    return Err(src.error(value.span(), format!("`{k}` must be a table ([{k}])")));
-                };
-                let mut stage = StageTable {
-                    origin: src.origin(key.span()),
-                    plugin: None,
-                    library: None,
-                    params: BTreeMap::new(),
-                };
-                for (pk, pv) in table {
-                    let name = pk.get_ref().as_ref();
-                    if let Some(steps) = array_of_tables(pv) {
-                        // `[[scan_matcher.steps]]`: one setting per key of each table, named
-                        // `steps.N.KEY` as `--set` addresses it, at the key's own position.
-                        for (i, step) in steps.iter().enumerate() {
-                            for (sk, sv) in *step {
-                                let key = sk.get_ref().as_ref();
-                                let mut value = to_value(&src, sv)?;
-                                if key == "library"
-                                    && let toml::Value::String(rel) = &value
-                                {
-                                    value = toml::Value::String(relative_to(path, rel));
-                                }
-                                // As in a stage table: a plugin or library at its value, a
-                                // parameter at its key.
-                                let span = match key {
-                                    "plugin" | "library" => sv.span(),
-                                    _ => sk.span(),
-                                };
-                                stage.params.insert(
-                                    format!("{name}.{i}.{key}"),
-                                    Setting {
-                                        value,
-                                        origin: src.origin(span),
-                                    },
-                                );
-                            }
-                        }
-                        continue;
-                    }
-                    let setting = Setting {
-                        value: to_value(&src, pv)?,
-                        origin: src.origin(pv.span()),
-                    };
-                    match name {
-                        "plugin" | "library" => {
-                            if !setting.value.is_str() {
-                                return Err(
-                                    src.error(pv.span(), format!("`{name}` must be a string"))
-                                );
-                            }
-                            if name == "plugin" {
-                                stage.plugin = Some(setting);
-                            } else {
-                                // Library paths are relative to the file that names them.
-                                let rel = setting.value.as_str().unwrap_or_default();
-                                stage.library = Some(Setting {
-                                    value: toml::Value::String(relative_to(path, rel)),
-                                    origin: setting.origin,
-                                });
-                            }
-                        }
-                        _ => {
-                            // Parameter keys keep the position of the key, which is where a typo is.
-                            let setting = Setting {
-                                origin: src.origin(pk.span()),
-                                ..setting
-                            };
-                            stage.params.insert(name.to_owned(), setting);
-                        }
-                    }
-                }
-                out.stages.insert(kind, stage);
+                out.stages
+                    .insert(kind, parse_table(&src, path, k, key.span(), value)?);
             }
         }
     }
     Ok(out)
+}
+
+/// One stage table (or `[loop_closure]`): `plugin`, `library`, parameters at their keys, and
+/// arrays of tables (`[[k.steps]]`) as `steps.N.KEY` settings.
+fn parse_table(
+    src: &Source<'_>,
+    path: &Path,
+    k: &str,
+    key_span: std::ops::Range<usize>,
+    value: &Spanned<DeValue<'_>>,
+) -> Result<StageTable, LocatedError> {
+    let DeValue::Table(table) = value.get_ref() else {
+        return Err(src.error(value.span(), format!("`{k}` must be a table ([{k}])")));
+    };
+    let mut stage = StageTable {
+        origin: src.origin(key_span),
+        plugin: None,
+        library: None,
+        params: BTreeMap::new(),
+    };
+    for (pk, pv) in table {
+        let name = pk.get_ref().as_ref();
+        if let Some(steps) = array_of_tables(pv) {
+            // `[[scan_matcher.steps]]`: one setting per key of each table, named
+            // `steps.N.KEY` as `--set` addresses it, at the key's own position.
+            for (i, step) in steps.iter().enumerate() {
+                for (sk, sv) in *step {
+                    let key = sk.get_ref().as_ref();
+                    let mut value = to_value(src, sv)?;
+                    if key == "library"
+                        && let toml::Value::String(rel) = &value
+                    {
+                        value = toml::Value::String(relative_to(path, rel));
+                    }
+                    // As in a stage table: a plugin or library at its value, a
+                    // parameter at its key.
+                    let span = match key {
+                        "plugin" | "library" => sv.span(),
+                        _ => sk.span(),
+                    };
+                    stage.params.insert(
+                        format!("{name}.{i}.{key}"),
+                        Setting {
+                            value,
+                            origin: src.origin(span),
+                        },
+                    );
+                }
+            }
+            continue;
+        }
+        let setting = Setting {
+            value: to_value(src, pv)?,
+            origin: src.origin(pv.span()),
+        };
+        match name {
+            "plugin" | "library" => {
+                if !setting.value.is_str() {
+                    return Err(src.error(pv.span(), format!("`{name}` must be a string")));
+                }
+                if name == "plugin" {
+                    stage.plugin = Some(setting);
+                } else {
+                    // Library paths are relative to the file that names them.
+                    let rel = setting.value.as_str().unwrap_or_default();
+                    stage.library = Some(Setting {
+                        value: toml::Value::String(relative_to(path, rel)),
+                        origin: setting.origin,
+                    });
+                }
+            }
+            _ => {
+                // Parameter keys keep the position of the key, which is where a typo is.
+                let setting = Setting {
+                    origin: src.origin(pk.span()),
+                    ..setting
+                };
+                stage.params.insert(name.to_owned(), setting);
+            }
+        }
+    }
+    Ok(stage)
+}
+
+/// The `[loop_closure]` table of `text` (read as the file at `path`), for a table built into
+/// the program ([`crate::loop_closure::DEFAULT_LOOP_CLOSURE`]).
+pub(crate) fn parse_loop_closure(path: &Path, text: &str) -> Result<StageTable, LocatedError> {
+    let file = parse_file(path, text)?;
+    file.loop_closure.ok_or_else(|| LocatedError {
+        origin: Origin::File {
+            path: path.to_path_buf(),
+            line: 1,
+            column: 1,
+        },
+        message: "no [loop_closure] table".into(),
+    })
 }
 
 /// Why a pipeline could not be read.
@@ -433,6 +476,7 @@ impl PipelineDoc {
                 name: None,
                 description: None,
                 stages: BTreeMap::new(),
+                loop_closure: None,
                 dropped: Vec::new(),
             },
         };
@@ -444,6 +488,9 @@ impl PipelineDoc {
         }
         for (kind, table) in file.stages {
             doc.merge_stage(kind, table);
+        }
+        if let Some(table) = file.loop_closure {
+            doc.merge_loop_closure(table);
         }
         Ok(doc)
     }
@@ -463,22 +510,7 @@ impl PipelineDoc {
                 self.stages.insert(kind, table);
             }
             Some(existing) => {
-                let mut replaced: Vec<String> = Vec::new();
-                for (key, setting) in &table.params {
-                    let Some((name, index, rest)) = split_step_key(key) else {
-                        continue;
-                    };
-                    if matches!(setting.origin, Origin::File { .. }) {
-                        replaced.push(format!("{name}."));
-                    } else if rest == "plugin"
-                        && existing.params.get(key).map(|s| &s.value) != Some(&setting.value)
-                    {
-                        replaced.push(format!("{name}.{index}."));
-                    }
-                }
-                existing
-                    .params
-                    .retain(|k, _| !replaced.iter().any(|prefix| k.starts_with(prefix)));
+                replace_steps(existing, &table);
                 let switch = match (&existing.plugin, &table.plugin) {
                     (Some(a), Some(b)) if a.value != b.value => Some((a.clone(), b.clone())),
                     _ => None,
@@ -515,6 +547,19 @@ impl PipelineDoc {
         }
     }
 
+    /// `[loop_closure]` as [`PipelineDoc::merge_stage`] merges a stage table: later wins key
+    /// by key, steps written in a file replace the steps of the file it extends.
+    fn merge_loop_closure(&mut self, table: StageTable) {
+        match &mut self.loop_closure {
+            None => self.loop_closure = Some(table),
+            Some(existing) => {
+                replace_steps(existing, &table);
+                existing.origin = table.origin;
+                existing.params.extend(table.params);
+            }
+        }
+    }
+
     /// What the pipeline computes, as text: every stage's plugin, library and parameters after
     /// `extends` and overrides are merged, in a fixed order, without comments, layout or the
     /// places values were written. Two documents that set the same values give the same text,
@@ -533,6 +578,12 @@ impl PipelineDoc {
                 out.push_str(&format!("{key} = {}\n", setting.value));
             }
         }
+        if let Some(table) = &self.loop_closure {
+            out.push_str(&format!("[{}]\n", crate::loop_closure::LOOP_CLOSURE));
+            for (key, setting) in &table.params {
+                out.push_str(&format!("{key} = {}\n", setting.value));
+            }
+        }
         out
     }
 
@@ -545,13 +596,16 @@ impl PipelineDoc {
             .trim()
             .split_once('.')
             .ok_or_else(|| format!("--set {arg}: expected stage.key=value"))?;
-        let kind = StageKind::from_table(stage).ok_or_else(|| {
-            let stages: Vec<&str> = StageKind::ALL.iter().map(|k| k.table()).collect();
-            format!(
+        let loop_closure = stage == crate::loop_closure::LOOP_CLOSURE;
+        let kind = StageKind::from_table(stage);
+        if kind.is_none() && !loop_closure {
+            let mut stages: Vec<&str> = StageKind::ALL.iter().map(|k| k.table()).collect();
+            stages.push(crate::loop_closure::LOOP_CLOSURE);
+            return Err(format!(
                 "--set {arg}: unknown stage `{stage}`; stages: {}",
                 stages.join(", ")
-            )
-        })?;
+            ));
+        }
         let raw = raw.trim();
         if raw.chars().any(char::is_control) {
             // `k=1\n[x]` would otherwise add a table of its own to the pipeline.
@@ -601,16 +655,46 @@ impl PipelineDoc {
             params: BTreeMap::new(),
         };
         let mut table = table;
-        match key.trim() {
-            "plugin" => table.plugin = Some(setting),
-            "library" => table.library = Some(setting),
-            k => {
+        match (key.trim(), kind) {
+            ("plugin" | "library", None) => {
+                return Err(format!(
+                    "--set {arg}: [loop_closure] has no plugin of its own: set a step's (loop_closure.steps.N.plugin=…)"
+                ));
+            }
+            ("plugin", _) => table.plugin = Some(setting),
+            ("library", _) => table.library = Some(setting),
+            (k, _) => {
                 table.params.insert(k.to_owned(), setting);
             }
         }
-        self.merge_stage(kind, table);
+        match kind {
+            Some(kind) => self.merge_stage(kind, table),
+            None => self.merge_loop_closure(table),
+        }
         Ok(())
     }
+}
+
+/// Drops from `existing` the steps that `table` replaces: all of an array that a file writes
+/// (a file's `[[k.steps]]` replace those of the file it extends), or one step whose plugin
+/// `--set` switches (its keys belonged to the old plugin).
+fn replace_steps(existing: &mut StageTable, table: &StageTable) {
+    let mut replaced: Vec<String> = Vec::new();
+    for (key, setting) in &table.params {
+        let Some((name, index, rest)) = split_step_key(key) else {
+            continue;
+        };
+        if matches!(setting.origin, Origin::File { .. }) {
+            replaced.push(format!("{name}."));
+        } else if rest == "plugin"
+            && existing.params.get(key).map(|s| &s.value) != Some(&setting.value)
+        {
+            replaced.push(format!("{name}.{index}."));
+        }
+    }
+    existing
+        .params
+        .retain(|k, _| !replaced.iter().any(|prefix| k.starts_with(prefix)));
 }
 
 /// Whether a `library` value names a file (it has a `/` or an extension: `../lib/x.so`,

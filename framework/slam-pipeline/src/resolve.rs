@@ -92,6 +92,9 @@ pub struct ResolvedPipeline {
     /// One line each: parameters a plugin switch dropped that the new plugin does not take
     /// (they could not apply; `--verbose` shows them).
     pub notes: Vec<String>,
+    /// The map store's loop closure (`[loop_closure]`, or the default of a store that closes
+    /// loops); None for a store that closes none.
+    pub loop_closure: Option<crate::loop_closure::ResolvedLoopClosure>,
 }
 
 impl ResolvedPipeline {
@@ -137,6 +140,12 @@ impl ResolvedPipeline {
                 t.insert(array.to_owned(), toml::Value::Array(steps));
             }
             root.insert(s.kind.table().into(), toml::Value::Table(t));
+        }
+        if let Some(lc) = &self.loop_closure {
+            root.insert(
+                crate::loop_closure::LOOP_CLOSURE.into(),
+                toml::Value::Table(lc.to_toml()),
+            );
         }
         toml::to_string(&root).expect("scalars and tables serialise")
     }
@@ -310,7 +319,8 @@ pub fn resolve(
             }
         }
         if chain {
-            let (specs, steps) = crate::chain::resolve_steps(table, catalog, &mut errors);
+            let (specs, steps) =
+                crate::chain::resolve_steps(table, catalog, &mut errors, crate::chain::CHAIN_STEPS);
             info.params = specs;
             values = steps;
         }
@@ -330,6 +340,15 @@ pub fn resolve(
         return Err(PipelineError(errors));
     }
     stages.sort_by_key(|s| s.kind);
+    let loop_closure = crate::loop_closure::resolve_loop_closure(
+        doc.loop_closure.as_ref(),
+        crate::loop_closure::store_info(&stages),
+        catalog,
+        &mut errors,
+    );
+    if !errors.is_empty() {
+        return Err(PipelineError(errors));
+    }
     let (mut warnings, notes) = dropped_params(doc, &stages);
     let infos: Vec<PluginInfo> = stages
         .iter()
@@ -362,6 +381,7 @@ pub fn resolve(
         stages,
         warnings,
         notes,
+        loop_closure,
     })
 }
 

@@ -34,6 +34,12 @@ impl ScanCloud {
     }
 }
 
+/// The points of a cloud handed to a matcher (`ScanMatcher::match_cloud`), as the
+/// algorithms here take them.
+pub fn cloud_points(cloud: &[slam_core::stages::CloudPoint]) -> Vec<Point> {
+    cloud.iter().map(|p| (p.x, p.y)).collect()
+}
+
 /// Keeps the first point of every `size`-sided voxel, in input order.
 pub fn voxel_filter(points: &[Point], size: f64) -> Vec<Point> {
     if size <= 0.0 {

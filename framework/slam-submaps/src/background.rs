@@ -19,26 +19,26 @@ use std::sync::{Arc, Condvar, Mutex, OnceLock};
 
 use slam_core::Pose2;
 use slam_core::grid::TiledGrid;
-use slam_scanmatch::branch_and_bound::{BnbOptions, PrecomputationStack, search_bnb};
-use slam_scanmatch::filter::Point;
-use slam_scanmatch::solver::{LsOptions, match_least_squares};
+use slam_core::loop_closure::{LoopClosure, PreparedMaps};
+use slam_core::stages::{CloudPoint, MatchContext};
 
 /// One candidate pair, with owned (shared) inputs.
 pub(crate) struct PairTask {
     pub node: usize,
     pub submap: usize,
-    pub stack: Arc<PrecomputationStack>,
-    /// The finished submap's grid, for the least-squares refinement.
+    /// What the loop closure's steps precomputed over the finished submap.
+    pub prepared: Arc<PreparedMaps>,
+    /// The finished submap's grid.
     pub grid: Arc<TiledGrid>,
-    pub points: Arc<Vec<Point>>,
+    pub points: Arc<Vec<CloudPoint>>,
     /// The submap frame in the local frame (the grid's frame).
     pub submap_local: Pose2,
     /// Initial node pose in the grid's frame, from the global poses at sampling time.
     pub initial: Pose2,
 }
 
-/// The outcome of matching a pair: the node pose in the submap frame when a pose passed
-/// `min_score`, and how many branch-and-bound candidates were scored either way.
+/// The outcome of matching a pair: the node pose in the submap frame when the search passed
+/// the loop closure's gate, and how many poses the search scored either way.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct PairMatch {
     pub node: usize,
@@ -47,17 +47,16 @@ pub(crate) struct PairMatch {
     pub evaluations: u64,
 }
 
-/// A match's outcome, or the message of a panic inside it.
+/// A match's outcome, or the message of a panic or error inside it.
 type Outcome = Result<PairMatch, String>;
 
 /// How a pair is matched: [`match_pair`], or a stand-in in tests.
-pub(crate) type MatchFn = fn(&PairTask, &BnbOptions, &LsOptions) -> PairMatch;
+pub(crate) type MatchFn = fn(&PairTask, &LoopClosure) -> Result<PairMatch, String>;
 
 /// The pairs of one step, matched by whichever thread claims them first.
 pub(crate) struct Batch {
     tasks: Vec<PairTask>,
-    bnb: BnbOptions,
-    ls: LsOptions,
+    loop_closure: Arc<LoopClosure>,
     run: MatchFn,
     claimed: Vec<AtomicBool>,
     results: Vec<OnceLock<Outcome>>,
@@ -68,22 +67,20 @@ pub(crate) struct Batch {
 
 impl Batch {
     /// A batch no worker sees until [`release`]d; [`Batch::wait`] matches whatever is left.
-    pub fn new(tasks: Vec<PairTask>, bnb: BnbOptions, ls: LsOptions) -> Arc<Batch> {
-        Self::with_match(tasks, bnb, ls, match_pair)
+    pub fn new(tasks: Vec<PairTask>, loop_closure: Arc<LoopClosure>) -> Arc<Batch> {
+        Self::with_match(tasks, loop_closure, match_pair)
     }
 
     /// [`Batch::new`] with another match function, for tests.
     pub(crate) fn with_match(
         tasks: Vec<PairTask>,
-        bnb: BnbOptions,
-        ls: LsOptions,
+        loop_closure: Arc<LoopClosure>,
         run: MatchFn,
     ) -> Arc<Batch> {
         let n = tasks.len();
         Arc::new(Batch {
             tasks,
-            bnb,
-            ls,
+            loop_closure,
             run,
             claimed: (0..n).map(|_| AtomicBool::new(false)).collect(),
             results: (0..n).map(|_| OnceLock::new()).collect(),
@@ -100,8 +97,10 @@ impl Batch {
         let task = &self.tasks[i];
         // A panic is kept and raised again on the joining thread, where the engine reports it
         // as the plugin's error; a panic on a pool thread would abort the process.
-        let outcome = catch_unwind(AssertUnwindSafe(|| (self.run)(task, &self.bnb, &self.ls)))
-            .map_err(|p| slam_core::error::panic_message(&*p));
+        // An error is raised the same way: the join has no other path to the engine.
+        let outcome = catch_unwind(AssertUnwindSafe(|| (self.run)(task, &self.loop_closure)))
+            .map_err(|p| slam_core::error::panic_message(&*p))
+            .and_then(|r| r);
         if self.results[i].set(outcome).is_err() {
             unreachable!("pair {i} claimed twice");
         }
@@ -190,20 +189,22 @@ impl Queue {
     }
 }
 
-/// Branch and bound, then least squares, as `ConstraintBuilder2D::ComputeConstraint`.
-pub(crate) fn match_pair(t: &PairTask, bnb: &BnbOptions, ls: &LsOptions) -> PairMatch {
-    let (found, evaluations) = search_bnb(&t.stack, &t.points, &t.initial, bnb);
-    let relative = found.map(|m| {
-        let refined =
-            match_least_squares(&t.points, &t.grid.view(), (m.pose.x, m.pose.y), &m.pose, ls);
-        t.submap_local.between(&refined.pose)
-    });
-    PairMatch {
+/// The loop closure's search, gate and refinement (`ConstraintBuilder2D::ComputeConstraint`),
+/// the pair named by its node and submap for matchers that draw.
+pub(crate) fn match_pair(t: &PairTask, lc: &LoopClosure) -> Result<PairMatch, String> {
+    let ctx = MatchContext {
+        step: t.node as u64,
+        hypothesis: t.submap as u32,
+    };
+    let m = lc
+        .match_cloud(&t.points, &t.grid.view(), &t.prepared, &t.initial, &ctx)
+        .map_err(|e| e.0)?;
+    Ok(PairMatch {
         node: t.node,
         submap: t.submap,
-        relative,
-        evaluations,
-    }
+        relative: m.pose.map(|p| t.submap_local.between(&p)),
+        evaluations: m.evaluations,
+    })
 }
 
 /// The pool shared by every submap graph of the process, as many threads as the rayon pool

@@ -17,20 +17,23 @@ The matcher matches against the older active submap (`matching_grid`).
 
 Global SLAM. Every node gets an intra-submap constraint to each submap it was inserted into.
 In `end_step`, a new node is matched against every finished submap, and a newly finished
-submap against every node not in it; each pair within `max_constraint_distance` passes the
-submap's fixed-ratio sampler (`sampling_ratio`), then the fast correlative branch-and-bound
-matcher ([`slam_scanmatch::branch_and_bound`], 7 m / 30°, depth 7, `min_score`) and a least-squares refinement
-(the constraint builder's weights 20 / 10 / 1) give an inter-submap (loop-closure) constraint
-with a Huber loss. The pairs are matched on a background pool while local SLAM goes on
-([`background`]) and joined before the next pose graph is built, their constraints kept in the
-order the pairs were sampled, so the outcome does not depend on threads or timing.
+submap against every node not in it; each pair within the loop closure's
+`max_constraint_distance` passes the submap's fixed-ratio sampler (its `sampling_ratio`), then
+the loop closure the host built from the pipeline's `[loop_closure]`
+([`slam_core::loop_closure`]: Cartographer's branch-and-bound search, its `min_score` gate and
+least-squares refinement in `pipelines/cartographer.toml`) gives an inter-submap (loop-closure)
+constraint with a Huber loss. Its steps prepare each finished submap once (branch and bound's
+precomputation stack) when the submap is first matched. The pairs are matched on a background
+pool while local SLAM goes on ([`background`]) and joined before the next pose graph is built,
+their constraints kept in the order the pairs were sampled, so the outcome does not depend on
+threads or timing. A store given no loop closure searches no pairs.
 Every `optimize_every_n_nodes` nodes, and after `finish`, `pose_graph` hands out the graph:
 submap poses and node poses (the first submap fixed), intra- and inter-submap constraints, and
 between consecutive nodes their local-SLAM relative pose and their odometry.
 
 The node's point cloud for loop closure is read back from a one-scan grid the cell model writes
 alongside the submaps (cells above the layer default, at their centres), because the store
-contract passes no scans; it is then filtered by the loop-closure adaptive voxel filter.
+contract passes no scans; it is then filtered by the loop closure's adaptive voxel filter.
 
 `pose` is the local pose, `map_pose` the global pose through the latest local-to-global
 transform, `trajectory` every processed scan hung from its node at the optimised node pose,
@@ -43,14 +46,13 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 use slam_core::grid::{GridView, TileKey, TiledGrid};
+use slam_core::loop_closure::{LoopClosure, PreparedMaps};
 use slam_core::stages::{
-    CellLayout, GraphEdge, HypothesisUpdate, InsertionTarget, MapStore, OptimizeReport, PoseGraph,
-    RobustKernel, StepInfo, TrajectoryPoint,
+    CellLayout, CloudPoint, GraphEdge, HypothesisUpdate, InsertionTarget, MapStore, OptimizeReport,
+    PoseGraph, RobustKernel, StepInfo, TrajectoryPoint,
 };
 use slam_core::{Pose2, Result, SlamError, normalize_angle};
-use slam_scanmatch::branch_and_bound::{BnbOptions, PrecomputationStack};
-use slam_scanmatch::filter::{AdaptiveVoxel, Point, adaptive_voxel_filter};
-use slam_scanmatch::solver::{LsOptions, LsWeights};
+use slam_scanmatch::filter::{AdaptiveVoxel, adaptive_voxel_filter};
 
 use crate::background::{Batch, PairTask};
 
@@ -71,34 +73,6 @@ slam_core::params! {
         /// Nodes between optimisations; 0 optimises only after `finish`. Default 90:
         /// `pose_graph.optimize_every_n_nodes`.
         optimize_every_n_nodes: u32 = 90, range(0, 1000000);
-        /// Share of candidate pairs per submap that are matched. Default 0.3:
-        /// `constraint_builder.sampling_ratio`.
-        sampling_ratio: f64 = 0.3, range(0.0, 1.0);
-        /// Pairs farther apart are not matched, metres. Default 15: `max_constraint_distance`.
-        max_constraint_distance: f64 = 15.0, range(0.0, 1e6);
-        /// Branch-and-bound score to accept a constraint. Default 0.55: `min_score`.
-        min_score: f64 = 0.55, range(0.1, 0.9);
-        /// Branch-and-bound window, metres. Default 7: `fast_correlative_scan_matcher.linear_search_window`.
-        linear_search_window: f64 = 7.0, range(0.0, 100.0);
-        /// Branch-and-bound window, radians. Default 30° (0.5236): `angular_search_window`.
-        angular_search_window: f64 = std::f64::consts::FRAC_PI_6, range(0.0, 3.15);
-        /// Precomputation levels. Default 7: `branch_and_bound_depth`.
-        branch_and_bound_depth: u32 = 7, range(1, 16);
-        /// Loop-closure adaptive voxel filter: largest edge, metres. Default 0.9:
-        /// `loop_closure_adaptive_voxel_filter.max_length`.
-        loop_closure_max_length: f64 = 0.9, range(0.0, 10.0);
-        /// Loop-closure adaptive voxel filter: points at least. Default 100.
-        loop_closure_min_num_points: u32 = 100, range(1, 100000);
-        /// Loop-closure adaptive voxel filter: range, metres. Default 50.
-        loop_closure_max_range: f64 = 50.0, range(0.1, 1000.0);
-        /// Refinement: occupied-space weight. Default 20: `constraint_builder.ceres_scan_matcher`.
-        constraint_occupied_space_weight: f64 = 20.0, range(0.0, 1e6);
-        /// Refinement: translation weight. Default 10.
-        constraint_translation_weight: f64 = 10.0, range(0.0, 1e6);
-        /// Refinement: rotation weight. Default 1.
-        constraint_rotation_weight: f64 = 1.0, range(0.0, 1e6);
-        /// Refinement: iterations. Default 10.
-        constraint_max_iterations: u32 = 10, range(1, 1000);
         /// Loop-closure constraint translation weight. Default 1.1e4: `loop_closure_translation_weight`.
         loop_closure_translation_weight: f64 = 1.1e4, range(0.0, 1e12);
         /// Loop-closure constraint rotation weight. Default 1e5: `loop_closure_rotation_weight`.
@@ -119,9 +93,6 @@ slam_core::params! {
         odometry_rotation_weight: f64 = 1e5, range(0.0, 1e12);
         /// Huber scale of loop-closure constraints. Default 10: `optimization_problem.huber_scale`.
         huber_scale: f64 = 10.0, range(0.0, 1e12);
-        /// Probability read for unobserved cells by the loop-closure matchers. Default 0.1:
-        /// `kMinProbability`.
-        unknown_probability: f64 = 0.1, range(0.0, 1.0);
         /// A loop-closure constraint counts as a true positive when the optimised poses
         /// violate it by at most this, metres (Hess et al. 2016, Sec. VII: 20 cm).
         precision_translation: f64 = 0.2, range(0.0, 100.0);
@@ -160,9 +131,9 @@ struct Submap {
     num_range_data: u32,
     finished: bool,
     nodes: Vec<usize>,
-    /// Once finished and first matched against: its precomputation stack and its grid, both
-    /// shared with the background matches.
-    search: Option<(Arc<PrecomputationStack>, Arc<TiledGrid>)>,
+    /// Once finished and first matched against: what the loop closure's steps precomputed
+    /// over it and its grid, both shared with the background matches.
+    search: Option<(Arc<PreparedMaps>, Arc<TiledGrid>)>,
     sampler: FixedRatioSampler,
 }
 
@@ -171,7 +142,7 @@ struct Node {
     local: Pose2,
     global: Pose2,
     /// The scan's returns in the node frame, loop-closure filtered.
-    points: Arc<Vec<Point>>,
+    points: Arc<Vec<CloudPoint>>,
     /// Odometry from the previous node to this one.
     odometry: Option<Pose2>,
 }
@@ -207,6 +178,8 @@ struct ScanRecord {
 #[derive(Clone, Debug)]
 pub struct SubmapGraphStore {
     p: SubmapParams,
+    /// The constraint search the host built from `[loop_closure]`; none searches no pairs.
+    loop_closure: Option<Arc<LoopClosure>>,
     layout: Option<CellLayout>,
     submaps: Vec<Submap>,
     /// Active submaps, older first.
@@ -250,6 +223,7 @@ impl SubmapGraphStore {
     pub fn new(p: SubmapParams) -> Self {
         SubmapGraphStore {
             p,
+            loop_closure: None,
             layout: None,
             submaps: Vec::new(),
             active: Vec::new(),
@@ -355,8 +329,9 @@ impl SubmapGraphStore {
         self.new_node = true;
     }
 
-    /// The node's returns, from its one-scan grid: cells above the default, in the node frame.
-    fn node_points(&self, grid: &TiledGrid, local: &Pose2) -> Vec<Point> {
+    /// The node's returns, from its one-scan grid: cells above the default, in the node frame,
+    /// filtered by the loop closure's adaptive voxel filter.
+    fn node_points(&self, lc: &LoopClosure, grid: &TiledGrid, local: &Pose2) -> Vec<CloudPoint> {
         use slam_core::grid::TILE_SIDE;
         let v = grid.view();
         let default = v.defaults()[0];
@@ -374,27 +349,38 @@ impl SubmapGraphStore {
                 }
             }
         }
+        let p = lc.params();
         adaptive_voxel_filter(
             &pts,
             &AdaptiveVoxel {
-                max_length: self.p.loop_closure_max_length,
-                min_num_points: self.p.loop_closure_min_num_points as usize,
-                max_range: self.p.loop_closure_max_range,
+                max_length: p.adaptive_max_length,
+                min_num_points: p.adaptive_min_num_points as usize,
+                max_range: p.adaptive_max_range,
             },
         )
+        .into_iter()
+        .map(|(x, y)| CloudPoint { x, y })
+        .collect()
     }
 
     /// Candidate pairs of this step, in Cartographer's order, after distance and sampler.
     fn sample_pairs(&mut self) -> Vec<(usize, usize)> {
         let mut pairs = Vec::new();
+        let Some(lc) = self.loop_closure.clone() else {
+            return pairs;
+        };
+        let (ratio, distance) = (
+            lc.params().sampling_ratio,
+            lc.params().max_constraint_distance,
+        );
         let mut consider = |store: &mut Self, node: usize, submap: usize| {
             let rel = store.submaps[submap]
                 .global
                 .between(&store.nodes[node].global);
-            if rel.norm() > store.p.max_constraint_distance {
+            if rel.norm() > distance {
                 return;
             }
-            if store.submaps[submap].sampler.pulse(store.p.sampling_ratio) {
+            if store.submaps[submap].sampler.pulse(ratio) {
                 pairs.push((node, submap));
             }
         };
@@ -421,12 +407,13 @@ impl SubmapGraphStore {
 
     /// Starts matching the sampled pairs in the background ([`background`]); `join_constraints`
     /// adds their constraints.
-    fn compute_constraints(&mut self, pairs: &[(usize, usize)]) {
+    fn compute_constraints(&mut self, pairs: &[(usize, usize)]) -> Result<()> {
+        let Some(lc) = self.loop_closure.clone() else {
+            return Ok(());
+        };
         if pairs.is_empty() {
-            return;
+            return Ok(());
         }
-        let unknown = self.p.unknown_probability as f32;
-        let depth = self.p.branch_and_bound_depth;
         let mut need: Vec<usize> = pairs
             .iter()
             .map(|&(_, s)| s)
@@ -434,39 +421,26 @@ impl SubmapGraphStore {
             .collect();
         need.sort_unstable();
         need.dedup();
-        let stacks: Vec<PrecomputationStack> = need
+        // Once per finished submap, in parallel; never per pair.
+        let prepared: Vec<PreparedMaps> = need
             .par_iter()
-            .map(|&s| PrecomputationStack::new(&self.submaps[s].grid.view(), unknown, depth))
-            .collect();
-        for (s, st) in need.into_iter().zip(stacks) {
+            .map(|&s| lc.prepare(&self.submaps[s].grid.view()))
+            .collect::<Result<_>>()?;
+        for (s, pm) in need.into_iter().zip(prepared) {
             let sm = &mut self.submaps[s];
             // Finished: the grid is not written again, so the copy shares every tile.
-            sm.search = Some((Arc::new(st), Arc::new(sm.grid.clone())));
+            sm.search = Some((Arc::new(pm), Arc::new(sm.grid.clone())));
         }
-        let bnb = BnbOptions {
-            linear_search_window: self.p.linear_search_window,
-            angular_search_window: self.p.angular_search_window,
-            min_score: self.p.min_score,
-        };
-        let ls = LsOptions {
-            weights: LsWeights {
-                occupied_space: self.p.constraint_occupied_space_weight,
-                translation: self.p.constraint_translation_weight,
-                rotation: self.p.constraint_rotation_weight,
-            },
-            max_iterations: self.p.constraint_max_iterations,
-            unknown_probability: unknown,
-        };
         let tasks = pairs
             .iter()
             .map(|&(node, s)| {
                 let sm = &self.submaps[s];
                 let nd = &self.nodes[node];
-                let (stack, grid) = sm.search.as_ref().expect("built above");
+                let (prepared, grid) = sm.search.as_ref().expect("built above");
                 PairTask {
                     node,
                     submap: s,
-                    stack: Arc::clone(stack),
+                    prepared: Arc::clone(prepared),
                     grid: Arc::clone(grid),
                     points: Arc::clone(&nd.points),
                     submap_local: sm.local,
@@ -475,13 +449,14 @@ impl SubmapGraphStore {
             })
             .collect();
         self.pairs_matched += pairs.len() as u64;
-        let batch = Batch::new(tasks, bnb, ls);
+        let batch = Batch::new(tasks, lc);
         self.pending
             .push((self.constraints.len(), Arc::clone(&batch)));
         self.unreleased.push(batch);
         if self.unreleased.len() >= RELEASE_EVERY {
             background::release(&std::mem::take(&mut self.unreleased));
         }
+        Ok(())
     }
 
     /// Waits for the background searches and puts their constraints where matching in place
@@ -644,8 +619,8 @@ impl SubmapGraphStore {
                     .filter(|t| !t.is_null())
                     .map(|t| t.as_ptr() as usize),
             );
-            if let Some((stack, _)) = &s.search {
-                stacks.push((Arc::as_ptr(stack) as usize, stack.bytes()));
+            if let Some((prepared, _)) = &s.search {
+                stacks.push((Arc::as_ptr(prepared) as usize, prepared.bytes()));
             }
         }
     }
@@ -826,7 +801,9 @@ impl MapStore for SubmapGraphStore {
             )));
         }
         let p = self.p.clone();
+        let loop_closure = self.loop_closure.take();
         *self = SubmapGraphStore::new(p);
+        self.loop_closure = loop_closure;
         self.layout = Some(layout.clone());
         self.pose = *start;
         Ok(())
@@ -909,7 +886,12 @@ impl MapStore for SubmapGraphStore {
             return Ok(Vec::new());
         }
         let pose = self.pose;
-        self.scratch = Some(TiledGrid::new(self.p.resolution, self.defaults()));
+        // The node's cloud is read back from a one-scan grid; without a loop closure no one
+        // reads it.
+        self.scratch = self
+            .loop_closure
+            .is_some()
+            .then(|| TiledGrid::new(self.p.resolution, self.defaults()));
         let mut targets = Vec::new();
         let active = self.active.clone();
         for (i, s) in self.submaps.iter_mut().enumerate() {
@@ -922,13 +904,14 @@ impl MapStore for SubmapGraphStore {
                 });
             }
         }
-        let scratch = self.scratch.as_mut().expect("just set");
-        targets.push(InsertionTarget {
-            hypothesis: 0,
-            pose,
-            quality: 1.0,
-            grid: scratch.view_mut(fp),
-        });
+        if let Some(scratch) = self.scratch.as_mut() {
+            targets.push(InsertionTarget {
+                hypothesis: 0,
+                pose,
+                quality: 1.0,
+                grid: scratch.view_mut(fp),
+            });
+        }
         Ok(targets)
     }
 
@@ -936,13 +919,13 @@ impl MapStore for SubmapGraphStore {
         if !self.new_node {
             return Ok(());
         }
-        if let Some(g) = self.scratch.take() {
+        if let (Some(g), Some(lc)) = (self.scratch.take(), self.loop_closure.clone()) {
             let id = self.nodes.len() - 1;
-            let pts = self.node_points(&g, &self.nodes[id].local);
+            let pts = self.node_points(&lc, &g, &self.nodes[id].local);
             self.nodes[id].points = Arc::new(pts);
         }
         let pairs = self.sample_pairs();
-        self.compute_constraints(&pairs);
+        self.compute_constraints(&pairs)?;
         self.nodes_since_optimization += 1;
         let every = self.p.optimize_every_n_nodes;
         if every > 0 && self.nodes_since_optimization >= every {
@@ -1018,6 +1001,11 @@ impl MapStore for SubmapGraphStore {
         self.output.insert(g).view()
     }
 
+    fn attach_loop_closure(&mut self, loop_closure: Arc<LoopClosure>) -> Result<()> {
+        self.loop_closure = Some(loop_closure);
+        Ok(())
+    }
+
     fn stats(&self) -> Vec<(String, f64)> {
         let (n, ok) = self.loop_closure_precision();
         let bnb_evaluations = self.bnb_evaluations
@@ -1030,7 +1018,7 @@ impl MapStore for SubmapGraphStore {
         let stack_bytes: usize = self
             .submaps
             .iter()
-            .filter_map(|s| s.search.as_ref().map(|(stack, _)| stack))
+            .filter_map(|s| s.search.as_ref().map(|(prepared, _)| prepared))
             .map(|s| s.bytes())
             .sum();
         let intra = self
@@ -1045,7 +1033,10 @@ impl MapStore for SubmapGraphStore {
             ("loop_closure_constraints".into(), n as f64),
             ("loop_closure_true_positives".into(), ok as f64),
             ("candidate_pairs_matched".into(), self.pairs_matched as f64),
-            ("bnb_candidates_scored".into(), bnb_evaluations as f64),
+            (
+                "loop_closure_search_evaluations".into(),
+                bnb_evaluations as f64,
+            ),
             ("precomputation_bytes".into(), stack_bytes as f64),
             ("optimizations".into(), self.optimizations as f64),
         ];

@@ -1,7 +1,12 @@
 use super::*;
 use crate::background::{Batch, PairMatch, PairTask, match_pair, release};
 use slam_core::grid::TiledGrid;
+use slam_core::loop_closure::LoopClosureParams;
 use slam_core::rng::{stream, uniform01};
+use slam_core::stages::{MatchContext, MatchResult, PreparedMap, ScanMatcher};
+use slam_scanmatch::branch_and_bound::{BnbOptions, PrecomputationStack, search_bnb};
+use slam_scanmatch::filter::cloud_points;
+use slam_scanmatch::solver::{LsOptions, LsWeights, match_least_squares};
 
 /// A grid of 128 × 128 cells around the origin, each set to `value()`, row by row.
 fn grid_of(mut value: impl FnMut() -> f32) -> TiledGrid {
@@ -73,7 +78,9 @@ fn motion_filter_and_active_submaps_follow_cartographer() {
         optimize_every_n_nodes: 4,
         ..Default::default()
     });
+    s.attach_loop_closure(test_loop_closure()).unwrap();
     s.init(&layout(), &Pose2::IDENTITY).unwrap();
+    assert!(s.loop_closure.is_some(), "init keeps the loop closure");
     let fp = vec![vec![TileKey { tx: 0, ty: 0 }]];
     let mut graphs = 0;
     for i in 0..40u64 {
@@ -141,28 +148,138 @@ fn bad_input_is_an_error() {
     assert!(s.apply_optimization(&OptimizeReport::default()).is_err());
 }
 
+/// Branch and bound over a prepared stack (depth 3, 0.3 m / 0.1 rad, bar 0.3), as the
+/// `branch_and_bound` plugin with `score_tolerance = 0`, which this crate may not depend on.
+struct TestSearch;
+
+impl ScanMatcher for TestSearch {
+    fn match_scan(
+        &self,
+        _: &slam_core::ScanView<'_>,
+        _: &GridView<'_>,
+        _: &Pose2,
+        _: &MatchContext,
+    ) -> Result<MatchResult> {
+        Err(SlamError::new("a loop closure matches clouds"))
+    }
+
+    fn prepare(&self, map: &GridView<'_>) -> Result<Option<PreparedMap>> {
+        let stack = PrecomputationStack::new(map, 0.1, 3);
+        let bytes = stack.bytes();
+        Ok(Some(PreparedMap::new(stack, bytes)))
+    }
+
+    fn match_cloud(
+        &self,
+        cloud: &[CloudPoint],
+        _: &GridView<'_>,
+        prepared: Option<&PreparedMap>,
+        guess: &Pose2,
+        _: &MatchContext,
+    ) -> Result<MatchResult> {
+        let stack = prepared
+            .and_then(|p| p.downcast_ref::<PrecomputationStack>())
+            .ok_or_else(|| SlamError::new("not prepared"))?;
+        let o = BnbOptions {
+            linear_search_window: 0.3,
+            angular_search_window: 0.1,
+            min_score: 0.3,
+        };
+        let (found, evaluations) = search_bnb(stack, &cloud_points(cloud), guess, &o);
+        let (pose, score) = found.map_or((*guess, 0.0), |m| (m.pose, m.score));
+        Ok(MatchResult {
+            pose,
+            score,
+            initial_score: 0.0,
+            log_likelihood: 0.0,
+            evaluations: evaluations as u32,
+        })
+    }
+}
+
+/// Least squares anchored at the guess, the constraint builder's weights.
+struct TestRefine;
+
+impl ScanMatcher for TestRefine {
+    fn match_scan(
+        &self,
+        _: &slam_core::ScanView<'_>,
+        _: &GridView<'_>,
+        _: &Pose2,
+        _: &MatchContext,
+    ) -> Result<MatchResult> {
+        Err(SlamError::new("a loop closure matches clouds"))
+    }
+
+    fn match_cloud(
+        &self,
+        cloud: &[CloudPoint],
+        map: &GridView<'_>,
+        _: Option<&PreparedMap>,
+        guess: &Pose2,
+        _: &MatchContext,
+    ) -> Result<MatchResult> {
+        let ls = LsOptions {
+            weights: LsWeights {
+                occupied_space: 20.0,
+                translation: 10.0,
+                rotation: 1.0,
+            },
+            max_iterations: 10,
+            unknown_probability: 0.1,
+        };
+        let r = match_least_squares(&cloud_points(cloud), map, (guess.x, guess.y), guess, &ls);
+        Ok(MatchResult {
+            pose: r.pose,
+            score: 0.0,
+            initial_score: 0.0,
+            log_likelihood: 0.0,
+            evaluations: r.iterations,
+        })
+    }
+}
+
+fn test_loop_closure() -> Arc<LoopClosure> {
+    let params = LoopClosureParams {
+        min_score: 0.3,
+        ..Default::default()
+    };
+    Arc::new(
+        LoopClosure::new(
+            params,
+            vec![
+                (
+                    "search".into(),
+                    Box::new(TestSearch) as Box<dyn ScanMatcher>,
+                ),
+                ("refine".into(), Box::new(TestRefine)),
+            ],
+        )
+        .unwrap(),
+    )
+}
+
 /// Pair tasks on random grids (two submaps, twelve node clouds).
-fn pair_tasks() -> (Vec<PairTask>, BnbOptions, LsOptions) {
+fn pair_tasks() -> (Vec<PairTask>, Arc<LoopClosure>) {
+    let lc = test_loop_closure();
     let grids: Vec<Arc<TiledGrid>> = (0..2).map(|s| Arc::new(random_grid(20 + s))).collect();
-    let stacks: Vec<Arc<PrecomputationStack>> = grids
+    let prepared: Vec<Arc<PreparedMaps>> = grids
         .iter()
-        .map(|g| Arc::new(PrecomputationStack::new(&g.view(), 0.1, 3)))
+        .map(|g| Arc::new(lc.prepare(&g.view()).unwrap()))
         .collect();
     let tasks = (0..12)
         .map(|k| {
             let mut rng = stream(k as u64, &[3]);
-            let points: Vec<Point> = (0..30)
-                .map(|_| {
-                    (
-                        3.0 * uniform01(&mut rng) - 1.5,
-                        3.0 * uniform01(&mut rng) - 1.5,
-                    )
+            let points: Vec<CloudPoint> = (0..30)
+                .map(|_| CloudPoint {
+                    x: 3.0 * uniform01(&mut rng) - 1.5,
+                    y: 3.0 * uniform01(&mut rng) - 1.5,
                 })
                 .collect();
             PairTask {
                 node: k,
                 submap: k % 2,
-                stack: Arc::clone(&stacks[k % 2]),
+                prepared: Arc::clone(&prepared[k % 2]),
                 grid: Arc::clone(&grids[k % 2]),
                 points: Arc::new(points),
                 submap_local: Pose2::new(0.2, -0.1, 0.0),
@@ -170,21 +287,7 @@ fn pair_tasks() -> (Vec<PairTask>, BnbOptions, LsOptions) {
             }
         })
         .collect();
-    let bnb = BnbOptions {
-        linear_search_window: 0.3,
-        angular_search_window: 0.1,
-        min_score: 0.3,
-    };
-    let ls = LsOptions {
-        weights: LsWeights {
-            occupied_space: 20.0,
-            translation: 10.0,
-            rotation: 1.0,
-        },
-        max_iterations: 10,
-        unknown_probability: 0.1,
-    };
-    (tasks, bnb, ls)
+    (tasks, lc)
 }
 
 fn same_matches(a: &[PairMatch], b: &[PairMatch]) -> bool {
@@ -197,8 +300,8 @@ fn same_matches(a: &[PairMatch], b: &[PairMatch]) -> bool {
 
 #[test]
 fn background_matches_equal_matching_in_place_in_pair_order() {
-    let (tasks, bnb, ls) = pair_tasks();
-    let in_place: Vec<PairMatch> = tasks.iter().map(|t| match_pair(t, &bnb, &ls)).collect();
+    let (tasks, lc) = pair_tasks();
+    let in_place: Vec<PairMatch> = tasks.iter().map(|t| match_pair(t, &lc).unwrap()).collect();
     assert!(
         in_place.iter().filter(|m| m.relative.is_some()).count() >= 3,
         "too few matches to compare: {}",
@@ -209,7 +312,7 @@ fn background_matches_equal_matching_in_place_in_pair_order() {
     // Joined at once (the joining thread matches most pairs itself) and after the pool had
     // time to match them all: the same matches in the same order.
     let spawn = |tasks| {
-        let batch = Batch::new(tasks, bnb, ls);
+        let batch = Batch::new(tasks, Arc::clone(&lc));
         release(std::slice::from_ref(&batch));
         batch
     };
@@ -225,7 +328,7 @@ fn background_matches_equal_matching_in_place_in_pair_order() {
     let (tasks_e, ..) = pair_tasks();
     assert!(same_matches(
         &in_place,
-        &Batch::new(tasks_e, bnb, ls).wait()
+        &Batch::new(tasks_e, Arc::clone(&lc)).wait()
     ));
     // Several batches released together, their pairs (alternating between two submaps) taken
     // by submap: each batch still joins in its own pair order, now or after the pool ran.
@@ -234,7 +337,10 @@ fn background_matches_equal_matching_in_place_in_pair_order() {
         let mut batches = Vec::new();
         while !tasks_f.is_empty() {
             let rest = tasks_f.split_off(tasks_f.len().min(5));
-            batches.push(Batch::new(std::mem::replace(&mut tasks_f, rest), bnb, ls));
+            batches.push(Batch::new(
+                std::mem::replace(&mut tasks_f, rest),
+                Arc::clone(&lc),
+            ));
         }
         release(&batches);
         std::thread::sleep(std::time::Duration::from_millis(pause));
@@ -253,16 +359,28 @@ fn background_matches_equal_matching_in_place_in_pair_order() {
 
 #[test]
 fn a_panic_in_a_background_match_is_raised_at_the_join() {
-    fn explode(t: &PairTask, bnb: &BnbOptions, ls: &LsOptions) -> PairMatch {
+    fn explode(t: &PairTask, lc: &LoopClosure) -> std::result::Result<PairMatch, String> {
         if t.node == 7 {
             panic!("pair 7 exploded");
         }
-        match_pair(t, bnb, ls)
+        match_pair(t, lc)
     }
-    let (tasks, bnb, ls) = pair_tasks();
-    let batch = Batch::with_match(tasks, bnb, ls, explode);
+    let (tasks, lc) = pair_tasks();
+    let batch = Batch::with_match(tasks, lc, explode);
     release(std::slice::from_ref(&batch));
     let err = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| batch.wait()))
         .expect_err("the join must fail");
     assert_eq!(slam_core::error::panic_message(&*err), "pair 7 exploded");
+}
+
+#[test]
+fn a_matcher_error_in_a_background_match_is_raised_at_the_join_naming_the_step() {
+    let (mut tasks, lc) = pair_tasks();
+    // A map prepared by no step: the search step refuses it.
+    tasks[3].prepared = Arc::new(PreparedMaps::default());
+    let batch = Batch::new(tasks, lc);
+    let err = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| batch.wait()))
+        .expect_err("the join must fail");
+    let msg = slam_core::error::panic_message(&*err);
+    assert!(msg.contains("prepared for 0 loop-closure steps"), "{msg}");
 }

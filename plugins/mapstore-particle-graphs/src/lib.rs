@@ -5,8 +5,8 @@ optimisations — so that loop-closure hypotheses compete (multi-hypothesis grap
 
 It composes the two stores it is made of rather than re-implementing them:
 - each particle is a [`SubmapGraphStore`] (`slam-submaps`, the `submap_graph` store): local
-  SLAM in the particle's local frame, two active submaps, motion filter, branch-and-bound
-  constraint search, graph;
+  SLAM in the particle's local frame, two active submaps, motion filter, the constraint search
+  of the pipeline's `[loop_closure]` (one role shared by every particle), graph;
 - the set is GMapping's, as in the `particles` store (`slam-particles`): log weights from the
   matcher's likelihood, normalised as GMapping's `normalize` (`exp((l − l_max)/(ogain·N))`),
   selective low-variance resampling when `N_eff < resample_threshold · N`, the best particle by
@@ -128,6 +128,8 @@ pub struct ParticleGraphStore {
     p: ParticleGraphParams,
     seed: u64,
     particles: Vec<Particle>,
+    /// The host's `[loop_closure]`, which every particle's graph searches with.
+    loop_closure: Option<std::sync::Arc<slam_core::loop_closure::LoopClosure>>,
     placeholder: TiledGrid,
     /// Next particle `pose_graph` looks at, and the one whose graph is out.
     cursor: usize,
@@ -155,6 +157,7 @@ impl ParticleGraphStore {
             p,
             seed,
             particles: Vec::new(),
+            loop_closure: None,
             cursor: 0,
             handed_out: None,
             neff: n,
@@ -272,9 +275,14 @@ impl ParticleGraphStore {
 impl MapStore for ParticleGraphStore {
     fn init(&mut self, layout: &CellLayout, start: &Pose2) -> Result<()> {
         let mut graph = SubmapGraphStore::new(self.p.graph.clone());
+        if let Some(lc) = &self.loop_closure {
+            graph.attach_loop_closure(std::sync::Arc::clone(lc))?;
+        }
         graph.init(layout, start)?;
         let n = self.p.set.particles;
+        let loop_closure = self.loop_closure.take();
         *self = ParticleGraphStore::new(self.p.clone(), self.seed);
+        self.loop_closure = loop_closure;
         self.layers = layout.names.len().max(1);
         self.particles = vec![
             Particle {
@@ -466,6 +474,14 @@ impl MapStore for ParticleGraphStore {
         }
     }
 
+    fn attach_loop_closure(
+        &mut self,
+        loop_closure: std::sync::Arc<slam_core::loop_closure::LoopClosure>,
+    ) -> Result<()> {
+        self.loop_closure = Some(loop_closure);
+        Ok(())
+    }
+
     fn stats(&self) -> Vec<(String, f64)> {
         let mean_neff = if self.updates == 0 {
             self.p.set.particles as f64
@@ -514,6 +530,7 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
         (Capability::NeedsStochasticTracker, false),
         (Capability::NeedsLikelihood, false),
         (Capability::SubmitsPoseGraphs, true),
+        (Capability::ClosesLoops, true),
     ])]
 }
 

@@ -464,6 +464,7 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
             (Capability::NeedsStochasticTracker, true),
             (Capability::NeedsLikelihood, true),
             (Capability::SubmitsPoseGraphs, false),
+            (Capability::ClosesLoops, false),
         ]),
     ]
 }

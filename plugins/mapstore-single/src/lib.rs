@@ -209,6 +209,7 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
         (Capability::NeedsStochasticTracker, false),
         (Capability::NeedsLikelihood, false),
         (Capability::SubmitsPoseGraphs, false),
+        (Capability::ClosesLoops, false),
     ])]
 }
 

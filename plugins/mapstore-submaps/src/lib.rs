@@ -1,6 +1,7 @@
 /*!
-Map store `"submap_graph"`: Cartographer 2D's submaps, nodes and pose graph, with
-branch-and-bound loop closure in the background.
+Map store `"submap_graph"`: Cartographer 2D's submaps, nodes and pose graph, with the
+pipeline's loop closure (`[loop_closure]`, in `pipelines/cartographer.toml` branch and bound
+then least squares) searched in the background.
 
 The store is the library `slam-submaps` ([`SubmapGraphStore`], its parameters
 [`SubmapParams`]), which the `particle_submap_graphs` store shares; this crate registers it.
@@ -17,7 +18,7 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
         StageKind::MapStore,
         "submap_graph",
         env!("CARGO_PKG_VERSION"),
-        "Cartographer 2D: two active submaps, motion filter, branch-and-bound loop closure, pose graph",
+        "Cartographer 2D: two active submaps, motion filter, the [loop_closure] constraint search in the background, pose graph",
         |p, _seed| Ok(Stage::MapStore(Box::new(SubmapGraphStore::new(p)))),
     )
     .with_capabilities(&[
@@ -25,6 +26,7 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
         (Capability::NeedsStochasticTracker, false),
         (Capability::NeedsLikelihood, false),
         (Capability::SubmitsPoseGraphs, true),
+        (Capability::ClosesLoops, true),
     ])]
 }
 

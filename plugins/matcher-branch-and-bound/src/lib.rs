@@ -42,13 +42,13 @@ Unobserved cells read as `unknown_probability` (Cartographer's `kMinProbability`
 
 use slam_core::capabilities::Capability;
 use slam_core::grid::GridView;
-use slam_core::stages::{MatchContext, MatchResult, ScanMatcher};
+use slam_core::stages::{CloudPoint, MatchContext, MatchResult, PreparedMap, ScanMatcher};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory};
 
 use slam_scanmatch::branch_and_bound::{
     BnbOptions, PrecomputationStack, search_bnb, search_bnb_nearest,
 };
-use slam_scanmatch::filter::{AdaptiveVoxel, Point, ScanCloud};
+use slam_scanmatch::filter::{AdaptiveVoxel, Point, ScanCloud, cloud_points};
 
 slam_core::params! {
     /// Parameters of the `branch_and_bound` scan matcher: the window and acceptance of
@@ -134,6 +134,62 @@ impl BranchAndBoundMatcher {
     }
 }
 
+impl BranchAndBoundMatcher {
+    /// The stack that covers the whole map, as a loop closure prepares it once per map.
+    fn full_stack(&self, map: &GridView<'_>) -> PrecomputationStack {
+        let p = &self.params;
+        PrecomputationStack::new(map, p.unknown_probability as f32, p.branch_and_bound_depth)
+    }
+
+    /// Matches `points` on `stack`, or on a stack built for this one search.
+    fn match_points(
+        &self,
+        points: &[Point],
+        map: &GridView<'_>,
+        stack: Option<&PrecomputationStack>,
+        guess: &Pose2,
+    ) -> Result<MatchResult> {
+        if !guess.is_finite() {
+            return Err(SlamError::new(format!("guess is not finite: {guess:?}")));
+        }
+        let p = &self.params;
+        let o = self.options();
+        let own;
+        let stack = match stack {
+            Some(s) => s,
+            None => {
+                own = PrecomputationStack::for_search(
+                    map,
+                    p.unknown_probability as f32,
+                    p.branch_and_bound_depth,
+                    points,
+                    guess,
+                    &o,
+                );
+                &own
+            }
+        };
+        let initial_score = stack.score(points, guess);
+        let (found, evaluations) = match p.score_tolerance {
+            0.0 => search_bnb(stack, points, guess, &o),
+            t => search_bnb_nearest(stack, points, guess, &o, t),
+        };
+        // Nothing beat min_score, the guess included: its score is reported no higher than
+        // min_score, so that a gate at min_score (a loop closure's) refuses it whatever the
+        // rounding of the two sums.
+        let (pose, score) = found.map_or((*guess, initial_score.min(p.min_score)), |m| {
+            (m.pose, m.score)
+        });
+        Ok(MatchResult {
+            pose,
+            score,
+            initial_score,
+            log_likelihood: 0.0,
+            evaluations: evaluations.min(u32::MAX as u64) as u32,
+        })
+    }
+}
+
 impl ScanMatcher for BranchAndBoundMatcher {
     fn match_scan(
         &self,
@@ -142,33 +198,34 @@ impl ScanMatcher for BranchAndBoundMatcher {
         guess: &Pose2,
         _ctx: &MatchContext,
     ) -> Result<MatchResult> {
-        if !guess.is_finite() {
-            return Err(SlamError::new(format!("guess is not finite: {guess:?}")));
-        }
-        let p = &self.params;
-        let points = self.points(scan);
-        let o = self.options();
-        let stack = PrecomputationStack::for_search(
-            map,
-            p.unknown_probability as f32,
-            p.branch_and_bound_depth,
-            &points,
-            guess,
-            &o,
-        );
-        let initial_score = stack.score(&points, guess);
-        let (found, evaluations) = match p.score_tolerance {
-            0.0 => search_bnb(&stack, &points, guess, &o),
-            t => search_bnb_nearest(&stack, &points, guess, &o, t),
+        self.match_points(&self.points(scan), map, None, guess)
+    }
+
+    /// The stack of the whole map, `branch_and_bound_depth` levels: what Cartographer builds
+    /// once per finished submap.
+    fn prepare(&self, map: &GridView<'_>) -> Result<Option<PreparedMap>> {
+        let stack = self.full_stack(map);
+        let bytes = stack.bytes();
+        Ok(Some(PreparedMap::new(stack, bytes)))
+    }
+
+    /// The cloud as given (no filter), on the prepared stack or, unprepared, on a stack built
+    /// for this search: the same pose and score either way.
+    fn match_cloud(
+        &self,
+        cloud: &[CloudPoint],
+        map: &GridView<'_>,
+        prepared: Option<&PreparedMap>,
+        guess: &Pose2,
+        _ctx: &MatchContext,
+    ) -> Result<MatchResult> {
+        let stack = match prepared {
+            None => None,
+            Some(p) => Some(p.downcast_ref::<PrecomputationStack>().ok_or_else(|| {
+                SlamError::new("the prepared map is not a branch_and_bound precomputation stack")
+            })?),
         };
-        let (pose, score) = found.map_or((*guess, initial_score), |m| (m.pose, m.score));
-        Ok(MatchResult {
-            pose,
-            score,
-            initial_score,
-            log_likelihood: 0.0,
-            evaluations: evaluations.min(u32::MAX as u64) as u32,
-        })
+        self.match_points(&cloud_points(cloud), map, stack, guess)
     }
 }
 

@@ -28,13 +28,13 @@ Unobserved cells read as `unknown_probability` (Cartographer's `kMinProbability`
 
 use slam_core::capabilities::Capability;
 use slam_core::grid::GridView;
-use slam_core::stages::{MatchContext, MatchResult, ScanMatcher};
+use slam_core::stages::{CloudPoint, MatchContext, MatchResult, PreparedMap, ScanMatcher};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory};
 
 use slam_scanmatch::correlative::{
     CorrelativeOptions, correlative_search, correlative_search_near,
 };
-use slam_scanmatch::filter::{AdaptiveVoxel, Point, ScanCloud};
+use slam_scanmatch::filter::{AdaptiveVoxel, Point, ScanCloud, cloud_points};
 use slam_scanmatch::solver::mean_probability;
 
 slam_core::params! {
@@ -128,12 +128,34 @@ impl ScanMatcher for CorrelativeMatcher {
         guess: &Pose2,
         _ctx: &MatchContext,
     ) -> Result<MatchResult> {
+        self.match_points(&self.points(scan), map, guess)
+    }
+
+    /// The cloud as given (no filter); the search reads the grid (it prepares nothing).
+    fn match_cloud(
+        &self,
+        cloud: &[CloudPoint],
+        map: &GridView<'_>,
+        _prepared: Option<&PreparedMap>,
+        guess: &Pose2,
+        _ctx: &MatchContext,
+    ) -> Result<MatchResult> {
+        self.match_points(&cloud_points(cloud), map, guess)
+    }
+}
+
+impl CorrelativeMatcher {
+    fn match_points(
+        &self,
+        points: &[Point],
+        map: &GridView<'_>,
+        guess: &Pose2,
+    ) -> Result<MatchResult> {
         if !guess.is_finite() {
             return Err(SlamError::new(format!("guess is not finite: {guess:?}")));
         }
         let unknown = self.params.unknown_probability as f32;
-        let points = self.points(scan);
-        let initial_score = mean_probability(&points, map, unknown, guess);
+        let initial_score = mean_probability(points, map, unknown, guess);
         if points.is_empty() {
             return Ok(MatchResult {
                 pose: *guess,
@@ -145,8 +167,8 @@ impl ScanMatcher for CorrelativeMatcher {
         }
         let o = self.options();
         let (pose, score, evaluations) = match self.params.score_tolerance {
-            0.0 => correlative_search(&points, map, guess, &o),
-            t => correlative_search_near(&points, map, guess, &o, t),
+            0.0 => correlative_search(points, map, guess, &o),
+            t => correlative_search_near(points, map, guess, &o, t),
         };
         Ok(MatchResult {
             pose,

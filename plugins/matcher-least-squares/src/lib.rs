@@ -23,11 +23,11 @@ this crate is the plugin: its parameters, the filtered cloud and the order of th
 
 use slam_core::capabilities::Capability;
 use slam_core::grid::GridView;
-use slam_core::stages::{MatchContext, MatchResult, ScanMatcher};
+use slam_core::stages::{CloudPoint, MatchContext, MatchResult, PreparedMap, ScanMatcher};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory};
 
 use slam_scanmatch::correlative::{CorrelativeOptions, correlative_search};
-use slam_scanmatch::filter::{AdaptiveVoxel, Point, ScanCloud};
+use slam_scanmatch::filter::{AdaptiveVoxel, Point, ScanCloud, cloud_points};
 use slam_scanmatch::solver::{LsOptions, LsWeights, match_least_squares, mean_probability};
 
 slam_core::params! {
@@ -127,7 +127,7 @@ impl LeastSquaresMatcher {
     /// matcher runs alone.
     fn solve(
         &self,
-        scan: &ScanView<'_>,
+        points: &[Point],
         map: &GridView<'_>,
         prediction: &Pose2,
         guess: &Pose2,
@@ -139,8 +139,7 @@ impl LeastSquaresMatcher {
         }
         let p = &self.params;
         let unknown = p.unknown_probability as f32;
-        let points = self.points(scan);
-        let initial_score = mean_probability(&points, map, unknown, guess);
+        let initial_score = mean_probability(points, map, unknown, guess);
         if points.is_empty() {
             return Ok(MatchResult {
                 pose: *guess,
@@ -154,7 +153,7 @@ impl LeastSquaresMatcher {
         let mut evaluations = 0;
         if p.use_online_correlative_scan_matching {
             let (pose, _, n) = correlative_search(
-                &points,
+                points,
                 map,
                 guess,
                 &CorrelativeOptions {
@@ -169,10 +168,10 @@ impl LeastSquaresMatcher {
             evaluations += n;
         }
         let target = (prediction.x, prediction.y);
-        let r = match_least_squares(&points, map, target, &start, &self.ls_options());
+        let r = match_least_squares(points, map, target, &start, &self.ls_options());
         Ok(MatchResult {
             pose: r.pose,
-            score: mean_probability(&points, map, unknown, &r.pose),
+            score: mean_probability(points, map, unknown, &r.pose),
             initial_score,
             log_likelihood: 0.0,
             evaluations: evaluations + r.iterations,
@@ -188,7 +187,20 @@ impl ScanMatcher for LeastSquaresMatcher {
         guess: &Pose2,
         _ctx: &MatchContext,
     ) -> Result<MatchResult> {
-        self.solve(scan, map, guess, guess)
+        self.solve(&self.points(scan), map, guess, guess)
+    }
+
+    /// The cloud as given (no filter), anchored at `guess`: a loop closure's refinement, held
+    /// towards the search's pose as Cartographer's constraint builder holds it.
+    fn match_cloud(
+        &self,
+        cloud: &[CloudPoint],
+        map: &GridView<'_>,
+        _prepared: Option<&PreparedMap>,
+        guess: &Pose2,
+        _ctx: &MatchContext,
+    ) -> Result<MatchResult> {
+        self.solve(&cloud_points(cloud), map, guess, guess)
     }
 
     /// In a chain: the search starts where the step before ended, the translation residual
@@ -202,7 +214,7 @@ impl ScanMatcher for LeastSquaresMatcher {
         start: &Pose2,
         _ctx: &MatchContext,
     ) -> Result<MatchResult> {
-        self.solve(scan, map, prediction, start)
+        self.solve(&self.points(scan), map, prediction, start)
     }
 }
 
