@@ -16,8 +16,8 @@ use slam_core::grid::{GridView, GridViewMut, TileKey};
 use slam_core::params::ParamValues;
 use slam_core::stages::{
     CellModel, CloudPoint, Fused, Fusion, HypothesisUpdate, MapStore, MatchContext, MatchResult,
-    MotionInput, Optimizer, PoseGraphView, PreparedMap, ScanMatcher, StepInfo, Tracker,
-    TrajectoryPoint,
+    MotionInput, Observation, Optimizer, PoseGraphView, PreparedMap, ScanMatcher, StepInfo,
+    Tracker, TrajectoryPoint,
 };
 use slam_core::{PluginFactory, Pose2, ScanView, Stage, StageKind};
 
@@ -187,6 +187,9 @@ impl MapStoreAbi for FfiMapStore {
     }
     fn matching_grid(&self, hypothesis: usize) -> AbiResult<ROption<GridView<'_>>> {
         guard(|| ok(self.0.matching_grid(hypothesis).into()))
+    }
+    fn observe(&mut self, step: &StepInfo, observation: &Observation<'_>) -> AbiResult<()> {
+        guard(|| self.0.observe(step, observation).map_err(|e| e.0))
     }
     fn update(&mut self, step: &StepInfo, updates: RSlice<'_, HypothesisUpdate>) -> AbiResult<()> {
         guard(|| self.0.update(step, updates.as_slice()).map_err(|e| e.0))

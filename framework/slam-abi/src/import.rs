@@ -8,8 +8,8 @@ use abi_stable::std_types::{ROption, RResult, RSlice, RSliceMut, RString, RVec};
 use slam_core::grid::{GridView, GridViewMut, TileKey};
 use slam_core::stages::{
     CellLayout, CellModel, CloudPoint, Fused, Fusion, HypothesisUpdate, InsertionTarget, MapStore,
-    MatchContext, MatchResult, MotionInput, OptimizeReport, Optimizer, PoseGraph, PoseGraphView,
-    PreparedMap, ScanMatcher, StepInfo, Tracker, TrajectoryPoint,
+    MatchContext, MatchResult, MotionInput, Observation, OptimizeReport, Optimizer, PoseGraph,
+    PoseGraphView, PreparedMap, ScanMatcher, StepInfo, Tracker, TrajectoryPoint,
 };
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage};
 
@@ -142,6 +142,9 @@ impl MapStore for DynMapStore {
     }
     fn matching_grid(&self, hypothesis: usize) -> Option<GridView<'_>> {
         val(self.0.matching_grid(hypothesis)).into_option()
+    }
+    fn observe(&mut self, step: &StepInfo, observation: &Observation<'_>) -> Result<()> {
+        res(self.0.observe(step, observation))
     }
     fn update(&mut self, step: &StepInfo, updates: &[HypothesisUpdate]) -> Result<()> {
         res(self.0.update(step, RSlice::from_slice(updates)))

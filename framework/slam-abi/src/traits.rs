@@ -8,8 +8,8 @@ use abi_stable::{
 };
 use slam_core::grid::{GridView, GridViewMut, TileKey};
 use slam_core::stages::{
-    CloudPoint, Fused, HypothesisUpdate, MatchContext, MatchResult, MotionInput, StepInfo,
-    TrajectoryPoint,
+    CloudPoint, Fused, HypothesisUpdate, MatchContext, MatchResult, MotionInput, Observation,
+    StepInfo, TrajectoryPoint,
 };
 use slam_core::{Pose2, ScanView};
 
@@ -112,6 +112,8 @@ pub trait MapStoreAbi: Send + Sync {
     fn output_grid(&mut self, hypothesis: usize) -> AbiResult<GridView<'_>>;
     #[sabi(last_prefix_field)]
     fn stats(&self) -> AbiResult<StatsAbi>;
+    /// `MapStore::observe`.
+    fn observe(&mut self, step: &StepInfo, observation: &Observation<'_>) -> AbiResult<()>;
 }
 pub type MapStoreBox = MapStoreAbi_TO<'static, RBox<()>>;
 

@@ -7,7 +7,8 @@
 
 use slam_core::grid::{GridView, rasterize};
 use slam_core::stages::{
-    CellLayout, CellModel, HypothesisUpdate, MapStore, OptimizeReport, StepInfo, TrajectoryPoint,
+    CellLayout, CellModel, HypothesisUpdate, MapStore, MotionInput, Observation, OptimizeReport,
+    StepInfo, TrajectoryPoint,
 };
 use slam_core::{Pose2, Stage, StageKind};
 
@@ -149,6 +150,22 @@ fn run(
             scan_index: k as u64,
             stamp: drive.truth[k].stamp,
         };
+        let observation = Observation {
+            scan,
+            motion: MotionInput {
+                step: step as u64,
+                stamp: drive.truth[k].stamp,
+                dt: drive.truth[k].stamp - drive.truth[last_k].stamp,
+                odometry: increment,
+                has_odometry: true,
+                previous_motion: Pose2::IDENTITY,
+                previous_dt: 0.0,
+            },
+        };
+        ok(
+            &format!("observe (step {step})"),
+            no_panic(|| store.observe(&info, &observation)),
+        )?;
         ok(
             &format!("update (step {step})"),
             no_panic(|| store.update(&info, &updates)),

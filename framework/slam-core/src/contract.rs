@@ -31,7 +31,8 @@ use crate::grid::{MAX_TILE_COORD, TILE_SHIFT};
 /// before the change are then refused at load time instead of misreading the new meaning.
 ///
 /// Version 2: scan matchers may prepare a map and match clouds against it
-/// (`ScanMatcher::prepare`, `match_cloud`), and map stores take the loop-closure role.
+/// (`ScanMatcher::prepare`, `match_cloud`), map stores take the loop-closure role and are
+/// told each step's scan and motion (`MapStore::observe`) before its update.
 pub const CONTRACT_VERSION: u32 = 2;
 
 /// How cells lay out their layers: [`CELL_MAJOR_OCCUPANCY_FIRST`] is the only encoding so far.

@@ -40,6 +40,15 @@ crate::params! {
         /// A pair becomes a constraint only if the search (step 0) scores above this, on the
         /// search's own scale. Default 0.55: `constraint_builder.min_score`.
         min_score: f64 = 0.55, range(0.0, 1e6);
+        /// Node cloud: returns closer than this are dropped, metres. Default 0:
+        /// `trajectory_builder_2d.min_range`.
+        min_range: f64 = 0.0, range(0.0, 100.0);
+        /// Node cloud: returns farther than this are dropped, metres. Default 30:
+        /// `trajectory_builder_2d.max_range` (beyond it Cartographer inserts misses, not hits).
+        max_range: f64 = 30.0, range(0.1, 1000.0);
+        /// Node cloud: voxel edge of the first filter, metres. Default 0.025:
+        /// `trajectory_builder_2d.voxel_filter_size`.
+        voxel_filter_size: f64 = 0.025, range(0.0, 1.0);
         /// Node cloud, adaptive voxel filter: largest edge, metres. Default 0.9:
         /// `loop_closure_adaptive_voxel_filter.max_length`.
         adaptive_max_length: f64 = 0.9, range(0.0, 10.0);

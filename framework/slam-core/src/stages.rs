@@ -311,6 +311,18 @@ pub struct HypothesisUpdate {
     pub log_likelihood: f64,
 }
 
+/// What the engine observed at a processed scan: the scan as every stage sees it (beams in
+/// the base frame, after the run's range cap) and the motion input the tracker was given.
+/// Stores that need the scan itself (node clouds) or the odometry (odometry edges) read them
+/// here rather than rebuilding them from a grid or from predicted − previous pose, which
+/// holds only for a tracker that adds the raw odometry.
+#[repr(C)]
+#[derive(StableAbi, Clone, Copy, Debug)]
+pub struct Observation<'a> {
+    pub scan: ScanView<'a>,
+    pub motion: MotionInput,
+}
+
 /// A grid the store wants this scan added to, with the pose to add it at.
 #[derive(Debug)]
 pub struct InsertionTarget<'a> {
@@ -349,6 +361,14 @@ pub trait MapStore: Send + Sync {
 
     /// The grid hypothesis `h` matches against, None while it is empty.
     fn matching_grid(&self, hypothesis: usize) -> Option<GridView<'_>>;
+
+    /// Told what the step observed (the scan and the tracker's motion input), right before
+    /// [`MapStore::update`] with the same `step`. Default: ignored, for stores that need
+    /// only the hypotheses' outcomes.
+    fn observe(&mut self, step: &StepInfo, observation: &Observation<'_>) -> Result<()> {
+        let _ = (step, observation);
+        Ok(())
+    }
 
     /// Takes the step's outcomes (one per hypothesis, in order). May reweight and resample:
     /// afterwards `hypotheses()` and `pose()` describe the set that receives the scan.

@@ -7,7 +7,7 @@ use slam_core::grid::{Raster, TileKey, rasterize};
 use slam_core::params::ParamValues;
 use slam_core::stages::{
     CellLayout, CellModel, Fusion, HypothesisUpdate, MapStore, MatchContext, MatchResult,
-    MotionInput, OptimizeReport, Optimizer, ScanMatcher, StepInfo, Tracker,
+    MotionInput, Observation, OptimizeReport, Optimizer, ScanMatcher, StepInfo, Tracker,
 };
 use slam_core::{Pose2, SlamError, Stage, StageKind, StampedPose};
 use slam_io::Log;
@@ -554,8 +554,10 @@ pub fn run(
             stamp: raw.acquired,
         };
         let store = &mut stages.map_store;
+        let observed = Observation { scan: view, motion };
         timed(&mut out.timings.map_store, || {
             guarded_on(&at, label(StageKind::MapStore), || {
+                store.observe(&info, &observed)?;
                 store.update(&info, &updates)
             })
         })?;

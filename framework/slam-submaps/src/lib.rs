@@ -31,9 +31,12 @@ Every `optimize_every_n_nodes` nodes, and after `finish`, `pose_graph` hands out
 submap poses and node poses (the first submap fixed), intra- and inter-submap constraints, and
 between consecutive nodes their local-SLAM relative pose and their odometry.
 
-The node's point cloud for loop closure is read back from a one-scan grid the cell model writes
-alongside the submaps (cells above the layer default, at their centres), because the store
-contract passes no scans; it is then filtered by the loop closure's adaptive voxel filter.
+The store is told each step's scan and motion input (`observe`, before `update`): a node's
+cloud for loop closure is the scan's returns within the loop closure's range bounds,
+voxel-filtered and adaptively voxel-filtered by its keys (Cartographer's node cloud), and the
+odometry between nodes is the composition of the motion inputs' odometry increments (none
+once an interval has none). A step updated unobserved makes a node without a cloud or
+odometry.
 
 `pose` is the local pose, `map_pose` the global pose through the latest local-to-global
 transform, `trajectory` every processed scan hung from its node at the optimised node pose,
@@ -48,11 +51,11 @@ use rayon::prelude::*;
 use slam_core::grid::{GridView, TileKey, TiledGrid};
 use slam_core::loop_closure::{LoopClosure, PreparedMaps};
 use slam_core::stages::{
-    CellLayout, CloudPoint, GraphEdge, HypothesisUpdate, InsertionTarget, MapStore, OptimizeReport,
-    PoseGraph, RobustKernel, StepInfo, TrajectoryPoint,
+    CellLayout, CloudPoint, GraphEdge, HypothesisUpdate, InsertionTarget, MapStore, Observation,
+    OptimizeReport, PoseGraph, RobustKernel, StepInfo, TrajectoryPoint,
 };
 use slam_core::{Pose2, Result, SlamError, normalize_angle};
-use slam_scanmatch::filter::{AdaptiveVoxel, adaptive_voxel_filter};
+use slam_scanmatch::filter::{AdaptiveVoxel, Point, adaptive_voxel_filter, voxel_filter};
 
 use crate::background::{Batch, PairTask};
 
@@ -190,15 +193,16 @@ pub struct SubmapGraphStore {
     /// How many of `constraints` are loop closures (`Kind::Inter`).
     loop_closures: usize,
     pose: Pose2,
-    /// Odometry accumulated since the last node.
-    odometry_since_node: Pose2,
+    /// Odometry accumulated since the last node, None once an interval had none.
+    odometry_since_node: Option<Pose2>,
+    /// What `observe` was told of the step being updated: its step number, the scan's returns
+    /// within the loop closure's range bounds (base frame) and the motion input.
+    observed: Option<(u64, Vec<Point>, slam_core::stages::MotionInput)>,
     /// Motion filter: the last node's local pose and stamp.
     last_node: Option<(Pose2, f64)>,
     /// Set by `update` when the scan becomes a node; consumed by `end_step`.
     new_node: bool,
     newly_finished: Option<usize>,
-    /// The node's one-scan grid.
-    scratch: Option<TiledGrid>,
     nodes_since_optimization: u32,
     want_graph: bool,
     /// Graph index → (is submap, index), for `apply_optimization`.
@@ -232,11 +236,11 @@ impl SubmapGraphStore {
             constraints: Vec::new(),
             loop_closures: 0,
             pose: Pose2::IDENTITY,
-            odometry_since_node: Pose2::IDENTITY,
+            odometry_since_node: Some(Pose2::IDENTITY),
+            observed: None,
             last_node: None,
             new_node: false,
             newly_finished: None,
-            scratch: None,
             nodes_since_optimization: 0,
             want_graph: false,
             graph_nodes: None,
@@ -276,7 +280,7 @@ impl SubmapGraphStore {
     }
 
     /// Adds a node at the current pose: submap bookkeeping and intra-submap constraints.
-    fn add_node(&mut self, stamp: f64) {
+    fn add_node(&mut self, stamp: f64, returns: Option<&[Point]>) {
         let local = self.pose;
         let n = self.p.num_range_data;
         if self.active.is_empty()
@@ -300,11 +304,15 @@ impl SubmapGraphStore {
             self.active.push(self.submaps.len() - 1);
         }
         let id = self.nodes.len();
-        let odometry = (id > 0).then_some(self.odometry_since_node);
+        let odometry = self.odometry_since_node.filter(|_| id > 0);
+        let points = match (&self.loop_closure, returns) {
+            (Some(lc), Some(r)) => Arc::new(Self::node_cloud(lc, r)),
+            _ => Arc::default(),
+        };
         self.nodes.push(Node {
             local,
             global: self.local_to_global().compose(&local),
-            points: Arc::default(),
+            points,
             odometry,
         });
         for &s in &self.active {
@@ -325,33 +333,17 @@ impl SubmapGraphStore {
             self.newly_finished = Some(front);
         }
         self.last_node = Some((local, stamp));
-        self.odometry_since_node = Pose2::IDENTITY;
+        self.odometry_since_node = Some(Pose2::IDENTITY);
         self.new_node = true;
     }
 
-    /// The node's returns, from its one-scan grid: cells above the default, in the node frame,
-    /// filtered by the loop closure's adaptive voxel filter.
-    fn node_points(&self, lc: &LoopClosure, grid: &TiledGrid, local: &Pose2) -> Vec<CloudPoint> {
-        use slam_core::grid::TILE_SIDE;
-        let v = grid.view();
-        let default = v.defaults()[0];
-        let g = v.geometry();
-        let inv = local.inverse();
-        let mut pts = Vec::new();
-        // Only the written tiles: the footprint is far larger than the hits.
-        for (TileKey { tx, ty }, _) in v.written_tiles() {
-            for iy in ty * TILE_SIDE..(ty + 1) * TILE_SIDE {
-                for ix in tx * TILE_SIDE..(tx + 1) * TILE_SIDE {
-                    if v.occupancy(ix, iy) > default {
-                        let (cx, cy) = g.cell_center(ix, iy);
-                        pts.push(inv.transform_point(cx, cy));
-                    }
-                }
-            }
-        }
+    /// The node's cloud for loop closure: the scan's returns (already within the loop
+    /// closure's range bounds), voxel-filtered, then adaptively voxel-filtered, as
+    /// Cartographer's trajectory builder makes a node's `filtered_gravity_aligned_point_cloud`.
+    fn node_cloud(lc: &LoopClosure, returns: &[Point]) -> Vec<CloudPoint> {
         let p = lc.params();
         adaptive_voxel_filter(
-            &pts,
+            &voxel_filter(returns, p.voxel_filter_size),
             &AdaptiveVoxel {
                 max_length: p.adaptive_max_length,
                 min_num_points: p.adaptive_min_num_points as usize,
@@ -834,6 +826,24 @@ impl MapStore for SubmapGraphStore {
         (s.num_range_data > 0).then(|| s.grid.view())
     }
 
+    fn observe(&mut self, step: &StepInfo, observation: &Observation<'_>) -> Result<()> {
+        // Only the returns a node cloud can use, copied: the scan is not kept past the call.
+        let (lo, hi) = self.loop_closure.as_ref().map_or((0.0, -1.0), |lc| {
+            (lc.params().min_range, lc.params().max_range)
+        });
+        let scan = &observation.scan;
+        let returns: Vec<Point> = scan
+            .hits()
+            .filter(|b| (b.range as f64) >= lo && (b.range as f64) <= hi)
+            .map(|b| {
+                let (x, y) = scan.end_point(b);
+                (x as f64, y as f64)
+            })
+            .collect();
+        self.observed = Some((step.step, returns, observation.motion));
+        Ok(())
+    }
+
     fn update(&mut self, step: &StepInfo, updates: &[HypothesisUpdate]) -> Result<()> {
         if self.layout.is_none() {
             return Err(SlamError::new(
@@ -852,16 +862,22 @@ impl MapStore for SubmapGraphStore {
                 step.step, u.pose
             )));
         }
-        // The tracker predicted from the last pose: the increment is the odometry.
+        // What observe was told of this step: the odometry since the last processed scan and
+        // the scan's returns. A step updated unobserved has neither.
+        let observed = self.observed.take().filter(|(s, ..)| *s == step.step);
         if !self.scans.is_empty() {
-            let inc = self.pose.between(&u.predicted);
-            self.odometry_since_node = self.odometry_since_node.compose(&inc);
+            self.odometry_since_node = match &observed {
+                Some((_, _, m)) if m.has_odometry => {
+                    self.odometry_since_node.map(|o| o.compose(&m.odometry))
+                }
+                _ => None,
+            };
         }
         self.pose = u.pose;
         self.new_node = false;
         self.newly_finished = None;
         if !self.is_similar(step.stamp, &u.pose) {
-            self.add_node(step.stamp);
+            self.add_node(step.stamp, observed.as_ref().map(|(_, r, _)| r.as_slice()));
         }
         self.scans.push(ScanRecord {
             scan_index: step.scan_index,
@@ -886,12 +902,6 @@ impl MapStore for SubmapGraphStore {
             return Ok(Vec::new());
         }
         let pose = self.pose;
-        // The node's cloud is read back from a one-scan grid; without a loop closure no one
-        // reads it.
-        self.scratch = self
-            .loop_closure
-            .is_some()
-            .then(|| TiledGrid::new(self.p.resolution, self.defaults()));
         let mut targets = Vec::new();
         let active = self.active.clone();
         for (i, s) in self.submaps.iter_mut().enumerate() {
@@ -904,25 +914,12 @@ impl MapStore for SubmapGraphStore {
                 });
             }
         }
-        if let Some(scratch) = self.scratch.as_mut() {
-            targets.push(InsertionTarget {
-                hypothesis: 0,
-                pose,
-                quality: 1.0,
-                grid: scratch.view_mut(fp),
-            });
-        }
         Ok(targets)
     }
 
     fn end_step(&mut self, _step: &StepInfo) -> Result<()> {
         if !self.new_node {
             return Ok(());
-        }
-        if let (Some(g), Some(lc)) = (self.scratch.take(), self.loop_closure.clone()) {
-            let id = self.nodes.len() - 1;
-            let pts = self.node_points(&lc, &g, &self.nodes[id].local);
-            self.nodes[id].points = Arc::new(pts);
         }
         let pairs = self.sample_pairs();
         self.compute_constraints(&pairs)?;

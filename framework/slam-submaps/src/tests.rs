@@ -91,7 +91,8 @@ fn motion_filter_and_active_submaps_follow_cartographer() {
         let n_targets = s.insertion_targets(&fp).unwrap().len();
         s.end_step(&step(i, 0.1 * i as f64)).unwrap();
         if s.new_node {
-            assert!(n_targets == 2 || n_targets == 3, "{n_targets}");
+            // One or both active submaps: no scratch grid since the store is told the scan.
+            assert!(n_targets == 1 || n_targets == 2, "{n_targets}");
         } else {
             assert_eq!(n_targets, 0);
         }
@@ -119,6 +120,77 @@ fn motion_filter_and_active_submaps_follow_cartographer() {
     assert!((tr[39].pose.x - 0.07 * 39.0).abs() < 1e-12);
     s.finish().unwrap();
     assert!(s.pose_graph().is_some(), "final graph after finish");
+}
+
+fn observation(scan: &slam_core::Scan, step: u64, odometry: Pose2) -> (StepInfo, Observation<'_>) {
+    let info = StepInfo {
+        step,
+        scan_index: step,
+        stamp: step as f64,
+    };
+    let motion = slam_core::stages::MotionInput {
+        step,
+        stamp: step as f64,
+        dt: 1.0,
+        odometry,
+        has_odometry: true,
+        previous_motion: Pose2::IDENTITY,
+        previous_dt: 1.0,
+    };
+    (
+        info,
+        Observation {
+            scan: scan.view(),
+            motion,
+        },
+    )
+}
+
+#[test]
+fn nodes_take_their_cloud_and_odometry_from_what_the_store_is_told() {
+    let mut s = SubmapGraphStore::new(SubmapParams::default());
+    s.attach_loop_closure(test_loop_closure()).unwrap();
+    s.init(&layout(), &Pose2::IDENTITY).unwrap();
+    // Hits at 1, 2 and 3 m, one at 40 m (beyond the loop closure's max_range 30 m), a
+    // no-return at 60 m.
+    let (scan, _) = slam_core::Scan::from_readings(
+        0.0,
+        0,
+        &Pose2::IDENTITY,
+        0.0,
+        0.5,
+        0.0,
+        50.0,
+        &[1.0, 2.0, 3.0, 40.0, 60.0],
+    );
+    let (info, obs) = observation(&scan, 0, Pose2::IDENTITY);
+    s.observe(&info, &obs).unwrap();
+    s.update(&info, &[upd(Pose2::IDENTITY)]).unwrap();
+    let cloud: Vec<(f64, f64)> = s.nodes[0].points.iter().map(|p| (p.x, p.y)).collect();
+    assert_eq!(cloud.len(), 3, "{cloud:?}");
+    assert!((cloud[0].0 - 1.0).abs() < 1e-6 && cloud[0].1.abs() < 1e-6);
+    assert!((cloud[2].0 - 3.0 * 1.0f64.cos()).abs() < 1e-5, "{cloud:?}");
+    // The tracker placed the robot 0.3 m on while the odometry says 0.5 m: the node's odometry
+    // is the odometry, not predicted − pose.
+    let (info, obs) = observation(&scan, 1, Pose2::new(0.5, 0.0, 0.0));
+    s.observe(&info, &obs).unwrap();
+    let moved = HypothesisUpdate {
+        predicted: Pose2::new(0.3, 0.0, 0.0),
+        ..upd(Pose2::new(0.3, 0.0, 0.0))
+    };
+    s.update(&info, &[moved]).unwrap();
+    assert_eq!(s.nodes.len(), 2);
+    assert_eq!(s.nodes[1].odometry, Some(Pose2::new(0.5, 0.0, 0.0)));
+    // A step updated without being observed: a node without a cloud, and no odometry.
+    let info = StepInfo {
+        step: 2,
+        scan_index: 2,
+        stamp: 2.0,
+    };
+    s.update(&info, &[upd(Pose2::new(0.6, 0.0, 0.0))]).unwrap();
+    assert_eq!(s.nodes.len(), 3);
+    assert!(s.nodes[2].points.is_empty());
+    assert_eq!(s.nodes[2].odometry, None);
 }
 
 #[test]

@@ -321,6 +321,18 @@ impl MapStore for ParticleGraphStore {
         self.particles.get(h)?.graph.matching_grid(0)
     }
 
+    /// Every particle's graph is told: each makes its own nodes of the scan.
+    fn observe(
+        &mut self,
+        step: &StepInfo,
+        observation: &slam_core::stages::Observation<'_>,
+    ) -> Result<()> {
+        for q in &mut self.particles {
+            q.graph.observe(step, observation)?;
+        }
+        Ok(())
+    }
+
     fn update(&mut self, step: &StepInfo, updates: &[HypothesisUpdate]) -> Result<()> {
         self.check("an update")?;
         self.check_one_per_particle(updates.len(), "updates")?;
