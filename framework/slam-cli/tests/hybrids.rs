@@ -26,6 +26,10 @@ fn stage_plugins(pipeline: &str) -> (BTreeMap<String, String>, Vec<String>) {
             let v = v.trim_matches('"').to_owned();
             if section == "scan_matcher.steps" {
                 steps.push(v);
+            } else if section == "loop_closure.steps" {
+                // The loop-closure role's matchers: the store's parent's (Cartographer's
+                // constraint builder), checked by `slam check` itself.
+                continue;
             } else {
                 plugins.insert(section.clone(), v);
             }
