@@ -10,7 +10,10 @@ use slam_host::Registry;
 use slam_pipeline::{PluginCatalog, ResolvedStage};
 use slam_posegraph::certificate::CertificateOptions;
 use slam_posegraph::io::{read_graph, write_g2o};
-use slam_posegraph::solve::{Init, Objective, solve};
+use slam_posegraph::robust::{
+    Kernel, inject_outliers, loop_closures, outlier_precision_recall, rms_position_error,
+};
+use slam_posegraph::solve::{Init, Objective, solve, solve_robust};
 
 #[derive(Args, Clone, Debug)]
 pub struct OptimizeArgs {
@@ -34,6 +37,22 @@ pub struct OptimizeArgs {
     /// Objective the optimizer minimises: se-sync (F, isotropic weights) or g2o (χ²).
     #[arg(long, default_value = "se-sync")]
     pub objective: String,
+    /// Robust treatment of the loop closures: none, huber[:c], cauchy[:c] (IRLS in the
+    /// optimizer) or gnc[:c] (graduated non-convexity with truncated least squares around the
+    /// optimizer); c on the whitened residual norm. With a kernel the initialiser uses the
+    /// odometry edges only.
+    #[arg(long, default_value = "none")]
+    pub kernel: String,
+    /// Which edges the kernel applies to: loop-closures (nodes more than one index apart) or all.
+    #[arg(long, default_value = "loop-closures")]
+    pub kernel_edges: String,
+    /// Add this fraction (of the edge count) of random wrong loop closures before solving,
+    /// and report the RMS position error against the least-squares optimum of the clean graph.
+    #[arg(long, value_name = "FRACTION")]
+    pub inject_outliers: Option<f64>,
+    /// Seed of `--inject-outliers`.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
     /// Skip the optimality certificate.
     #[arg(long)]
     pub no_certify: bool,
@@ -117,6 +136,16 @@ fn check_out_path(a: &OptimizeArgs) -> Result<(), String> {
 
 pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
     let init = Init::parse(&a.init).map_err(|e| e.to_string())?;
+    let kernel = Kernel::parse(&a.kernel).map_err(|e| format!("--kernel: {e}"))?;
+    let all_edges = match a.kernel_edges.as_str() {
+        "loop-closures" => false,
+        "all" => true,
+        other => {
+            return Err(format!(
+                "--kernel-edges `{other}`: expected loop-closures or all"
+            ));
+        }
+    };
     check_out_path(a)?;
     let objective = Objective::parse(&a.objective).map_err(|e| e.to_string())?;
     let mut registry = Registry::with_builtins();
@@ -156,22 +185,95 @@ pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
         );
     }
     let cert = (!a.no_certify).then(CertificateOptions::default);
-    let out = solve(
-        &file.graph,
+    let (graph, injected) = match a.inject_outliers {
+        Some(f) => {
+            let (g, added) = inject_outliers(&file.graph, f, a.seed)
+                .map_err(|e| format!("--inject-outliers: {e}"))?;
+            (g, Some(added))
+        }
+        None => (file.graph.clone(), None),
+    };
+    let candidates = if all_edges {
+        vec![true; graph.edges.len()]
+    } else {
+        loop_closures(&graph.edges)
+    };
+    let out = solve_robust(
+        &graph,
         file.has_vertices,
         init,
         objective,
         optimizer.as_mut(),
         cert.as_ref(),
+        kernel,
+        &candidates,
     )
     .map_err(|e| e.to_string())?;
+    // Against the clean graph's least-squares optimum (chordal start, same optimizer).
+    let outliers = match &injected {
+        Some(added) => {
+            let clean = solve(
+                &file.graph,
+                file.has_vertices,
+                Init::Chordal,
+                objective,
+                optimizer.as_mut(),
+                None,
+            )
+            .map_err(|e| format!("clean graph: {e}"))?;
+            let rms = rms_position_error(&out.poses, &clean.poses);
+            let decisions = out.gnc.as_ref().map(|g| {
+                let rejected: Vec<bool> = g.inliers.iter().map(|k| !k).collect();
+                let (precision, recall) = outlier_precision_recall(&rejected, added);
+                let kept_true = g
+                    .inliers
+                    .iter()
+                    .zip(added)
+                    .zip(&candidates)
+                    .filter(|((k, t), c)| **c && !**t && **k)
+                    .count();
+                let true_inliers = added
+                    .iter()
+                    .zip(&candidates)
+                    .filter(|(t, c)| **c && !**t)
+                    .count();
+                let inlier_recall = if true_inliers > 0 {
+                    kept_true as f64 / true_inliers as f64
+                } else {
+                    1.0
+                };
+                serde_json::json!({
+                    "rejected": rejected.iter().filter(|r| **r).count(),
+                    "outlier_precision": precision,
+                    "outlier_recall": recall,
+                    "inlier_recall": inlier_recall,
+                })
+            });
+            Some(serde_json::json!({
+                "added": added.iter().filter(|x| **x).count(),
+                "seed": a.seed,
+                "rms_position_error_m": rms,
+                "clean_F": clean.f,
+                "decisions": decisions,
+            }))
+        }
+        None => None,
+    };
     if let Some(path) = &a.out {
         let g = PoseGraph {
             poses: out.poses.clone(),
-            ..file.graph.clone()
+            ..graph.clone()
         };
+        // Injected edges join existing nodes: the ids are the file's.
         write_g2o(path, &g, &file.ids).map_err(|e| e.to_string())?;
     }
+    let certificate_scope = match kernel {
+        Kernel::None => "least-squares objective F on every edge",
+        Kernel::Gnc(_) => "least-squares objective F on the inlier subgraph GNC kept",
+        Kernel::Huber(_) | Kernel::Cauchy(_) => {
+            "none: the certificate is for the least-squares objective, not a robust one"
+        }
+    };
     let certificate = out.certificate.map(|c| {
         serde_json::json!({
             "certified": c.certified,
@@ -180,13 +282,26 @@ pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
             "gap": c.gap,
             "lambda_min": c.lambda_min,
             "shift": c.shift,
+            "gap_tolerance": c.gap_tolerance,
+            "suboptimality_bound": c.suboptimality_bound,
+            "reason": c.reason(),
+        })
+    });
+    let gnc = out.gnc.as_ref().map(|g| {
+        serde_json::json!({
+            "iterations": g.iterations,
+            "inner_iterations": g.inner_iterations,
+            "mu": g.mu,
+            "kept": g.inliers.iter().filter(|k| **k).count(),
+            "rejected": g.inliers.iter().filter(|k| !**k).count(),
         })
     });
     let report = serde_json::json!({
         "graph": a.graph.display().to_string(),
-        "nodes": file.graph.poses.len(),
-        "edges": file.graph.edges.len(),
+        "nodes": graph.poses.len(),
+        "edges": graph.edges.len(),
         "optimizer": a.optimizer,
+        "kernel": a.kernel,
         "init": a.init,
         "objective": a.objective,
         "F_initial": out.f_initial,
@@ -202,28 +317,44 @@ pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
             "total": out.total_seconds(),
         },
         "certificate": certificate,
+        "certificate_scope": certificate_scope,
+        "gnc": gnc,
+        "outliers": outliers,
     });
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report).expect("json"));
     } else {
         let cert = match out.certificate {
-            Some(c) => format!(
-                "{} (gap {:.3e}, λmin {:.3e})",
-                if c.certified {
-                    "certified"
-                } else {
-                    "NOT certified"
-                },
-                c.gap,
-                c.lambda_min
-            ),
-            None => "not checked".into(),
+            Some(c) => match c.reason() {
+                None => format!(
+                    "certified (gap {:.3e}, λmin {:.3e}, F − F* ≤ {:.2e})",
+                    c.gap, c.lambda_min, c.suboptimality_bound
+                ),
+                Some(why) => format!("NOT certified: {why}"),
+            },
+            None if a.no_certify => "not checked".into(),
+            None => format!("certificate: {certificate_scope}"),
         };
+        let cert = match (kernel, out.certificate) {
+            (Kernel::Gnc(_), Some(_)) => format!("{cert} [{certificate_scope}]"),
+            _ => cert,
+        };
+        if let Some(g) = &out.gnc {
+            println!(
+                "GNC: {} outer iterations, kept {} of {} edges",
+                g.iterations,
+                g.inliers.iter().filter(|k| **k).count(),
+                g.inliers.len()
+            );
+        }
+        if let Some(o) = &outliers {
+            println!("outliers: {o}");
+        }
         println!(
             "{}: {} nodes, {} edges; F {:.6} → {:.6}, χ² {:.6} → {:.6}; {} iterations{}; {:.3} s; {cert}",
             a.graph.display(),
-            file.graph.poses.len(),
-            file.graph.edges.len(),
+            graph.poses.len(),
+            graph.edges.len(),
             out.f_initial,
             out.f,
             out.chi2_initial,

@@ -653,7 +653,12 @@ fn the_shards_of_one_sweep_share_a_directory_each_shard_once() {
         !ok && err.trim().lines().count() == 1 && err.contains("is in use by pid 4243"),
         "{err}"
     );
-    let (ok, err) = run(slam().arg("sweep").arg(&sweep).arg("--out").arg(&out).arg("-q"));
+    let (ok, err) = run(slam()
+        .arg("sweep")
+        .arg(&sweep)
+        .arg("--out")
+        .arg(&out)
+        .arg("-q"));
     assert!(!ok && err.contains("shards of a sweep"), "{err}");
     assert!(!out.join("runs").exists());
     let (ok, err) = shard("1/2");

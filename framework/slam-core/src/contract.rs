@@ -64,11 +64,17 @@ const fn item(name: &'static str, value: u64) -> ContractItem {
     }
 }
 
-static ITEMS: [ContractItem; 4] = [
+/// Which robust kernels [`RobustKernel`](crate::stages::RobustKernel) has, with the losses of
+/// [`robust_loss`](crate::pose_graph::robust_loss): 1 = Huber; 2 = Huber and Cauchy. An
+/// optimizer plugin compiled against another set misreads the variants it does not know.
+pub const ROBUST_KERNELS: u64 = 2;
+
+static ITEMS: [ContractItem; 5] = [
     item("tile_shift", TILE_SHIFT as u64),
     item("cell_value_bytes", std::mem::size_of::<f32>() as u64),
     item("layer_encoding", LAYER_ENCODING),
     item("max_tile_coord", MAX_TILE_COORD as u64),
+    item("robust_kernels", ROBUST_KERNELS),
 ];
 
 /// The contract of this build of slam-core.
@@ -90,6 +96,13 @@ pub fn describe(name: &str, value: Option<u64>) -> String {
         }
         "layer_encoding" => format!("layer encoding {v}"),
         "max_tile_coord" => format!("tile coordinates up to {v} (MAX_TILE_COORD)"),
+        "robust_kernels" if v == 1 => {
+            "the Huber robust kernel only (robust kernel set 1)".to_owned()
+        }
+        "robust_kernels" if v == 2 => {
+            "the Huber and Cauchy robust kernels (robust kernel set 2)".to_owned()
+        }
+        "robust_kernels" => format!("robust kernel set {v}"),
         _ => format!("{name} = {v}"),
     }
 }
@@ -142,11 +155,12 @@ mod tests {
     #[test]
     fn a_contract_agrees_with_itself_and_names_what_differs() {
         assert!(CONTRACT.differences(&CONTRACT).is_empty());
-        static OTHER: [ContractItem; 5] = [
+        static OTHER: [ContractItem; 6] = [
             item("tile_shift", 4),
             item("cell_value_bytes", 4),
             item("layer_encoding", LAYER_ENCODING),
             item("max_tile_coord", MAX_TILE_COORD as u64),
+            item("robust_kernels", 1),
             item("tile_order", 2),
         ];
         let other = Contract {
@@ -157,6 +171,7 @@ mod tests {
             other.differences(&CONTRACT),
             [
                 "with 16×16-cell tiles (TILE_SHIFT 4); this host uses 32×32-cell tiles (TILE_SHIFT 5)",
+                "with the Huber robust kernel only (robust kernel set 1); this host uses the Huber and Cauchy robust kernels (robust kernel set 2)",
                 "with tile_order = 2; this host uses no `tile_order`",
             ]
         );

@@ -3,7 +3,7 @@
 //! The edge error is the usual pose-graph residual `e = t2v(Z⁻¹ · (Xᵢ⁻¹ · Xⱼ))`: the translation
 //! and wrapped heading of the discrepancy between measured and current relative pose (g2o's
 //! `EdgeSE2::computeError`). An edge's cost is `ρ(eᵀ Ω e)`, ρ the edge's robust kernel (identity
-//! for `RobustKernel::None`, Huber on the whitened norm otherwise); [`graph_cost`] is their sum,
+//! for `RobustKernel::None`, Huber or Cauchy on the whitened norm otherwise); [`graph_cost`] is their sum,
 //! without the ½ of the optimizer contract's `½ Σ ρ(eᵀ Ω e)` (so g2o's χ² for robust-free edges).
 //! The optimizer plugins (`none`, `sparse_pose_adjustment`, `sdp_relaxation`), SE-Sync's
 //! objective (`slam_posegraph::sesync`) and the conformance checks all read a graph through these.
@@ -37,6 +37,8 @@ pub fn whitened_sq(e: &[f64; 3], info: &[f64; 6]) -> f64 {
 
 /// Robust loss of a squared whitened residual `s`. Huber with scale δ on the residual norm:
 /// `s` inside δ, `2δ√s − δ²` beyond (g2o's `RobustKernelHuber`, continuous with slope-matched tails).
+/// Cauchy with scale c: `c² ln(1 + s/c²)` (Ceres's `CauchyLoss` with b = c², GTSAM's
+/// `mEstimator::Cauchy` without its ½).
 pub fn robust_loss(kernel: &RobustKernel, s: f64) -> f64 {
     match *kernel {
         RobustKernel::None => s,
@@ -47,6 +49,24 @@ pub fn robust_loss(kernel: &RobustKernel, s: f64) -> f64 {
                 2.0 * delta * s.sqrt() - delta * delta
             }
         }
+        RobustKernel::Cauchy(c) => c * c * (s / (c * c)).ln_1p(),
+    }
+}
+
+/// The IRLS weight ρ'(s) of [`robust_loss`]: 1, `min(1, δ/√s)` for Huber, `1/(1 + s/c²)` for
+/// Cauchy. An optimiser that scales each edge's information by it in the normal equations
+/// has the exact gradient of `½ Σ ρ(eᵀΩe)`.
+pub fn robust_weight(kernel: &RobustKernel, s: f64) -> f64 {
+    match *kernel {
+        RobustKernel::None => 1.0,
+        RobustKernel::Huber(delta) => {
+            if s <= delta * delta {
+                1.0
+            } else {
+                delta / s.sqrt()
+            }
+        }
+        RobustKernel::Cauchy(c) => 1.0 / (1.0 + s / (c * c)),
     }
 }
 
@@ -205,6 +225,27 @@ mod tests {
         assert_eq!(robust_loss(&k, 0.25), 0.25);
         assert_eq!(robust_loss(&k, 1.0), 1.0);
         assert!((robust_loss(&k, 9.0) - 5.0).abs() < 1e-12);
+    }
+
+    /// Cauchy: ≈ s for small s, logarithmic growth, and its weight is the loss's derivative.
+    #[test]
+    fn cauchy_loss_and_weights_are_consistent() {
+        let k = RobustKernel::Cauchy(2.0);
+        assert!((robust_loss(&k, 1e-6) - 1e-6).abs() < 1e-12);
+        assert!((robust_loss(&k, 4.0) - 4.0 * 2f64.ln()).abs() < 1e-12);
+        assert!(robust_loss(&k, 1e6) < 60.0);
+        for kernel in [RobustKernel::None, RobustKernel::Huber(1.5), k] {
+            for s in [0.1, 1.0, 3.0, 50.0] {
+                let h = 1e-6 * s;
+                let numeric =
+                    (robust_loss(&kernel, s + h) - robust_loss(&kernel, s - h)) / (2.0 * h);
+                let w = robust_weight(&kernel, s);
+                assert!(
+                    (numeric - w).abs() < 1e-6,
+                    "{kernel:?} at {s}: {numeric} vs {w}"
+                );
+            }
+        }
     }
 
     #[test]

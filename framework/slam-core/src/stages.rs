@@ -333,6 +333,8 @@ pub enum RobustKernel {
     None,
     /// Huber loss with this scale (on the whitened residual norm).
     Huber(f64),
+    /// Cauchy loss with this scale c (on the whitened residual norm): `c² ln(1 + s/c²)`.
+    Cauchy(f64),
 }
 
 /// A relative-pose measurement between two graph nodes.

@@ -5,8 +5,9 @@ use std::time::Instant;
 
 use crate::certificate::{Certificate, CertificateOptions, certify};
 use crate::init;
+use crate::robust::{GncReport, GncSettings, Kernel, gnc_tls};
 use crate::sesync::{chi2, isotropic_graph, objective};
-use slam_core::stages::{Optimizer, PoseGraph};
+use slam_core::stages::{GraphEdge, Optimizer, PoseGraph};
 use slam_core::{Pose2, Result, SlamError};
 
 /// The initial guess.
@@ -62,7 +63,11 @@ pub struct Outcome {
     pub chi2: f64,
     pub iterations: u32,
     pub converged: bool,
+    /// With GNC: the certificate of the inlier subgraph (the edges GNC kept). With Huber or
+    /// Cauchy: none, since the certificate is for the least-squares objective only.
     pub certificate: Option<Certificate>,
+    /// GNC's decisions, when it ran.
+    pub gnc: Option<GncReport>,
     pub init_seconds: f64,
     pub solve_seconds: f64,
     pub certify_seconds: f64,
@@ -97,14 +102,88 @@ pub fn solve(
     optimizer: &mut dyn Optimizer,
     certificate: Option<&CertificateOptions>,
 ) -> Result<Outcome> {
+    solve_robust(
+        graph,
+        has_vertices,
+        init,
+        objective_kind,
+        optimizer,
+        certificate,
+        Kernel::None,
+        &[],
+    )
+}
+
+/// [`solve`] with `kernel` on the edges flagged in `candidates` (the loop closures).
+///
+/// With a kernel the initialiser (chordal or odometry) sees only the other edges when they
+/// connect the graph (odometry is trusted, the closures may be wrong), otherwise all of them.
+/// Huber and Cauchy set the candidates' [`RobustKernel`](slam_core::stages::RobustKernel)
+/// and the optimizer runs IRLS; no certificate is computed (it is for the least-squares
+/// objective). GNC wraps the optimizer ([`gnc_tls`]) and the certificate is computed on the
+/// inlier subgraph.
+#[allow(clippy::too_many_arguments)]
+pub fn solve_robust(
+    graph: &PoseGraph,
+    has_vertices: bool,
+    init: Init,
+    objective_kind: Objective,
+    optimizer: &mut dyn Optimizer,
+    certificate: Option<&CertificateOptions>,
+    kernel: Kernel,
+    candidates: &[bool],
+) -> Result<Outcome> {
     let t0 = Instant::now();
     let mut problem = match objective_kind {
         Objective::SeSync => isotropic_graph(graph),
         Objective::G2o => graph.clone(),
     };
-    problem.poses = initial_poses(graph, has_vertices, init)?;
+    if kernel != Kernel::None && candidates.len() != graph.edges.len() {
+        return Err(SlamError::new(format!(
+            "{} loop-closure flags for {} edges",
+            candidates.len(),
+            graph.edges.len()
+        )));
+    }
+    problem.poses = if kernel == Kernel::None || init == Init::File {
+        initial_poses(graph, has_vertices, init)?
+    } else {
+        let trusted = PoseGraph {
+            edges: graph
+                .edges
+                .iter()
+                .zip(candidates)
+                .filter(|(_, c)| !**c)
+                .map(|(e, _)| *e)
+                .collect(),
+            ..graph.clone()
+        };
+        initial_poses(&trusted, has_vertices, init)
+            .or_else(|_| initial_poses(graph, has_vertices, init))?
+    };
     let t1 = Instant::now();
-    let report = optimizer.optimize(&problem.view())?;
+    let mut gnc = None;
+    let report = match kernel {
+        Kernel::None => optimizer.optimize(&problem.view())?,
+        Kernel::Huber(_) | Kernel::Cauchy(_) => {
+            let k = kernel.edge_kernel().expect("an M-estimator");
+            for (e, &c) in problem.edges.iter_mut().zip(candidates) {
+                if c {
+                    e.robust = k;
+                }
+            }
+            optimizer.optimize(&problem.view())?
+        }
+        Kernel::Gnc(threshold) => {
+            let settings = GncSettings {
+                threshold,
+                ..GncSettings::default()
+            };
+            let (r, g) = gnc_tls(optimizer, &problem, candidates, &settings)?;
+            gnc = Some(g);
+            r
+        }
+    };
     if report.poses.len() != graph.poses.len() {
         return Err(SlamError::new(format!(
             "the optimizer returned {} poses for {} nodes",
@@ -119,9 +198,24 @@ pub fn solve(
         )));
     }
     let t2 = Instant::now();
-    let certificate = certificate
-        .map(|o| certify(&report.poses, &graph.edges, o))
-        .transpose()?;
+    let certificate = match (&gnc, kernel) {
+        (Some(g), _) => {
+            let kept: Vec<GraphEdge> = graph
+                .edges
+                .iter()
+                .zip(&g.inliers)
+                .filter(|(_, k)| **k)
+                .map(|(e, _)| *e)
+                .collect();
+            certificate
+                .map(|o| certify(&report.poses, &kept, o))
+                .transpose()?
+        }
+        (None, Kernel::Huber(_) | Kernel::Cauchy(_)) => None,
+        _ => certificate
+            .map(|o| certify(&report.poses, &graph.edges, o))
+            .transpose()?,
+    };
     let t3 = Instant::now();
     Ok(Outcome {
         f_initial: objective(&problem.poses, &graph.edges)?,
@@ -132,6 +226,7 @@ pub fn solve(
         iterations: report.iterations,
         converged: report.converged,
         certificate,
+        gnc,
         init_seconds: (t1 - t0).as_secs_f64(),
         solve_seconds: (t2 - t1).as_secs_f64(),
         certify_seconds: (t3 - t2).as_secs_f64(),

@@ -15,8 +15,9 @@
 //!   instead of `eθ`: then `Ω_θθ (2 sin(eθ/2))² = ½Ω_θθ‖Rⱼ − RᵢR̃‖²_F`, the chordal rotation distance of
 //!   SE-Sync's objective, while small residuals are unchanged.
 //! * Cost: `½ Σ ρ(eᵀΩe)` (the Ceres / GTSAM convention; g2o's χ² is `Σ eᵀΩe`, twice the robust-free
-//!   cost). ρ is the identity or Huber on the whitened norm ([`robust_loss`]); Huber
-//!   edges enter the normal equations with the IRLS weight `ρ'(s) = min(1, δ/√s)`.
+//!   cost). ρ is the identity, Huber or Cauchy on the whitened norm ([`robust_loss`]); robust
+//!   edges enter the normal equations with the IRLS weight ρ'(s) ([`robust_weight`]:
+//!   `min(1, δ/√s)` for Huber, `1/(1 + s/c²)` for Cauchy).
 //! * LM step control as Ceres's `LEVENBERG_MARQUARDT` strategy (Cartographer's solver): damping
 //!   `λ·diag(H)` with the diagonal clamped to [1e-6, 1e32], initial λ = 1e-4 (Ceres's initial trust
 //!   region radius 1e4), gain-ratio update of λ (Nielsen), and Ceres's three stopping tests
@@ -27,8 +28,10 @@
 use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraphView, RobustKernel};
 use slam_core::{Pose2, Result, SlamError, normalize_angle};
 
+use crate::robust::{GncSettings, Kernel, gnc_tls};
 use crate::spd::{BlockPattern, SpdSolver};
-use slam_core::pose_graph::{edge_error, robust_loss, whitened_sq};
+use slam_core::pose_graph::{edge_error, robust_loss, robust_weight, whitened_sq};
+use slam_core::stages::PoseGraph;
 
 /// Heading residual of an edge.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -46,6 +49,10 @@ pub struct SpaSettings {
     pub parameter_tolerance: f64,
     pub initial_lambda: f64,
     pub rotation_error: RotationError,
+    /// Robust treatment of the edges that carry a kernel (a front end's loop closures):
+    /// `None` keeps each edge's own kernel; Huber or Cauchy replace it; GNC-TLS wraps the
+    /// solve ([`crate::robust::gnc_tls`]) with those edges as candidates and no kernel.
+    pub loop_closure_kernel: Kernel,
 }
 
 impl Default for SpaSettings {
@@ -59,6 +66,7 @@ impl Default for SpaSettings {
             parameter_tolerance: 1e-8,
             initial_lambda: 1e-4,
             rotation_error: RotationError::Angle,
+            loop_closure_kernel: Kernel::None,
         }
     }
 }
@@ -138,11 +146,16 @@ pub fn validate(graph: &PoseGraphView<'_>) -> Result<()> {
                 name()
             )));
         }
-        if let RobustKernel::Huber(d) = e.robust
+        let scale = match e.robust {
+            RobustKernel::None => None,
+            RobustKernel::Huber(d) => Some(("Huber", d)),
+            RobustKernel::Cauchy(c) => Some(("Cauchy", c)),
+        };
+        if let Some((kernel, d)) = scale
             && !(d.is_finite() && d > 0.0)
         {
             return Err(SlamError::new(format!(
-                "{}: Huber scale {d} is not a positive number",
+                "{}: {kernel} scale {d} is not a positive number",
                 name()
             )));
         }
@@ -274,13 +287,7 @@ fn linearize(
             dr = (0.5 * e[2]).cos();
         }
         let [xx, xy, xt, yy, yt, tt] = edge.information;
-        let w = match edge.robust {
-            RobustKernel::None => 1.0,
-            RobustKernel::Huber(d) => {
-                let sq = whitened_sq(&r, &edge.information);
-                if sq <= d * d { 1.0 } else { d / sq.sqrt() }
-            }
-        };
+        let w = robust_weight(&edge.robust, whitened_sq(&r, &edge.information));
         let om = [[xx, xy, xt], [xy, yy, yt], [xt, yt, tt]].map(|row| row.map(|v| v * w));
         // q = Rᵢᵀ(tⱼ − tᵢ); e_xy = R_zᵀ(q − t_z); e_θ = θⱼ − θᵢ − θ_z.
         let (si, ci) = pi.theta.sin_cos();
@@ -342,8 +349,81 @@ fn linearize(
     Ok(())
 }
 
+/// The solver without its loop-closure kernel, for GNC to wrap.
+struct Plain<'a>(&'a mut SparsePoseAdjustment);
+
+impl Optimizer for Plain<'_> {
+    fn optimize(&mut self, graph: &PoseGraphView<'_>) -> Result<OptimizeReport> {
+        self.0.optimize_plain(graph)
+    }
+}
+
 impl Optimizer for SparsePoseAdjustment {
     fn optimize(&mut self, graph: &PoseGraphView<'_>) -> Result<OptimizeReport> {
+        let kernel = self.settings.loop_closure_kernel;
+        if kernel == Kernel::None {
+            return self.optimize_plain(graph);
+        }
+        validate(graph)?;
+        let mut g = PoseGraph {
+            poses: graph.poses.to_vec(),
+            fixed: graph.fixed.to_vec(),
+            edges: graph.edges.to_vec(),
+        };
+        let candidates: Vec<bool> = g
+            .edges
+            .iter()
+            .map(|e| e.robust != RobustKernel::None)
+            .collect();
+        match kernel {
+            Kernel::Gnc(threshold) => {
+                for e in &mut g.edges {
+                    e.robust = RobustKernel::None;
+                }
+                let settings = GncSettings {
+                    threshold,
+                    ..GncSettings::default()
+                };
+                let mut r = gnc_tls(&mut Plain(self), &g, &candidates, &settings)?.0;
+                r.initial_cost = spa_cost(
+                    graph.poses.as_slice(),
+                    graph.edges.as_slice(),
+                    self.settings.rotation_error,
+                )?;
+                r.final_cost = spa_cost(
+                    &r.poses,
+                    graph.edges.as_slice(),
+                    self.settings.rotation_error,
+                )?;
+                Ok(r)
+            }
+            _ => {
+                let k = kernel.edge_kernel().expect("an M-estimator");
+                for (e, &c) in g.edges.iter_mut().zip(&candidates) {
+                    if c {
+                        e.robust = k;
+                    }
+                }
+                // The report's costs are the contract's, on the graph as given.
+                let mut r = self.optimize_plain(&g.view())?;
+                r.initial_cost = spa_cost(
+                    graph.poses.as_slice(),
+                    graph.edges.as_slice(),
+                    self.settings.rotation_error,
+                )?;
+                r.final_cost = spa_cost(
+                    &r.poses,
+                    graph.edges.as_slice(),
+                    self.settings.rotation_error,
+                )?;
+                Ok(r)
+            }
+        }
+    }
+}
+
+impl SparsePoseAdjustment {
+    fn optimize_plain(&mut self, graph: &PoseGraphView<'_>) -> Result<OptimizeReport> {
         validate(graph)?;
         let settings = self.settings.clone();
         let rot = settings.rotation_error;

@@ -4,7 +4,7 @@
 use slam_core::datasets::require_dataset;
 use slam_core::stages::{GraphEdge, Optimizer, PoseGraph, RobustKernel};
 use slam_core::{Pose2, normalize_angle};
-use slam_posegraph::certificate::{CertificateOptions, certify};
+use slam_posegraph::certificate::{CertificateOptions, Refusal, certify};
 use slam_posegraph::init::{chordal, odometry};
 use slam_posegraph::io::{GraphFormat, g2o_text, parse_graph, read_graph};
 use slam_posegraph::sesync::{chi2, isotropic_graph, objective};
@@ -225,6 +225,8 @@ fn certificate_accepts_the_optimum_and_rejects_a_local_minimum() {
         !bad.certified && !bad.psd && bad.lambda_min < -1e-3,
         "{bad:?}"
     );
+    assert_eq!(bad.refusal, Some(Refusal::Indefinite), "{bad:?}");
+    assert!(bad.reason().unwrap().contains("negative eigenvalue"));
     // The dual bound of an uncertified point is no bound; the certified one bounds F from below.
     assert!(c.dual_bound <= good.f + 1e-9);
 }
@@ -276,4 +278,145 @@ fn csail_in_g2o_and_toro_reaches_the_published_optimum() {
 fn kitti_06_reaches_the_published_optimum() {
     // Cartan-Sync Table I: f*ML = 17.66 = F*/2; recomputed F* = 35.3252.
     published("posegraphs/se-sync/kitti_06.g2o", 35.3252);
+}
+
+/// `file` solved from the chordal start for `objective` with at most `iterations` LM
+/// iterations (angle residual for g2o's χ², chordal for F), then certified.
+fn stopped(
+    relative: &str,
+    objective_kind: Objective,
+    iterations: u32,
+) -> slam_posegraph::solve::Outcome {
+    let file = read_graph(&require_dataset(relative)).unwrap();
+    let mut spa = SparsePoseAdjustment::new(SpaSettings {
+        rotation_error: match objective_kind {
+            Objective::SeSync => RotationError::Chordal,
+            Objective::G2o => RotationError::Angle,
+        },
+        max_iterations: iterations,
+        function_tolerance: 1e-12,
+        parameter_tolerance: 0.0,
+        ..SpaSettings::default()
+    });
+    solve(
+        &file.graph,
+        file.has_vertices,
+        Init::Chordal,
+        objective_kind,
+        &mut spa,
+        Some(&CertificateOptions::default()),
+    )
+    .unwrap()
+}
+
+/// Issue 27: kitti_00 stopped after 2 iterations (F = 133.57, 6 % above F* = 125.694) was
+/// "certified" with a duality gap of −158, because the gap had no lower bound and the PSD
+/// test's shift (1e-10·mean diagonal = 4e-5) hid S's negative eigenvalue.
+#[test]
+fn kitti_00_stopped_after_two_iterations_is_refused() {
+    let out = stopped("posegraphs/se-sync/kitti_00.g2o", Objective::SeSync, 2);
+    assert!((out.f - 133.57).abs() < 0.01, "F = {}", out.f);
+    let c = out.certificate.unwrap();
+    assert!(!c.certified, "{c:?}");
+    assert_eq!(c.refusal, Some(Refusal::NegativeGap), "{c:?}");
+    assert!(c.gap < -100.0 && c.lambda_min < 0.0, "{c:?}");
+    let reason = c.reason().unwrap();
+    assert!(
+        reason.contains("negative") && !reason.contains('\n'),
+        "{reason}"
+    );
+}
+
+/// Issue 27: kitti_02 stopped after 6 iterations (F = 108.79 vs F* = 108.351) is refused.
+#[test]
+fn kitti_02_stopped_after_six_iterations_is_refused() {
+    let out = stopped("posegraphs/se-sync/kitti_02.g2o", Objective::SeSync, 6);
+    assert!((out.f - 108.79).abs() < 0.01, "F = {}", out.f);
+    let c = out.certificate.unwrap();
+    assert!(!c.certified && c.refusal.is_some(), "{c:?}");
+}
+
+/// Issue 27: the optima of g2o's χ² are 0.3–1 % above F* and are not optima of F; they were
+/// certified. Converged on χ², then certified for F: refused.
+#[test]
+fn optima_of_the_g2o_objective_are_refused_for_f() {
+    for (file, f_g2o, f_star) in [
+        ("posegraphs/se-sync/kitti_00.g2o", 126.05, 125.694),
+        ("posegraphs/se-sync/kitti_06.g2o", 35.407, 35.3252),
+        ("posegraphs/se-sync/kitti_07.g2o", 24.188, 23.9338),
+    ] {
+        let out = stopped(file, Objective::G2o, 500);
+        assert!(
+            (out.f - f_g2o).abs() < 2e-3 * f_g2o && out.f > f_star * 1.002,
+            "{file}: F = {}",
+            out.f
+        );
+        let c = out.certificate.unwrap();
+        assert!(!c.certified && c.refusal.is_some(), "{file}: {c:?}");
+    }
+}
+
+/// Every converged optimum still certifies, with a suboptimality bound within the claim.
+#[test]
+fn converged_optima_certify_with_a_bound() {
+    for (file, f_star) in [
+        ("posegraphs/se-sync/intel.g2o", 52.3482),
+        ("posegraphs/se-sync/kitti_00.g2o", 125.694),
+        ("posegraphs/se-sync/kitti_07.g2o", 23.9338),
+    ] {
+        let out = stopped(file, Objective::SeSync, 500);
+        let c = out.certificate.unwrap();
+        assert!(c.certified, "{file}: {c:?} {:?}", c.reason());
+        assert!(
+            (out.f - f_star).abs() < 1e-4 * f_star,
+            "{file}: F = {}",
+            out.f
+        );
+        // The bound is ρ·F = 1e-6·F plus the rounding floor 2n·32ε·max diag(S), which on
+        // kitti_07 (F = 23.9, κ = 3e5) is 4e-6·F.
+        assert!(
+            c.suboptimality_bound >= 0.0 && c.suboptimality_bound <= 1e-5 * c.objective,
+            "{file}: {c:?}"
+        );
+        assert!(c.reason().is_none());
+    }
+}
+
+/// The staircase from the start that traps the local solve: the rank-2 solution is refused,
+/// the lifted problem escapes the local minimum, and the rounded, polished poses are the
+/// certified optimum the chordal start reaches.
+#[test]
+fn the_staircase_escapes_a_local_minimum_and_certifies_the_optimum() {
+    use slam_posegraph::staircase::{StaircaseSettings, staircase};
+    for (n, chord) in [(8, 0), (12, 0), (30, 0)] {
+        let (graph, wound) = slam_posegraph::synthetic::winding_ring(n, chord, true);
+        let mut spa = sesync_optimizer();
+        let good = solve(
+            &graph,
+            true,
+            Init::Chordal,
+            Objective::SeSync,
+            &mut spa,
+            Some(&CertificateOptions::default()),
+        )
+        .unwrap();
+        assert!(good.certificate.unwrap().certified);
+        let mut problem = isotropic_graph(&graph);
+        problem.poses = wound;
+        let trapped = spa.optimize(&problem.view()).unwrap();
+        let f_trapped = objective(&trapped.poses, &graph.edges).unwrap();
+        let out = staircase(&problem.view(), &StaircaseSettings::default()).unwrap();
+        let f = objective(&out.report.poses, &graph.edges).unwrap();
+        assert!(
+            out.certificate.certified && out.rank > 2,
+            "ring {n}: {:?} rank {}",
+            out.certificate,
+            out.rank
+        );
+        assert!(
+            (f - good.f).abs() <= 1e-6 * good.f && f_trapped > good.f + 1e-3,
+            "ring {n}: staircase F {f}, optimum {}, trapped {f_trapped}",
+            good.f
+        );
+    }
 }

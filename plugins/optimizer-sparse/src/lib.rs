@@ -11,7 +11,10 @@ also refines its rounding); this crate is the plugin: its parameters ([`SpaParam
 
 use slam_core::capabilities::Capability;
 use slam_core::{Stage, StageKind, factory};
+use slam_posegraph::certificate::CertificateOptions;
+use slam_posegraph::robust::Kernel;
 use slam_posegraph::spa::{RotationError, SpaSettings, SparsePoseAdjustment};
+use slam_posegraph::staircase::{StaircaseSettings, staircase};
 
 slam_core::params! {
     /// Parameters of the `sparse_pose_adjustment` optimizer.
@@ -34,12 +37,25 @@ slam_core::params! {
         /// Heading residual: "angle" (eθ, g2o and Cartographer) or "chordal" (2 sin(eθ/2), the
         /// rotation term of SE-Sync's objective).
         rotation_error: String = "angle".to_string(), one_of("angle", "chordal");
+        /// Robust treatment of the edges the front end gave a kernel (its loop closures):
+        /// "" keeps their own kernel; "huber[:c]" or "cauchy[:c]" replace it (IRLS);
+        /// "gnc[:c]" runs graduated non-convexity with truncated least squares (Yang et al.,
+        /// RA-L 2020) around this solver with those edges as candidates. c is on the whitened
+        /// residual norm (defaults 1.345, 2.3849, 3.368).
+        loop_closure_kernel: String = String::new();
     }
 }
 
-impl From<&SpaParams> for SpaSettings {
-    fn from(p: &SpaParams) -> Self {
-        SpaSettings {
+impl TryFrom<&SpaParams> for SpaSettings {
+    type Error = slam_core::SlamError;
+
+    fn try_from(p: &SpaParams) -> Result<Self, Self::Error> {
+        let loop_closure_kernel = match p.loop_closure_kernel.trim() {
+            "" => Kernel::None,
+            k => Kernel::parse(k)
+                .map_err(|e| slam_core::SlamError::new(format!("loop_closure_kernel: {e}")))?,
+        };
+        Ok(SpaSettings {
             max_iterations: p.max_iterations,
             function_tolerance: p.function_tolerance,
             gradient_tolerance: p.gradient_tolerance,
@@ -49,6 +65,57 @@ impl From<&SpaParams> for SpaSettings {
                 RotationError::Chordal
             } else {
                 RotationError::Angle
+            },
+            loop_closure_kernel,
+        })
+    }
+}
+
+slam_core::params! {
+    /// Parameters of the `riemannian_staircase` optimizer.
+    pub struct StaircaseParams {
+        /// Levenberg–Marquardt iterations of each local solve (the first, and the polish after
+        /// each rounding).
+        max_iterations: u32 = 500, range(1, 100000);
+        /// Relative cost decrease below which a local solve stops (tight: the certificate
+        /// needs a converged point).
+        function_tolerance: f64 = 1e-12, range(0.0, 1.0);
+        /// Highest rank of the staircase (the local solve is rank 2).
+        max_rank: u32 = 6, range(3, 20);
+        /// Riemannian gradient iterations per rank.
+        max_riemannian_iterations: u32 = 5000, range(1, 1000000);
+        /// Relative suboptimality the certificate must prove.
+        relative_suboptimality: f64 = 1e-6, range(1e-15, 1.0);
+    }
+}
+
+/// The `riemannian_staircase` optimizer: [`staircase`] behind the optimizer contract.
+pub struct Staircase {
+    settings: StaircaseSettings,
+}
+
+impl slam_core::stages::Optimizer for Staircase {
+    fn optimize(
+        &mut self,
+        graph: &slam_core::stages::PoseGraphView<'_>,
+    ) -> slam_core::Result<slam_core::stages::OptimizeReport> {
+        Ok(staircase(graph, &self.settings)?.report)
+    }
+}
+
+impl From<&StaircaseParams> for StaircaseSettings {
+    fn from(p: &StaircaseParams) -> Self {
+        let d = StaircaseSettings::default();
+        StaircaseSettings {
+            spa: SpaSettings {
+                max_iterations: p.max_iterations,
+                function_tolerance: p.function_tolerance,
+                ..d.spa
+            },
+            max_rank: p.max_rank as usize,
+            max_riemannian_iterations: p.max_riemannian_iterations,
+            certificate: CertificateOptions {
+                relative_suboptimality: p.relative_suboptimality,
             },
         }
     }
@@ -64,8 +131,20 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
             "Sparse pose adjustment: Levenberg-Marquardt with sparse Cholesky, Huber edges",
             |p, _seed| {
                 Ok(Stage::Optimizer(Box::new(SparsePoseAdjustment::new(
-                    SpaSettings::from(&p),
+                    SpaSettings::try_from(&p)?,
                 ))))
+            },
+        )
+        .with_capabilities(&[(Capability::Optimizes, true)]),
+        factory::<StaircaseParams>(
+            StageKind::Optimizer,
+            "riemannian_staircase",
+            env!("CARGO_PKG_VERSION"),
+            "Certified pose-graph optimum: local solve, sparse certificate, Riemannian staircase on failure",
+            |p, _seed| {
+                Ok(Stage::Optimizer(Box::new(Staircase {
+                    settings: StaircaseSettings::from(&p),
+                })))
             },
         )
         .with_capabilities(&[(Capability::Optimizes, true)]),
@@ -80,7 +159,7 @@ mod tests {
     #[test]
     fn default_settings_are_the_default_parameters() {
         assert_eq!(
-            SpaSettings::from(&SpaParams::default()),
+            SpaSettings::try_from(&SpaParams::default()).unwrap(),
             SpaSettings::default()
         );
         let chordal = SpaParams {
@@ -88,8 +167,25 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(
-            SpaSettings::from(&chordal).rotation_error,
+            SpaSettings::try_from(&chordal).unwrap().rotation_error,
             RotationError::Chordal
+        );
+        let gnc = SpaParams {
+            loop_closure_kernel: "gnc:2.5".into(),
+            ..Default::default()
+        };
+        assert_eq!(
+            SpaSettings::try_from(&gnc).unwrap().loop_closure_kernel,
+            Kernel::Gnc(2.5)
+        );
+        let bad = SpaParams {
+            loop_closure_kernel: "tukey".into(),
+            ..Default::default()
+        };
+        let e = SpaSettings::try_from(&bad).unwrap_err().to_string();
+        assert!(
+            e.starts_with("loop_closure_kernel: unknown kernel `tukey`"),
+            "{e}"
         );
     }
 }

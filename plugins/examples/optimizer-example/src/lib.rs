@@ -73,6 +73,7 @@ fn information(e: &GraphEdge) -> Matrix3<f64> {
 fn robust(kernel: &RobustKernel, s: f64) -> (f64, f64) {
     match *kernel {
         RobustKernel::Huber(d) if s > d * d => (2.0 * d * s.sqrt() - d * d, d / s.sqrt()),
+        RobustKernel::Cauchy(c) => (c * c * (s / (c * c)).ln_1p(), 1.0 / (1.0 + s / (c * c))),
         _ => (s, 1.0),
     }
 }
