@@ -137,6 +137,13 @@ fn check_out_path(a: &OptimizeArgs) -> Result<(), String> {
 pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
     let init = Init::parse(&a.init).map_err(|e| e.to_string())?;
     let kernel = Kernel::parse(&a.kernel).map_err(|e| format!("--kernel: {e}"))?;
+    if let Some(f) = a.inject_outliers
+        && !(f.is_finite() && (0.0..=1.0).contains(&f))
+    {
+        return Err(format!(
+            "--inject-outliers {f}: expected a fraction of the edge count in [0, 1]"
+        ));
+    }
     let all_edges = match a.kernel_edges.as_str() {
         "loop-closures" => false,
         "all" => true,

@@ -59,6 +59,10 @@ fn optimize_errors_are_one_line() {
         vec!["--set", "no_such_param=1"],
         vec!["--set", "max_iterations=-3"],
         vec!["--init", "magic"],
+        vec!["--kernel", "tukey"],
+        vec!["--kernel", "cauchy:-1"],
+        vec!["--kernel-edges", "some"],
+        vec!["--inject-outliers", "1.5"],
     ] {
         let out = slam()
             .arg("optimize")
@@ -76,6 +80,56 @@ fn optimize_errors_are_one_line() {
         "{}",
         String::from_utf8_lossy(&ok.stderr)
     );
+}
+
+/// Issue 27 end to end: CSAIL with 5 % wrong closures (59, seed 1); least squares is metres
+/// off the clean optimum, GNC from odometry is on it and reports its decisions, the
+/// certificate is of the inlier subgraph, and an uncertified result says why.
+#[test]
+fn optimize_with_gnc_survives_wrong_closures_and_reports_why_a_result_is_refused() {
+    let graph = require_dataset("posegraphs/se-sync/CSAIL.g2o");
+    let common = [
+        "--init",
+        "odometry",
+        "--inject-outliers",
+        "0.05",
+        "--seed",
+        "1",
+    ];
+    let ls = optimize_json(&graph, &common);
+    assert_eq!(ls["outliers"]["added"], 59, "{ls}");
+    assert!(
+        ls["outliers"]["rms_position_error_m"].as_f64().unwrap() > 1.0,
+        "{ls}"
+    );
+    assert_eq!(ls["certificate"]["certified"], false, "{ls}");
+    assert!(
+        ls["certificate"]["reason"]
+            .as_str()
+            .unwrap()
+            .contains("negative"),
+        "{ls}"
+    );
+    let mut args = common.to_vec();
+    args.extend(["--kernel", "gnc"]);
+    let gnc = optimize_json(&graph, &args);
+    assert!(
+        gnc["outliers"]["rms_position_error_m"].as_f64().unwrap() < 0.3,
+        "{gnc}"
+    );
+    assert_eq!(gnc["outliers"]["decisions"]["outlier_recall"], 1.0, "{gnc}");
+    assert_eq!(gnc["certificate"]["certified"], true, "{gnc}");
+    assert!(
+        gnc["certificate_scope"]
+            .as_str()
+            .unwrap()
+            .contains("inlier subgraph"),
+        "{gnc}"
+    );
+    let mut args = common.to_vec();
+    args.extend(["--kernel", "cauchy:0.3"]);
+    let cauchy = optimize_json(&graph, &args);
+    assert!(cauchy["certificate"].is_null(), "{cauchy}");
 }
 
 #[cfg(feature = "sdp")]

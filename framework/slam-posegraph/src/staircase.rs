@@ -582,3 +582,41 @@ pub fn staircase(
         rank,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::winding_ring;
+
+    /// The edge-summed gradient is the objective's derivative, and the objective at rank 2 is F.
+    #[test]
+    fn the_lifted_gradient_is_the_derivative_of_the_objective() {
+        let (graph, wound) = winding_ring(7, 3, true);
+        let edges = chordal_weights(&graph.edges);
+        let mut y = Lifted::from_poses(&wound, 2).widen();
+        for (k, v) in y.y.iter_mut().enumerate() {
+            *v += 0.01 * ((k * 37 % 13) as f64 - 6.0);
+        }
+        let mut g = vec![0.0; y.y.len()];
+        let f = objective_and_gradient(&y, &edges, Some(&mut g));
+        for k in (0..y.y.len()).step_by(5) {
+            let h = 1e-6;
+            let mut a = y.clone();
+            a.y[k] += h;
+            let mut b = y.clone();
+            b.y[k] -= h;
+            let numeric = (objective_and_gradient(&a, &edges, None)
+                - objective_and_gradient(&b, &edges, None))
+                / (2.0 * h);
+            assert!(
+                (numeric - g[k]).abs() < 1e-5 * (1.0 + f),
+                "{k}: {numeric} vs {}",
+                g[k]
+            );
+        }
+        let y2 = Lifted::from_poses(&wound, 2);
+        let f2 = objective_and_gradient(&y2, &edges, None);
+        let want = crate::sesync::objective(&wound, &edges).unwrap();
+        assert!((f2 - want).abs() < 1e-9 * want, "{f2} vs {want}");
+    }
+}
