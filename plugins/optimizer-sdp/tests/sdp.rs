@@ -108,6 +108,22 @@ fn recovers_the_global_optimum_where_the_local_solve_from_a_poor_start_is_stuck(
         global.f
     );
     assert!(f_stuck > f + 1.0, "stuck {f_stuck} vs global {f}");
+    // The Riemannian staircase from the same wound poses agrees with the relaxation.
+    let st = slam_posegraph::staircase::staircase(
+        &problem.view(),
+        &slam_posegraph::staircase::StaircaseSettings::default(),
+    )
+    .unwrap();
+    let f_st = objective(&st.report.poses, &graph.edges).unwrap();
+    assert!(
+        st.certificate.certified && st.rank > 2,
+        "{:?}",
+        st.certificate
+    );
+    assert!(
+        (f_st - f).abs() <= 1e-6 * f,
+        "staircase {f_st} vs relaxation {f}"
+    );
 }
 
 #[test]
