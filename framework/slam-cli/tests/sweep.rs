@@ -559,6 +559,17 @@ fn the_ci_fault_sweep_meets_the_fault_target_for_every_pipeline() {
     assert!(failed.is_empty(), "{}\n{csv}", failed.join("\n"));
 }
 
+/// A lock file of a sweep's directory, opened as `slam sweep` opens it (flock needs no mode).
+fn lock_file(out: &Path, name: &str) -> std::fs::File {
+    std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(out.join(name))
+        .unwrap()
+}
+
 /// Two sweeps on one output directory would run every run twice at once: the second is
 /// refused, in one line that says who holds the directory, and nothing of it runs.
 #[test]
@@ -568,13 +579,7 @@ fn a_second_sweep_on_the_same_directory_is_refused_and_names_the_first() {
     let out = tmp.path().join("out");
     std::fs::create_dir_all(&out).unwrap();
     // The lock a running sweep holds (flock on sweep.lock), with its holder's line.
-    let held = std::fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .create(true)
-        .truncate(true)
-        .open(out.join("sweep.lock"))
-        .unwrap();
+    let held = lock_file(&out, "sweep.lock");
     held.try_lock().unwrap();
     std::fs::write(
         out.join("sweep.lock"),
@@ -622,18 +627,9 @@ fn the_shards_of_one_sweep_share_a_directory_each_shard_once() {
     let sweep = small_sweep(tmp.path());
     let out = tmp.path().join("out");
     std::fs::create_dir_all(&out).unwrap();
-    let open = |name: &str| {
-        std::fs::OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .open(out.join(name))
-            .unwrap()
-    };
-    let dir_lock = open("sweep.lock");
+    let dir_lock = lock_file(&out, "sweep.lock");
     dir_lock.try_lock_shared().unwrap();
-    let shard_lock = open("shard-2-of-2.lock");
+    let shard_lock = lock_file(&out, "shard-2-of-2.lock");
     shard_lock.try_lock().unwrap();
     std::fs::write(
         out.join("shard-2-of-2.lock"),

@@ -375,7 +375,7 @@ impl Optimizer for SparsePoseAdjustment {
             .iter()
             .map(|e| e.robust != RobustKernel::None)
             .collect();
-        match kernel {
+        let mut r = match kernel {
             Kernel::Gnc(threshold) => {
                 for e in &mut g.edges {
                     e.robust = RobustKernel::None;
@@ -384,18 +384,7 @@ impl Optimizer for SparsePoseAdjustment {
                     threshold,
                     ..GncSettings::default()
                 };
-                let mut r = gnc_tls(&mut Plain(self), &g, &candidates, &settings)?.0;
-                r.initial_cost = spa_cost(
-                    graph.poses.as_slice(),
-                    graph.edges.as_slice(),
-                    self.settings.rotation_error,
-                )?;
-                r.final_cost = spa_cost(
-                    &r.poses,
-                    graph.edges.as_slice(),
-                    self.settings.rotation_error,
-                )?;
-                Ok(r)
+                gnc_tls(&mut Plain(self), &g, &candidates, &settings)?.0
             }
             _ => {
                 let k = kernel.edge_kernel().expect("an M-estimator");
@@ -404,21 +393,21 @@ impl Optimizer for SparsePoseAdjustment {
                         e.robust = k;
                     }
                 }
-                // The report's costs are the contract's, on the graph as given.
-                let mut r = self.optimize_plain(&g.view())?;
-                r.initial_cost = spa_cost(
-                    graph.poses.as_slice(),
-                    graph.edges.as_slice(),
-                    self.settings.rotation_error,
-                )?;
-                r.final_cost = spa_cost(
-                    &r.poses,
-                    graph.edges.as_slice(),
-                    self.settings.rotation_error,
-                )?;
-                Ok(r)
+                self.optimize_plain(&g.view())?
             }
-        }
+        };
+        // The report's costs are the contract's, on the graph as given.
+        r.initial_cost = spa_cost(
+            graph.poses.as_slice(),
+            graph.edges.as_slice(),
+            self.settings.rotation_error,
+        )?;
+        r.final_cost = spa_cost(
+            &r.poses,
+            graph.edges.as_slice(),
+            self.settings.rotation_error,
+        )?;
+        Ok(r)
     }
 }
 
