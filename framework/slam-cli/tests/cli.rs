@@ -452,12 +452,17 @@ fn without_the_sdp_feature_the_relaxation_is_refused_before_the_run() {
     assert!(listing.contains("NOT IN THIS BUILD"), "{listing}");
 }
 
-#[cfg(feature = "sdp")]
 #[test]
 fn optimizer_certify_records_each_certificate_in_run_json() {
     // Cartographer on the loop world closes loops and optimises its graph; with the
-    // relaxation as the optimizer the result is certified, and run.json says so.
-    let r = cartographer_loop_run(&["optimizer.plugin=sdp_relaxation", "optimizer.certify=true"]);
+    // certifiable solver as the optimizer the result is certified, and run.json says so.
+    // (The relaxation, `sdp_relaxation`, returns this graph's rounded optimum without the
+    // stationarity the certificate checks: gap −1.4 and λmin −0.12 at F = 2.9e7; not
+    // certified.)
+    let r = cartographer_loop_run(&[
+        "optimizer.plugin=riemannian_staircase",
+        "optimizer.certify=true",
+    ]);
     let certs = r["certificates"].as_array().expect("certificates");
     assert_eq!(certs.len() as u64, r["optimizations"].as_u64().unwrap());
     assert!(!certs.is_empty());
@@ -475,15 +480,15 @@ fn optimizer_certify_records_each_certificate_in_run_json() {
     assert!(toml.contains("certify = true"), "{toml}");
 }
 
-#[cfg(feature = "sdp")]
 #[test]
 fn optimizer_fallback_replaces_an_uncertified_result_and_says_so() {
     // sparse_pose_adjustment minimises Cartographer's cost (angle residual), not the chordal
-    // one the certificate is about: not certified; the relaxation's result is, and replaces it.
-    let r = cartographer_loop_run(&["optimizer.fallback=sdp_relaxation"]);
+    // one the certificate is about: not certified; the certifiable solver's result is, and
+    // replaces it.
+    let r = cartographer_loop_run(&["optimizer.fallback=riemannian_staircase"]);
     let c = &r["certificates"][0];
     assert_eq!(c["local"]["certified"], false, "{c}");
-    assert_eq!(c["fallback"]["plugin"], "sdp_relaxation", "{c}");
+    assert_eq!(c["fallback"]["plugin"], "riemannian_staircase", "{c}");
     assert_eq!(c["fallback"]["used"], true, "{c}");
     assert_eq!(c["certified"], true, "{c}");
     assert!(
@@ -499,7 +504,7 @@ fn optimizer_fallback_replaces_an_uncertified_result_and_says_so() {
     );
     assert!(
         e.contains("[optimizer] fallback: unknown optimizer plugin `nonesuch`; available:")
-            && e.contains("sdp_relaxation"),
+            && e.contains("riemannian_staircase"),
         "{e}"
     );
     let e = run_err(
