@@ -391,7 +391,6 @@ fn run_json(dir: &Path) -> serde_json::Value {
 }
 
 /// `run.json` of Cartographer on 300 scans of the loop world with `sets` overrides.
-#[cfg(feature = "sdp")]
 fn cartographer_loop_run(sets: &[&str]) -> serde_json::Value {
     let dir = tempfile::tempdir().unwrap();
     let mut cmd = slam();
