@@ -122,13 +122,15 @@ pub fn validate_graph(graph: &PoseGraphView<'_>) -> Result<()> {
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::stages::PoseGraph;
+/// A small graph whose edge errors are known by hand, for the tests of this module and of the
+/// optimizer plugins (one fixture, so their expected figures agree).
+#[doc(hidden)]
+pub mod fixtures {
+    use crate::Pose2;
+    use crate::stages::{GraphEdge, PoseGraph, RobustKernel};
     use std::f64::consts::FRAC_PI_2;
 
-    fn edge(
+    pub fn edge(
         from: u32,
         to: u32,
         m: Pose2,
@@ -146,7 +148,7 @@ mod tests {
 
     /// Three nodes on a square's corners; two odometry edges and one loop edge, each off by a
     /// known amount.
-    fn graph() -> PoseGraph {
+    pub fn square_graph() -> PoseGraph {
         let poses = vec![
             Pose2::new(0.0, 0.0, 0.0),
             Pose2::new(1.0, 0.0, FRAC_PI_2),
@@ -186,6 +188,12 @@ mod tests {
             edges,
         }
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::fixtures::{edge, square_graph as graph};
+    use super::*;
 
     #[test]
     fn edge_errors_match_hand_computation() {

@@ -54,69 +54,8 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use slam_core::Pose2;
     use slam_core::params::ParamValues;
-    use slam_core::stages::{GraphEdge, PoseGraph, RobustKernel};
-    use std::f64::consts::FRAC_PI_2;
-
-    fn edge(
-        from: u32,
-        to: u32,
-        m: Pose2,
-        information: [f64; 6],
-        robust: RobustKernel,
-    ) -> GraphEdge {
-        GraphEdge {
-            from,
-            to,
-            measurement: m,
-            information,
-            robust,
-        }
-    }
-
-    /// Three nodes on a square's corners; two odometry edges and one loop edge, each off by a
-    /// known amount.
-    fn graph() -> PoseGraph {
-        let poses = vec![
-            Pose2::new(0.0, 0.0, 0.0),
-            Pose2::new(1.0, 0.0, FRAC_PI_2),
-            Pose2::new(1.0, 1.0, FRAC_PI_2),
-        ];
-        let id = [1.0, 0.0, 0.0, 1.0, 0.0, 1.0];
-        let edges = vec![
-            // Relative 0→1 is (1, 0, π/2); measured (0.9, 0.1, π/2): e = (−0.1, −0.1, 0).
-            edge(
-                0,
-                1,
-                Pose2::new(0.9, 0.1, FRAC_PI_2),
-                id,
-                RobustKernel::None,
-            ),
-            // Relative 1→2 is (1, 0, 0) in node 1's frame; measured (1, 0, 0.2): e = (0, 0, −0.2).
-            // Ω = diag(4, 4, 25) whitens to 25·0.04 = 1.
-            edge(
-                1,
-                2,
-                Pose2::new(1.0, 0.0, 0.2),
-                [4.0, 0.0, 0.0, 4.0, 0.0, 25.0],
-                RobustKernel::None,
-            ),
-            // Relative 0→2 is (1, 1, π/2); measured exactly, with a cross term that must not matter.
-            edge(
-                0,
-                2,
-                Pose2::new(1.0, 1.0, FRAC_PI_2),
-                [2.0, 0.5, 0.1, 3.0, 0.2, 1.0],
-                RobustKernel::Huber(0.1),
-            ),
-        ];
-        PoseGraph {
-            poses,
-            fixed: vec![true, false, false],
-            edges,
-        }
-    }
+    use slam_core::pose_graph::fixtures::square_graph as graph;
 
     #[test]
     fn reports_unchanged_poses_and_true_cost() {
