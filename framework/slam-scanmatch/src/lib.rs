@@ -26,3 +26,5 @@ pub mod correlative;
 pub mod dense;
 pub mod filter;
 pub mod solver;
+#[doc(hidden)]
+pub mod test_grids;
