@@ -37,6 +37,10 @@ pub struct RunArgs {
     /// Read only the first N scans.
     #[arg(long)]
     pub max_scans: Option<usize>,
+    /// Read only the scans stamped START..END seconds after the log's first scan (either side
+    /// may be empty: `..1345`, `1345..`); applied before --max-scans.
+    #[arg(long, value_name = "START..END")]
+    pub time_window: Option<slam_io::TimeWindow>,
     /// Reverse odometry increments whose reported speed is negative while the pose moves
     /// forward (FR079's odometry loses the direction of travel; docs/evaluation.md). `auto`
     /// (default): when most increments with a negative speed move forward; the flag alone
@@ -172,6 +176,7 @@ fn run_into(
         scan_topic: a.scan_topic.clone(),
         odom_topic: a.odom_topic.clone(),
         max_scans: a.max_scans,
+        time_window: a.time_window,
         direction_from_twist: a.odometry_direction_from_twist,
         acquisition_order: a.acquisition_order,
         beam_angles: a.beam_angles,

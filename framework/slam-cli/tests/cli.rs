@@ -92,6 +92,52 @@ fn run_on_the_simulator_writes_every_output() {
 /// both read back to the run's probabilities, and classified by the YAML's thresholds they
 /// give the trinary map cell for cell.
 #[test]
+fn a_time_window_runs_on_that_part_of_the_log_only() {
+    let dir = tempfile::tempdir().unwrap();
+    run_ok(
+        slam()
+            .arg("run")
+            .arg(repo().join("pipelines/odometry.toml"))
+            .args(["--time-window", "4..9", "--quiet", "--out"])
+            .arg(dir.path()),
+    );
+    let stamps: Vec<f64> = std::fs::read_to_string(dir.path().join("trajectory.tum"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| l.split_whitespace().next().unwrap().parse().unwrap())
+        .collect();
+    let (first, last) = (stamps[0], *stamps.last().unwrap());
+    let whole = dir.path().join("whole");
+    run_ok(
+        slam()
+            .arg("run")
+            .arg(repo().join("pipelines/odometry.toml"))
+            .args(["--max-scans", "3", "--quiet", "--out"])
+            .arg(&whole),
+    );
+    let t0: f64 = std::fs::read_to_string(whole.join("trajectory.tum"))
+        .unwrap()
+        .lines()
+        .find(|l| !l.starts_with('#'))
+        .and_then(|l| l.split_whitespace().next()?.parse().ok())
+        .unwrap();
+    // The simulator's scans come at 10 Hz or faster.
+    assert!(
+        (4.0..4.2).contains(&(first - t0)) && (8.8..9.0).contains(&(last - t0)),
+        "{first} .. {last} after {t0}"
+    );
+    let err = run_err(
+        slam()
+            .arg("run")
+            .arg(repo().join("pipelines/odometry.toml"))
+            .args(["--time-window", "9..4", "--out"])
+            .arg(dir.path().join("bad")),
+    );
+    assert!(err.contains("time window `9..4`"), "{err}");
+}
+
+#[test]
 fn the_map_is_written_in_every_map_server_mode_asked_for() {
     let dir = tempfile::tempdir().unwrap();
     run_ok(

@@ -68,6 +68,11 @@ pub struct ReadOptions {
     /// Keep only the first `n` scans (by stamp), and odometry up to the last kept scan plus
     /// one more sample (so the last scan can still be interpolated).
     pub max_scans: Option<usize>,
+    /// Keep only the scans stamped within this window, in seconds after the log's first scan
+    /// (half-open: `start <= t - t0 < end`), applied before `max_scans`; odometry is kept
+    /// from the sample before the first kept scan to the one after the last. For runs on a
+    /// part of a log (map on the first half, localize on the second).
+    pub time_window: Option<TimeWindow>,
     /// Reverse the odometry increments during which the reported speed says the robot drove
     /// backwards while the pose moved forward ([`Log::direction_from_twist`]; FR079). `Auto`:
     /// when most such increments move forward ([`detect::twist_detection`]).
@@ -93,6 +98,45 @@ pub struct ReadOptions {
     /// more than 10 % of consecutive scans repeat the stamp before them (corrected logs that print
     /// every stamp as 0). Other formats' stamps are always used.
     pub ignore_stamps: Detect,
+}
+
+/// A window of a log's time, seconds after its first scan's stamp: `start..end`, half-open.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TimeWindow {
+    pub start: f64,
+    pub end: f64,
+}
+
+impl std::str::FromStr for TimeWindow {
+    type Err = String;
+    /// `START..END`, either side may be empty (`..600`, `600..`).
+    fn from_str(s: &str) -> Result<TimeWindow, String> {
+        let (a, b) = s.split_once("..").ok_or_else(|| {
+            format!("time window `{s}`: expected START..END in seconds, e.g. 0..1345.5")
+        })?;
+        let side = |t: &str, empty: f64| -> Result<f64, String> {
+            let t = t.trim();
+            if t.is_empty() {
+                return Ok(empty);
+            }
+            t.parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| {
+                    format!("time window `{s}`: `{t}` is not a finite number of seconds")
+                })
+        };
+        let w = TimeWindow {
+            start: side(a, 0.0)?,
+            end: side(b, f64::INFINITY)?,
+        };
+        if w.start < 0.0 || w.end <= w.start {
+            return Err(format!(
+                "time window `{s}`: needs 0 <= START < END (seconds after the first scan)"
+            ));
+        }
+        Ok(w)
+    }
 }
 
 impl ReadOptions {
@@ -240,6 +284,9 @@ pub fn prepare(log: &mut Log, opts: &ReadOptions) -> Result<(), IoError> {
     log.notes.splice(0..0, decided);
     if let Some(note) = sparse_scans_note(log) {
         log.notes.push(note);
+    }
+    if let Some(w) = opts.time_window {
+        window(log, w);
     }
     truncate(log, opts.max_scans);
     Ok(())
@@ -409,6 +456,43 @@ fn sparse_scans_note(log: &Log) -> Option<String> {
             "the scans are far apart: median {travel:.2} m and {rotation:.2} rad of odometry between consecutive scans; the pipelines' local matchers expect a few centimetres and degrees (a subsampled log?), so expect them to drift (docs/evaluation.md)"
         )
     })
+}
+
+/// Applies [`ReadOptions::time_window`] to a sorted log: by the scans' stamps (what outputs
+/// and relations use), odometry from the sample at or before the first kept scan's
+/// acquisition to the one after the last's, so both ends can still be interpolated.
+fn window(log: &mut Log, w: TimeWindow) {
+    let Some(t0) = log.scans.iter().map(|s| s.stamp).reduce(f64::min) else {
+        return;
+    };
+    let before = log.scans.len();
+    log.scans
+        .retain(|s| s.stamp - t0 >= w.start && s.stamp - t0 < w.end);
+    let (first, last) = match (
+        log.scans.iter().map(|s| s.acquired).reduce(f64::min),
+        log.scans.iter().map(|s| s.acquired).reduce(f64::max),
+    ) {
+        (Some(a), Some(b)) => (a, b),
+        _ => {
+            log.odometry.clear();
+            (0.0, 0.0)
+        }
+    };
+    if !log.scans.is_empty() {
+        let from = log
+            .odometry
+            .partition_point(|o| o.stamp <= first)
+            .saturating_sub(1);
+        let upto = (log.odometry.partition_point(|o| o.stamp <= last) + 1).min(log.odometry.len());
+        log.odometry.truncate(upto);
+        log.odometry.drain(..from.min(log.odometry.len()));
+    }
+    log.notes.push(format!(
+        "time window {}..{} s after the first scan: {} of {before} scans kept",
+        w.start,
+        w.end,
+        log.scans.len()
+    ));
 }
 
 /// Applies [`ReadOptions::max_scans`] to a sorted log.

@@ -253,6 +253,41 @@ fn max_scans_keeps_one_odometry_sample_past_the_last_scan() {
 }
 
 #[test]
+fn a_time_window_keeps_its_scans_and_the_odometry_around_them() {
+    let full = aces_bag_log();
+    let t0 = full.scans[0].stamp;
+    let window: slam_io::TimeWindow = "300..600".parse().unwrap();
+    let opts = ReadOptions {
+        time_window: Some(window),
+        ..ReadOptions::as_recorded()
+    };
+    let log = read_log(&require_dataset("bags/benchmark/aces.orig.bag"), &opts).unwrap();
+    let inside: Vec<_> = full
+        .scans
+        .iter()
+        .filter(|s| (300.0..600.0).contains(&(s.stamp - t0)))
+        .cloned()
+        .collect();
+    assert!(inside.len() > 500, "{} scans in 300..600 s", inside.len());
+    assert_eq!(log.scans, inside);
+    let (first, last) = (log.scans[0].stamp, log.scans.last().unwrap().stamp);
+    let n = log.odometry.len();
+    assert!(log.odometry[0].stamp <= first && log.odometry[1].stamp > first);
+    assert!(log.odometry[n - 1].stamp > last && log.odometry[n - 2].stamp <= last);
+    assert!(full.odometry.windows(n).any(|w| w == &log.odometry[..]));
+    for bad in ["300", "600..300", "-1..5", "a..b", "0..inf"] {
+        assert!(bad.parse::<slam_io::TimeWindow>().is_err(), "{bad}");
+    }
+    assert_eq!(
+        "..5".parse::<slam_io::TimeWindow>().unwrap(),
+        slam_io::TimeWindow {
+            start: 0.0,
+            end: 5.0
+        }
+    );
+}
+
+#[test]
 fn topic_options_are_checked() {
     // The small uncompressed bag keeps this fast.
     let p = require_dataset("bags/ccny_laser_scan_matcher_demo.bag");
@@ -278,6 +313,7 @@ fn topic_options_are_checked() {
         scan_topic: Some("scan".into()),
         odom_topic: None,
         max_scans: Some(3),
+        time_window: None,
         direction_from_twist: Detect::Off,
         acquisition_order: Detect::Off,
         beam_angles: BeamAngles::Declared,
