@@ -400,3 +400,128 @@ fn a_failing_step_of_a_chain_is_an_error_naming_the_step_and_its_plugin() {
         );
     }
 }
+
+// ---------------------------------------------------------------- loop closure across the ABI
+
+static LIBRARY_SEARCHES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// `branch_and_bound`, counting the clouds it is asked to match: proves that a store in a
+/// library calls the search its pipeline names, in the host.
+struct CountingSearch(matcher_branch_and_bound::BranchAndBoundMatcher);
+
+impl slam_core::stages::ScanMatcher for CountingSearch {
+    fn match_scan(
+        &self,
+        scan: &slam_core::ScanView<'_>,
+        map: &slam_core::grid::GridView<'_>,
+        guess: &slam_core::Pose2,
+        ctx: &slam_core::stages::MatchContext,
+    ) -> slam_core::Result<slam_core::stages::MatchResult> {
+        self.0.match_scan(scan, map, guess, ctx)
+    }
+    fn prepare(
+        &self,
+        map: &slam_core::grid::GridView<'_>,
+    ) -> slam_core::Result<Option<slam_core::stages::PreparedMap>> {
+        self.0.prepare(map)
+    }
+    fn match_cloud(
+        &self,
+        cloud: &[slam_core::stages::CloudPoint],
+        map: &slam_core::grid::GridView<'_>,
+        prepared: Option<&slam_core::stages::PreparedMap>,
+        guess: &slam_core::Pose2,
+        ctx: &slam_core::stages::MatchContext,
+    ) -> slam_core::Result<slam_core::stages::MatchResult> {
+        LIBRARY_SEARCHES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        self.0.match_cloud(cloud, map, prepared, guess, ctx)
+    }
+}
+
+/// Cartographer with small submaps (the loop closure runs within a short log), its map store
+/// `store` with the shipped store's keys, and `search` as the loop closure's search.
+fn cartographer_with_store(
+    registry: &Registry,
+    store: &str,
+    search: &str,
+) -> slam_pipeline::ResolvedPipeline {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("p.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "extends = \"{}\"\n[map_store]\nplugin = \"{store}\"\nresolution = 0.05\n\
+             num_range_data = 20\noptimize_every_n_nodes = 90\nodometry_translation_weight = 0.0\n\
+             odometry_rotation_weight = 0.0\n",
+            pipeline("cartographer.toml").display()
+        ),
+    )
+    .unwrap();
+    let mut doc = PipelineDoc::load(&file).unwrap();
+    for o in [
+        "scan_matcher.use_online_correlative_scan_matching=false".to_owned(),
+        format!("loop_closure.steps.0.plugin={search}"),
+    ] {
+        doc.apply_override(&o).unwrap();
+    }
+    resolve(&doc, registry).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn a_map_store_behind_the_abi_takes_the_loop_closure_and_runs_the_same() {
+    let (log, _) = simulate("loop", 6, Some(600));
+    let registry = Registry::with_builtins();
+    let p = cartographer_with_store(&registry, "submap_graph", "branch_and_bound");
+    let mut native = build(&p, &registry, 3, |s| s).unwrap();
+    let mut via_abi = build(&p, &registry, 3, slam_abi::import::round_trip).unwrap();
+    let a = slam_engine::run(&log, &mut native, None).unwrap();
+    let b = slam_engine::run(&log, &mut via_abi, None).unwrap();
+    let pairs = slam_tests::store_stat(&a, "candidate_pairs_matched");
+    assert!(pairs > 10.0, "the loop closure ran: {pairs} pairs");
+    assert!(slam_tests::same_run(&a, &b));
+}
+
+#[test]
+fn a_map_store_from_a_library_runs_the_loop_closure_its_pipeline_names() {
+    let lib = build_cdylib("submaps-example-dylib", "slam_submaps_example");
+    let mut registry = Registry::with_builtins();
+    let names = registry.load_library(&lib, false).unwrap();
+    assert_eq!(names, vec!["library_submap_graph".to_owned()]);
+    registry
+        .add(
+            slam_core::factory::<matcher_branch_and_bound::BranchAndBoundParams>(
+                slam_core::StageKind::ScanMatcher,
+                "counting_search",
+                "1",
+                "branch_and_bound, counting the clouds it matches",
+                |p, _| {
+                    Ok(slam_core::Stage::ScanMatcher(Box::new(CountingSearch(
+                        matcher_branch_and_bound::BranchAndBoundMatcher::new(p)?,
+                    ))))
+                },
+            ),
+            PluginOrigin::Builtin,
+        )
+        .unwrap();
+    let (log, _) = simulate("loop", 6, Some(600));
+    let run = |store: &str| {
+        let p = cartographer_with_store(&registry, store, "counting_search");
+        let mut stages = build(&p, &registry, 3, |s| s).unwrap();
+        let before = LIBRARY_SEARCHES.load(std::sync::atomic::Ordering::Relaxed);
+        let out = slam_engine::run(&log, &mut stages, None).unwrap();
+        let searches = LIBRARY_SEARCHES.load(std::sync::atomic::Ordering::Relaxed) - before;
+        (out, searches)
+    };
+    let (library, searches) = run("library_submap_graph");
+    let pairs = slam_tests::store_stat(&library, "candidate_pairs_matched");
+    assert!(pairs > 10.0, "the library's store searched: {pairs} pairs");
+    assert_eq!(
+        searches as f64, pairs,
+        "every pair through the pipeline's search"
+    );
+    let (builtin, _) = run("submap_graph");
+    assert!(
+        slam_tests::same_run(&library, &builtin),
+        "the same store, loaded or built in, makes the same run"
+    );
+}

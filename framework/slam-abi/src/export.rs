@@ -228,6 +228,30 @@ impl MapStoreAbi for FfiMapStore {
     fn stats(&self) -> AbiResult<StatsAbi> {
         guard(|| ok(stats_abi(self.0.stats())))
     }
+    fn attach_loop_closure(
+        &mut self,
+        params: RString,
+        steps: RVec<Tuple2<RString, ScanMatcherBox>>,
+    ) -> AbiResult<()> {
+        use slam_core::loop_closure::{LoopClosure, LoopClosureParams};
+        use slam_core::params::Params;
+        guard(|| {
+            let values = ParamValues::from_toml_str(params.as_str(), &LoopClosureParams::specs())
+                .map_err(|e| format!("[loop_closure] as the host sent it: {e}"))?;
+            let params = LoopClosureParams::from_values(&values)?;
+            let steps = steps
+                .into_iter()
+                .map(|Tuple2(name, m)| {
+                    let m: Box<dyn ScanMatcher> = Box::new(crate::import::DynScanMatcher(m));
+                    (name.into_string(), m)
+                })
+                .collect();
+            let lc = LoopClosure::new(params, steps).map_err(|e| e.0)?;
+            self.0
+                .attach_loop_closure(std::sync::Arc::new(lc))
+                .map_err(|e| e.0)
+        })
+    }
 }
 
 pub struct FfiOptimizer(pub Box<dyn Optimizer>);

@@ -4,8 +4,12 @@
 //! error (a caught panic) panics in the host with that message, where the host's stage guard
 //! turns it into an error naming the plugin.
 
-use abi_stable::std_types::{ROption, RResult, RSlice, RSliceMut, RString, RVec};
+use std::sync::Arc;
+
+use abi_stable::sabi_trait::TD_Opaque;
+use abi_stable::std_types::{ROption, RResult, RSlice, RSliceMut, RString, RVec, Tuple2};
 use slam_core::grid::{GridView, GridViewMut, TileKey};
+use slam_core::loop_closure::LoopClosure;
 use slam_core::stages::{
     CellLayout, CellModel, CloudPoint, Fused, Fusion, HypothesisUpdate, InsertionTarget, MapStore,
     MatchContext, MatchResult, MotionInput, Observation, OptimizeReport, Optimizer, PoseGraph,
@@ -183,6 +187,72 @@ impl MapStore for DynMapStore {
     }
     fn stats(&self) -> Vec<(String, f64)> {
         from_stats_abi(val(self.0.stats()))
+    }
+    fn attach_loop_closure(&mut self, loop_closure: Arc<LoopClosure>) -> Result<()> {
+        use slam_core::params::Params;
+        let params = loop_closure.params().to_values().to_toml_string();
+        let steps = (0..loop_closure.steps())
+            .map(|i| {
+                let name = loop_closure
+                    .step(i)
+                    .map(|(n, _)| n.to_owned())
+                    .unwrap_or_default();
+                let step = LoopStep {
+                    loop_closure: loop_closure.clone(),
+                    i,
+                };
+                let m = ScanMatcherAbi_TO::from_value(
+                    crate::export::FfiScanMatcher(Box::new(step)),
+                    TD_Opaque,
+                );
+                Tuple2(RString::from(name), m)
+            })
+            .collect();
+        res(self.0.attach_loop_closure(params.into(), steps))
+    }
+}
+
+/// Step `i` of the host's loop closure as a scan matcher of its own, to be sent to a store in
+/// a library: the matcher stays in the host, the library calls it through the ABI.
+struct LoopStep {
+    loop_closure: Arc<LoopClosure>,
+    i: usize,
+}
+
+impl LoopStep {
+    fn matcher(&self) -> &dyn ScanMatcher {
+        self.loop_closure
+            .step(self.i)
+            .map(|(_, m)| m)
+            .expect("a loop-closure step index within the role")
+    }
+}
+
+impl ScanMatcher for LoopStep {
+    fn required_layers(&self) -> Vec<String> {
+        self.matcher().required_layers()
+    }
+    fn match_scan(
+        &self,
+        scan: &ScanView<'_>,
+        map: &GridView<'_>,
+        guess: &Pose2,
+        ctx: &MatchContext,
+    ) -> Result<MatchResult> {
+        self.matcher().match_scan(scan, map, guess, ctx)
+    }
+    fn prepare(&self, map: &GridView<'_>) -> Result<Option<PreparedMap>> {
+        self.matcher().prepare(map)
+    }
+    fn match_cloud(
+        &self,
+        cloud: &[CloudPoint],
+        map: &GridView<'_>,
+        prepared: Option<&PreparedMap>,
+        guess: &Pose2,
+        ctx: &MatchContext,
+    ) -> Result<MatchResult> {
+        self.matcher().match_cloud(cloud, map, prepared, guess, ctx)
     }
 }
 

@@ -4,7 +4,7 @@
 
 use abi_stable::{
     sabi_trait,
-    std_types::{RBox, ROption, RResult, RSlice, RSliceMut, RString, RVec},
+    std_types::{RBox, ROption, RResult, RSlice, RSliceMut, RString, RVec, Tuple2},
 };
 use slam_core::grid::{GridView, GridViewMut, TileKey};
 use slam_core::stages::{
@@ -114,6 +114,14 @@ pub trait MapStoreAbi: Send + Sync {
     fn stats(&self) -> AbiResult<StatsAbi>;
     /// `MapStore::observe`.
     fn observe(&mut self, step: &StepInfo, observation: &Observation<'_>) -> AbiResult<()>;
+    /// `MapStore::attach_loop_closure`: the role's keys as TOML and its steps, each the
+    /// host's scan matcher behind the ABI with its plugin's name; the library builds its own
+    /// `LoopClosure` from them, so its store runs the matchers the pipeline names.
+    fn attach_loop_closure(
+        &mut self,
+        params: RString,
+        steps: RVec<Tuple2<RString, ScanMatcherBox>>,
+    ) -> AbiResult<()>;
 }
 pub type MapStoreBox = MapStoreAbi_TO<'static, RBox<()>>;
 

@@ -33,7 +33,9 @@ use crate::grid::{MAX_TILE_COORD, TILE_SHIFT};
 /// Version 2: scan matchers may prepare a map and match clouds against it
 /// (`ScanMatcher::prepare`, `match_cloud`), map stores take the loop-closure role and are
 /// told each step's scan and motion (`MapStore::observe`) before its update.
-pub const CONTRACT_VERSION: u32 = 2;
+/// Version 3: a map store in a library takes the loop-closure role through the ABI
+/// (`MapStoreAbi::attach_loop_closure`: the role's keys and the host's matchers).
+pub const CONTRACT_VERSION: u32 = 3;
 
 /// How cells lay out their layers: [`CELL_MAJOR_OCCUPANCY_FIRST`] is the only encoding so far.
 pub const LAYER_ENCODING: u64 = CELL_MAJOR_OCCUPANCY_FIRST;

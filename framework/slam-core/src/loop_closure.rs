@@ -116,8 +116,19 @@ impl LoopClosure {
         self.steps.iter().map(|(n, _)| n.as_str()).collect()
     }
 
+    /// Step `i`'s plugin name and matcher; what a host hands through the plugin ABI to a
+    /// store loaded from a library, which builds its own `LoopClosure` from them.
+    pub fn step(&self, i: usize) -> Option<(&str, &dyn ScanMatcher)> {
+        self.steps.get(i).map(|(n, m)| (n.as_str(), &**m))
+    }
+
+    /// How many steps: the search and its refinements.
+    pub fn steps(&self) -> usize {
+        self.steps.len()
+    }
+
     /// Runs `f` on step `i`, an error or panic named after the step.
-    fn step<T>(&self, i: usize, f: impl FnOnce(&dyn ScanMatcher) -> Result<T>) -> Result<T> {
+    fn run_step<T>(&self, i: usize, f: impl FnOnce(&dyn ScanMatcher) -> Result<T>) -> Result<T> {
         let (name, m) = &self.steps[i];
         match catch_unwind(AssertUnwindSafe(|| f(&**m))) {
             Ok(Ok(v)) => Ok(v),
@@ -134,7 +145,7 @@ impl LoopClosure {
     /// Every step's precomputation over a finished map, made once per map.
     pub fn prepare(&self, map: &GridView<'_>) -> Result<PreparedMaps> {
         (0..self.steps.len())
-            .map(|i| self.step(i, |m| m.prepare(map)))
+            .map(|i| self.run_step(i, |m| m.prepare(map)))
             .collect::<Result<Vec<_>>>()
             .map(PreparedMaps)
     }
@@ -161,7 +172,7 @@ impl LoopClosure {
         let mut pose = *initial;
         let mut search: Option<MatchResult> = None;
         for i in 0..self.steps.len() {
-            let r = self.step(i, |m| {
+            let r = self.run_step(i, |m| {
                 m.match_cloud(cloud, map, prepared.0[i].as_ref(), &pose, ctx)
             })?;
             if !r.pose.is_finite() {

@@ -280,6 +280,9 @@ impl ParamValues {
 pub trait Params: Sized {
     fn specs() -> Vec<ParamSpec>;
     fn from_values(values: &ParamValues) -> Result<Self, String>;
+    /// The values these parameters hold, under their names (what [`Params::from_values`]
+    /// reads back): how a host hands a role's keys through the plugin ABI as TOML.
+    fn to_values(&self) -> ParamValues;
 }
 
 /// Declares a plugin's parameter struct:
@@ -341,6 +344,15 @@ macro_rules! params {
             fn from_values(v: &$crate::params::ParamValues) -> ::std::result::Result<Self, ::std::string::String> {
                 Ok(Self { $( $field: v.get::<$ty>(stringify!($field), $default)?, )* })
             }
+
+            fn to_values(&self) -> $crate::params::ParamValues {
+                $crate::params::ParamValues(::std::collections::BTreeMap::from([$(
+                    (
+                        stringify!($field).to_owned(),
+                        $crate::params::ParamType::to_value(&self.$field),
+                    ),
+                )*]))
+            }
         }
     };
 }
@@ -373,6 +385,15 @@ mod tests {
             TestParams::from_values(&ParamValues::defaults(&s)).unwrap(),
             TestParams::default()
         );
+        let p = TestParams {
+            sigma: 1.25,
+            count: 3,
+            flag: false,
+            mode: "b".into(),
+        };
+        let text = p.to_values().to_toml_string();
+        let back = ParamValues::from_toml_str(&text, &s).unwrap();
+        assert_eq!(TestParams::from_values(&back).unwrap(), p, "{text}");
     }
 
     #[test]

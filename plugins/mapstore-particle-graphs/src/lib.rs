@@ -88,6 +88,12 @@ impl Params for ParticleGraphParams {
             graph: SubmapParams::from_values(v)?,
         })
     }
+
+    fn to_values(&self) -> ParamValues {
+        let mut v = self.set.to_values();
+        v.0.extend(self.graph.to_values().0);
+        v
+    }
 }
 
 /// The mixture log-likelihood of loop-closure measurements, given (accepted, error at the
