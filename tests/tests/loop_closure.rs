@@ -227,3 +227,64 @@ fn a_loop_closure_where_nothing_runs_it_and_unknown_keys_are_refused_with_their_
         .collect();
     assert_eq!(names, ["branch_and_bound", "least_squares"]);
 }
+
+#[test]
+fn a_precomputation_budget_frees_stacks_out_of_reach_and_changes_nothing_else() {
+    let (log, _) = simulate("loop", 6, Some(900));
+    let registry = Registry::with_builtins();
+    let text = "extends = \"PIPELINES/cartographer.toml\"\n";
+    // A reach shorter than the loop, so that submaps fall out of it.
+    let reach = "loop_closure.max_constraint_distance=4";
+    let unbounded = run_text(
+        &registry,
+        text,
+        &[
+            FAST[0],
+            FAST[1],
+            reach,
+            "map_store.precomputation_budget_mib=0",
+        ],
+        &log,
+    );
+    // A budget below one stack: every stack out of reach is freed.
+    let tight = run_text(
+        &registry,
+        text,
+        &[
+            FAST[0],
+            FAST[1],
+            reach,
+            "map_store.precomputation_budget_mib=0.01",
+        ],
+        &log,
+    );
+    let (built, freed) = (
+        stat(&tight, "precomputations_built"),
+        stat(&tight, "precomputations_freed"),
+    );
+    eprintln!(
+        "unbounded: {} built, peak {} B; budget: {built} built, {freed} freed, peak {} B",
+        stat(&unbounded, "precomputations_built"),
+        stat(&unbounded, "precomputation_bytes_peak"),
+        stat(&tight, "precomputation_bytes_peak")
+    );
+    assert_eq!(stat(&unbounded, "precomputations_freed"), 0.0);
+    // Every submap's stack is built once either way on this drive (none is paired again once
+    // it is out of reach); the real logs rebuild some (docs/cartographer.md, "Memory").
+    assert!(freed > 0.0 && built >= stat(&unbounded, "precomputations_built"));
+    assert!(stat(&tight, "precomputation_bytes") < stat(&unbounded, "precomputation_bytes"));
+    // Matches do not depend on whether their map was prepared: the same run, bit for bit.
+    assert!(slam_tests::same_bits(
+        &unbounded.trajectory,
+        &tight.trajectory
+    ));
+    assert!(slam_tests::same_bits(
+        &unbounded.trajectory_online,
+        &tight.trajectory_online
+    ));
+    assert!(slam_tests::same_map(&unbounded.map, &tight.map));
+    assert_eq!(
+        stat(&unbounded, "loop_closure_constraints"),
+        stat(&tight, "loop_closure_constraints")
+    );
+}

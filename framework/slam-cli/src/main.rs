@@ -116,6 +116,21 @@ impl Command {
     }
 }
 
+/// Large buffers (submaps' grids, branch-and-bound stacks, particle maps) are mapped and
+/// unmapped on their own instead of coming from glibc's heap, whose threshold otherwise grows
+/// with the first large buffer freed: freed stacks then stay in the heap, and a store that
+/// frees precomputations to keep within a budget would not get smaller.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn release_large_buffers_when_freed() {
+    // SAFETY: mallopt only sets an allocator parameter; called before any thread starts.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 20);
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn release_large_buffers_when_freed() {}
+
 fn main() -> ExitCode {
     // Output piped into `head` ends the process quietly, as for other Unix tools, instead of
     // making every print fail.
@@ -123,6 +138,7 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    release_large_buffers_when_freed();
     let cli = Cli::parse();
     failure::install_panic_hook(cli.verbose);
     let activity = cli.command.activity();

@@ -101,6 +101,13 @@ slam_core::params! {
         precision_translation: f64 = 0.2, range(0.0, 100.0);
         /// ... and by at most this, radians (1°).
         precision_rotation: f64 = 0.017_453_292_519_943_295, range(0.0, 7.0);
+        /// Memory the finished submaps' search precomputations (branch and bound's stacks)
+        /// may hold, MiB; 0 keeps every one (Cartographer does). Default 128. Over it, the stacks of the
+        /// submaps out of the loop closure's reach of the newest node are freed, the farthest
+        /// first, and rebuilt when matched again; those within reach are kept:
+        /// a match does not depend on whether its map was prepared, so runs are the same to
+        /// the bit and the cost is the rebuilds (docs/cartographer.md, "Memory").
+        precomputation_budget_mib: f64 = 128.0, range(0.0, 1e6);
     }
 }
 
@@ -137,6 +144,9 @@ struct Submap {
     /// Once finished and first matched against: what the loop closure's steps precomputed
     /// over it and its grid, both shared with the background matches.
     search: Option<(Arc<PreparedMaps>, Arc<TiledGrid>)>,
+    /// The precomputation freed for the budget, alive while searches handed out before
+    /// still hold it: taken back rather than built a second time beside it.
+    freed: Option<std::sync::Weak<PreparedMaps>>,
     sampler: FixedRatioSampler,
 }
 
@@ -216,6 +226,11 @@ pub struct SubmapGraphStore {
     pairs_matched: u64,
     bnb_evaluations: u64,
     optimizations: u32,
+    /// Search precomputations built (a submap's again after it was freed counts again), the
+    /// most bytes they held at once, and how many were freed for the budget.
+    precomputations_built: u64,
+    precomputation_peak: usize,
+    precomputations_freed: u64,
 }
 
 /// Nodes whose pairs are handed to the pool together ([`background::release`]), ordered by
@@ -250,6 +265,9 @@ impl SubmapGraphStore {
             pairs_matched: 0,
             bnb_evaluations: 0,
             optimizations: 0,
+            precomputations_built: 0,
+            precomputation_peak: 0,
+            precomputations_freed: 0,
         }
     }
 
@@ -299,6 +317,7 @@ impl SubmapGraphStore {
                 finished: false,
                 nodes: Vec::new(),
                 search: None,
+                freed: None,
                 sampler: FixedRatioSampler::default(),
             });
             self.active.push(self.submaps.len() - 1);
@@ -413,6 +432,19 @@ impl SubmapGraphStore {
             .collect();
         need.sort_unstable();
         need.dedup();
+        // Requests, whether served by a build or by taking back a stack a running search
+        // still holds: a count that does not depend on the background's timing.
+        self.precomputations_built += need.len() as u64;
+        need.retain(|&s| {
+            let sm = &mut self.submaps[s];
+            match sm.freed.take().and_then(|w| w.upgrade()) {
+                Some(alive) => {
+                    sm.search = Some((alive, Arc::new(sm.grid.clone())));
+                    false
+                }
+                None => true,
+            }
+        });
         // Once per finished submap, in parallel; never per pair.
         let prepared: Vec<PreparedMaps> = need
             .par_iter()
@@ -423,6 +455,7 @@ impl SubmapGraphStore {
             // Finished: the grid is not written again, so the copy shares every tile.
             sm.search = Some((Arc::new(pm), Arc::new(sm.grid.clone())));
         }
+        self.keep_precomputations_within_budget(pairs);
         let tasks = pairs
             .iter()
             .map(|&(node, s)| {
@@ -449,6 +482,49 @@ impl SubmapGraphStore {
             background::release(&std::mem::take(&mut self.unreleased));
         }
         Ok(())
+    }
+
+    /// Frees search precomputations while they hold more than the budget: those of the
+    /// submaps beyond `max_constraint_distance` of the newest node, the farthest first. A
+    /// node is paired only with submaps within that distance, so these are the ones that
+    /// cannot be matched until the robot comes back; the submaps within reach, which the
+    /// sampler pairs again within a few nodes, are kept even over the budget (freeing them
+    /// would rebuild a stack per pair where a building fits in the distance, as Intel does),
+    /// and so is every submap this step's pairs match. The order depends on the poses alone, so a run
+    /// is the same whatever the timing; tasks already handed out keep their own reference.
+    fn keep_precomputations_within_budget(&mut self, pairs: &[(usize, usize)]) {
+        let held = |sm: &Submap| sm.search.as_ref().map_or(0, |(p, _)| p.bytes());
+        let mut total: usize = self.submaps.iter().map(held).sum();
+        self.precomputation_peak = self.precomputation_peak.max(total);
+        let budget = (self.p.precomputation_budget_mib * 1024.0 * 1024.0) as usize;
+        if budget == 0 || total <= budget {
+            return;
+        }
+        let Some(here) = self.nodes.last().map(|n| n.global) else {
+            return;
+        };
+        let mut matched: Vec<usize> = pairs.iter().map(|&(_, s)| s).collect();
+        matched.sort_unstable();
+        matched.dedup();
+        let reach = self
+            .loop_closure
+            .as_ref()
+            .map_or(0.0, |lc| lc.params().max_constraint_distance);
+        let mut far: Vec<(f64, usize)> = (0..self.submaps.len())
+            .filter(|s| self.submaps[*s].search.is_some() && matched.binary_search(s).is_err())
+            .map(|s| (self.submaps[s].global.between(&here).norm(), s))
+            .filter(|&(d, _)| d > reach)
+            .collect();
+        far.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        for (_, s) in far {
+            if total <= budget {
+                break;
+            }
+            total -= held(&self.submaps[s]);
+            let sm = &mut self.submaps[s];
+            sm.freed = sm.search.take().map(|(p, _)| Arc::downgrade(&p));
+            self.precomputations_freed += 1;
+        }
     }
 
     /// Waits for the background searches and puts their constraints where matching in place
@@ -1035,6 +1111,18 @@ impl MapStore for SubmapGraphStore {
                 bnb_evaluations as f64,
             ),
             ("precomputation_bytes".into(), stack_bytes as f64),
+            (
+                "precomputation_bytes_peak".into(),
+                self.precomputation_peak.max(stack_bytes) as f64,
+            ),
+            (
+                "precomputations_built".into(),
+                self.precomputations_built as f64,
+            ),
+            (
+                "precomputations_freed".into(),
+                self.precomputations_freed as f64,
+            ),
             ("optimizations".into(), self.optimizations as f64),
         ];
         if n > 0 {
