@@ -191,6 +191,12 @@ impl MapStoreAbi for FfiMapStore {
     fn observe(&mut self, step: &StepInfo, observation: &Observation<'_>) -> AbiResult<()> {
         guard(|| self.0.observe(step, observation).map_err(|e| e.0))
     }
+    fn save_state(&self) -> AbiResult<RVec<u8>> {
+        guard(|| self.0.save_state().map(RVec::from).map_err(|e| e.0))
+    }
+    fn load_state(&mut self, bytes: RSlice<'_, u8>) -> AbiResult<()> {
+        guard(|| self.0.load_state(bytes.as_slice()).map_err(|e| e.0))
+    }
     fn update(&mut self, step: &StepInfo, updates: RSlice<'_, HypothesisUpdate>) -> AbiResult<()> {
         guard(|| self.0.update(step, updates.as_slice()).map_err(|e| e.0))
     }

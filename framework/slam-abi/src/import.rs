@@ -146,6 +146,12 @@ impl MapStore for DynMapStore {
     fn observe(&mut self, step: &StepInfo, observation: &Observation<'_>) -> Result<()> {
         res(self.0.observe(step, observation))
     }
+    fn save_state(&self) -> Result<Vec<u8>> {
+        res(self.0.save_state()).map(RVec::into_vec)
+    }
+    fn load_state(&mut self, bytes: &[u8]) -> Result<()> {
+        res(self.0.load_state(RSlice::from_slice(bytes)))
+    }
     fn update(&mut self, step: &StepInfo, updates: &[HypothesisUpdate]) -> Result<()> {
         res(self.0.update(step, RSlice::from_slice(updates)))
     }

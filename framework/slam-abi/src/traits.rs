@@ -114,6 +114,10 @@ pub trait MapStoreAbi: Send + Sync {
     fn stats(&self) -> AbiResult<StatsAbi>;
     /// `MapStore::observe`.
     fn observe(&mut self, step: &StepInfo, observation: &Observation<'_>) -> AbiResult<()>;
+    /// `MapStore::save_state`: the store's content crosses as bytes in its own format.
+    fn save_state(&self) -> AbiResult<RVec<u8>>;
+    /// `MapStore::load_state`.
+    fn load_state(&mut self, bytes: RSlice<'_, u8>) -> AbiResult<()>;
 }
 pub type MapStoreBox = MapStoreAbi_TO<'static, RBox<()>>;
 

@@ -33,7 +33,10 @@ use crate::grid::{MAX_TILE_COORD, TILE_SHIFT};
 /// Version 2: scan matchers may prepare a map and match clouds against it
 /// (`ScanMatcher::prepare`, `match_cloud`), map stores take the loop-closure role and are
 /// told each step's scan and motion (`MapStore::observe`) before its update.
-pub const CONTRACT_VERSION: u32 = 2;
+///
+/// Version 4: map stores save and load their state (`MapStore::save_state`, `load_state`:
+/// the store's content as bytes, loaded right after `init` by `slam run --continue`).
+pub const CONTRACT_VERSION: u32 = 4;
 
 /// How cells lay out their layers: [`CELL_MAJOR_OCCUPANCY_FIRST`] is the only encoding so far.
 pub const LAYER_ENCODING: u64 = CELL_MAJOR_OCCUPANCY_FIRST;

@@ -919,6 +919,122 @@ impl TiledGrid {
     }
 }
 
+/// A grid's content as plain data, for saved states (`slam run --save-state`,
+/// docs/saved-state.md): the tile table's place and size, the defaults, and every written
+/// tile with its cells. [`TiledGrid::from_state`] rebuilds the very grid (same table, so
+/// it grows the same way afterwards) and checks every size against the table before it
+/// allocates anything.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GridState {
+    pub resolution: f64,
+    pub tile_x0: i32,
+    pub tile_y0: i32,
+    pub tiles_w: u32,
+    pub tiles_h: u32,
+    pub defaults: Vec<f32>,
+    /// Written tiles in table order: key and `defaults.len() · TILE_CELLS` cells.
+    pub tiles: Vec<(i32, i32, Vec<f32>)>,
+    /// [`TiledGrid::refused_tiles`].
+    pub refused: u64,
+}
+
+impl GridState {
+    /// The content of a view (e.g. a store's composed output grid).
+    pub fn of_view(view: &GridView<'_>) -> GridState {
+        let g = view.geometry();
+        GridState {
+            resolution: g.resolution,
+            tile_x0: g.tile_x0,
+            tile_y0: g.tile_y0,
+            tiles_w: g.tiles_w,
+            tiles_h: g.tiles_h,
+            defaults: view.defaults().to_vec(),
+            tiles: view
+                .written_tiles()
+                .map(|(k, cells)| (k.tx, k.ty, cells.to_vec()))
+                .collect(),
+            refused: 0,
+        }
+    }
+}
+
+impl TiledGrid {
+    /// The grid's content as plain data.
+    pub fn to_state(&self) -> GridState {
+        GridState {
+            refused: self.refused,
+            ..GridState::of_view(&self.view())
+        }
+    }
+
+    /// Rebuilds a grid from [`TiledGrid::to_state`]; a state whose table, tiles or cells do
+    /// not fit together is refused, saying what does not fit.
+    pub fn from_state(state: &GridState) -> std::result::Result<TiledGrid, GridViewError> {
+        let err = |m: String| Err(GridViewError(m));
+        if !(state.resolution.is_finite() && state.resolution > 0.0) {
+            return err(format!("grid resolution {} is not positive", state.resolution));
+        }
+        if state.defaults.is_empty() {
+            return err("a grid needs at least the occupancy layer".into());
+        }
+        let (w, h) = (state.tiles_w, state.tiles_h);
+        if w > MAX_TABLE_TILES as u32 || h > MAX_TABLE_TILES as u32 || (w == 0) != (h == 0) {
+            return err(format!(
+                "tile table of {w}×{h} tiles (at most {MAX_TABLE_TILES} a side)"
+            ));
+        }
+        let far = |c: i32, n: u32| {
+            c.unsigned_abs() > MAX_TILE_COORD as u32
+                || (c as i64 + n as i64).unsigned_abs() > MAX_TILE_COORD as u64 + 1
+        };
+        if far(state.tile_x0, w) || far(state.tile_y0, h) {
+            return err(format!(
+                "tile table at ({}, {}) lies beyond the tile coordinate bound {MAX_TILE_COORD}",
+                state.tile_x0, state.tile_y0
+            ));
+        }
+        let layers = state.defaults.len();
+        let mut tiles: Vec<Option<Arc<Tile>>> = vec![None; w as usize * h as usize];
+        for (tx, ty, cells) in &state.tiles {
+            let (x, y) = (*tx as i64 - state.tile_x0 as i64, *ty as i64 - state.tile_y0 as i64);
+            if x < 0 || y < 0 || x >= w as i64 || y >= h as i64 {
+                return err(format!("tile ({tx}, {ty}) lies outside the tile table"));
+            }
+            if cells.len() != layers * TILE_CELLS {
+                return err(format!(
+                    "tile ({tx}, {ty}) holds {} values, not {} ({layers} layers of {TILE_CELLS} cells)",
+                    cells.len(),
+                    layers * TILE_CELLS
+                ));
+            }
+            let slot = &mut tiles[y as usize * w as usize + x as usize];
+            if slot.is_some() {
+                return err(format!("tile ({tx}, {ty}) is given twice"));
+            }
+            *slot = Some(Arc::new(Tile(cells.clone().into_boxed_slice())));
+        }
+        let ptrs = tiles
+            .iter()
+            .map(|t| TilePtr(t.as_ref().map_or(std::ptr::null(), |t| t.0.as_ptr())))
+            .collect();
+        Ok(TiledGrid {
+            geometry: GridGeometry {
+                resolution: state.resolution,
+                tile_x0: state.tile_x0,
+                tile_y0: state.tile_y0,
+                tiles_w: w,
+                tiles_h: h,
+            },
+            layers,
+            defaults: state.defaults.clone(),
+            tiles,
+            ptrs,
+            scratch_mut: Vec::new(),
+            refused: state.refused,
+        })
+    }
+}
+
 /// A dense occupancy image cut out of a grid.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Raster {

@@ -122,7 +122,7 @@ pub const LOW_MATCH_RATIO: f64 = 0.5;
 /// A point of a cloud a caller has already filtered (a loop-closure node's cloud), metres,
 /// in the frame of the pose it is matched at.
 #[repr(C)]
-#[derive(StableAbi, Clone, Copy, Debug, PartialEq)]
+#[derive(StableAbi, Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CloudPoint {
     pub x: f64,
     pub y: f64,
@@ -334,7 +334,7 @@ pub struct InsertionTarget<'a> {
 
 /// A pose of a hypothesis' trajectory, for one processed scan.
 #[repr(C)]
-#[derive(StableAbi, Clone, Copy, Debug, PartialEq)]
+#[derive(StableAbi, Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TrajectoryPoint {
     pub scan_index: u64,
     pub stamp: f64,
@@ -430,6 +430,30 @@ pub trait MapStore: Send + Sync {
         let _ = loop_closure;
         Err(crate::SlamError::new(
             "this map store searches no loop closures, so it takes no [loop_closure]",
+        ))
+    }
+
+    /// The store's content as bytes, for `slam run --save-state` (docs/saved-state.md): what
+    /// [`MapStore::load_state`] needs to reproduce the final map and to go on mapping. Called
+    /// after `finish` and any final optimisation. The bytes are the store's own format; the
+    /// framework wraps them in a versioned file. Default: refused.
+    fn save_state(&self) -> Result<Vec<u8>> {
+        Err(crate::SlamError::new(
+            "this map store cannot save its state",
+        ))
+    }
+
+    /// Replaces the content `init` left with what [`MapStore::save_state`] wrote, for `slam
+    /// run --continue`: called right after `init`, before the first scan. Afterwards
+    /// `output_grid(best())` is the saved run's map, `pose(best())` its last pose (where the
+    /// new log's first scan is matched from), and `trajectory` lists only the poses of the
+    /// scans processed since (the saved trajectory stays in the state, written again by the
+    /// next `save_state`). Bytes the store cannot read are refused with a clear error.
+    /// Default: refused.
+    fn load_state(&mut self, bytes: &[u8]) -> Result<()> {
+        let _ = bytes;
+        Err(crate::SlamError::new(
+            "this map store cannot load a saved state",
         ))
     }
 }
