@@ -152,6 +152,11 @@ impl MapStore for DynMapStore {
     fn load_state(&mut self, bytes: &[u8]) -> Result<()> {
         res(self.0.load_state(RSlice::from_slice(bytes)))
     }
+    fn final_pose_graph(&self, hypothesis: usize) -> Option<PoseGraph> {
+        val(self.0.final_pose_graph(hypothesis))
+            .into_option()
+            .map(PoseGraph::from)
+    }
     fn update(&mut self, step: &StepInfo, updates: &[HypothesisUpdate]) -> Result<()> {
         res(self.0.update(step, RSlice::from_slice(updates)))
     }

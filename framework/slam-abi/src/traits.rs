@@ -118,6 +118,8 @@ pub trait MapStoreAbi: Send + Sync {
     fn save_state(&self) -> AbiResult<RVec<u8>>;
     /// `MapStore::load_state`.
     fn load_state(&mut self, bytes: RSlice<'_, u8>) -> AbiResult<()>;
+    /// `MapStore::final_pose_graph`.
+    fn final_pose_graph(&self, hypothesis: usize) -> AbiResult<ROption<PoseGraphAbi>>;
 }
 pub type MapStoreBox = MapStoreAbi_TO<'static, RBox<()>>;
 

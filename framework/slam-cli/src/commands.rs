@@ -112,6 +112,16 @@ pub struct RunArgs {
     /// map_server and nav2's map_server.
     #[arg(long, value_name = "scale,raw", value_delimiter = ',', value_parser = parse_map_mode)]
     pub map_modes: Vec<MapMode>,
+    /// Write the map store's state at the end of the run into FILE (docs/saved-state.md): the
+    /// map, trajectory and, for the submap graph, its submaps, nodes and constraints, for a
+    /// later `--continue`.
+    #[arg(long, value_name = "FILE")]
+    pub save_state: Option<PathBuf>,
+    /// Start from the state in FILE (written by `--save-state` with a pipeline of the same map
+    /// store and cell model) and extend it with this input: the first scan is matched from
+    /// the saved last pose against the saved map (docs/saved-state.md).
+    #[arg(long = "continue", value_name = "FILE")]
+    pub continue_from: Option<PathBuf>,
 }
 
 fn parse_map_mode(s: &str) -> Result<MapMode, String> {
@@ -209,6 +219,34 @@ fn run_into(
             eprintln!("note: {note}");
         }
     }
+    let store_plugin = pipeline.stage(StageKind::MapStore).plugin.clone();
+    let cell_plugin = pipeline.stage(StageKind::CellModel).plugin.clone();
+    let pipeline_text = pipeline.to_toml_string();
+    let loaded = match &a.continue_from {
+        None => None,
+        Some(path) => {
+            let state = slam_state::read(path).map_err(Failure::Runtime)?;
+            let name = path.display().to_string();
+            state
+                .check_family(&name, &store_plugin, &cell_plugin)
+                .map_err(Failure::Runtime)?;
+            let h = &state.header;
+            let same = h.pipeline_hash == slam_state::pipeline_hash(&pipeline_text);
+            input.log.notes.push(format!(
+                "continued from {name}: map store `{}` {} of pipeline `{}` ({}), {} poses",
+                h.store,
+                h.store_version,
+                h.pipeline_name,
+                if same {
+                    "the same settings".to_owned()
+                } else {
+                    format!("other settings, hash {}", h.pipeline_hash)
+                },
+                state.trajectory.len()
+            ));
+            Some(state)
+        }
+    };
     std::fs::create_dir_all(&out_dir).map_err(|e| format!("{}: {e}", out_dir.display()))?;
     let mut stages = build_stages(&pipeline, &registry, a.seed)?;
 
@@ -231,7 +269,12 @@ fn run_into(
         }
     };
     let t_run = Instant::now();
-    let result = slam_engine::run(&input.log, &mut stages, Some(&progress));
+    let result = slam_engine::run_continuing(
+        &input.log,
+        &mut stages,
+        loaded.as_ref().map(|s| s.store.as_slice()),
+        Some(&progress),
+    );
     bar.finish_and_clear();
     let output = result.map_err(|e| {
         let message = format!("{}: {e}", input.spec);
@@ -263,7 +306,37 @@ fn run_into(
         }
     }
 
-    let files = report::write_outputs(&out_dir, &output, gt.as_deref(), &a.map_modes)?;
+    let mut files = report::write_outputs(&out_dir, &output, gt.as_deref(), &a.map_modes)?;
+    if let Some(graph) = &output.final_graph {
+        let ids: Vec<i64> = (0..graph.poses.len() as i64).collect();
+        slam_posegraph::io::write_g2o(&out_dir.join("pose_graph.g2o"), graph, &ids)
+            .map_err(|e| e.to_string())?;
+        files.push("pose_graph.g2o".to_owned());
+    }
+    if let Some(path) = &a.save_state {
+        let store = &mut stages.map_store;
+        let label = format!("map store plugin `{store_plugin}`");
+        let content = slam_engine::guarded(&label, || store.save_state())
+            .map_err(|e| Failure::Runtime(format!("--save-state {}: {e}", path.display())))?;
+        let best = store.best();
+        let trajectory = store.trajectory(best);
+        let output_grid = slam_core::grid::GridState::of_view(&store.output_grid(best));
+        let state = slam_state::SavedState {
+            header: slam_state::StateHeader {
+                pipeline_hash: slam_state::pipeline_hash(&pipeline_text),
+                pipeline_name: pipeline.name.clone(),
+                pipeline: pipeline_text.clone(),
+                store: store_plugin.clone(),
+                store_version: pipeline.stage(StageKind::MapStore).info.version.clone(),
+                cell_model: cell_plugin.clone(),
+                written_by: format!("slam {}", crate::version()),
+            },
+            output_grid,
+            trajectory,
+            store: content,
+        };
+        slam_state::write(path, &state).map_err(Failure::Runtime)?;
+    }
     let summary = report::RunReport::new(
         provenance.clone(),
         &pipeline,

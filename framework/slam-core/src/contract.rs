@@ -35,7 +35,8 @@ use crate::grid::{MAX_TILE_COORD, TILE_SHIFT};
 /// told each step's scan and motion (`MapStore::observe`) before its update.
 ///
 /// Version 4: map stores save and load their state (`MapStore::save_state`, `load_state`:
-/// the store's content as bytes, loaded right after `init` by `slam run --continue`).
+/// the store's content as bytes, loaded right after `init` by `slam run --continue`) and
+/// hand out their final pose graph (`MapStore::final_pose_graph`, for `pose_graph.g2o`).
 pub const CONTRACT_VERSION: u32 = 4;
 
 /// How cells lay out their layers: [`CELL_MAJOR_OCCUPANCY_FIRST`] is the only encoding so far.

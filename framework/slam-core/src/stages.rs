@@ -443,6 +443,14 @@ pub trait MapStore: Send + Sync {
         ))
     }
 
+    /// The hypothesis' pose graph as it stands, at its current poses, for `pose_graph.g2o`
+    /// (called after `finish` and the final optimisation). Default: None, for stores that
+    /// keep no graph.
+    fn final_pose_graph(&self, hypothesis: usize) -> Option<PoseGraph> {
+        let _ = hypothesis;
+        None
+    }
+
     /// Replaces the content `init` left with what [`MapStore::save_state`] wrote, for `slam
     /// run --continue`: called right after `init`, before the first scan. Afterwards
     /// `output_grid(best())` is the saved run's map, `pose(best())` its last pose (where the

@@ -7,7 +7,8 @@ use slam_core::grid::{Raster, TileKey, rasterize};
 use slam_core::params::ParamValues;
 use slam_core::stages::{
     CellLayout, CellModel, Fusion, HypothesisUpdate, MapStore, MatchContext, MatchResult,
-    MotionInput, Observation, OptimizeReport, Optimizer, ScanMatcher, StepInfo, Tracker,
+    MotionInput, Observation, OptimizeReport, Optimizer, PoseGraph, ScanMatcher, StepInfo,
+    Tracker,
 };
 use slam_core::{Pose2, SlamError, Stage, StageKind, StampedPose};
 use slam_io::Log;
@@ -253,6 +254,9 @@ pub struct RunOutput {
     pub tracker_stats: Vec<(String, f64)>,
     /// Matches retried from other motion guesses because they scored far below the usual.
     pub match_stats: Vec<(String, f64)>,
+    /// The best hypothesis' pose graph at the end (`MapStore::final_pose_graph`), for stores
+    /// that keep one.
+    pub final_graph: Option<PoseGraph>,
 }
 
 /// The optimality certificate of one optimisation's result
@@ -324,6 +328,19 @@ pub fn run(
     stages: &mut Stages,
     progress: Option<Progress<'_>>,
 ) -> Result<RunOutput, EngineError> {
+    run_continuing(log, stages, None, progress)
+}
+
+/// Runs the pipeline over the whole log, the map store first given `state` (what its
+/// `save_state` wrote: `slam run --continue`) right after `init`. The run then starts from the
+/// store's pose: the first scan is matched against the loaded map from the saved last pose,
+/// and odometry increments move on from there.
+pub fn run_continuing(
+    log: &Log,
+    stages: &mut Stages,
+    state: Option<&[u8]>,
+    progress: Option<Progress<'_>>,
+) -> Result<RunOutput, EngineError> {
     if log.scans.is_empty() {
         return Err(EngineError::new(format!(
             "{}: the log holds no laser scans",
@@ -348,6 +365,15 @@ pub fn run(
     guarded(label(StageKind::MapStore), || {
         stages.map_store.init(&layout, &start)
     })?;
+    let (mut last_best, mut last_best_map) = (start, start);
+    if let Some(bytes) = state {
+        let store = &mut stages.map_store;
+        (last_best, last_best_map) = guarded(label(StageKind::MapStore), || {
+            store.load_state(bytes)?;
+            let b = store.best();
+            Ok((store.pose(b), store.map_pose(b)))
+        })?;
+    }
 
     // Per scan: whether it was processed, its odometry, and its online pose.
     let mut was_processed: Vec<bool> = Vec::with_capacity(log.scans.len());
@@ -355,9 +381,6 @@ pub fn run(
     let mut online: Vec<StampedPose> = Vec::with_capacity(log.scans.len());
     let mut last_odom = start;
     let mut last_stamp = log.scans[0].acquired;
-    let mut last_best = start;
-    // The best hypothesis' pose in the map frame, for the online trajectory.
-    let mut last_best_map = start;
     let mut previous_motion = Pose2::IDENTITY;
     let mut previous_dt = 0.0;
     let mut step: u64 = 0;
@@ -672,6 +695,9 @@ pub fn run(
     // A cell still holding every default was never observed.
     out.map = rasterize(&grid, |cell| cell == defaults.as_slice());
     out.store_stats = guarded(label(StageKind::MapStore), || Ok(store.stats()))?;
+    out.final_graph = guarded(label(StageKind::MapStore), || {
+        Ok(store.final_pose_graph(best))
+    })?;
     let tracker = &stages.tracker;
     out.tracker_stats = guarded(label(StageKind::Tracker), || Ok(tracker.stats()))?;
     out.match_stats = health.stats();

@@ -18,6 +18,6 @@ mod retry;
 
 pub use engine::{
     EngineError, FallbackOutcome, OptimizationCertificate, Progress, RunOutput, StageTimings,
-    Stages, guarded, run,
+    Stages, guarded, run, run_continuing,
 };
 pub use odometry::OdometryTrack;

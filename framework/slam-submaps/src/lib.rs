@@ -41,6 +41,15 @@ odometry.
 `pose` is the local pose, `map_pose` the global pose through the latest local-to-global
 transform, `trajectory` every processed scan hung from its node at the optimised node pose,
 and `output_grid` the submaps composed at their optimised poses.
+
+Saved states (docs/saved-state.md): `save_state` writes the submaps (every one finished, as
+Cartographer finishes a trajectory before serialising it), nodes with their clouds, the
+constraints, the scans' records and where each trajectory's nodes start. `load_state` takes
+them as frozen: their submaps and nodes are held fixed in every later graph, and the next scan
+starts a new trajectory with its own first node and submaps, in the same local frame from the
+saved last pose. The new trajectory is linked to the frozen one by the local-SLAM and odometry
+edges from the saved last node to its first node, and by loop closures: its nodes are matched
+against the frozen finished submaps, and its finished submaps against every node.
 */
 
 mod background;
@@ -48,7 +57,7 @@ mod background;
 use std::sync::Arc;
 
 use rayon::prelude::*;
-use slam_core::grid::{GridView, TileKey, TiledGrid};
+use slam_core::grid::{GridState, GridView, TileKey, TiledGrid};
 use slam_core::loop_closure::{LoopClosure, PreparedMaps};
 use slam_core::stages::{
     CellLayout, CloudPoint, GraphEdge, HypothesisUpdate, InsertionTarget, MapStore, Observation,
@@ -216,6 +225,12 @@ pub struct SubmapGraphStore {
     pairs_matched: u64,
     bnb_evaluations: u64,
     optimizations: u32,
+    /// First node of each trajectory (a loaded state's, then this run's).
+    trajectory_starts: Vec<usize>,
+    /// Submaps and nodes of a loaded state: held fixed in the graph.
+    frozen: (usize, usize),
+    /// First of `scans` processed in this run (the ones before are a loaded state's).
+    first_scan: usize,
 }
 
 /// Nodes whose pairs are handed to the pool together ([`background::release`]), ordered by
@@ -250,6 +265,9 @@ impl SubmapGraphStore {
             pairs_matched: 0,
             bnb_evaluations: 0,
             optimizations: 0,
+            trajectory_starts: vec![0],
+            frozen: (0, 0),
+            first_scan: 0,
         }
     }
 
@@ -499,6 +517,10 @@ impl SubmapGraphStore {
         if let Some(f) = g.fixed.first_mut() {
             *f = true;
         }
+        // A loaded state's submaps and nodes are frozen.
+        let (fs, fnodes) = self.frozen;
+        g.fixed[..fs].fill(true);
+        g.fixed[ns..ns + fnodes].fill(true);
         let p = &self.p;
         for c in self.constraints.iter().filter(|c| c.accepted) {
             let (info, robust) = match c.kind {
@@ -779,6 +801,234 @@ impl SubmapGraphStore {
     }
 }
 
+const SUBMAP_STATE_TAG: &str = "submap_graph";
+const SUBMAP_STATE_VERSION: u32 = 1;
+
+/// What `save_state` writes (store format [`SUBMAP_STATE_VERSION`]).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct GraphState {
+    resolution: f64,
+    submaps: Vec<SubmapState>,
+    nodes: Vec<NodeState>,
+    constraints: Vec<ConstraintState>,
+    scans: Vec<ScanState>,
+    trajectory_starts: Vec<usize>,
+    pose: Pose2,
+    odometry_since_node: Option<Pose2>,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct SubmapState {
+    local: Pose2,
+    global: Pose2,
+    grid: GridState,
+    num_range_data: u32,
+    nodes: Vec<usize>,
+    sampler: (u64, u64),
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct NodeState {
+    local: Pose2,
+    global: Pose2,
+    points: Vec<CloudPoint>,
+    odometry: Option<Pose2>,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ConstraintState {
+    submap: usize,
+    node: usize,
+    relative: Pose2,
+    loop_closure: bool,
+    accepted: bool,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ScanState {
+    scan_index: u64,
+    stamp: f64,
+    local: Pose2,
+    node: usize,
+}
+
+impl SubmapGraphStore {
+    fn to_state(&self) -> GraphState {
+        GraphState {
+            resolution: self.p.resolution,
+            submaps: self
+                .submaps
+                .iter()
+                .map(|s| SubmapState {
+                    local: s.local,
+                    global: s.global,
+                    grid: s.grid.to_state(),
+                    num_range_data: s.num_range_data,
+                    nodes: s.nodes.clone(),
+                    sampler: (s.sampler.pulses, s.sampler.samples),
+                })
+                .collect(),
+            nodes: self
+                .nodes
+                .iter()
+                .map(|n| NodeState {
+                    local: n.local,
+                    global: n.global,
+                    points: n.points.to_vec(),
+                    odometry: n.odometry,
+                })
+                .collect(),
+            constraints: self
+                .constraints
+                .iter()
+                .map(|c| ConstraintState {
+                    submap: c.submap,
+                    node: c.node,
+                    relative: c.relative,
+                    loop_closure: c.kind == Kind::Inter,
+                    accepted: c.accepted,
+                })
+                .collect(),
+            scans: self
+                .scans
+                .iter()
+                .map(|r| ScanState {
+                    scan_index: r.scan_index,
+                    stamp: r.stamp,
+                    local: r.local,
+                    node: r.node,
+                })
+                .collect(),
+            // A trajectory begun by a load but given no node yet is not one.
+            trajectory_starts: self
+                .trajectory_starts
+                .iter()
+                .copied()
+                .filter(|&n| n < self.nodes.len())
+                .collect(),
+            pose: self.pose,
+            odometry_since_node: self.odometry_since_node,
+        }
+    }
+
+    /// Takes a saved state as frozen trajectories; the next scan starts a new one.
+    fn take_state(&mut self, st: GraphState) -> Result<()> {
+        let Some(layout) = self.layout.clone() else {
+            return Err(SlamError::new(
+                "the submap_graph store was given a state before init",
+            ));
+        };
+        let err = |m: String| Err(SlamError::new(format!("the saved submap graph: {m}")));
+        if st.resolution != self.p.resolution {
+            return err(format!(
+                "{} m cells; this store's resolution is {} m",
+                st.resolution, self.p.resolution
+            ));
+        }
+        let (ns, nn) = (st.submaps.len(), st.nodes.len());
+        let poses = st
+            .submaps
+            .iter()
+            .flat_map(|s| [s.local, s.global])
+            .chain(st.nodes.iter().flat_map(|n| [n.local, n.global]))
+            .chain(st.scans.iter().map(|r| r.local))
+            .chain([st.pose]);
+        if poses.into_iter().any(|p| !p.is_finite()) {
+            return err("a pose is not finite".into());
+        }
+        let mut submaps = Vec::with_capacity(ns);
+        for (i, s) in st.submaps.into_iter().enumerate() {
+            if s.grid.defaults != layout.defaults {
+                return err(format!(
+                    "submap {i}'s cells hold the layers {:?} (defaults), this pipeline's cell model {:?}",
+                    s.grid.defaults, layout.defaults
+                ));
+            }
+            if s.nodes.iter().any(|&n| n >= nn) {
+                return err(format!("submap {i} names a node beyond the {nn} saved"));
+            }
+            let grid = TiledGrid::from_state(&s.grid)
+                .map_err(|e| SlamError::new(format!("the saved submap {i}: {e}")))?;
+            submaps.push(Submap {
+                local: s.local,
+                global: s.global,
+                grid,
+                num_range_data: s.num_range_data,
+                finished: true,
+                nodes: s.nodes,
+                search: None,
+                sampler: FixedRatioSampler {
+                    pulses: s.sampler.0,
+                    samples: s.sampler.1,
+                },
+            });
+        }
+        if let Some(c) = st.constraints.iter().find(|c| c.submap >= ns || c.node >= nn) {
+            return err(format!(
+                "a constraint joins submap {} and node {} of {ns} submaps and {nn} nodes",
+                c.submap, c.node
+            ));
+        }
+        if let Some(r) = st.scans.iter().find(|r| r.node >= nn) {
+            return err(format!("scan {} hangs from node {} of {nn}", r.scan_index, r.node));
+        }
+        if st.trajectory_starts.iter().any(|&n| n >= nn) || (nn > 0 && st.scans.is_empty()) {
+            return err("its trajectories do not fit its nodes".into());
+        }
+        self.submaps = submaps;
+        self.active.clear();
+        self.nodes = st
+            .nodes
+            .into_iter()
+            .map(|n| Node {
+                local: n.local,
+                global: n.global,
+                points: Arc::new(n.points),
+                odometry: n.odometry,
+            })
+            .collect();
+        self.constraints = st
+            .constraints
+            .into_iter()
+            .map(|c| Constraint {
+                submap: c.submap,
+                node: c.node,
+                relative: c.relative,
+                kind: if c.loop_closure {
+                    Kind::Inter
+                } else {
+                    Kind::Intra
+                },
+                accepted: c.accepted,
+            })
+            .collect();
+        self.loop_closures = self
+            .constraints
+            .iter()
+            .filter(|c| c.kind == Kind::Inter)
+            .count();
+        self.scans = st
+            .scans
+            .into_iter()
+            .map(|r| ScanRecord {
+                scan_index: r.scan_index,
+                stamp: r.stamp,
+                local: r.local,
+                node: r.node,
+            })
+            .collect();
+        self.first_scan = self.scans.len();
+        self.trajectory_starts = st.trajectory_starts;
+        self.trajectory_starts.push(nn);
+        self.frozen = (ns, nn);
+        self.pose = st.pose;
+        self.odometry_since_node = st.odometry_since_node;
+        // The new trajectory's first scan is its first node.
+        self.last_node = None;
+        Ok(())
+    }
+}
+
 impl MapStore for SubmapGraphStore {
     fn init(&mut self, layout: &CellLayout, start: &Pose2) -> Result<()> {
         if layout.defaults.is_empty() || layout.defaults.len() != layout.names.len() {
@@ -980,7 +1230,7 @@ impl MapStore for SubmapGraphStore {
         if hypothesis != 0 {
             return Vec::new();
         }
-        self.scans
+        self.scans[self.first_scan..]
             .iter()
             .map(|r| {
                 let n = &self.nodes[r.node];
@@ -996,6 +1246,25 @@ impl MapStore for SubmapGraphStore {
     fn output_grid(&mut self, _hypothesis: usize) -> GridView<'_> {
         let g = self.compose();
         self.output.insert(g).view()
+    }
+
+    fn save_state(&self) -> Result<Vec<u8>> {
+        if !self.pending.is_empty() {
+            return Err(SlamError::new(
+                "the submap_graph store saves its state after finish, once its constraint searches are joined",
+            ));
+        }
+        slam_state::encode_store(SUBMAP_STATE_TAG, SUBMAP_STATE_VERSION, &self.to_state())
+    }
+
+    fn load_state(&mut self, bytes: &[u8]) -> Result<()> {
+        let state: GraphState =
+            slam_state::decode_store(SUBMAP_STATE_TAG, SUBMAP_STATE_VERSION, bytes)?;
+        self.take_state(state)
+    }
+
+    fn final_pose_graph(&self, hypothesis: usize) -> Option<PoseGraph> {
+        (hypothesis == 0 && !self.nodes.is_empty()).then(|| self.build_graph())
     }
 
     fn attach_loop_closure(&mut self, loop_closure: Arc<LoopClosure>) -> Result<()> {

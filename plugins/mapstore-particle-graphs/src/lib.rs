@@ -479,6 +479,10 @@ impl MapStore for ParticleGraphStore {
             .map_or_else(Vec::new, |q| q.graph.trajectory(0))
     }
 
+    fn final_pose_graph(&self, h: usize) -> Option<slam_core::stages::PoseGraph> {
+        self.particles.get(h)?.graph.final_pose_graph(0)
+    }
+
     fn output_grid(&mut self, h: usize) -> GridView<'_> {
         match self.particles.get_mut(h) {
             Some(q) => q.graph.output_grid(0),

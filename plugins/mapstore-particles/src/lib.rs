@@ -17,12 +17,17 @@ Each particle has a pose, a weight, a map and a node of a trajectory tree:
   tiles (GMapping's reference-counted patches); insertion unshares only the tiles it writes.
   Trajectories are a tree of `Arc` nodes, GMapping's `TNode`s: a copy shares its whole
   history, so resampling costs O(N) whatever the trajectory length.
+- **Saved state.** Only the best particle: its map, pose and trajectory (docs/saved-state.md).
+  The other particles are hypotheses the filter would have pruned on the next resamplings;
+  the output is the best one's, and N maps would make the file N times larger (the tiles
+  they share would have to be written once each, with the sharing recorded). `--continue`
+  replicates the best particle N times, weights reset, as GMapping starts from one map.
 */
 
 use std::sync::Arc;
 
 use slam_core::capabilities::Capability;
-use slam_core::grid::{GridView, TileKey, TiledGrid};
+use slam_core::grid::{GridState, GridView, TileKey, TiledGrid};
 use slam_core::rng::{stream, uniform01};
 use slam_core::stages::{
     CellLayout, HypothesisUpdate, InsertionTarget, MapStore, StepInfo, TrajectoryPoint,
@@ -101,7 +106,21 @@ pub struct ParticleStore {
     budget: Option<u64>,
     /// Upper bound of the bytes the particles' tiles hold (see `check_memory`).
     memory_bound: u64,
+    /// The best particle's trajectory of the runs a loaded state holds.
+    previous: Vec<TrajectoryPoint>,
 }
+
+/// What `save_state` writes: the best particle (store format [`STATE_VERSION`]).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ParticleState {
+    grid: GridState,
+    pose: Pose2,
+    /// Every run's trajectory, the saved ones first.
+    trajectory: Vec<TrajectoryPoint>,
+}
+
+const STATE_TAG: &str = "particles";
+const STATE_VERSION: u32 = 1;
 
 impl ParticleStore {
     pub fn new(params: ParticlesParams, seed: u64) -> Self {
@@ -120,6 +139,7 @@ impl ParticleStore {
             last_indexes: Vec::new(),
             budget: None,
             memory_bound: 0,
+            previous: Vec::new(),
             params,
         }
     }
@@ -265,6 +285,7 @@ impl MapStore for ParticleStore {
         self.resamplings = 0;
         self.last_indexes.clear();
         self.memory_bound = 0;
+        self.previous.clear();
         Ok(())
     }
 
@@ -418,6 +439,56 @@ impl MapStore for ParticleStore {
             Some(p) => p.grid.view(),
             None => self.placeholder.view(),
         }
+    }
+
+    fn save_state(&self) -> Result<Vec<u8>> {
+        self.check_init("its state")?;
+        let best = self.best();
+        let mut trajectory = self.previous.clone();
+        trajectory.extend(self.trajectory(best));
+        let p = &self.particles[best];
+        slam_state::encode_store(
+            STATE_TAG,
+            STATE_VERSION,
+            &ParticleState {
+                grid: p.grid.to_state(),
+                pose: p.pose,
+                trajectory,
+            },
+        )
+    }
+
+    fn load_state(&mut self, bytes: &[u8]) -> Result<()> {
+        self.check_init("to load a state")?;
+        let state: ParticleState = slam_state::decode_store(STATE_TAG, STATE_VERSION, bytes)?;
+        let defaults = self.particles[0].grid.defaults().to_vec();
+        if state.grid.resolution != self.params.resolution || state.grid.defaults != defaults {
+            return Err(SlamError::new(format!(
+                "the saved map has {} m cells with layer defaults {:?}; this store makes {} m cells with {:?}",
+                state.grid.resolution, state.grid.defaults, self.params.resolution, defaults
+            )));
+        }
+        if !state.pose.is_finite() {
+            return Err(SlamError::new(format!(
+                "the saved pose is not finite: {:?}",
+                state.pose
+            )));
+        }
+        let grid = TiledGrid::from_state(&state.grid)
+            .map_err(|e| SlamError::new(format!("the saved map: {e}")))?;
+        // Every particle starts from the best one's map; clones share its tiles.
+        for p in &mut self.particles {
+            p.pose = state.pose;
+            p.grid = grid.clone();
+        }
+        self.inserted = grid.allocated_tiles() > 0;
+        let layers = defaults.len();
+        self.memory_bound = (grid.allocated_tiles()
+            * layers
+            * slam_core::grid::TILE_CELLS
+            * std::mem::size_of::<f32>()) as u64;
+        self.previous = state.trajectory;
+        Ok(())
     }
 
     fn stats(&self) -> Vec<(String, f64)> {

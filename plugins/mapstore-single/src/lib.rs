@@ -5,10 +5,13 @@ inserted, stays where it was inserted.
 
 The store records the trajectory (one point per processed scan) and the insertion quality of
 each scan; it matches against its grid as soon as one scan has been inserted.
+
+Its saved state (`slam run --save-state`, docs/saved-state.md) is the grid, the last pose and
+the trajectory; `--continue` goes on mapping into that grid from that pose.
 */
 
 use slam_core::capabilities::Capability;
-use slam_core::grid::{GridView, TileKey, TiledGrid};
+use slam_core::grid::{GridState, GridView, TileKey, TiledGrid};
 use slam_core::stages::{
     CellLayout, HypothesisUpdate, InsertionTarget, MapStore, StepInfo, TrajectoryPoint,
 };
@@ -37,9 +40,23 @@ pub struct SingleMapStore {
     pose: Pose2,
     quality: f32,
     trajectory: Vec<TrajectoryPoint>,
+    /// The trajectory of the runs a loaded state holds, before this run's.
+    previous: Vec<TrajectoryPoint>,
     qualities: Vec<f32>,
     matched_scans: usize,
 }
+
+/// What `save_state` writes (store format [`STATE_VERSION`]).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct SingleState {
+    grid: GridState,
+    pose: Pose2,
+    /// Every run's trajectory, the saved ones first.
+    trajectory: Vec<TrajectoryPoint>,
+}
+
+const STATE_TAG: &str = "single";
+const STATE_VERSION: u32 = 1;
 
 impl SingleMapStore {
     pub fn new(params: SingleParams) -> Self {
@@ -52,6 +69,7 @@ impl SingleMapStore {
             pose: Pose2::IDENTITY,
             quality: 1.0,
             trajectory: Vec::new(),
+            previous: Vec::new(),
             qualities: Vec::new(),
             matched_scans: 0,
         }
@@ -87,6 +105,7 @@ impl MapStore for SingleMapStore {
         self.pose = *start;
         self.quality = 1.0;
         self.trajectory.clear();
+        self.previous.clear();
         self.qualities.clear();
         self.matched_scans = 0;
         Ok(())
@@ -174,6 +193,42 @@ impl MapStore for SingleMapStore {
         self.grid.view()
     }
 
+    fn save_state(&self) -> Result<Vec<u8>> {
+        let mut trajectory = self.previous.clone();
+        trajectory.extend_from_slice(&self.trajectory);
+        slam_state::encode_store(
+            STATE_TAG,
+            STATE_VERSION,
+            &SingleState {
+                grid: self.grid.to_state(),
+                pose: self.pose,
+                trajectory,
+            },
+        )
+    }
+
+    fn load_state(&mut self, bytes: &[u8]) -> Result<()> {
+        if !self.initialised {
+            return Err(SlamError::new(
+                "the single map store was given a state before init",
+            ));
+        }
+        let state: SingleState = slam_state::decode_store(STATE_TAG, STATE_VERSION, bytes)?;
+        check_grid(&state.grid, self.resolution, self.grid.defaults())?;
+        if !state.pose.is_finite() {
+            return Err(SlamError::new(format!(
+                "the saved pose is not finite: {:?}",
+                state.pose
+            )));
+        }
+        self.grid = TiledGrid::from_state(&state.grid)
+            .map_err(|e| SlamError::new(format!("the saved grid: {e}")))?;
+        self.inserted = self.grid.allocated_tiles() > 0;
+        self.pose = state.pose;
+        self.previous = state.trajectory;
+        Ok(())
+    }
+
     fn stats(&self) -> Vec<(String, f64)> {
         let n = self.qualities.len();
         let mean_quality = if n == 0 {
@@ -193,6 +248,24 @@ impl MapStore for SingleMapStore {
             ("mean_insertion_quality".to_owned(), mean_quality),
         ]
     }
+}
+
+/// Refuses a saved grid of another resolution or another cell model's layers than the
+/// store's.
+fn check_grid(grid: &GridState, resolution: f64, defaults: &[f32]) -> Result<()> {
+    if grid.resolution != resolution {
+        return Err(SlamError::new(format!(
+            "the saved grid has {} m cells; this store's resolution is {resolution} m",
+            grid.resolution
+        )));
+    }
+    if grid.defaults != defaults {
+        return Err(SlamError::new(format!(
+            "the saved grid's cells hold the layers {:?} (defaults), this pipeline's cell model {:?}",
+            grid.defaults, defaults
+        )));
+    }
+    Ok(())
 }
 
 /// The plugins of this crate, for the host to register.

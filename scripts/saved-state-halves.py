@@ -1,0 +1,58 @@
+#!/usr/bin/env python3
+"""Continued mapping against a full-log run (docs/saved-state.md).
+
+For one pipeline and log: map the first half (by time) and save the state, continue with the
+second half, and run the whole log; then evaluate both the continued run and the full run on
+the relations whose two stamps fall in the second half, with the relations metric (Freiburg
+variant, at the laser, as `slam run --relations` does). Prints one Markdown table row.
+
+usage: scripts/saved-state-halves.py PIPELINE LOG RELATIONS HALF_SECONDS OUT_DIR
+"""
+import json
+import os
+import subprocess
+import sys
+
+pipeline, log, relations, half, out = sys.argv[1:6]
+slam = os.environ.get("SLAM", "target/release/slam")
+os.makedirs(out, exist_ok=True)
+
+
+def run(name, *extra):
+    d = os.path.join(out, name)
+    subprocess.run([slam, "run", pipeline, "--input", log, "--seed", "1", "--quiet",
+                    "--out", d, *extra], check=True)
+    with open(os.path.join(d, "run.json")) as f:
+        return json.load(f)
+
+
+# The log's first scan stamp: time windows count from it.
+subprocess.run([slam, "run", "pipelines/odometry.toml", "--input", log, "--quiet",
+                "--max-scans", "1", "--out", os.path.join(out, "probe")], check=True)
+with open(os.path.join(out, "probe", "trajectory.tum")) as f:
+    t0 = float(next(l for l in f if not l.startswith("#")).split()[0])
+cut = t0 + float(half)
+kept = os.path.join(out, "second-half.relations")
+with open(relations) as f, open(kept, "w") as g:
+    for line in f:
+        v = line.split()
+        if len(v) >= 2 and not line.lstrip().startswith("#") and float(v[0]) >= cut \
+                and float(v[1]) >= cut:
+            g.write(line)
+
+state = os.path.join(out, "first.state")
+first = run("first", "--time-window", f"..{half}", "--save-state", state)
+second = run("second", "--time-window", f"{half}..", "--continue", state,
+             "--relations", kept, "--save-state", os.path.join(out, "union.state"))
+full = run("full", "--relations", kept)
+
+
+def rel(j):
+    r = j["evaluation"]["relations_freiburg"]
+    return r["translation_abs"]["mean"], r["rotation_abs"]["mean"], r["n_used"]
+
+
+(ct, cr, cn), (ft, fr, fn) = rel(second), rel(full)
+print(f"| {os.path.basename(pipeline)} | {os.path.basename(log)} | {half} s | {fn} / {cn} | "
+      f"{ft:.4f} m, {fr:.4f} rad | {ct:.4f} m, {cr:.4f} rad | {ct / ft:.2f} | "
+      f"{os.path.getsize(state) / 2**20:.1f} MiB |")
