@@ -54,5 +54,5 @@ def rel(j):
 
 (ct, cr, cn), (ft, fr, fn) = rel(second), rel(full)
 print(f"| {os.path.basename(pipeline)} | {os.path.basename(log)} | {half} s | {fn} / {cn} | "
-      f"{ft:.4f} m, {fr:.4f} rad | {ct:.4f} m, {cr:.4f} rad | {ct / ft:.2f} | "
+      f"{ft:.4f} m, {fr:.3f}° | {ct:.4f} m, {cr:.3f}° | {ct / ft:.2f} | "
       f"{os.path.getsize(state) / 2**20:.1f} MiB |")

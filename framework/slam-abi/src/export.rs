@@ -198,7 +198,13 @@ impl MapStoreAbi for FfiMapStore {
         guard(|| self.0.load_state(bytes.as_slice()).map_err(|e| e.0))
     }
     fn final_pose_graph(&self, hypothesis: usize) -> AbiResult<ROption<PoseGraphAbi>> {
-        guard(|| ok(self.0.final_pose_graph(hypothesis).map(PoseGraphAbi::from).into()))
+        guard(|| {
+            ok(self
+                .0
+                .final_pose_graph(hypothesis)
+                .map(PoseGraphAbi::from)
+                .into())
+        })
     }
     fn update(&mut self, step: &StepInfo, updates: RSlice<'_, HypothesisUpdate>) -> AbiResult<()> {
         guard(|| self.0.update(step, updates.as_slice()).map_err(|e| e.0))

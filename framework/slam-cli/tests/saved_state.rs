@@ -157,7 +157,10 @@ fn another_version_family_or_a_cut_file_is_refused_in_one_line() {
     let path = dir.path().join("cut.state");
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
     let e = try_continue("pipelines/tinyslam.toml", &path);
-    assert!(e.contains("truncated") && e.trim().lines().count() == 1, "{e}");
+    assert!(
+        e.contains("truncated") && e.trim().lines().count() == 1,
+        "{e}"
+    );
     // Another family: the submap graph cannot continue a single grid.
     let e = try_continue("pipelines/cartographer.toml", &file);
     assert!(
@@ -196,7 +199,10 @@ fn slam_optimize_reads_the_exported_pose_graph() {
     let json: serde_json::Value = serde_json::from_slice(&report.stdout).unwrap();
     assert_eq!(json["nodes"].as_u64(), Some(vertices as u64), "{json}");
     assert_eq!(json["edges"].as_u64(), Some(edges as u64), "{json}");
-    let (f0, f) = (json["F_initial"].as_f64().unwrap(), json["F"].as_f64().unwrap());
+    let (f0, f) = (
+        json["F_initial"].as_f64().unwrap(),
+        json["F"].as_f64().unwrap(),
+    );
     assert!(f.is_finite() && f <= f0, "{f0} -> {f}");
 }
 
@@ -258,6 +264,9 @@ fn continued_mapping_on_aces_starts_where_the_first_half_ended() {
         assert!(mean < bound, "{pipeline}: relations error {mean} m");
         // The union is saved again and reads back.
         let union = slam_state::read(&dir.path().join("union.state")).unwrap();
-        assert_eq!(union.header.pipeline_hash, slam_state::read(&file).unwrap().header.pipeline_hash);
+        assert_eq!(
+            union.header.pipeline_hash,
+            slam_state::read(&file).unwrap().header.pipeline_hash
+        );
     }
 }

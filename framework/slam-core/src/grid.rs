@@ -972,7 +972,10 @@ impl TiledGrid {
     pub fn from_state(state: &GridState) -> std::result::Result<TiledGrid, GridViewError> {
         let err = |m: String| Err(GridViewError(m));
         if !(state.resolution.is_finite() && state.resolution > 0.0) {
-            return err(format!("grid resolution {} is not positive", state.resolution));
+            return err(format!(
+                "grid resolution {} is not positive",
+                state.resolution
+            ));
         }
         if state.defaults.is_empty() {
             return err("a grid needs at least the occupancy layer".into());
@@ -996,7 +999,10 @@ impl TiledGrid {
         let layers = state.defaults.len();
         let mut tiles: Vec<Option<Arc<Tile>>> = vec![None; w as usize * h as usize];
         for (tx, ty, cells) in &state.tiles {
-            let (x, y) = (*tx as i64 - state.tile_x0 as i64, *ty as i64 - state.tile_y0 as i64);
+            let (x, y) = (
+                *tx as i64 - state.tile_x0 as i64,
+                *ty as i64 - state.tile_y0 as i64,
+            );
             if x < 0 || y < 0 || x >= w as i64 || y >= h as i64 {
                 return err(format!("tile ({tx}, {ty}) lies outside the tile table"));
             }

@@ -7,8 +7,7 @@ use slam_core::grid::{Raster, TileKey, rasterize};
 use slam_core::params::ParamValues;
 use slam_core::stages::{
     CellLayout, CellModel, Fusion, HypothesisUpdate, MapStore, MatchContext, MatchResult,
-    MotionInput, Observation, OptimizeReport, Optimizer, PoseGraph, ScanMatcher, StepInfo,
-    Tracker,
+    MotionInput, Observation, OptimizeReport, Optimizer, PoseGraph, ScanMatcher, StepInfo, Tracker,
 };
 use slam_core::{Pose2, SlamError, Stage, StageKind, StampedPose};
 use slam_io::Log;

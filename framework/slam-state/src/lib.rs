@@ -186,7 +186,11 @@ pub fn write(path: &Path, state: &SavedState) -> Result<(), String> {
 /// A store's content in postcard, behind a tag naming the store's own format and its
 /// version, so a store refuses bytes that another store or another version of its format
 /// wrote: `(tag, version, content)`.
-pub fn encode_store<T: Serialize>(tag: &str, version: u32, content: &T) -> slam_core::Result<Vec<u8>> {
+pub fn encode_store<T: Serialize>(
+    tag: &str,
+    version: u32,
+    content: &T,
+) -> slam_core::Result<Vec<u8>> {
     postcard::to_stdvec(&(tag, version, content))
         .map_err(|e| slam_core::SlamError::new(format!("cannot encode the {tag} state: {e}")))
 }

@@ -71,7 +71,11 @@ fn every_truncation_and_a_flipped_byte_are_refused() {
     }
     let mut longer = bytes.clone();
     longer.push(0);
-    assert!(SavedState::from_bytes(&longer, "x").unwrap_err().contains("corrupt"));
+    assert!(
+        SavedState::from_bytes(&longer, "x")
+            .unwrap_err()
+            .contains("corrupt")
+    );
     for at in [PREFIX_LEN, bytes.len() / 2, bytes.len() - 1] {
         let mut b = bytes.clone();
         b[at] ^= 0x40;
@@ -80,7 +84,11 @@ fn every_truncation_and_a_flipped_byte_are_refused() {
     }
     let mut b = bytes.clone();
     b[0] = b'X';
-    assert!(SavedState::from_bytes(&b, "x").unwrap_err().contains("not a saved state"));
+    assert!(
+        SavedState::from_bytes(&b, "x")
+            .unwrap_err()
+            .contains("not a saved state")
+    );
 }
 
 #[test]
@@ -88,7 +96,11 @@ fn a_declared_length_beyond_the_file_allocates_nothing() {
     // A body length of 2^63 is refused from the prefix, before anything is read.
     let mut bytes = sample().to_bytes().unwrap();
     bytes[12..20].copy_from_slice(&(1u64 << 63).to_le_bytes());
-    assert!(SavedState::from_bytes(&bytes, "x").unwrap_err().contains("truncated"));
+    assert!(
+        SavedState::from_bytes(&bytes, "x")
+            .unwrap_err()
+            .contains("truncated")
+    );
 }
 
 #[test]
@@ -96,7 +108,10 @@ fn another_family_is_refused() {
     let s = sample();
     assert!(s.check_family("f", "single", "tinyslam").is_ok());
     let e = s.check_family("f", "submap_graph", "tinyslam").unwrap_err();
-    assert!(e.contains("`single`") && e.contains("`submap_graph`"), "{e}");
+    assert!(
+        e.contains("`single`") && e.contains("`submap_graph`"),
+        "{e}"
+    );
     let e = s.check_family("f", "single", "odds").unwrap_err();
     assert!(e.contains("cell model"), "{e}");
 }
@@ -125,7 +140,12 @@ fn grid_states_that_do_not_fit_are_refused() {
     assert!(TiledGrid::from_state(&s).unwrap_err().0.contains("outside"));
     let mut s = good.clone();
     s.tiles_w = u32::MAX;
-    assert!(TiledGrid::from_state(&s).unwrap_err().0.contains("tile table"));
+    assert!(
+        TiledGrid::from_state(&s)
+            .unwrap_err()
+            .0
+            .contains("tile table")
+    );
     let mut s = good;
     let t = s.tiles[0].clone();
     s.tiles.push(t);

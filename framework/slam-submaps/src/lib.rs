@@ -963,14 +963,21 @@ impl SubmapGraphStore {
                 },
             });
         }
-        if let Some(c) = st.constraints.iter().find(|c| c.submap >= ns || c.node >= nn) {
+        if let Some(c) = st
+            .constraints
+            .iter()
+            .find(|c| c.submap >= ns || c.node >= nn)
+        {
             return err(format!(
                 "a constraint joins submap {} and node {} of {ns} submaps and {nn} nodes",
                 c.submap, c.node
             ));
         }
         if let Some(r) = st.scans.iter().find(|r| r.node >= nn) {
-            return err(format!("scan {} hangs from node {} of {nn}", r.scan_index, r.node));
+            return err(format!(
+                "scan {} hangs from node {} of {nn}",
+                r.scan_index, r.node
+            ));
         }
         if st.trajectory_starts.iter().any(|&n| n >= nn) || (nn > 0 && st.scans.is_empty()) {
             return err("its trajectories do not fit its nodes".into());
