@@ -122,6 +122,12 @@ pub trait MapStoreAbi: Send + Sync {
         params: RString,
         steps: RVec<Tuple2<RString, ScanMatcherBox>>,
     ) -> AbiResult<()>;
+    /// `MapStore::save_state`: the store's content crosses as bytes in its own format.
+    fn save_state(&self) -> AbiResult<RVec<u8>>;
+    /// `MapStore::load_state`.
+    fn load_state(&mut self, bytes: RSlice<'_, u8>) -> AbiResult<()>;
+    /// `MapStore::final_pose_graph`.
+    fn final_pose_graph(&self, hypothesis: usize) -> AbiResult<ROption<PoseGraphAbi>>;
 }
 pub type MapStoreBox = MapStoreAbi_TO<'static, RBox<()>>;
 
