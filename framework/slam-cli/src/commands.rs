@@ -529,7 +529,7 @@ fn parse_scan_delay(s: &str) -> Result<Option<f64>, String> {
     }
 }
 
-fn parse_pose(s: &str) -> Result<Pose2, String> {
+pub(crate) fn parse_pose(s: &str) -> Result<Pose2, String> {
     let v: Vec<f64> = s
         .split(',')
         .map(|x| x.trim().parse::<f64>())

@@ -7,6 +7,7 @@ mod conformance;
 mod failure;
 mod input;
 mod inspect;
+mod localize;
 mod lock;
 mod new_plugin;
 mod optimize;
@@ -67,6 +68,10 @@ pub struct PipelineArgs {
 enum Command {
     /// Run a pipeline over a log (or the built-in simulator) and write its results.
     Run(commands::RunArgs),
+    /// Localize on a saved map: run a localization pipeline (pipelines/localize-amcl.toml)
+    /// over a log with `--map MAP.yaml` and `--initial-pose X,Y,THETA` (none: global
+    /// localization); the other options are `slam run`'s.
+    Localize(localize::LocalizeArgs),
     /// Validate a pipeline without running it; prints it with every default filled in.
     Check(PipelineArgs),
     /// List every available plugin with its stage, version, parameters and defaults.
@@ -102,6 +107,7 @@ impl Command {
                 pipeline(&a.pipeline),
                 a.input.as_deref().unwrap_or("sim")
             ),
+            Command::Localize(a) => format!("localizing on {}", a.map.display()),
             Command::Check(a) => format!("checking {}", pipeline(a)),
             Command::Plugins(_) => "listing plugins".to_owned(),
             Command::Eval(a) => format!("evaluating {}", a.trajectory.display()),
@@ -139,6 +145,7 @@ fn main() -> ExitCode {
 fn dispatch(command: Command, verbose: bool) -> Result<(), Failure> {
     match command {
         Command::Run(a) => commands::run(&a, verbose),
+        Command::Localize(a) => localize::localize(&a, verbose),
         Command::Check(a) => Ok(commands::check(&a, verbose)?),
         Command::Plugins(a) => Ok(commands::plugins(&a, verbose)?),
         Command::Eval(a) => Ok(commands::eval(&a)?),

@@ -23,6 +23,8 @@ pub fn factories() -> Vec<Box<dyn PluginFactory>> {
     all.extend(mapstore_particles::plugins());
     all.extend(mapstore_particle_graphs::plugins());
     all.extend(tracker_sampled::plugins());
+    all.extend(tracker_odometry_model::plugins());
+    all.extend(mapstore_frozen_grid::plugins());
     // Scan matchers any pipeline can use as its local matcher or chain.
     all.extend(matcher_correlative::plugins());
     all.extend(matcher_branch_and_bound::plugins());

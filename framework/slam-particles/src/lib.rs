@@ -36,7 +36,13 @@ pub fn effective_sample_size(weights: &[f64]) -> f64 {
 /// Low-variance (systematic) resampling with one uniform draw `u` in [0, 1): the indexes of
 /// the particles to copy, as GMapping's `uniform_resampler::resampleIndexes`.
 pub fn low_variance_indexes(weights: &[f64], u: f64) -> Vec<usize> {
-    let n = weights.len();
+    low_variance_indexes_n(weights, weights.len(), u)
+}
+
+/// [`low_variance_indexes`] drawing `n` indexes (a set that grows or shrinks, as KLD
+/// sampling's in `slam-localize`).
+pub fn low_variance_indexes_n(weights: &[f64], n: usize, u: f64) -> Vec<usize> {
+    let m = weights.len();
     let total: f64 = weights.iter().sum();
     let interval = total / n as f64;
     let mut target = interval * u;
@@ -51,7 +57,7 @@ pub fn low_variance_indexes(weights: &[f64], u: f64) -> Vec<usize> {
     }
     // Rounding can leave the last slot unfilled; it belongs to the last weighted particle.
     while out.len() < n {
-        out.push(weights.iter().rposition(|w| *w > 0.0).unwrap_or(n - 1));
+        out.push(weights.iter().rposition(|w| *w > 0.0).unwrap_or(m - 1));
     }
     out
 }
@@ -92,6 +98,10 @@ mod tests {
             );
             assert!(idx.windows(2).all(|p| p[0] <= p[1]), "sorted");
         }
+        // Twice as many draws: twice the copies.
+        let idx = low_variance_indexes_n(&w, 16, 0.5);
+        assert_eq!(idx.iter().filter(|&&i| i == 0).count(), 8);
+        assert_eq!(idx.len(), 16);
         // Each particle gets ⌊N·w⌋ or ⌈N·w⌉ copies.
         let w = [0.3, 0.05, 0.4, 0.25];
         for k in 0..20 {
