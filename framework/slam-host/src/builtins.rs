@@ -25,6 +25,7 @@ pub fn factories() -> Vec<Box<dyn PluginFactory>> {
     all.extend(tracker_sampled::plugins());
     all.extend(tracker_odometry_model::plugins());
     all.extend(mapstore_frozen_grid::plugins());
+    all.extend(cells_read_only::plugins());
     // Scan matchers any pipeline can use as its local matcher or chain.
     all.extend(matcher_correlative::plugins());
     all.extend(matcher_branch_and_bound::plugins());

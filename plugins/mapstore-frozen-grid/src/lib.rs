@@ -276,7 +276,7 @@ impl MapStore for FrozenGridParticles {
             .collect();
         {
             let mut view = grid.view_mut(&keys);
-            for ((ix, iy), p) in cells {
+            for &((ix, iy), p) in &cells {
                 if let Some(c) = view.cell_mut(ix, iy) {
                     c[0] = p;
                 }
@@ -314,11 +314,22 @@ impl MapStore for FrozenGridParticles {
                     let cells = (w.max(h) / res / 8.0).max(1.0);
                     (cells.log2().ceil() as u32 + 1).clamp(1, 12)
                 };
-                let unknown = layout.defaults[0];
+                // Unknown cells (never seen when the map was built, and everything off the
+                // map) score as free for the global search: at the layout's 0.5 a scan placed
+                // in unknown space outscores a true placement whose far beams pass doors.
+                let mut known = TiledGrid::new(res, vec![0.1]);
+                {
+                    let mut view = known.view_mut(&keys);
+                    for (c, p) in &cells {
+                        if let Some(cell) = view.cell_mut(c.0, c.1) {
+                            cell[0] = *p;
+                        }
+                    }
+                }
                 self.global = Some(GlobalSearch::new(
-                    &self.grid.view(),
+                    &known.view(),
                     (map.origin.0, map.origin.1, map.origin.0 + w, map.origin.1 + h),
-                    unknown,
+                    0.1,
                     depth,
                 ));
                 self.precompute_seconds = t.elapsed().as_secs_f64();
