@@ -53,7 +53,10 @@ fn default_pipeline() -> PathBuf {
 
 /// The `slam run` arguments a localization amounts to.
 pub fn run_args(a: &LocalizeArgs) -> Result<RunArgs, Failure> {
-    if a.run.iter().any(|r| r == "--map-modes" || r.starts_with("--map-modes=")) {
+    if a.run
+        .iter()
+        .any(|r| r == "--map-modes" || r.starts_with("--map-modes="))
+    {
         return Err(Failure::Usage(
             "slam localize writes no new map (the map is frozen): --map-modes does not apply"
                 .to_owned(),

@@ -45,7 +45,8 @@ fn dt1(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
         let mut s;
         loop {
             let p = v[k];
-            s = ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64)) / (2.0 * q as f64 - 2.0 * p as f64);
+            s = ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64))
+                / (2.0 * q as f64 - 2.0 * p as f64);
             if s <= z[k] && k > 0 {
                 k -= 1;
             } else {
@@ -90,7 +91,10 @@ impl LikelihoodField {
         let n = width.max(height);
         let (mut f, mut d) = (vec![0.0; n], vec![0.0; n]);
         let (mut v, mut z) = (vec![0usize; n], vec![0.0; n + 1]);
-        let mut sq: Vec<f64> = occupied.iter().map(|&o| if o { 0.0 } else { INF }).collect();
+        let mut sq: Vec<f64> = occupied
+            .iter()
+            .map(|&o| if o { 0.0 } else { INF })
+            .collect();
         // Columns, then rows: the separable squared Euclidean transform.
         for i in 0..width {
             for j in 0..height {
@@ -187,11 +191,16 @@ mod tests {
             for i in 0..w {
                 let brute = [(5.0, 10.0), (30.0, 25.0)]
                     .iter()
-                    .map(|(a, b): &(f64, f64)| ((i as f64 - a).powi(2) + (j as f64 - b).powi(2)).sqrt())
+                    .map(|(a, b): &(f64, f64)| {
+                        ((i as f64 - a).powi(2) + (j as f64 - b).powi(2)).sqrt()
+                    })
                     .fold(f64::INFINITY, f64::min)
                     * 0.1;
                 let got = f.distance(-1.0 + (i as f64 + 0.5) * 0.1, -2.0 + (j as f64 + 0.5) * 0.1);
-                assert!((got - brute.min(1.5)).abs() < 1e-5, "({i}, {j}): {got} vs {brute}");
+                assert!(
+                    (got - brute.min(1.5)).abs() < 1e-5,
+                    "({i}, {j}): {got} vs {brute}"
+                );
             }
         }
         assert_eq!(f.distance(-5.0, 0.0), 1.5, "off the map");

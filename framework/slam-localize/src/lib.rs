@@ -95,7 +95,12 @@ impl ParticleSet {
     /// normalises (amcl `pf_update_sensor`). The factors are computed in parallel, each
     /// from its particle alone, and summed in order: the same weights whatever the thread
     /// count. Returns the mean factor (amcl's `total / n`, the input of its recovery).
-    pub fn weigh(&mut self, field: &LikelihoodField, scan: &ScanView<'_>, model: &BeamModel) -> f64 {
+    pub fn weigh(
+        &mut self,
+        field: &LikelihoodField,
+        scan: &ScanView<'_>,
+        model: &BeamModel,
+    ) -> f64 {
         let factors: Vec<f64> = self
             .poses
             .par_iter()
@@ -123,7 +128,8 @@ impl ParticleSet {
     /// sample of the systematic draw, so copies stay in proportion to the weights. With
     /// `min == max` the count is fixed. Weights are equal afterwards.
     pub fn resample(&mut self, count: &SampleCount, rng: &mut StreamRng) {
-        let slots = slam_particles::low_variance_indexes_n(&self.weights, count.max, uniform01(rng));
+        let slots =
+            slam_particles::low_variance_indexes_n(&self.weights, count.max, uniform01(rng));
         let mut order: Vec<usize> = (0..slots.len()).collect();
         // Fisher–Yates, from the store's stream.
         for i in (1..order.len()).rev() {
@@ -137,7 +143,8 @@ impl ParticleSet {
             bins.insert(bin_of(&p));
             poses.push(p);
             if poses.len() >= count.min
-                && poses.len() >= kld_limit(bins.len(), count.kld_err, count.kld_z, count.min, count.max)
+                && poses.len()
+                    >= kld_limit(bins.len(), count.kld_err, count.kld_z, count.min, count.max)
             {
                 break;
             }
@@ -147,32 +154,45 @@ impl ParticleSet {
         self.weights = vec![1.0 / n as f64; n];
     }
 
-    /// The pose reported: the weighted mean (circular in θ) of the particles within 1 m and
-    /// 0.5 rad of the heaviest one, its cluster; amcl reports the mean of its heaviest
-    /// kd-tree cluster, which this approximates without the tree. Also returns the particle
+    /// The pose reported: the weighted mean (circular in θ) of the heaviest cluster, as amcl
+    /// reports the mean of its heaviest kd-tree cluster. Clusters are grown greedily here:
+    /// particles by decreasing weight join the first cluster whose seed (its heaviest
+    /// particle) is within 1 m and 0.5 rad, or seed a new one. Also returns the particle
     /// nearest that mean.
     pub fn estimate(&self) -> (Pose2, usize) {
-        let Some(h) = (0..self.len()).max_by(|&a, &b| {
-            self.weights[a]
-                .partial_cmp(&self.weights[b])
-                .unwrap_or(std::cmp::Ordering::Equal)
-                .then(b.cmp(&a))
-        }) else {
+        if self.is_empty() {
             return (Pose2::IDENTITY, 0);
-        };
-        let top = self.poses[h];
-        let (mut sw, mut sx, mut sy, mut sc, mut ss) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for (p, w) in self.poses.iter().zip(&self.weights) {
-            if (p.x - top.x).hypot(p.y - top.y) <= 1.0
-                && normalize_angle(p.theta - top.theta).abs() <= 0.5
-            {
-                sw += w;
-                sx += w * p.x;
-                sy += w * p.y;
-                sc += w * p.theta.cos();
-                ss += w * p.theta.sin();
-            }
         }
+        let mut order: Vec<usize> = (0..self.len()).collect();
+        order.sort_by(|&a, &b| self.weights[b].total_cmp(&self.weights[a]).then(a.cmp(&b)));
+        let near = |p: &Pose2, q: &Pose2| {
+            (p.x - q.x).hypot(p.y - q.y) <= 1.0 && normalize_angle(p.theta - q.theta).abs() <= 0.5
+        };
+        // (seed, total weight, Σw·x, Σw·y, Σw·cos θ, Σw·sin θ)
+        let mut clusters: Vec<(Pose2, [f64; 5])> = Vec::new();
+        for &i in &order {
+            let (p, w) = (self.poses[i], self.weights[i]);
+            let c = match clusters.iter().position(|(seed, _)| near(seed, &p)) {
+                Some(c) => c,
+                None => {
+                    clusters.push((p, [0.0; 5]));
+                    clusters.len() - 1
+                }
+            };
+            let s = &mut clusters[c].1;
+            s[0] += w;
+            s[1] += w * p.x;
+            s[2] += w * p.y;
+            s[3] += w * p.theta.cos();
+            s[4] += w * p.theta.sin();
+        }
+        let best = clusters
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.1[0].total_cmp(&b.1.1[0]).then(b.0.cmp(&a.0)))
+            .map(|(_, c)| c.1)
+            .unwrap_or([1.0, 0.0, 0.0, 1.0, 0.0]);
+        let (sw, sx, sy, sc, ss) = (best[0], best[1], best[2], best[3], best[4]);
         let mean = Pose2::new(sx / sw, sy / sw, ss.atan2(sc));
         let nearest = (0..self.len())
             .min_by(|&a, &b| {
@@ -198,7 +218,12 @@ impl GlobalSearch {
     /// Precomputes the stack of `grid` (layer 0, unknown cells as `unknown`) over the
     /// rectangle `bounds` = (x0, y0, x1, y1) in metres; `depth` levels (Cartographer's
     /// `branch_and_bound_depth` is 7 for submaps; a whole map wants more, see the caller).
-    pub fn new(grid: &GridView<'_>, bounds: (f64, f64, f64, f64), unknown: f32, depth: u32) -> Self {
+    pub fn new(
+        grid: &GridView<'_>,
+        bounds: (f64, f64, f64, f64),
+        unknown: f32,
+        depth: u32,
+    ) -> Self {
         let (x0, y0, x1, y1) = bounds;
         let half = 0.5 * (x1 - x0).max(y1 - y0);
         GlobalSearch {
@@ -225,6 +250,40 @@ impl GlobalSearch {
             .0
             .map(|m| (m.pose, m.score))
     }
+
+    /// The best pose of each of `sectors` equal sectors of heading, each a branch and bound
+    /// over the whole map, best first, keeping those that score at least `keep` times the
+    /// best. One search returns one pose, and a world with a symmetric twin of the place
+    /// (a corridor seen from either end) has two that score alike: a start seeded around the
+    /// wrong one never recovers. The sectors together search what one full search does.
+    pub fn candidates(&self, points: &[Point], sectors: usize, keep: f64) -> Vec<(Pose2, f64)> {
+        if points.is_empty() || sectors == 0 {
+            return Vec::new();
+        }
+        let width = 2.0 * std::f64::consts::PI / sectors as f64;
+        let mut found: Vec<(Pose2, f64)> = (0..sectors)
+            .into_par_iter()
+            .filter_map(|k| {
+                let center = Pose2::new(
+                    self.center.x,
+                    self.center.y,
+                    normalize_angle(-std::f64::consts::PI + (k as f64 + 0.5) * width),
+                );
+                let o = BnbOptions {
+                    angular_search_window: 0.5 * width,
+                    ..self.options
+                };
+                search_bnb(&self.stack, points, &center, &o)
+                    .0
+                    .map(|m| (m.pose, m.score))
+            })
+            .collect();
+        // Best first; ties in sector order (the collect keeps it).
+        found.sort_by(|a, b| b.1.total_cmp(&a.1));
+        let best = found.first().map_or(0.0, |f| f.1);
+        found.retain(|f| f.1 >= keep * best);
+        found
+    }
 }
 
 #[cfg(test)]
@@ -236,7 +295,10 @@ mod tests {
     fn kld_limit_is_amcls() {
         // amcl: k = 2 → (1/0.02)·(1 − 2/9 + √(2/9)·0.99)³.
         let x: f64 = 1.0 - 2.0 / 9.0 + (2.0f64 / 9.0).sqrt() * 0.99;
-        assert_eq!(kld_limit(2, 0.01, 0.99, 1, 100_000), (50.0 * x.powi(3)).ceil() as usize);
+        assert_eq!(
+            kld_limit(2, 0.01, 0.99, 1, 100_000),
+            (50.0 * x.powi(3)).ceil() as usize
+        );
         assert_eq!(kld_limit(1, 0.01, 0.99, 500, 5000), 5000);
         assert_eq!(kld_limit(3, 0.01, 0.99, 500, 5000), 500, "clamped to min");
         assert!(kld_limit(400, 0.01, 0.99, 500, 50_000) > kld_limit(100, 0.01, 0.99, 500, 50_000));
@@ -244,15 +306,34 @@ mod tests {
 
     #[test]
     fn resampling_shrinks_a_concentrated_set_and_keeps_a_spread_one() {
-        let count = SampleCount { min: 100, max: 3000, kld_err: 0.01, kld_z: 0.99 };
+        let count = SampleCount {
+            min: 100,
+            max: 3000,
+            kld_err: 0.01,
+            kld_z: 0.99,
+        };
         let mut rng = stream(5, &[]);
         // Across a few bins' corners: a handful of bins, the least particles.
-        let mut tight = ParticleSet::gaussian(&Pose2::new(1.0, 1.0, 0.0), (0.02, 0.02, 0.01), 3000, &mut rng);
+        let mut tight = ParticleSet::gaussian(
+            &Pose2::new(1.0, 1.0, 0.0),
+            (0.02, 0.02, 0.01),
+            3000,
+            &mut rng,
+        );
         tight.resample(&count, &mut rng);
         // At most 8 bins: kld_limit(8) = 525.
-        assert!((100..=525).contains(&tight.len()), "a few bins: {}", tight.len());
+        assert!(
+            (100..=525).contains(&tight.len()),
+            "a few bins: {}",
+            tight.len()
+        );
         // Inside one bin amcl keeps the most (`pf_resample_limit` of one bin).
-        let mut one_bin = ParticleSet::gaussian(&Pose2::new(1.25, 1.25, 0.087), (0.01, 0.01, 0.005), 3000, &mut rng);
+        let mut one_bin = ParticleSet::gaussian(
+            &Pose2::new(1.25, 1.25, 0.087),
+            (0.01, 0.01, 0.005),
+            3000,
+            &mut rng,
+        );
         one_bin.resample(&count, &mut rng);
         assert_eq!(one_bin.len(), 3000);
         let mut wide = ParticleSet::gaussian(&Pose2::IDENTITY, (10.0, 10.0, 3.0), 3000, &mut rng);
@@ -262,7 +343,14 @@ mod tests {
         let mut one = ParticleSet::gaussian(&Pose2::IDENTITY, (1.0, 1.0, 1.0), 50, &mut rng);
         let keep = one.poses[7];
         one.weights = (0..50).map(|i| if i == 7 { 1.0 } else { 0.0 }).collect();
-        one.resample(&SampleCount { min: 50, max: 50, ..count }, &mut rng);
+        one.resample(
+            &SampleCount {
+                min: 50,
+                max: 50,
+                ..count
+            },
+            &mut rng,
+        );
         assert!(one.poses.iter().all(|p| *p == keep));
     }
 
@@ -277,8 +365,14 @@ mod tests {
             weights: vec![0.3, 0.3, 0.4],
         };
         let (m, _) = set.estimate();
-        assert_eq!((m.x, m.y), (5.0, 5.0), "the heaviest particle's cluster alone");
-        let set = ParticleSet { weights: vec![0.45, 0.35, 0.2], ..set };
+        assert!(
+            (m.x - 0.1).abs() < 1e-12,
+            "the heaviest cluster, not the heaviest particle: {m:?}"
+        );
+        let set = ParticleSet {
+            weights: vec![0.45, 0.35, 0.2],
+            ..set
+        };
         let (m, near) = set.estimate();
         assert!((m.x - 0.0875).abs() < 1e-12 && m.y == 0.0, "{m:?}");
         assert!(near <= 1);

@@ -67,7 +67,11 @@ mod tests {
     #[test]
     fn touches_no_tile_and_refuses_to_write() {
         let scan = Scan::from_points(&[slam_core::stages::CloudPoint { x: 3.0, y: 1.0 }]);
-        assert!(ReadOnly.footprint(&scan.view(), &Pose2::IDENTITY, 0.05).is_empty());
+        assert!(
+            ReadOnly
+                .footprint(&scan.view(), &Pose2::IDENTITY, 0.05)
+                .is_empty()
+        );
         let mut g = TiledGrid::new(0.05, vec![0.5]);
         let mut v = g.view_mut(&[TileKey { tx: 0, ty: 0 }]);
         let e = ReadOnly

@@ -11,7 +11,10 @@ resamples them every `resample_interval` updates with KLD-adaptive sample counts
 around it (amcl's `initial_cov_*`: σ 0.5 m, π/12). Without one the start is unknown: at the
 first scan, branch and bound over the whole map (Cartographer's full-submap search,
 precomputed once when the store is built) finds where the scan fits best, and the particles
-start around that pose (`global_sigma_xy`, `global_sigma_theta`; `max_particles` of them).
+start around it (`global_sigma_xy`, `global_sigma_theta`; `max_particles` of them). One
+search per sector of heading (`global_sectors`) gives a best pose per sector; those scoring at
+least `global_keep` of the best share the particles, since a symmetric place (a corridor seen
+from either end) scores alike at its twin.
 
 **Reported pose.** The weighted mean of the heaviest particle's cluster (amcl reports its
 heaviest cluster's mean), once per processed scan, after weighing and before resampling.
@@ -22,16 +25,13 @@ is the prediction itself; a real matcher moves every particle to its match befor
 weighed, which works but is not AMCL's proposal. The cell model is never asked to write.
 */
 
-use std::time::Instant;
-
 use slam_core::capabilities::Capability;
 use slam_core::grid::{GridView, TILE_SHIFT, TileKey, TiledGrid};
 use slam_core::rng::stream;
-use slam_core::stages::{
-    CellLayout, HypothesisUpdate, InsertionTarget, MapStore, Observation, StepInfo,
-    TrajectoryPoint,
-};
 use slam_core::scan::Scan;
+use slam_core::stages::{
+    CellLayout, HypothesisUpdate, InsertionTarget, MapStore, Observation, StepInfo, TrajectoryPoint,
+};
 use slam_core::{Pose2, Result, SlamError, Stage, StageKind, factory};
 use slam_localize::{BeamModel, GlobalSearch, LikelihoodField, ParticleSet, SampleCount};
 use slam_scanmatch::filter::Point;
@@ -80,6 +80,13 @@ slam_core::params! {
         global_sigma_xy: f64 = 0.1, range(0.0, 100.0);
         /// σ of their heading around it, rad (a few of its angular steps).
         global_sigma_theta: f64 = 0.05, range(0.0, 10.0);
+        /// Sectors of heading the global search looks for a best pose in (one branch and
+        /// bound each; this framework's choice: a symmetric twin of the place, a corridor
+        /// seen from its other end, lies in another sector).
+        global_sectors: i64 = 8, range(1, 64);
+        /// Sector bests kept as start candidates: those scoring at least this fraction of
+        /// the best one.
+        global_keep: f64 = 0.9, range(0.0, 1.0);
         /// Levels of the global search's precomputation; 0: enough that the coarsest cell
         /// covers an eighth of the map's longer side.
         global_depth: i64 = 0, range(0, 16);
@@ -114,14 +121,12 @@ pub struct FrozenGridParticles {
     resamplings: u64,
     particle_sum: f64,
     global_score: f64,
-    global_seconds: f64,
-    precompute_seconds: f64,
+    global_candidates: usize,
     trajectory: Vec<TrajectoryPoint>,
     /// The scan `observe` was given, weighed in `update` at the poses the step settled on
     /// (the matcher's, if it moved them).
     pending: Option<(u64, Scan)>,
 }
-
 
 fn parse_pose(s: &str) -> std::result::Result<Pose2, String> {
     let v: Vec<f64> = s
@@ -198,8 +203,7 @@ impl FrozenGridParticles {
             resamplings: 0,
             particle_sum: 0.0,
             global_score: f64::NAN,
-            global_seconds: 0.0,
-            precompute_seconds: 0.0,
+            global_candidates: 0,
             trajectory: Vec::new(),
             pending: None,
         })
@@ -305,7 +309,6 @@ impl MapStore for FrozenGridParticles {
                 );
             }
             None => {
-                let t = Instant::now();
                 let (w, h) = (map.width as f64 * res, map.height as f64 * res);
                 let depth = if self.params.global_depth > 0 {
                     self.params.global_depth as u32
@@ -328,14 +331,22 @@ impl MapStore for FrozenGridParticles {
                 }
                 self.global = Some(GlobalSearch::new(
                     &known.view(),
-                    (map.origin.0, map.origin.1, map.origin.0 + w, map.origin.1 + h),
+                    (
+                        map.origin.0,
+                        map.origin.1,
+                        map.origin.0 + w,
+                        map.origin.1 + h,
+                    ),
                     0.1,
                     depth,
                 ));
-                self.precompute_seconds = t.elapsed().as_secs_f64();
                 // A placeholder until the first scan says where the robot is.
                 self.particles = ParticleSet {
-                    poses: vec![Pose2::new(map.origin.0 + 0.5 * w, map.origin.1 + 0.5 * h, 0.0)],
+                    poses: vec![Pose2::new(
+                        map.origin.0 + 0.5 * w,
+                        map.origin.1 + 0.5 * h,
+                        0.0,
+                    )],
                     weights: vec![1.0],
                 };
             }
@@ -370,11 +381,12 @@ impl MapStore for FrozenGridParticles {
 
     fn observe(&mut self, step: &StepInfo, observation: &Observation<'_>) -> Result<()> {
         let Some(map) = &self.map else {
-            return Err(SlamError::new("frozen_grid_particles observed a scan before init"));
+            return Err(SlamError::new(
+                "frozen_grid_particles observed a scan before init",
+            ));
         };
         self.seeded_at_observe = false;
         if let (Some(global), true) = (&self.global, self.trajectory.is_empty()) {
-            let t = Instant::now();
             let points: Vec<Point> = observation
                 .scan
                 .hits()
@@ -383,26 +395,41 @@ impl MapStore for FrozenGridParticles {
                     (f64::from(x), f64::from(y))
                 })
                 .collect();
-            let Some((pose, score)) = global.locate(&points) else {
+            let found = global.candidates(
+                &points,
+                self.params.global_sectors as usize,
+                self.params.global_keep,
+            );
+            if found.is_empty() {
                 return Err(SlamError::new(format!(
                     "scan {}: global localization found no pose (the scan has {} hits)",
                     step.scan_index,
                     points.len()
                 )));
-            };
-            self.global_score = score;
-            self.global_seconds = t.elapsed().as_secs_f64();
-            let mut rng = stream(self.seed, &[u64::MAX - 1]);
-            self.particles = ParticleSet::gaussian(
-                &pose,
-                (
-                    self.params.global_sigma_xy,
-                    self.params.global_sigma_xy,
-                    self.params.global_sigma_theta,
-                ),
-                self.params.max_particles as usize,
-                &mut rng,
-            );
+            }
+            self.global_score = found[0].1;
+            self.global_candidates = found.len();
+            // The particles split evenly among the candidates; the scans to come tell them
+            // apart.
+            let n = self.params.max_particles as usize;
+            let mut set = ParticleSet::default();
+            for (k, (pose, _)) in found.iter().enumerate() {
+                let share = n / found.len() + usize::from(k < n % found.len());
+                let mut rng = stream(self.seed, &[u64::MAX - 1, k as u64]);
+                let part = ParticleSet::gaussian(
+                    pose,
+                    (
+                        self.params.global_sigma_xy,
+                        self.params.global_sigma_xy,
+                        self.params.global_sigma_theta,
+                    ),
+                    share,
+                    &mut rng,
+                );
+                set.poses.extend(part.poses);
+            }
+            set.weights = vec![1.0 / set.poses.len() as f64; set.poses.len()];
+            self.particles = set;
             self.seeded_at_observe = true;
         }
         let v = &observation.scan;
@@ -423,7 +450,9 @@ impl MapStore for FrozenGridParticles {
 
     fn update(&mut self, step: &StepInfo, updates: &[HypothesisUpdate]) -> Result<()> {
         let Some(map) = &self.map else {
-            return Err(SlamError::new("frozen_grid_particles was updated before init"));
+            return Err(SlamError::new(
+                "frozen_grid_particles was updated before init",
+            ));
         };
         let scan = match self.pending.take() {
             Some((s, scan)) if s == step.step => scan,
@@ -461,7 +490,10 @@ impl MapStore for FrozenGridParticles {
         });
         self.updates += 1;
         self.particle_sum += self.particles.len() as f64;
-        if self.updates.is_multiple_of(self.params.resample_interval as u64) {
+        if self
+            .updates
+            .is_multiple_of(self.params.resample_interval as u64)
+        {
             let count = self.count();
             let mut rng = stream(self.seed, &[step.step]);
             self.particles.resample(&count, &mut rng);
@@ -512,16 +544,20 @@ impl MapStore for FrozenGridParticles {
         ];
         if let Some(g) = &self.global {
             v.push(("global_precomputation_bytes".to_owned(), g.bytes() as f64));
-            v.push(("global_precomputation_s".to_owned(), self.precompute_seconds));
-            v.push(("global_search_s".to_owned(), self.global_seconds));
             v.push(("global_score".to_owned(), self.global_score));
+            v.push((
+                "global_candidates".to_owned(),
+                self.global_candidates as f64,
+            ));
         }
         v
     }
 }
 
 fn nearest(poses: &[Pose2], to: &Pose2) -> usize {
-    let d = |p: &Pose2| (p.x - to.x).hypot(p.y - to.y) + slam_core::normalize_angle(p.theta - to.theta).abs();
+    let d = |p: &Pose2| {
+        (p.x - to.x).hypot(p.y - to.y) + slam_core::normalize_angle(p.theta - to.theta).abs()
+    };
     (0..poses.len())
         .min_by(|&a, &b| d(&poses[a]).total_cmp(&d(&poses[b])))
         .unwrap_or(0)

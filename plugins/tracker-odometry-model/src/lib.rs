@@ -66,7 +66,11 @@ impl OdometryModel {
     pub fn draw(&self, pose: &Pose2, delta: &Pose2, rng: &mut slam_core::rng::StreamRng) -> Pose2 {
         let p = &self.params;
         let trans = delta.x.hypot(delta.y);
-        let rot1 = if trans < 0.01 { 0.0 } else { delta.y.atan2(delta.x) };
+        let rot1 = if trans < 0.01 {
+            0.0
+        } else {
+            delta.y.atan2(delta.x)
+        };
         let rot2 = normalize_angle(delta.theta - rot1);
         let (n1, n2) = (half_turn(rot1), half_turn(rot2));
         let mut gauss = |var: f64| {
@@ -157,7 +161,12 @@ mod tests {
             .map(|_| t.draw(&Pose2::IDENTITY, &Pose2::new(1.0, 0.0, 0.0), &mut rng))
             .collect();
         let mean_r = d.iter().map(|p| p.x.hypot(p.y)).sum::<f64>() / n as f64;
-        let sd_r = (d.iter().map(|p| (p.x.hypot(p.y) - mean_r).powi(2)).sum::<f64>() / n as f64).sqrt();
+        let sd_r = (d
+            .iter()
+            .map(|p| (p.x.hypot(p.y) - mean_r).powi(2))
+            .sum::<f64>()
+            / n as f64)
+            .sqrt();
         let sd_t = (d.iter().map(|p| p.theta.powi(2)).sum::<f64>() / n as f64).sqrt();
         assert!((mean_r - 1.0).abs() < 0.02, "{mean_r}");
         // |trans_hat| folds the few negative draws; σ √0.2 = 0.447.
@@ -171,12 +180,20 @@ mod tests {
 
     #[test]
     fn backwards_driving_is_not_a_half_turn_of_noise() {
-        let p = OdometryModelParams { alpha2: 0.0, alpha3: 0.0, alpha4: 0.0, ..Default::default() };
+        let p = OdometryModelParams {
+            alpha2: 0.0,
+            alpha3: 0.0,
+            alpha4: 0.0,
+            ..Default::default()
+        };
         let t = OdometryModel::new(p, 1);
         let mut rng = stream(4, &[]);
         for _ in 0..100 {
             let q = t.draw(&Pose2::IDENTITY, &Pose2::new(-0.5, 0.0, 0.0), &mut rng);
-            assert!((q.x + 0.5).abs() < 1e-9 && q.y.abs() < 1e-9 && q.theta.abs() < 1e-9, "{q:?}");
+            assert!(
+                (q.x + 0.5).abs() < 1e-9 && q.y.abs() < 1e-9 && q.theta.abs() < 1e-9,
+                "{q:?}"
+            );
         }
     }
 
@@ -187,14 +204,27 @@ mod tests {
         assert!(t.should_process(&motion(1, Pose2::new(0.0, -0.25, 0.0))));
         assert!(t.should_process(&motion(1, Pose2::new(0.0, 0.0, 0.6))));
         let mut poses = vec![Pose2::new(1.0, 1.0, 0.0); 3];
-        t.predict(&motion(4, Pose2::new(0.3, 0.0, 0.1)), &mut poses).unwrap();
+        t.predict(&motion(4, Pose2::new(0.3, 0.0, 0.1)), &mut poses)
+            .unwrap();
         for (h, got) in poses.iter().enumerate() {
             let mut rng = stream(9, &[4, h as u64]);
-            assert_eq!(*got, t.draw(&Pose2::new(1.0, 1.0, 0.0), &Pose2::new(0.3, 0.0, 0.1), &mut rng));
+            assert_eq!(
+                *got,
+                t.draw(
+                    &Pose2::new(1.0, 1.0, 0.0),
+                    &Pose2::new(0.3, 0.0, 0.1),
+                    &mut rng
+                )
+            );
         }
         assert_ne!(poses[0], poses[1]);
         let mut m = motion(1, Pose2::IDENTITY);
         m.has_odometry = false;
-        assert!(t.predict(&m, &mut poses).unwrap_err().to_string().contains("odometry"));
+        assert!(
+            t.predict(&m, &mut poses)
+                .unwrap_err()
+                .to_string()
+                .contains("odometry")
+        );
     }
 }
