@@ -82,7 +82,33 @@ fn tracks_the_simulated_office_from_a_known_start() {
     let dir = tempfile::tempdir().unwrap();
     let map = world_map("office", dir.path());
     let (log, gt) = slam_tests::simulate("office", 3, Some(900));
+    let files = |d: &Path| -> Vec<Vec<u8>> {
+        ["map.yaml", "map.png"]
+            .iter()
+            .map(|f| std::fs::read(d.join(f)).unwrap())
+            .collect()
+    };
+    let before = files(dir.path());
     let run = localize(&map, &log, Some(gt[0].pose), 1, &[]);
+    assert_eq!(
+        before,
+        files(dir.path()),
+        "the map files are read, never written"
+    );
+    // The map handed out as the run's map is the map read: every wall cell of the world is
+    // occupied in it, and nothing was added (no cell the world leaves free is occupied).
+    let raster = run.out.map.as_ref().expect("the frozen map");
+    let occupied = raster
+        .cells
+        .iter()
+        .filter(|c| c.is_finite() && **c >= 0.65)
+        .count();
+    let walls = slam_sim::render_world(&slam_sim::World::builtin("office").unwrap(), 0.05)
+        .cells
+        .iter()
+        .filter(|c| **c >= 0.65)
+        .count();
+    assert_eq!(occupied, walls, "the output map is the input map");
     let e = rmse(&gt, &run.out.trajectory);
     let worst = gt
         .iter()
