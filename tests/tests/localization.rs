@@ -166,12 +166,10 @@ fn global_starts(world: &str, n: usize, seed: u64, scans: usize) -> Vec<(usize, 
 fn global_localization_converges_within_ten_scans_from_seeded_unknown_starts() {
     // Not `corridor` nor `loop`: each has a rotational twin (the same walls 15–45 m away,
     // turned by π), which a few scans cannot tell from the start (docs/localization.md).
-    for world in ["office"] {
-        let r = global_starts(world, 5, 11, 120);
-        println!("{world}: {r:?}");
-        let ok = r.iter().filter(|x| x.1).count();
-        assert_eq!(ok, r.len(), "{world}: {r:?}");
-    }
+    let r = global_starts("office", 5, 11, 120);
+    println!("office: {r:?}");
+    let ok = r.iter().filter(|x| x.1).count();
+    assert_eq!(ok, r.len(), "office: {r:?}");
 }
 
 /// The 100-start figure of docs/localization.md (`cargo test --release -p slam-tests --test
