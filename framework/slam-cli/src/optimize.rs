@@ -11,7 +11,8 @@ use slam_pipeline::{PluginCatalog, ResolvedStage};
 use slam_posegraph::certificate::CertificateOptions;
 use slam_posegraph::io::{read_graph, write_g2o};
 use slam_posegraph::robust::{
-    Kernel, inject_outliers, loop_closures, outlier_precision_recall, rms_position_error,
+    EdgeClass, Kernels, inject_outliers, loop_closures, outlier_precision_recall,
+    rms_position_error,
 };
 use slam_posegraph::solve::{Init, Objective, solve, solve_robust};
 
@@ -37,13 +38,15 @@ pub struct OptimizeArgs {
     /// Objective the optimizer minimises: se-sync (F, isotropic weights) or g2o (χ²).
     #[arg(long, default_value = "se-sync")]
     pub objective: String,
-    /// Robust treatment of the loop closures: none, huber[:c], cauchy[:c] (IRLS in the
-    /// optimizer) or gnc[:c] (graduated non-convexity with truncated least squares around the
-    /// optimizer); c on the whitened residual norm. With a kernel the initialiser uses the
-    /// odometry edges only.
-    #[arg(long, default_value = "none")]
-    pub kernel: String,
-    /// Which edges the kernel applies to: loop-closures (nodes more than one index apart) or all.
+    /// Robust kernel, `[CLASS=]K` (repeatable, one per class): CLASS is odometry (edges
+    /// between consecutive nodes) or loop-closure (the others; the default for a bare K), K
+    /// none, huber[:c], cauchy[:c], gm[:c] (Geman–McClure; IRLS in the optimizer), gnc[:c] or
+    /// gnc-gm[:c] (graduated non-convexity with truncated least squares or Geman–McClure
+    /// around the optimizer); c on the whitened residual norm. With a kernel on the loop
+    /// closures the initialiser uses the odometry edges only.
+    #[arg(long = "kernel", value_name = "[CLASS=]K")]
+    pub kernels: Vec<String>,
+    /// Which edges a bare `--kernel K` applies to: loop-closures or all.
     #[arg(long, default_value = "loop-closures")]
     pub kernel_edges: String,
     /// Add this fraction (of the edge count) of random wrong loop closures before solving,
@@ -136,7 +139,6 @@ fn check_out_path(a: &OptimizeArgs) -> Result<(), String> {
 
 pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
     let init = Init::parse(&a.init).map_err(|e| e.to_string())?;
-    let kernel = Kernel::parse(&a.kernel).map_err(|e| format!("--kernel: {e}"))?;
     if let Some(f) = a.inject_outliers
         && !(f.is_finite() && (0.0..=1.0).contains(&f))
     {
@@ -153,6 +155,8 @@ pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
             ));
         }
     };
+    let kernels =
+        Kernels::parse_items(&a.kernels, all_edges).map_err(|e| format!("--kernel: {e}"))?;
     check_out_path(a)?;
     let objective = Objective::parse(&a.objective).map_err(|e| e.to_string())?;
     let mut registry = Registry::with_builtins();
@@ -200,11 +204,12 @@ pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
         }
         None => (file.graph.clone(), None),
     };
-    let candidates = if all_edges {
-        vec![true; graph.edges.len()]
-    } else {
-        loop_closures(&graph.edges)
-    };
+    let is_loop_closure = loop_closures(&graph.edges);
+    // GNC's candidates: the edges of the classes that use it.
+    let candidates: Vec<bool> = is_loop_closure
+        .iter()
+        .map(|&lc| kernels.get(EdgeClass::of(lc)).gnc().is_some())
+        .collect();
     let out = solve_robust(
         &graph,
         file.has_vertices,
@@ -212,8 +217,8 @@ pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
         objective,
         optimizer.as_mut(),
         cert.as_ref(),
-        kernel,
-        &candidates,
+        &kernels,
+        &is_loop_closure,
     )
     .map_err(|e| e.to_string())?;
     // Against the clean graph's least-squares optimum (chordal start, same optimizer).
@@ -274,13 +279,29 @@ pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
         // Injected edges join existing nodes: the ids are the file's.
         write_g2o(path, &g, &file.ids).map_err(|e| e.to_string())?;
     }
-    let certificate_scope = match kernel {
-        Kernel::None => "least-squares objective F on every edge",
-        Kernel::Gnc(_) => "least-squares objective F on the inlier subgraph GNC kept",
-        Kernel::Huber(_) | Kernel::Cauchy(_) => {
-            "none: the certificate is for the least-squares objective, not a robust one"
-        }
+    let certificate_scope = if kernels.has_m_estimator() {
+        "none: the certificate is for the least-squares objective, not a robust one"
+    } else if out.gnc.is_some() {
+        "least-squares objective F on the inlier subgraph GNC kept"
+    } else {
+        "least-squares objective F on every edge"
     };
+    let classes: serde_json::Map<String, serde_json::Value> = out
+        .classes
+        .iter()
+        .map(|c| {
+            (
+                c.class.name().to_owned(),
+                serde_json::json!({
+                    "kernel": c.kernel.to_string(),
+                    "edges": c.edges,
+                    "max_whitened_residual": c.max_residual_sq.sqrt(),
+                    "down_weighted": c.down_weighted,
+                    "rejected": c.rejected,
+                }),
+            )
+        })
+        .collect();
     let certificate = out.certificate.map(|c| {
         serde_json::json!({
             "certified": c.certified,
@@ -308,7 +329,8 @@ pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
         "nodes": graph.poses.len(),
         "edges": graph.edges.len(),
         "optimizer": a.optimizer,
-        "kernel": a.kernel,
+        "kernel": kernels_label(&kernels),
+        "classes": classes,
         "init": a.init,
         "objective": a.objective,
         "F_initial": out.f_initial,
@@ -342,10 +364,23 @@ pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
             None if a.no_certify => "not checked".into(),
             None => format!("certificate: {certificate_scope}"),
         };
-        let cert = match (kernel, out.certificate) {
-            (Kernel::Gnc(_), Some(_)) => format!("{cert} [{certificate_scope}]"),
+        let cert = match (&out.gnc, out.certificate) {
+            (Some(_), Some(_)) => format!("{cert} [{certificate_scope}]"),
             _ => cert,
         };
+        for c in &out.classes {
+            println!(
+                "{} edges: {} with kernel {}; largest whitened residual {:.3}; {} down-weighted below ½{}",
+                c.class.name(),
+                c.edges,
+                c.kernel,
+                c.max_residual_sq.sqrt(),
+                c.down_weighted,
+                c.rejected
+                    .map(|r| format!("; GNC rejected {r}"))
+                    .unwrap_or_default()
+            );
+        }
         if let Some(g) = &out.gnc {
             println!(
                 "GNC: {} outer iterations, kept {} of {} edges",
@@ -376,4 +411,15 @@ pub fn optimize(a: &OptimizeArgs, verbose: bool) -> Result<(), String> {
         );
     }
     Ok(())
+}
+
+/// The kernels as the report names them: "none", the loop closures' kernel alone (the old
+/// single-kernel spelling), or "odometry=K, loop-closure=K".
+fn kernels_label(k: &Kernels) -> String {
+    use slam_posegraph::robust::Kernel;
+    match (k.odometry, k.loop_closure) {
+        (Kernel::None, Kernel::None) => "none".into(),
+        (Kernel::None, lc) => lc.to_string(),
+        (o, lc) => format!("odometry={o}, loop-closure={lc}"),
+    }
 }

@@ -62,6 +62,11 @@ fn optimize_errors_are_one_line() {
         vec!["--kernel", "tukey"],
         vec!["--kernel", "cauchy:-1"],
         vec!["--kernel-edges", "some"],
+        vec!["--kernel", "gm:0"],
+        vec!["--kernel", "walls=huber"],
+        vec!["--kernel", "odometry=huber", "--kernel", "odometry=cauchy"],
+        vec!["--kernel", "gnc", "--kernel", "odometry=gnc-gm"],
+        vec!["--kernel-edges", "all", "--kernel", "odometry=huber"],
         vec!["--inject-outliers", "1.5"],
     ] {
         let out = slam()
@@ -130,6 +135,31 @@ fn optimize_with_gnc_survives_wrong_closures_and_reports_why_a_result_is_refused
     args.extend(["--kernel", "cauchy:0.3"]);
     let cauchy = optimize_json(&graph, &args);
     assert!(cauchy["certificate"].is_null(), "{cauchy}");
+    // Kernels per edge class, reported per class: Geman–McClure on the closures with Huber
+    // on the odometry is on the clean optimum and down-weights the wrong closures.
+    let mut args = common.to_vec();
+    args.extend([
+        "--kernel",
+        "loop-closure=gm:1",
+        "--kernel",
+        "odometry=huber:3",
+    ]);
+    let gm = optimize_json(&graph, &args);
+    assert!(
+        gm["outliers"]["rms_position_error_m"].as_f64().unwrap() < 0.1,
+        "{gm}"
+    );
+    assert_eq!(gm["kernel"], "odometry=huber:3, loop-closure=gm:1", "{gm}");
+    let classes = &gm["classes"];
+    assert_eq!(classes["odometry"]["kernel"], "huber:3", "{gm}");
+    assert_eq!(classes["odometry"]["edges"], 1044, "{gm}");
+    assert_eq!(classes["odometry"]["down_weighted"], 0, "{gm}");
+    assert_eq!(classes["loop-closure"]["edges"], 128 + 59, "{gm}");
+    assert!(
+        classes["loop-closure"]["down_weighted"].as_u64().unwrap() >= 59,
+        "{gm}"
+    );
+    assert!(gm["certificate"].is_null(), "{gm}");
 }
 
 #[cfg(feature = "sdp")]

@@ -69,9 +69,10 @@ const fn item(name: &'static str, value: u64) -> ContractItem {
 }
 
 /// Which robust kernels [`RobustKernel`](crate::stages::RobustKernel) has, with the losses of
-/// [`robust_loss`](crate::pose_graph::robust_loss): 1 = Huber; 2 = Huber and Cauchy. An
+/// [`robust_loss`](crate::pose_graph::robust_loss): 1 = Huber; 2 = Huber and Cauchy; 3 = Huber,
+/// Cauchy and Geman–McClure. An
 /// optimizer plugin compiled against another set misreads the variants it does not know.
-pub const ROBUST_KERNELS: u64 = 2;
+pub const ROBUST_KERNELS: u64 = 3;
 
 static ITEMS: [ContractItem; 5] = [
     item("tile_shift", TILE_SHIFT as u64),
@@ -105,6 +106,9 @@ pub fn describe(name: &str, value: Option<u64>) -> String {
         }
         "robust_kernels" if v == 2 => {
             "the Huber and Cauchy robust kernels (robust kernel set 2)".to_owned()
+        }
+        "robust_kernels" if v == 3 => {
+            "the Huber, Cauchy and Geman–McClure robust kernels (robust kernel set 3)".to_owned()
         }
         "robust_kernels" => format!("robust kernel set {v}"),
         _ => format!("{name} = {v}"),
@@ -175,7 +179,7 @@ mod tests {
             other.differences(&CONTRACT),
             [
                 "with 16×16-cell tiles (TILE_SHIFT 4); this host uses 32×32-cell tiles (TILE_SHIFT 5)",
-                "with the Huber robust kernel only (robust kernel set 1); this host uses the Huber and Cauchy robust kernels (robust kernel set 2)",
+                "with the Huber robust kernel only (robust kernel set 1); this host uses the Huber, Cauchy and Geman–McClure robust kernels (robust kernel set 3)",
                 "with tile_order = 2; this host uses no `tile_order`",
             ]
         );

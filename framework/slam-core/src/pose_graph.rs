@@ -3,7 +3,7 @@
 //! The edge error is the usual pose-graph residual `e = t2v(Z⁻¹ · (Xᵢ⁻¹ · Xⱼ))`: the translation
 //! and wrapped heading of the discrepancy between measured and current relative pose (g2o's
 //! `EdgeSE2::computeError`). An edge's cost is `ρ(eᵀ Ω e)`, ρ the edge's robust kernel (identity
-//! for `RobustKernel::None`, Huber or Cauchy on the whitened norm otherwise); [`graph_cost`] is their sum,
+//! for `RobustKernel::None`, Huber, Cauchy or Geman–McClure on the whitened norm otherwise); [`graph_cost`] is their sum,
 //! without the ½ of the optimizer contract's `½ Σ ρ(eᵀ Ω e)` (so g2o's χ² for robust-free edges).
 //! The optimizer plugins (`none`, `sparse_pose_adjustment`, `sdp_relaxation`), SE-Sync's
 //! objective (`slam_posegraph::sesync`) and the conformance checks all read a graph through these.
@@ -38,7 +38,8 @@ pub fn whitened_sq(e: &[f64; 3], info: &[f64; 6]) -> f64 {
 /// Robust loss of a squared whitened residual `s`. Huber with scale δ on the residual norm:
 /// `s` inside δ, `2δ√s − δ²` beyond (g2o's `RobustKernelHuber`, continuous with slope-matched tails).
 /// Cauchy with scale c: `c² ln(1 + s/c²)` (Ceres's `CauchyLoss` with b = c², GTSAM's
-/// `mEstimator::Cauchy` without its ½).
+/// `mEstimator::Cauchy` without its ½). Geman–McClure with scale c: `c² s/(c² + s)` (GTSAM's
+/// `mEstimator::GemanMcClure` without its ½; Geman & McClure 1987), which tends to c².
 pub fn robust_loss(kernel: &RobustKernel, s: f64) -> f64 {
     match *kernel {
         RobustKernel::None => s,
@@ -50,11 +51,12 @@ pub fn robust_loss(kernel: &RobustKernel, s: f64) -> f64 {
             }
         }
         RobustKernel::Cauchy(c) => c * c * (s / (c * c)).ln_1p(),
+        RobustKernel::GemanMcClure(c) => c * c * s / (c * c + s),
     }
 }
 
 /// The IRLS weight ρ'(s) of [`robust_loss`]: 1, `min(1, δ/√s)` for Huber, `1/(1 + s/c²)` for
-/// Cauchy. An optimiser that scales each edge's information by it in the normal equations
+/// Cauchy, `c⁴/(c² + s)²` for Geman–McClure. An optimiser that scales each edge's information by it in the normal equations
 /// has the exact gradient of `½ Σ ρ(eᵀΩe)`.
 pub fn robust_weight(kernel: &RobustKernel, s: f64) -> f64 {
     match *kernel {
@@ -67,6 +69,10 @@ pub fn robust_weight(kernel: &RobustKernel, s: f64) -> f64 {
             }
         }
         RobustKernel::Cauchy(c) => 1.0 / (1.0 + s / (c * c)),
+        RobustKernel::GemanMcClure(c) => {
+            let c2 = c * c;
+            (c2 / (c2 + s)).powi(2)
+        }
     }
 }
 
@@ -242,7 +248,8 @@ mod tests {
         assert!((robust_loss(&k, 1e-6) - 1e-6).abs() < 1e-12);
         assert!((robust_loss(&k, 4.0) - 4.0 * 2f64.ln()).abs() < 1e-12);
         assert!(robust_loss(&k, 1e6) < 60.0);
-        for kernel in [RobustKernel::None, RobustKernel::Huber(1.5), k] {
+        let gm = RobustKernel::GemanMcClure(2.0);
+        for kernel in [RobustKernel::None, RobustKernel::Huber(1.5), k, gm] {
             for s in [0.1, 1.0, 3.0, 50.0] {
                 let h = 1e-6 * s;
                 let numeric =
@@ -254,6 +261,21 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Geman–McClure: ≈ s for small s, c²/2 at s = c², bounded by c², and its weight falls
+    /// as 1/s² (a far edge pulls less than a near one, unlike Cauchy's 1/s).
+    #[test]
+    fn geman_mcclure_is_bounded_and_redescending() {
+        let k = RobustKernel::GemanMcClure(2.0);
+        assert!((robust_loss(&k, 1e-6) - 1e-6).abs() < 1e-12);
+        assert!((robust_loss(&k, 4.0) - 2.0).abs() < 1e-12);
+        assert!(robust_loss(&k, 1e12) < 4.0 && robust_loss(&k, 1e12) > 3.999);
+        assert!((robust_weight(&k, 4.0) - 0.25).abs() < 1e-12);
+        // The influence ρ'(s)·√s peaks at s = c²/3 and then decreases.
+        let influence = |s: f64| robust_weight(&k, s) * s.sqrt();
+        assert!(influence(100.0) < influence(4.0 / 3.0));
+        assert!(robust_weight(&k, 100.0) < robust_weight(&RobustKernel::Cauchy(2.0), 100.0));
     }
 
     #[test]

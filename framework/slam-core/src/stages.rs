@@ -445,6 +445,9 @@ pub enum RobustKernel {
     Huber(f64),
     /// Cauchy loss with this scale c (on the whitened residual norm): `c² ln(1 + s/c²)`.
     Cauchy(f64),
+    /// Geman–McClure loss with this scale c (on the whitened residual norm): `c² s/(c² + s)`,
+    /// bounded by c², so a wrong edge's pull vanishes as its residual grows.
+    GemanMcClure(f64),
 }
 
 /// A relative-pose measurement between two graph nodes.

@@ -42,20 +42,32 @@ use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraph, RobustK
 use slam_core::{Pose2, Result, SlamError, normalize_angle};
 
 /// A robust treatment of the candidate edges.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub enum Kernel {
+    #[default]
     None,
     Huber(f64),
     Cauchy(f64),
+    /// Geman–McClure M-estimator (IRLS), scale c on the whitened norm.
+    GemanMcClure(f64),
     /// GNC with the truncated least-squares cost, threshold c̄ on the whitened norm.
     Gnc(f64),
+    /// GNC with the Geman–McClure surrogate (Yang et al. 2020, GNC-GM), threshold c̄.
+    GncGm(f64),
 }
 
 /// √χ²₃(0.99): the whitened-norm threshold GNC-TLS uses by default.
 pub const GNC_DEFAULT_THRESHOLD: f64 = 3.368;
 
+/// Geman–McClure's default scale: GTSAM's `mEstimator::GemanMcClure` default c = 1.
+pub const GEMAN_MCCLURE_DEFAULT_SCALE: f64 = 1.0;
+
+/// What [`Kernel::parse`] accepts, for error messages.
+pub const KERNEL_SYNTAX: &str = "none, huber[:c], cauchy[:c], gm[:c] (Geman–McClure), gnc[:c] (GNC with truncated least squares), gnc-gm[:c] (GNC with Geman–McClure); c on the whitened residual norm";
+
 impl Kernel {
-    /// `none`, `huber[:c]`, `cauchy[:c]`, `gnc[:c]`.
+    /// `none`, `huber[:c]`, `cauchy[:c]`, `gm[:c]` (or `geman-mcclure`), `gnc[:c]` (or
+    /// `gnc-tls`), `gnc-gm[:c]`.
     pub fn parse(s: &str) -> Result<Kernel> {
         let (name, scale) = match s.split_once(':') {
             Some((n, v)) => (n, Some(v)),
@@ -74,9 +86,11 @@ impl Kernel {
             "none" if scale.is_none() => Ok(Kernel::None),
             "huber" => Ok(Kernel::Huber(value(1.345)?)),
             "cauchy" => Ok(Kernel::Cauchy(value(2.3849)?)),
-            "gnc" => Ok(Kernel::Gnc(value(GNC_DEFAULT_THRESHOLD)?)),
+            "gm" | "geman-mcclure" => Ok(Kernel::GemanMcClure(value(GEMAN_MCCLURE_DEFAULT_SCALE)?)),
+            "gnc" | "gnc-tls" => Ok(Kernel::Gnc(value(GNC_DEFAULT_THRESHOLD)?)),
+            "gnc-gm" => Ok(Kernel::GncGm(value(GNC_DEFAULT_THRESHOLD)?)),
             _ => Err(SlamError::new(format!(
-                "unknown kernel `{s}` (none, huber[:c], cauchy[:c], gnc[:c]; c on the whitened residual norm)"
+                "unknown kernel `{s}` ({KERNEL_SYNTAX})"
             ))),
         }
     }
@@ -86,8 +100,172 @@ impl Kernel {
         match *self {
             Kernel::Huber(c) => Some(RobustKernel::Huber(c)),
             Kernel::Cauchy(c) => Some(RobustKernel::Cauchy(c)),
-            Kernel::None | Kernel::Gnc(_) => None,
+            Kernel::GemanMcClure(c) => Some(RobustKernel::GemanMcClure(c)),
+            Kernel::None | Kernel::Gnc(_) | Kernel::GncGm(_) => None,
         }
+    }
+
+    /// GNC's surrogate and threshold, for the GNC kernels.
+    pub fn gnc(&self) -> Option<(Surrogate, f64)> {
+        match *self {
+            Kernel::Gnc(c) => Some((Surrogate::Tls, c)),
+            Kernel::GncGm(c) => Some((Surrogate::GemanMcClure, c)),
+            _ => None,
+        }
+    }
+}
+
+impl std::fmt::Display for Kernel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            Kernel::None => write!(f, "none"),
+            Kernel::Huber(c) => write!(f, "huber:{c}"),
+            Kernel::Cauchy(c) => write!(f, "cauchy:{c}"),
+            Kernel::GemanMcClure(c) => write!(f, "gm:{c}"),
+            Kernel::Gnc(c) => write!(f, "gnc:{c}"),
+            Kernel::GncGm(c) => write!(f, "gnc-gm:{c}"),
+        }
+    }
+}
+
+/// The edge classes a kernel is chosen for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EdgeClass {
+    /// In a file, an edge between consecutive nodes; in a pipeline's graph, an edge without a
+    /// kernel (the map store's sequential edges).
+    Odometry,
+    /// Every other edge.
+    LoopClosure,
+}
+
+impl EdgeClass {
+    pub const ALL: [EdgeClass; 2] = [EdgeClass::Odometry, EdgeClass::LoopClosure];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            EdgeClass::Odometry => "odometry",
+            EdgeClass::LoopClosure => "loop-closure",
+        }
+    }
+
+    pub fn parse(s: &str) -> Result<EdgeClass> {
+        match s.trim() {
+            "odometry" => Ok(EdgeClass::Odometry),
+            "loop-closure" | "loop-closures" | "loop_closure" => Ok(EdgeClass::LoopClosure),
+            other => Err(SlamError::new(format!(
+                "unknown edge class `{other}` (odometry, loop-closure)"
+            ))),
+        }
+    }
+
+    /// The class of each edge given the loop-closure flags.
+    pub fn of(is_loop_closure: bool) -> EdgeClass {
+        if is_loop_closure {
+            EdgeClass::LoopClosure
+        } else {
+            EdgeClass::Odometry
+        }
+    }
+}
+
+/// A kernel per edge class. `Kernel::None` keeps the edges' own kernels.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Kernels {
+    pub odometry: Kernel,
+    pub loop_closure: Kernel,
+}
+
+impl Kernels {
+    /// `kernel` on the loop closures, odometry untouched.
+    pub fn loop_closures(kernel: Kernel) -> Kernels {
+        Kernels {
+            odometry: Kernel::None,
+            loop_closure: kernel,
+        }
+    }
+
+    /// `kernel` on every edge.
+    pub fn all(kernel: Kernel) -> Kernels {
+        Kernels {
+            odometry: kernel,
+            loop_closure: kernel,
+        }
+    }
+
+    pub fn get(&self, class: EdgeClass) -> Kernel {
+        match class {
+            EdgeClass::Odometry => self.odometry,
+            EdgeClass::LoopClosure => self.loop_closure,
+        }
+    }
+
+    pub fn is_none(&self) -> bool {
+        self.odometry == Kernel::None && self.loop_closure == Kernel::None
+    }
+
+    /// Any M-estimator (then the objective is robust, not least squares).
+    pub fn has_m_estimator(&self) -> bool {
+        EdgeClass::ALL
+            .iter()
+            .any(|&c| self.get(c).edge_kernel().is_some())
+    }
+
+    /// The GNC surrogate and threshold of the classes that use GNC; refused when two classes
+    /// ask for different ones (one GNC run weights all its candidates with one rule).
+    pub fn gnc(&self) -> Result<Option<(Surrogate, f64)>> {
+        match (self.odometry.gnc(), self.loop_closure.gnc()) {
+            (Some(a), Some(b)) if a != b => Err(SlamError::new(format!(
+                "odometry kernel `{}` and loop-closure kernel `{}`: GNC runs once over all its candidate edges, so both classes must use the same GNC kernel and threshold",
+                self.odometry, self.loop_closure
+            ))),
+            (a, b) => Ok(a.or(b)),
+        }
+    }
+
+    /// Kernels from `CLASS=K` or `K` items (`slam optimize --kernel`): a bare K goes to the
+    /// loop closures, or to every edge with `all_edges` (`--kernel-edges all`). A class named
+    /// twice, or a bare kernel next to class items, is refused.
+    pub fn parse_items(items: &[String], all_edges: bool) -> Result<Kernels> {
+        let mut out = Kernels::default();
+        let mut seen: Vec<EdgeClass> = Vec::new();
+        let mut bare = false;
+        for item in items {
+            let (classes, spec) = match item.split_once('=') {
+                Some((c, k)) => (vec![EdgeClass::parse(c)?], k),
+                None if all_edges => (EdgeClass::ALL.to_vec(), item.as_str()),
+                None => (vec![EdgeClass::LoopClosure], item.as_str()),
+            };
+            let kernel = Kernel::parse(spec)?;
+            if item.contains('=') {
+                if all_edges {
+                    return Err(SlamError::new(format!(
+                        "`{item}`: --kernel-edges applies to a bare kernel only; name each class instead (odometry=K, loop-closure=K)"
+                    )));
+                }
+            } else {
+                bare = true;
+            }
+            for c in classes {
+                if seen.contains(&c) {
+                    return Err(SlamError::new(format!(
+                        "`{item}`: a kernel for the {} edges was already given{}",
+                        c.name(),
+                        if bare {
+                            " (a bare kernel is the loop closures')"
+                        } else {
+                            ""
+                        }
+                    )));
+                }
+                seen.push(c);
+                match c {
+                    EdgeClass::Odometry => out.odometry = kernel,
+                    EdgeClass::LoopClosure => out.loop_closure = kernel,
+                }
+            }
+        }
+        out.gnc()?;
+        Ok(out)
     }
 }
 
@@ -111,12 +289,22 @@ pub struct GncReport {
     pub mu: f64,
 }
 
-/// Settings of [`gnc_tls`].
+/// GNC's surrogate of the robust cost.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Surrogate {
+    /// Truncated least squares `min(s, c̄²)`; μ grows from near 0 (convex) to ∞.
+    Tls,
+    /// Geman–McClure `c̄² s/(c̄² + s)`; μ falls from large (convex) to 1.
+    GemanMcClure,
+}
+
+/// Settings of [`gnc`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GncSettings {
+    pub surrogate: Surrogate,
     /// c̄, on the whitened residual norm.
     pub threshold: f64,
-    /// μ's growth per outer iteration (the paper's 1.4).
+    /// μ's growth (TLS) or shrink (GM) factor per outer iteration (the paper's 1.4).
     pub mu_factor: f64,
     pub max_iterations: u32,
     /// First solve: Cauchy IRLS with this scale on the candidates instead of least squares
@@ -127,6 +315,7 @@ pub struct GncSettings {
 impl Default for GncSettings {
     fn default() -> Self {
         GncSettings {
+            surrogate: Surrogate::Tls,
             threshold: GNC_DEFAULT_THRESHOLD,
             mu_factor: 1.4,
             max_iterations: 1000,
@@ -152,11 +341,11 @@ fn residuals(poses: &[Pose2], edges: &[GraphEdge]) -> Result<Vec<f64>> {
         .collect()
 }
 
-/// GNC-TLS (see the module docs) with `optimizer` as the weighted least-squares solver, on
+/// GNC (see the module docs) with `optimizer` as the weighted least-squares solver, on
 /// `graph` from its poses; `candidates[k]` says whether edge k may be rejected. The report's
 /// poses are the final binary-weight solve's, its costs those of the graph without weights
 /// (outliers included), its iterations the sum over all solves.
-pub fn gnc_tls(
+pub fn gnc(
     optimizer: &mut dyn Optimizer,
     graph: &PoseGraph,
     candidates: &[bool],
@@ -205,48 +394,91 @@ pub fn gnc_tls(
         .map(|(v, _)| *v)
         .fold(0.0, f64::max);
     let mut iterations = 0;
-    let mut mu = if s_max > c2 {
-        c2 / (2.0 * s_max - c2)
-    } else {
-        f64::INFINITY
-    };
     let count = candidates.iter().filter(|c| **c).count().max(1) as f64;
-    if mu.is_finite() {
-        let mut s = s;
-        loop {
-            for k in 0..m {
-                if !candidates[k] {
-                    continue;
+    let mut mu;
+    let mut gm_residuals = None;
+    match settings.surrogate {
+        Surrogate::Tls => {
+            mu = if s_max > c2 {
+                c2 / (2.0 * s_max - c2)
+            } else {
+                f64::INFINITY
+            };
+            if mu.is_finite() {
+                let mut s = s;
+                loop {
+                    for k in 0..m {
+                        if !candidates[k] {
+                            continue;
+                        }
+                        weights[k] = if s[k] <= mu / (mu + 1.0) * c2 {
+                            1.0
+                        } else if s[k] >= (mu + 1.0) / mu * c2 {
+                            0.0
+                        } else {
+                            c / s[k].sqrt() * (mu * (mu + 1.0)).sqrt() - mu
+                        };
+                    }
+                    iterations += 1;
+                    let r = optimizer.optimize(&weighted(graph, &weights, &poses).view())?;
+                    inner += r.iterations;
+                    poses = r.poses;
+                    s = residuals(&poses, &graph.edges)?;
+                    let fuzzy: f64 = weights.iter().map(|w| w * (1.0 - w)).sum();
+                    // Binary weights are final only when they are the truncated cost's own
+                    // decision at the new poses (kept ⇔ s ≤ c̄²); before that, rejected edges
+                    // whose residual the other edges have since reduced get the chance to
+                    // return as μ grows.
+                    let consistent =
+                        (0..m).all(|k| !candidates[k] || (weights[k] > 0.5) == (s[k] <= c2));
+                    if (fuzzy < 1e-6 * count && consistent) || iterations >= settings.max_iterations
+                    {
+                        break;
+                    }
+                    mu *= settings.mu_factor;
                 }
-                weights[k] = if s[k] <= mu / (mu + 1.0) * c2 {
-                    1.0
-                } else if s[k] >= (mu + 1.0) / mu * c2 {
-                    0.0
-                } else {
-                    c / s[k].sqrt() * (mu * (mu + 1.0)).sqrt() - mu
-                };
             }
-            iterations += 1;
-            let r = optimizer.optimize(&weighted(graph, &weights, &poses).view())?;
-            inner += r.iterations;
-            poses = r.poses;
-            s = residuals(&poses, &graph.edges)?;
-            let fuzzy: f64 = weights.iter().map(|w| w * (1.0 - w)).sum();
-            // Binary weights are final only when they are the truncated cost's own decision
-            // at the new poses (kept ⇔ s ≤ c̄²); before that, rejected edges whose residual the
-            // other edges have since reduced get the chance to return as μ grows.
-            let consistent = (0..m).all(|k| !candidates[k] || (weights[k] > 0.5) == (s[k] <= c2));
-            if (fuzzy < 1e-6 * count && consistent) || iterations >= settings.max_iterations {
-                break;
+        }
+        Surrogate::GemanMcClure => {
+            // Yang et al. 2020, GNC-GM: ρ_μ(s) = μc̄²s/(μc̄² + s), w = (μc̄²/(s + μc̄²))²,
+            // μ₀ = 2 max s/c̄² (convex over the residuals seen), μ ← μ/1.4 down to 1 (GM).
+            mu = (2.0 * s_max / c2).max(1.0);
+            let mut s = s;
+            loop {
+                for k in 0..m {
+                    if candidates[k] {
+                        let b = mu * c2;
+                        weights[k] = (b / (s[k] + b)).powi(2);
+                    }
+                }
+                iterations += 1;
+                let r = optimizer.optimize(&weighted(graph, &weights, &poses).view())?;
+                inner += r.iterations;
+                poses = r.poses;
+                s = residuals(&poses, &graph.edges)?;
+                if mu <= 1.0 || iterations >= settings.max_iterations {
+                    break;
+                }
+                mu = (mu / settings.mu_factor).max(1.0);
             }
-            mu *= settings.mu_factor;
+            gm_residuals = Some(s);
         }
     }
-    let inliers: Vec<bool> = weights
-        .iter()
-        .zip(candidates)
-        .map(|(w, c)| !c || *w > 0.5)
-        .collect();
+    let inliers: Vec<bool> = match &gm_residuals {
+        None => weights
+            .iter()
+            .zip(candidates)
+            .map(|(w, c)| !c || *w > 0.5)
+            .collect(),
+        // GM's weights are never binary: the inliers are the edges within the threshold at
+        // the GM solution (the truncated cost's rule), for the final solve and the
+        // certificate of the inlier subgraph.
+        Some(s) => s
+            .iter()
+            .zip(candidates)
+            .map(|(s, c)| !c || *s <= c2)
+            .collect(),
+    };
     let binary: Vec<f64> = inliers.iter().map(|&k| if k { 1.0 } else { 0.0 }).collect();
     let r = optimizer.optimize(&weighted(graph, &binary, &poses).view())?;
     inner += r.iterations;
@@ -269,6 +501,50 @@ pub fn gnc_tls(
             mu,
         },
     ))
+}
+
+/// Optimises `graph` with a kernel per edge class (`is_loop_closure[k]` gives edge k's class):
+/// the M-estimators are set on their classes' edges (the optimizer runs IRLS), a class with
+/// `Kernel::None` keeps its edges' own kernels, and when a class uses GNC, [`gnc`] wraps
+/// `optimizer` with that class's edges as candidates (their own kernels removed; the other
+/// class's kernel stays on its edges inside every GNC solve).
+pub fn optimize_per_class(
+    optimizer: &mut dyn Optimizer,
+    graph: &PoseGraph,
+    is_loop_closure: &[bool],
+    kernels: &Kernels,
+) -> Result<(OptimizeReport, Option<GncReport>)> {
+    if is_loop_closure.len() != graph.edges.len() {
+        return Err(SlamError::new(format!(
+            "{} loop-closure flags for {} edges",
+            is_loop_closure.len(),
+            graph.edges.len()
+        )));
+    }
+    let gnc_kernel = kernels.gnc()?;
+    let mut g = graph.clone();
+    let mut candidates = vec![false; g.edges.len()];
+    for ((e, &lc), cand) in g.edges.iter_mut().zip(is_loop_closure).zip(&mut candidates) {
+        let k = kernels.get(EdgeClass::of(lc));
+        if let Some(rk) = k.edge_kernel() {
+            e.robust = rk;
+        } else if k.gnc().is_some() {
+            e.robust = RobustKernel::None;
+            *cand = true;
+        }
+    }
+    match gnc_kernel {
+        None => Ok((optimizer.optimize(&g.view())?, None)),
+        Some((surrogate, threshold)) => {
+            let settings = GncSettings {
+                surrogate,
+                threshold,
+                ..GncSettings::default()
+            };
+            let (r, report) = gnc(optimizer, &g, &candidates, &settings)?;
+            Ok((r, Some(report)))
+        }
+    }
 }
 
 /// SplitMix64 (Steele, Lea, Flood 2014): a small, fixed generator, so a seed gives the same
@@ -383,4 +659,90 @@ pub fn outlier_precision_recall(rejected: &[bool], truth: &[bool]) -> (f64, f64)
     let truth_count = truth.iter().filter(|t| **t).count() as f64;
     let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { 1.0 };
     (ratio(tp, rejected_count), ratio(tp, truth_count))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn items(v: &[&str]) -> Vec<String> {
+        v.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn kernels_parse_per_class_and_in_the_old_spelling() {
+        assert_eq!(Kernel::parse("gm").unwrap(), Kernel::GemanMcClure(1.0));
+        assert_eq!(
+            Kernel::parse("geman-mcclure:2").unwrap(),
+            Kernel::GemanMcClure(2.0)
+        );
+        assert_eq!(Kernel::parse("gnc-gm:2.5").unwrap(), Kernel::GncGm(2.5));
+        assert_eq!(
+            Kernel::parse("gnc-tls").unwrap(),
+            Kernel::Gnc(GNC_DEFAULT_THRESHOLD)
+        );
+        for k in ["gm:0.5", "gnc-gm:3", "huber:1.5", "none"] {
+            assert_eq!(
+                Kernel::parse(&Kernel::parse(k).unwrap().to_string()).unwrap(),
+                Kernel::parse(k).unwrap()
+            );
+        }
+        // The old spelling: a bare kernel is the loop closures', or every edge's with `all`.
+        assert_eq!(
+            Kernels::parse_items(&items(&["cauchy:1"]), false).unwrap(),
+            Kernels::loop_closures(Kernel::Cauchy(1.0))
+        );
+        assert_eq!(
+            Kernels::parse_items(&items(&["gm:2"]), true).unwrap(),
+            Kernels::all(Kernel::GemanMcClure(2.0))
+        );
+        assert_eq!(
+            Kernels::parse_items(&[], false).unwrap(),
+            Kernels::default()
+        );
+        assert_eq!(
+            Kernels::parse_items(
+                &items(&["loop-closure=cauchy:1", "odometry=huber:3"]),
+                false
+            )
+            .unwrap(),
+            Kernels {
+                odometry: Kernel::Huber(3.0),
+                loop_closure: Kernel::Cauchy(1.0)
+            }
+        );
+        // A bare kernel next to an odometry one.
+        assert_eq!(
+            Kernels::parse_items(&items(&["gm", "odometry=huber"]), false).unwrap(),
+            Kernels {
+                odometry: Kernel::Huber(1.345),
+                loop_closure: Kernel::GemanMcClure(1.0)
+            }
+        );
+    }
+
+    #[test]
+    fn bad_kernel_items_are_refused_with_the_reason() {
+        let err = |v: &[&str], all: bool| {
+            Kernels::parse_items(&items(v), all)
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(err(&["walls=huber"], false).contains("unknown edge class `walls`"));
+        assert!(err(&["odometry=huber", "odometry=cauchy"], false).contains("already given"));
+        assert!(err(&["gm", "loop-closure=cauchy"], false).contains("already given"));
+        assert!(err(&["odometry=gnc", "loop-closure=gnc-gm"], false).contains("same GNC kernel"));
+        assert!(err(&["odometry=gnc:2", "gnc:3"], false).contains("same GNC kernel"));
+        assert!(err(&["odometry=huber"], true).contains("--kernel-edges applies to a bare kernel"));
+        assert!(err(&["odometry=tukey"], false).contains("unknown kernel `tukey`"));
+        assert!(err(&["gm:0"], false).contains("not a positive number"));
+        // The same GNC on both classes is one run over every edge.
+        assert_eq!(
+            Kernels::parse_items(&items(&["odometry=gnc", "loop-closure=gnc"]), false)
+                .unwrap()
+                .gnc()
+                .unwrap(),
+            Some((Surrogate::Tls, GNC_DEFAULT_THRESHOLD))
+        );
+    }
 }

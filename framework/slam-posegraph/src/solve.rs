@@ -5,8 +5,9 @@ use std::time::Instant;
 
 use crate::certificate::{Certificate, CertificateOptions, certify};
 use crate::init;
-use crate::robust::{GncReport, GncSettings, Kernel, gnc_tls};
+use crate::robust::{EdgeClass, GncReport, Kernels, optimize_per_class};
 use crate::sesync::{chi2, isotropic_graph, objective};
+use slam_core::pose_graph::{edge_error, robust_weight, whitened_sq};
 use slam_core::stages::{GraphEdge, Optimizer, PoseGraph};
 use slam_core::{Pose2, Result, SlamError};
 
@@ -68,9 +69,25 @@ pub struct Outcome {
     pub certificate: Option<Certificate>,
     /// GNC's decisions, when it ran.
     pub gnc: Option<GncReport>,
+    /// Per edge class (odometry, loop closure): what its kernel did.
+    pub classes: Vec<ClassReport>,
     pub init_seconds: f64,
     pub solve_seconds: f64,
     pub certify_seconds: f64,
+}
+
+/// One edge class's figures at the result, on the objective's graph (isotropic for F).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ClassReport {
+    pub class: EdgeClass,
+    pub kernel: crate::robust::Kernel,
+    pub edges: usize,
+    /// Largest squared whitened residual.
+    pub max_residual_sq: f64,
+    /// Edges whose IRLS weight under the class's M-estimator is below ½ (0 without one).
+    pub down_weighted: usize,
+    /// Edges GNC rejected (with GNC on this class).
+    pub rejected: Option<usize>,
 }
 
 impl Outcome {
@@ -109,19 +126,20 @@ pub fn solve(
         objective_kind,
         optimizer,
         certificate,
-        Kernel::None,
+        &Kernels::default(),
         &[],
     )
 }
 
-/// [`solve`] with `kernel` on the edges flagged in `candidates` (the loop closures).
+/// [`solve`] with a kernel per edge class, `is_loop_closure` flagging the loop closures.
 ///
-/// With a kernel the initialiser (chordal or odometry) sees only the other edges when they
-/// connect the graph (odometry is trusted, the closures may be wrong), otherwise all of them.
-/// Huber and Cauchy set the candidates' [`RobustKernel`](slam_core::stages::RobustKernel)
-/// and the optimizer runs IRLS; no certificate is computed (it is for the least-squares
-/// objective). GNC wraps the optimizer ([`gnc_tls`]) and the certificate is computed on the
-/// inlier subgraph.
+/// With a kernel on the loop closures the initialiser (chordal or odometry) sees only the
+/// odometry edges when they connect the graph (odometry is trusted, the closures may be
+/// wrong; also when the odometry has a kernel of its own), otherwise all of them. M-estimators set the edges'
+/// [`RobustKernel`](slam_core::stages::RobustKernel) and the optimizer runs IRLS; no
+/// certificate is computed then (it is for the least-squares objective). GNC wraps the
+/// optimizer ([`crate::robust::gnc`]) and, without an M-estimator on the other class, the
+/// certificate is computed on the inlier subgraph.
 #[allow(clippy::too_many_arguments)]
 pub fn solve_robust(
     graph: &PoseGraph,
@@ -130,59 +148,50 @@ pub fn solve_robust(
     objective_kind: Objective,
     optimizer: &mut dyn Optimizer,
     certificate: Option<&CertificateOptions>,
-    kernel: Kernel,
-    candidates: &[bool],
+    kernels: &Kernels,
+    is_loop_closure: &[bool],
 ) -> Result<Outcome> {
     let t0 = Instant::now();
     let mut problem = match objective_kind {
         Objective::SeSync => isotropic_graph(graph),
         Objective::G2o => graph.clone(),
     };
-    if kernel != Kernel::None && candidates.len() != graph.edges.len() {
+    let robust = !kernels.is_none();
+    if robust && is_loop_closure.len() != graph.edges.len() {
         return Err(SlamError::new(format!(
             "{} loop-closure flags for {} edges",
-            candidates.len(),
+            is_loop_closure.len(),
             graph.edges.len()
         )));
     }
-    problem.poses = if kernel == Kernel::None || init == Init::File {
+    // The odometry is trusted more than the closures even under its own kernel: a wrong
+    // closure in the start would put it in the wrong basin.
+    let trusted: Vec<GraphEdge> = if kernels.loop_closure != crate::robust::Kernel::None {
+        graph
+            .edges
+            .iter()
+            .zip(is_loop_closure)
+            .filter(|(_, lc)| !**lc)
+            .map(|(e, _)| *e)
+            .collect()
+    } else {
+        Vec::new()
+    };
+    problem.poses = if !robust || init == Init::File || trusted.is_empty() {
         initial_poses(graph, has_vertices, init)?
     } else {
         let trusted = PoseGraph {
-            edges: graph
-                .edges
-                .iter()
-                .zip(candidates)
-                .filter(|(_, c)| !**c)
-                .map(|(e, _)| *e)
-                .collect(),
+            edges: trusted,
             ..graph.clone()
         };
         initial_poses(&trusted, has_vertices, init)
             .or_else(|_| initial_poses(graph, has_vertices, init))?
     };
     let t1 = Instant::now();
-    let mut gnc = None;
-    let report = match kernel {
-        Kernel::None => optimizer.optimize(&problem.view())?,
-        Kernel::Huber(_) | Kernel::Cauchy(_) => {
-            let k = kernel.edge_kernel().expect("an M-estimator");
-            for (e, &c) in problem.edges.iter_mut().zip(candidates) {
-                if c {
-                    e.robust = k;
-                }
-            }
-            optimizer.optimize(&problem.view())?
-        }
-        Kernel::Gnc(threshold) => {
-            let settings = GncSettings {
-                threshold,
-                ..GncSettings::default()
-            };
-            let (r, g) = gnc_tls(optimizer, &problem, candidates, &settings)?;
-            gnc = Some(g);
-            r
-        }
+    let (report, gnc) = if robust {
+        optimize_per_class(optimizer, &problem, is_loop_closure, kernels)?
+    } else {
+        (optimizer.optimize(&problem.view())?, None)
     };
     if report.poses.len() != graph.poses.len() {
         return Err(SlamError::new(format!(
@@ -198,8 +207,9 @@ pub fn solve_robust(
         )));
     }
     let t2 = Instant::now();
-    let certificate = match (&gnc, kernel) {
-        (Some(g), _) => {
+    let certificate = match &gnc {
+        _ if kernels.has_m_estimator() => None,
+        Some(g) => {
             let kept: Vec<GraphEdge> = graph
                 .edges
                 .iter()
@@ -211,10 +221,20 @@ pub fn solve_robust(
                 .map(|o| certify(&report.poses, &kept, o))
                 .transpose()?
         }
-        (None, Kernel::Huber(_) | Kernel::Cauchy(_)) => None,
-        _ => certificate
+        None => certificate
             .map(|o| certify(&report.poses, &graph.edges, o))
             .transpose()?,
+    };
+    let classes = if robust {
+        class_reports(
+            &problem,
+            &report.poses,
+            is_loop_closure,
+            kernels,
+            gnc.as_ref(),
+        )?
+    } else {
+        Vec::new()
     };
     let t3 = Instant::now();
     Ok(Outcome {
@@ -227,8 +247,51 @@ pub fn solve_robust(
         converged: report.converged,
         certificate,
         gnc,
+        classes,
         init_seconds: (t1 - t0).as_secs_f64(),
         solve_seconds: (t2 - t1).as_secs_f64(),
         certify_seconds: (t3 - t2).as_secs_f64(),
     })
+}
+
+/// Per-class figures of a robust solve at `poses` (see [`ClassReport`]).
+fn class_reports(
+    problem: &PoseGraph,
+    poses: &[Pose2],
+    is_loop_closure: &[bool],
+    kernels: &Kernels,
+    gnc: Option<&GncReport>,
+) -> Result<Vec<ClassReport>> {
+    let mut out = Vec::new();
+    for class in EdgeClass::ALL {
+        let kernel = kernels.get(class);
+        let mut r = ClassReport {
+            class,
+            kernel,
+            edges: 0,
+            max_residual_sq: 0.0,
+            down_weighted: 0,
+            rejected: gnc.filter(|_| kernel.gnc().is_some()).map(|_| 0),
+        };
+        for (k, (e, &lc)) in problem.edges.iter().zip(is_loop_closure).enumerate() {
+            if EdgeClass::of(lc) != class {
+                continue;
+            }
+            r.edges += 1;
+            let s = whitened_sq(&edge_error(poses, e)?, &e.information);
+            r.max_residual_sq = r.max_residual_sq.max(s);
+            if let Some(rk) = kernel.edge_kernel()
+                && robust_weight(&rk, s) < 0.5
+            {
+                r.down_weighted += 1;
+            }
+            if let (Some(n), Some(g)) = (r.rejected.as_mut(), gnc)
+                && !g.inliers[k]
+            {
+                *n += 1;
+            }
+        }
+        out.push(r);
+    }
+    Ok(out)
 }

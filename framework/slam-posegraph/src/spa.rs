@@ -15,9 +15,10 @@
 //!   instead of `eθ`: then `Ω_θθ (2 sin(eθ/2))² = ½Ω_θθ‖Rⱼ − RᵢR̃‖²_F`, the chordal rotation distance of
 //!   SE-Sync's objective, while small residuals are unchanged.
 //! * Cost: `½ Σ ρ(eᵀΩe)` (the Ceres / GTSAM convention; g2o's χ² is `Σ eᵀΩe`, twice the robust-free
-//!   cost). ρ is the identity, Huber or Cauchy on the whitened norm ([`robust_loss`]); robust
-//!   edges enter the normal equations with the IRLS weight ρ'(s) ([`robust_weight`]:
-//!   `min(1, δ/√s)` for Huber, `1/(1 + s/c²)` for Cauchy).
+//!   cost). ρ is the identity, Huber, Cauchy or Geman–McClure on the whitened norm
+//!   ([`robust_loss`]); robust edges enter the normal equations with the IRLS weight ρ'(s)
+//!   ([`robust_weight`]: `min(1, δ/√s)` for Huber, `1/(1 + s/c²)` for Cauchy, `c⁴/(c² + s)²`
+//!   for Geman–McClure).
 //! * LM step control as Ceres's `LEVENBERG_MARQUARDT` strategy (Cartographer's solver): damping
 //!   `λ·diag(H)` with the diagonal clamped to [1e-6, 1e32], initial λ = 1e-4 (Ceres's initial trust
 //!   region radius 1e4), gain-ratio update of λ (Nielsen), and Ceres's three stopping tests
@@ -28,7 +29,7 @@
 use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraphView, RobustKernel};
 use slam_core::{Pose2, Result, SlamError, normalize_angle};
 
-use crate::robust::{GncSettings, Kernel, gnc_tls};
+use crate::robust::{Kernel, Kernels, optimize_per_class};
 use crate::spd::{BlockPattern, SpdSolver};
 use slam_core::pose_graph::{edge_error, robust_loss, robust_weight, whitened_sq};
 use slam_core::stages::PoseGraph;
@@ -50,9 +51,11 @@ pub struct SpaSettings {
     pub initial_lambda: f64,
     pub rotation_error: RotationError,
     /// Robust treatment of the edges that carry a kernel (a front end's loop closures):
-    /// `None` keeps each edge's own kernel; Huber or Cauchy replace it; GNC-TLS wraps the
-    /// solve ([`crate::robust::gnc_tls`]) with those edges as candidates and no kernel.
+    /// `None` keeps each edge's own kernel; an M-estimator replaces it; GNC wraps the solve
+    /// ([`crate::robust::gnc`]) with those edges as candidates and no kernel.
     pub loop_closure_kernel: Kernel,
+    /// The same for the edges without a kernel (the map store's sequential edges).
+    pub odometry_kernel: Kernel,
 }
 
 impl Default for SpaSettings {
@@ -67,6 +70,7 @@ impl Default for SpaSettings {
             initial_lambda: 1e-4,
             rotation_error: RotationError::Angle,
             loop_closure_kernel: Kernel::None,
+            odometry_kernel: Kernel::None,
         }
     }
 }
@@ -150,6 +154,7 @@ pub fn validate(graph: &PoseGraphView<'_>) -> Result<()> {
             RobustKernel::None => None,
             RobustKernel::Huber(d) => Some(("Huber", d)),
             RobustKernel::Cauchy(c) => Some(("Cauchy", c)),
+            RobustKernel::GemanMcClure(c) => Some(("Geman–McClure", c)),
         };
         if let Some((kernel, d)) = scale
             && !(d.is_finite() && d > 0.0)
@@ -360,42 +365,26 @@ impl Optimizer for Plain<'_> {
 
 impl Optimizer for SparsePoseAdjustment {
     fn optimize(&mut self, graph: &PoseGraphView<'_>) -> Result<OptimizeReport> {
-        let kernel = self.settings.loop_closure_kernel;
-        if kernel == Kernel::None {
+        let kernels = Kernels {
+            odometry: self.settings.odometry_kernel,
+            loop_closure: self.settings.loop_closure_kernel,
+        };
+        if kernels.is_none() {
             return self.optimize_plain(graph);
         }
         validate(graph)?;
-        let mut g = PoseGraph {
+        let g = PoseGraph {
             poses: graph.poses.to_vec(),
             fixed: graph.fixed.to_vec(),
             edges: graph.edges.to_vec(),
         };
-        let candidates: Vec<bool> = g
+        // In a pipeline's graph the front end marks its loop closures by giving them a kernel.
+        let is_loop_closure: Vec<bool> = g
             .edges
             .iter()
             .map(|e| e.robust != RobustKernel::None)
             .collect();
-        let mut r = match kernel {
-            Kernel::Gnc(threshold) => {
-                for e in &mut g.edges {
-                    e.robust = RobustKernel::None;
-                }
-                let settings = GncSettings {
-                    threshold,
-                    ..GncSettings::default()
-                };
-                gnc_tls(&mut Plain(self), &g, &candidates, &settings)?.0
-            }
-            _ => {
-                let k = kernel.edge_kernel().expect("an M-estimator");
-                for (e, &c) in g.edges.iter_mut().zip(&candidates) {
-                    if c {
-                        e.robust = k;
-                    }
-                }
-                self.optimize_plain(&g.view())?
-            }
-        };
+        let mut r = optimize_per_class(&mut Plain(self), &g, &is_loop_closure, &kernels)?.0;
         // The report's costs are the contract's, on the graph as given.
         r.initial_cost = spa_cost(
             graph.poses.as_slice(),

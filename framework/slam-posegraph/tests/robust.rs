@@ -7,7 +7,7 @@ use slam_core::stages::{Optimizer, RobustKernel};
 use slam_posegraph::certificate::CertificateOptions;
 use slam_posegraph::io::read_graph;
 use slam_posegraph::robust::{
-    Kernel, inject_outliers, loop_closures, outlier_precision_recall, rms_position_error,
+    Kernel, Kernels, inject_outliers, loop_closures, outlier_precision_recall, rms_position_error,
 };
 use slam_posegraph::solve::{Init, Objective, Outcome, solve, solve_robust};
 use slam_posegraph::spa::{RotationError, SpaSettings, SparsePoseAdjustment};
@@ -47,7 +47,7 @@ fn run(relative: &str, fraction: f64, seed: u64, kernel: Kernel) -> Run {
         Objective::SeSync,
         &mut optimizer(),
         Some(&CertificateOptions::default()),
-        kernel,
+        &Kernels::loop_closures(kernel),
         &loop_closures(&graph.edges),
     )
     .unwrap();
@@ -171,4 +171,115 @@ fn the_optimizer_applies_its_loop_closure_kernel_to_kernel_edges() {
         cost(&rc.poses),
         cost(&iso.poses)
     );
+}
+
+/// Geman–McClure IRLS (`gm:1`) on the loop closures, from odometry, with 5 % wrong closures:
+/// least squares is metres off the clean optimum, GM is within 0.1 m (measured 0.013 m on
+/// CSAIL and intel) and leaves almost every injected closure with a weight below 0.1.
+#[test]
+fn geman_mcclure_down_weights_wrong_closures() {
+    for (graph, bound) in [
+        ("posegraphs/se-sync/CSAIL.g2o", 0.1),
+        ("posegraphs/se-sync/intel.g2o", 0.1),
+    ] {
+        let r = run(graph, 0.05, 1, Kernel::GemanMcClure(1.0));
+        let rms = rms_position_error(&r.robust.poses, &r.clean.poses);
+        assert!(rms <= bound, "{graph}: GM RMS {rms} m");
+        // An M-estimator's objective is robust: no least-squares certificate.
+        assert!(r.robust.certificate.is_none());
+        let file = read_graph(&require_dataset(graph)).unwrap();
+        let (g, _) = inject_outliers(&file.graph, 0.05, 1).unwrap();
+        let iso = slam_posegraph::sesync::isotropic_graph(&g);
+        let low = iso
+            .edges
+            .iter()
+            .zip(&r.added)
+            .filter(|(_, a)| **a)
+            .filter(|(e, _)| {
+                let s = slam_core::pose_graph::whitened_sq(
+                    &slam_core::pose_graph::edge_error(&r.robust.poses, e).unwrap(),
+                    &e.information,
+                );
+                slam_core::pose_graph::robust_weight(&RobustKernel::GemanMcClure(1.0), s) < 0.1
+            })
+            .count();
+        let added = r.added.iter().filter(|a| **a).count();
+        assert!(
+            low as f64 >= 0.95 * added as f64,
+            "{graph}: {low} of {added}"
+        );
+        // The per-class report: the odometry untouched, the closures down-weighted.
+        let [odo, lc] = [&r.robust.classes[0], &r.robust.classes[1]];
+        assert_eq!(odo.down_weighted, 0);
+        assert!(lc.down_weighted >= added, "{lc:?}");
+    }
+}
+
+/// GNC with the Geman–McClure surrogate (Yang et al. 2020's GNC-GM) on CSAIL with 5 % wrong
+/// closures: the inlier subgraph is the clean one, certified.
+#[test]
+fn gnc_geman_mcclure_recovers_csail_with_five_percent_wrong_closures() {
+    let r = run(
+        "posegraphs/se-sync/CSAIL.g2o",
+        0.05,
+        1,
+        Kernel::GncGm(3.368),
+    );
+    let rms = rms_position_error(&r.robust.poses, &r.clean.poses);
+    assert!(rms <= 0.3, "GNC-GM RMS {rms} m");
+    let g = r.robust.gnc.as_ref().unwrap();
+    let rejected: Vec<bool> = g.inliers.iter().map(|k| !k).collect();
+    let (precision, recall) = outlier_precision_recall(&rejected, &r.added);
+    assert!(recall >= 0.95 && precision >= 0.9, "{precision} {recall}");
+    assert!(r.robust.certificate.unwrap().certified);
+}
+
+/// Kernels per edge class act on their class only: a kernel on the odometry alone leaves the
+/// wrong closures in least squares (metres off), one on the closures with another on the
+/// odometry is as good as the closures' alone, and the report counts each class's edges.
+#[test]
+fn kernels_per_class_act_on_their_class() {
+    let file = read_graph(&require_dataset("posegraphs/se-sync/CSAIL.g2o")).unwrap();
+    let (graph, _) = inject_outliers(&file.graph, 0.05, 1).unwrap();
+    let clean = solve(
+        &file.graph,
+        false,
+        Init::Chordal,
+        Objective::SeSync,
+        &mut optimizer(),
+        None,
+    )
+    .unwrap();
+    let lc = loop_closures(&graph.edges);
+    let go = |kernels: Kernels| {
+        let out = solve_robust(
+            &graph,
+            true,
+            Init::Odometry,
+            Objective::SeSync,
+            &mut optimizer(),
+            None,
+            &kernels,
+            &lc,
+        )
+        .unwrap();
+        (rms_position_error(&out.poses, &clean.poses), out)
+    };
+    let (odo_only, out) = go(Kernels {
+        odometry: Kernel::Cauchy(1.0),
+        loop_closure: Kernel::None,
+    });
+    assert!(odo_only > 1.0, "odometry kernel only: {odo_only} m");
+    let closures = lc.iter().filter(|c| **c).count();
+    assert_eq!(out.classes[0].edges, graph.edges.len() - closures);
+    assert_eq!(out.classes[1].edges, closures);
+    assert_eq!(out.classes[1].down_weighted, 0);
+    let (both, out) = go(Kernels {
+        odometry: Kernel::Huber(3.0),
+        loop_closure: Kernel::GemanMcClure(1.0),
+    });
+    let (alone, _) = go(Kernels::loop_closures(Kernel::GemanMcClure(1.0)));
+    assert!(both <= 0.1 && alone <= 0.1, "{both} {alone}");
+    assert_eq!(out.classes[0].kernel, Kernel::Huber(3.0));
+    assert!(out.classes[1].down_weighted >= 59, "{:?}", out.classes[1]);
 }

@@ -12,7 +12,7 @@ also refines its rounding); this crate is the plugin: its parameters ([`SpaParam
 use slam_core::capabilities::Capability;
 use slam_core::{Stage, StageKind, factory};
 use slam_posegraph::certificate::CertificateOptions;
-use slam_posegraph::robust::Kernel;
+use slam_posegraph::robust::{Kernel, Kernels};
 use slam_posegraph::spa::{RotationError, SpaSettings, SparsePoseAdjustment};
 use slam_posegraph::staircase::{StaircaseSettings, staircase};
 
@@ -38,11 +38,16 @@ slam_core::params! {
         /// rotation term of SE-Sync's objective).
         rotation_error: String = "angle".to_string(), one_of("angle", "chordal");
         /// Robust treatment of the edges the front end gave a kernel (its loop closures):
-        /// "" keeps their own kernel; "huber[:c]" or "cauchy[:c]" replace it (IRLS);
-        /// "gnc[:c]" runs graduated non-convexity with truncated least squares (Yang et al.,
-        /// RA-L 2020) around this solver with those edges as candidates. c is on the whitened
-        /// residual norm (defaults 1.345, 2.3849, 3.368).
+        /// "" keeps their own kernel; "huber[:c]", "cauchy[:c]" or "gm[:c]" (Geman–McClure)
+        /// replace it (IRLS); "gnc[:c]" or "gnc-gm[:c]" run graduated non-convexity with
+        /// truncated least squares or Geman–McClure (Yang et al., RA-L 2020) around this
+        /// solver with those edges as candidates. c is on the whitened residual norm
+        /// (defaults 1.345, 2.3849, 1, 3.368, 3.368).
         loop_closure_kernel: String = String::new();
+        /// The same for the edges without a kernel (the map store's sequential, odometry
+        /// edges); "" leaves them least squares. GNC here must match `loop_closure_kernel`'s
+        /// when both use it.
+        odometry_kernel: String = String::new();
     }
 }
 
@@ -50,11 +55,17 @@ impl TryFrom<&SpaParams> for SpaSettings {
     type Error = slam_core::SlamError;
 
     fn try_from(p: &SpaParams) -> Result<Self, Self::Error> {
-        let loop_closure_kernel = match p.loop_closure_kernel.trim() {
-            "" => Kernel::None,
-            k => Kernel::parse(k)
-                .map_err(|e| slam_core::SlamError::new(format!("loop_closure_kernel: {e}")))?,
+        let kernel = |name: &str, v: &str| match v.trim() {
+            "" => Ok(Kernel::None),
+            k => Kernel::parse(k).map_err(|e| slam_core::SlamError::new(format!("{name}: {e}"))),
         };
+        let loop_closure_kernel = kernel("loop_closure_kernel", &p.loop_closure_kernel)?;
+        let odometry_kernel = kernel("odometry_kernel", &p.odometry_kernel)?;
+        Kernels {
+            odometry: odometry_kernel,
+            loop_closure: loop_closure_kernel,
+        }
+        .gnc()?;
         Ok(SpaSettings {
             max_iterations: p.max_iterations,
             function_tolerance: p.function_tolerance,
@@ -67,6 +78,7 @@ impl TryFrom<&SpaParams> for SpaSettings {
                 RotationError::Angle
             },
             loop_closure_kernel,
+            odometry_kernel,
         })
     }
 }
@@ -187,5 +199,28 @@ mod tests {
             e.starts_with("loop_closure_kernel: unknown kernel `tukey`"),
             "{e}"
         );
+        let per_class = SpaParams {
+            loop_closure_kernel: "gm:2".into(),
+            odometry_kernel: "huber:3".into(),
+            ..Default::default()
+        };
+        let s = SpaSettings::try_from(&per_class).unwrap();
+        assert_eq!(
+            (s.loop_closure_kernel, s.odometry_kernel),
+            (Kernel::GemanMcClure(2.0), Kernel::Huber(3.0))
+        );
+        let bad = SpaParams {
+            odometry_kernel: "huber:-3".into(),
+            ..Default::default()
+        };
+        let e = SpaSettings::try_from(&bad).unwrap_err().to_string();
+        assert!(e.starts_with("odometry_kernel: kernel `huber:-3`"), "{e}");
+        let mixed = SpaParams {
+            loop_closure_kernel: "gnc".into(),
+            odometry_kernel: "gnc-gm".into(),
+            ..Default::default()
+        };
+        let e = SpaSettings::try_from(&mixed).unwrap_err().to_string();
+        assert!(e.contains("same GNC kernel"), "{e}");
     }
 }

@@ -74,6 +74,10 @@ fn robust(kernel: &RobustKernel, s: f64) -> (f64, f64) {
     match *kernel {
         RobustKernel::Huber(d) if s > d * d => (2.0 * d * s.sqrt() - d * d, d / s.sqrt()),
         RobustKernel::Cauchy(c) => (c * c * (s / (c * c)).ln_1p(), 1.0 / (1.0 + s / (c * c))),
+        RobustKernel::GemanMcClure(c) => {
+            let c2 = c * c;
+            (c2 * s / (c2 + s), (c2 / (c2 + s)).powi(2))
+        }
         _ => (s, 1.0),
     }
 }
