@@ -2,12 +2,16 @@
 //! graduated non-convexity around any optimizer, a seeded outlier injector and the error
 //! measure of the outlier benchmark.
 //!
-//! * **Kernels** ([`Kernel`]): `huber[:c]`, `cauchy[:c]` set [`RobustKernel`] on the chosen
-//!   edges, and the optimizer runs IRLS on them (`sparse_pose_adjustment` scales each edge's
-//!   information by ρ'(s)). Scales are on the whitened residual norm; the defaults are the
-//!   95 %-efficiency constants of each M-estimator for a unit Gaussian (Huber 1.345, Cauchy
-//!   2.3849). Started from odometry with many wrong closures these converge to whatever basin
-//!   the start lies in.
+//! * **Kernels** ([`Kernel`]): `huber[:c]`, `cauchy[:c]`, `gm[:c]` (Geman–McClure) set
+//!   [`RobustKernel`] on the chosen edges, and the optimizer runs IRLS on them
+//!   (`sparse_pose_adjustment` scales each edge's information by ρ'(s)). Scales are on the
+//!   whitened residual norm; the defaults are the 95 %-efficiency constants of Huber (1.345)
+//!   and Cauchy (2.3849) for a unit Gaussian, and GTSAM's default 1 for Geman–McClure. Started
+//!   from odometry with many wrong closures these converge to whatever basin the start lies in.
+//! * **Per edge class** ([`Kernels`], [`optimize_per_class`]): one kernel for the odometry
+//!   and one for the loop closures ([`EdgeClass`]).
+//! * **GNC-GM** (`gnc-gm[:c̄]`, [`Surrogate::GemanMcClure`]): the same paper's Geman–McClure
+//!   surrogate, μ from 2 max s/c̄² down to 1 by 1/1.4; inliers are s ≤ c̄² at the end.
 //! * **GNC-TLS** ([`gnc_tls`], `gnc[:c̄]`): graduated non-convexity with the truncated least
 //!   squares cost `min(s, c̄²)` (Yang, Antonante, Tzoumas, Carlone, "Graduated Non-Convexity for
 //!   Robust Spatial Perception", RA-L 2020, Algorithm 1 with the TLS weights of its Prop. 4).
