@@ -81,7 +81,12 @@ fn every_matcher_with_every_cell_model_and_map_store_maps_or_is_refused() {
         .into_iter()
         .filter(|m| m != "none" && m != slam_pipeline::CHAIN)
         .collect();
-    let cells = builtin(StageKind::CellModel);
+    // `read_only` is the localization store's: it writes no cell, so no mapping store can
+    // map with it (its first insertion is an error naming it).
+    let cells: Vec<String> = builtin(StageKind::CellModel)
+        .into_iter()
+        .filter(|c| c != "read_only")
+        .collect();
     let mut table = Vec::new();
     let mut bad = Vec::new();
     for (base, extra) in BASES {

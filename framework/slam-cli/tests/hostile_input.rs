@@ -114,19 +114,31 @@ fn every_pipeline_survives_extreme_ranges_with_a_small_map() {
         |k| if k % 2 == 0 { "1e7" } else { "1e30" },
         &["1e30", "1e6", "1e5", "-1", "-1e30"],
     );
-    for p in pipelines() {
+    // Localization pipelines localize on a map: the one tinySLAM makes of this log, so they
+    // run after the mapping pipelines.
+    let localizes = |p: &PathBuf| {
+        std::fs::read_to_string(p).is_ok_and(|t| t.contains("\"frozen_grid_particles\""))
+    };
+    let (mut order, localizers): (Vec<_>, Vec<_>) =
+        pipelines().into_iter().partition(|p| !localizes(p));
+    assert!(!localizers.is_empty() && order.iter().any(|p| p.ends_with("tinyslam.toml")));
+    order.extend(localizers);
+    for p in order {
         let name = p.file_stem().unwrap().to_string_lossy().into_owned();
         let out = dir.path().join(&name);
-        let (ok, err) = run_limited(
-            slam()
-                .arg("run")
-                .arg(&p)
-                .arg("--input")
-                .arg(&log)
-                .args(["--seed", "1", "-q", "--out"])
-                .arg(&out),
-            Duration::from_secs(300),
-        );
+        let mut cmd = slam();
+        cmd.arg("run")
+            .arg(&p)
+            .arg("--input")
+            .arg(&log)
+            .args(["--seed", "1", "-q", "--out"])
+            .arg(&out);
+        if localizes(&p) {
+            let map = dir.path().join("tinyslam/map.yaml");
+            cmd.arg("--set")
+                .arg(format!("map_store.map={}", map.display()));
+        }
+        let (ok, err) = run_limited(&mut cmd, Duration::from_secs(300));
         assert!(ok, "{name}: {err}");
         let run: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
