@@ -119,11 +119,19 @@ fn every_pipeline_survives_extreme_ranges_with_a_small_map() {
     let localizes = |p: &PathBuf| {
         std::fs::read_to_string(p).is_ok_and(|t| t.contains("\"frozen_grid_particles\""))
     };
-    let (mut order, localizers): (Vec<_>, Vec<_>) =
-        pipelines().into_iter().partition(|p| !localizes(p));
-    assert!(!localizers.is_empty() && order.iter().any(|p| p.ends_with("tinyslam.toml")));
-    order.extend(localizers);
-    for p in order {
+    // (localizes, file): the mapping pipelines first, each group in name order.
+    let mut order: Vec<(bool, PathBuf)> = pipelines()
+        .into_iter()
+        .map(|p| (localizes(&p), p))
+        .collect();
+    order.sort();
+    assert!(
+        order.iter().any(|(l, _)| *l)
+            && order
+                .iter()
+                .any(|(l, p)| !l && p.ends_with("tinyslam.toml"))
+    );
+    for (localizes, p) in order {
         let name = p.file_stem().unwrap().to_string_lossy().into_owned();
         let out = dir.path().join(&name);
         let mut cmd = slam();
@@ -133,7 +141,7 @@ fn every_pipeline_survives_extreme_ranges_with_a_small_map() {
             .arg(&log)
             .args(["--seed", "1", "-q", "--out"])
             .arg(&out);
-        if localizes(&p) {
+        if localizes {
             let map = dir.path().join("tinyslam/map.yaml");
             cmd.arg("--set")
                 .arg(format!("map_store.map={}", map.display()));

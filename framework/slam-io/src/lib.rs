@@ -468,24 +468,12 @@ fn window(log: &mut Log, w: TimeWindow) {
     let before = log.scans.len();
     log.scans
         .retain(|s| s.stamp - t0 >= w.start && s.stamp - t0 < w.end);
-    let (first, last) = match (
+    match (
         log.scans.iter().map(|s| s.acquired).reduce(f64::min),
         log.scans.iter().map(|s| s.acquired).reduce(f64::max),
     ) {
-        (Some(a), Some(b)) => (a, b),
-        _ => {
-            log.odometry.clear();
-            (0.0, 0.0)
-        }
-    };
-    if !log.scans.is_empty() {
-        let from = log
-            .odometry
-            .partition_point(|o| o.stamp <= first)
-            .saturating_sub(1);
-        let upto = (log.odometry.partition_point(|o| o.stamp <= last) + 1).min(log.odometry.len());
-        log.odometry.truncate(upto);
-        log.odometry.drain(..from.min(log.odometry.len()));
+        (Some(first), Some(last)) => keep_odometry_around(log, Some(first), last),
+        _ => log.odometry.clear(),
     }
     log.notes.push(format!(
         "time window {}..{} s after the first scan: {} of {before} scans kept",
@@ -495,6 +483,20 @@ fn window(log: &mut Log, w: TimeWindow) {
     ));
 }
 
+/// Keeps the odometry from the sample at or before `first` (from the start without one) to
+/// the sample after `last`, so that scans acquired at both ends can still be interpolated.
+fn keep_odometry_around(log: &mut Log, first: Option<f64>, last: f64) {
+    let upto = (log.odometry.partition_point(|o| o.stamp <= last) + 1).min(log.odometry.len());
+    log.odometry.truncate(upto);
+    if let Some(first) = first {
+        let from = log
+            .odometry
+            .partition_point(|o| o.stamp <= first)
+            .saturating_sub(1);
+        log.odometry.drain(..from);
+    }
+}
+
 /// Applies [`ReadOptions::max_scans`] to a sorted log.
 fn truncate(log: &mut Log, max_scans: Option<usize>) {
     let Some(n) = max_scans else { return };
@@ -502,14 +504,10 @@ fn truncate(log: &mut Log, max_scans: Option<usize>) {
         return;
     }
     log.scans.truncate(n);
-    let keep = match log.scans.last() {
-        None => 0,
-        Some(last) => {
-            let upto = log.odometry.partition_point(|o| o.stamp <= last.acquired);
-            (upto + 1).min(log.odometry.len())
-        }
-    };
-    log.odometry.truncate(keep);
+    match log.scans.last().map(|s| s.acquired) {
+        Some(last) => keep_odometry_around(log, None, last),
+        None => log.odometry.clear(),
+    }
     log.notes
         .push(format!("truncated to the first {n} scans (max_scans)"));
 }

@@ -159,6 +159,13 @@ struct Submap {
     sampler: FixedRatioSampler,
 }
 
+impl Submap {
+    /// Bytes its search precomputation holds, 0 without one.
+    fn precomputation_bytes(&self) -> usize {
+        self.search.as_ref().map_or(0, |(p, _)| p.bytes())
+    }
+}
+
 #[derive(Clone, Debug)]
 struct Node {
     local: Pose2,
@@ -502,6 +509,11 @@ impl SubmapGraphStore {
         Ok(())
     }
 
+    /// Bytes the finished submaps' search precomputations hold now.
+    fn precomputation_bytes(&self) -> usize {
+        self.submaps.iter().map(Submap::precomputation_bytes).sum()
+    }
+
     /// Frees search precomputations while they hold more than the budget: those of the
     /// submaps beyond `max_constraint_distance` of the newest node, the farthest first. A
     /// node is paired only with submaps within that distance, so these are the ones that
@@ -511,8 +523,7 @@ impl SubmapGraphStore {
     /// and so is every submap this step's pairs match. The order depends on the poses alone, so a run
     /// is the same whatever the timing; tasks already handed out keep their own reference.
     fn keep_precomputations_within_budget(&mut self, pairs: &[(usize, usize)]) {
-        let held = |sm: &Submap| sm.search.as_ref().map_or(0, |(p, _)| p.bytes());
-        let mut total: usize = self.submaps.iter().map(held).sum();
+        let mut total = self.precomputation_bytes();
         self.precomputation_peak = self.precomputation_peak.max(total);
         let budget = (self.p.precomputation_budget_mib * 1024.0 * 1024.0) as usize;
         if budget == 0 || total <= budget {
@@ -538,8 +549,8 @@ impl SubmapGraphStore {
             if total <= budget {
                 break;
             }
-            total -= held(&self.submaps[s]);
             let sm = &mut self.submaps[s];
+            total -= sm.precomputation_bytes();
             sm.freed = sm.search.take().map(|(p, _)| Arc::downgrade(&p));
             self.precomputations_freed += 1;
         }
@@ -1365,12 +1376,7 @@ impl MapStore for SubmapGraphStore {
                 .flat_map(|(_, b)| b.wait())
                 .map(|m| m.evaluations)
                 .sum::<u64>();
-        let stack_bytes: usize = self
-            .submaps
-            .iter()
-            .filter_map(|s| s.search.as_ref().map(|(prepared, _)| prepared))
-            .map(|s| s.bytes())
-            .sum();
+        let stack_bytes = self.precomputation_bytes();
         let intra = self
             .constraints
             .iter()
