@@ -12,12 +12,16 @@ whatever the thread count.
 */
 mod between;
 pub mod crash;
-mod engine;
+mod guard;
 mod odometry;
+mod optimize;
+mod output;
 mod retry;
+mod run;
+mod stages;
 
-pub use engine::{
-    EngineError, FallbackOutcome, OptimizationCertificate, Progress, RunOutput, StageTimings,
-    Stages, guarded, run, run_continuing,
-};
+pub use guard::{EngineError, guarded};
 pub use odometry::OdometryTrack;
+pub use output::{FallbackOutcome, OptimizationCertificate, RunOutput, StageTimings};
+pub use run::{Progress, run, run_continuing};
+pub use stages::Stages;
