@@ -2,7 +2,17 @@
 //! probability: what the correlative matchers score against, one load per point and offset
 //! instead of a tile lookup (Cartographer's probability grids are dense arrays too).
 
+use std::cell::Cell;
+
 use slam_core::grid::{GridView, TILE_SHIFT, TILE_SIDE, TileKey};
+
+thread_local! {
+    /// The cells of this thread's last window, kept for the next one. A window is made for
+    /// every match, often larger than the 1 MiB above which `slam` has glibc map buffers on
+    /// their own (`mallopt(M_MMAP_THRESHOLD)`, so that freed search stacks go back to the
+    /// system): a fresh buffer would be mapped, faulted in page by page and unmapped again.
+    static SPARE_CELLS: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+}
 
 /// `x.floor() as i32` without the libm call (exact for |x| < 2³¹).
 #[inline]
@@ -32,7 +42,14 @@ impl DenseWindow {
     /// grid's table read as `unknown`.
     pub fn new(grid: &GridView<'_>, unknown: f32, x0: i32, y0: i32, x1: i32, y1: i32) -> Self {
         let (w, h) = ((x1 - x0).max(0) as usize, (y1 - y0).max(0) as usize);
-        let mut cells = vec![unknown; w * h + PADDING];
+        let n = w * h + PADDING;
+        let mut cells = SPARE_CELLS.take();
+        if cells.capacity() > 4 * n {
+            // Not kept for windows much smaller than a global search's.
+            cells = Vec::new();
+        }
+        cells.clear();
+        cells.resize(n, unknown);
         let g = grid.geometry();
         let layers = grid.layers() as usize;
         let default = grid.defaults()[0];
@@ -80,5 +97,11 @@ impl DenseWindow {
         } else {
             self.outside
         }
+    }
+}
+
+impl Drop for DenseWindow {
+    fn drop(&mut self) {
+        SPARE_CELLS.set(std::mem::take(&mut self.cells));
     }
 }
