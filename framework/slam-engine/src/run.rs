@@ -12,7 +12,7 @@ use slam_core::grid::{TileKey, rasterize};
 use slam_core::scan::ScanView;
 use slam_core::stages::{
     CellLayout, HypothesisUpdate, MapStore, MatchContext, MatchResult, MotionInput, Observation,
-    StepInfo,
+    ScanMatcher, StepInfo,
 };
 use slam_core::{Pose2, StageKind, StampedPose};
 use slam_io::Log;
@@ -275,8 +275,28 @@ impl<'a> Run<'a> {
         Ok(doubted)
     }
 
-    /// Corrects every hypothesis against its own map, in parallel; a hypothesis whose store
-    /// gives no grid yet (nothing mapped) has no match.
+    /// The scan matcher's calls of this step.
+    fn matching<'s>(
+        &self,
+        stages: &'s Stages,
+        view: &'s ScanView<'s>,
+        at: &'s ScanAt,
+    ) -> Matching<'s>
+    where
+        'a: 's,
+    {
+        Matching {
+            matcher: &*stages.scan_matcher,
+            store: &*stages.map_store,
+            store_label: self.label(StageKind::MapStore),
+            matcher_label: self.label(StageKind::ScanMatcher),
+            view,
+            step: self.step,
+            at,
+        }
+    }
+
+    /// Corrects every hypothesis against its own map, in parallel.
     fn match_hypotheses(
         &mut self,
         stages: &Stages,
@@ -284,39 +304,14 @@ impl<'a> Run<'a> {
         poses: &[Pose2],
         at: &ScanAt,
     ) -> Result<Vec<Option<MatchResult>>, EngineError> {
-        let matcher = &stages.scan_matcher;
-        let store: &dyn MapStore = &*stages.map_store;
-        let (store_label, matcher_label) = (
-            self.label(StageKind::MapStore),
-            self.label(StageKind::ScanMatcher),
-        );
-        let step = self.step;
-        let matches = timed(&mut self.out.timings.scan_matcher, || {
+        let matching = self.matching(stages, view, at);
+        timed(&mut self.out.timings.scan_matcher, || {
             poses
                 .par_iter()
                 .enumerate()
-                .map(|(h, guess)| {
-                    let grid = guarded_on(at, store_label, || Ok(store.matching_grid(h)))?;
-                    match grid {
-                        None => Ok(None),
-                        Some(grid) => {
-                            let ctx = MatchContext {
-                                step,
-                                hypothesis: h as u32,
-                            };
-                            guarded_on(at, matcher_label, || {
-                                matcher.match_scan(view, &grid, guess, &ctx)
-                            })
-                            .map(Some)
-                        }
-                    }
-                })
+                .map(|(h, guess)| matching.from(h, guess))
                 .collect::<Result<Vec<_>, EngineError>>()
-        })?;
-        for m in matches.iter().flatten() {
-            finite(m, matcher_label, at)?;
-        }
-        Ok(matches)
+        })
     }
 
     /// A match far below the usual, or every match of an interval whose odometry the tracker
@@ -338,37 +333,22 @@ impl<'a> Run<'a> {
         if !doubted && bar.is_none() {
             return Ok(());
         }
-        let low: Vec<usize> = (0..matches.len())
-            .filter(|&h| matches[h].is_some_and(|m| doubted || bar.is_some_and(|b| m.score < b)))
+        let low: Vec<(usize, MatchResult)> = matches
+            .iter()
+            .enumerate()
+            .filter_map(|(h, m)| m.map(|m| (h, m)))
+            .filter(|(_, m)| doubted || bar.is_some_and(|b| m.score < b))
             .collect();
-        let matcher = &stages.scan_matcher;
-        let store: &dyn MapStore = &*stages.map_store;
-        let (store_label, matcher_label) = (
-            self.label(StageKind::MapStore),
-            self.label(StageKind::ScanMatcher),
-        );
-        let step = self.step;
+        let matching = self.matching(stages, view, at);
         let retried: Vec<(usize, MatchResult, bool)> =
             timed(&mut self.out.timings.scan_matcher, || {
                 low.par_iter()
-                    .map(|&h| {
-                        let first = matches[h].expect("a low match is a match");
-                        let grid = guarded_on(at, store_label, || Ok(store.matching_grid(h)))?;
-                        let Some(grid) = grid else {
-                            return Ok((h, first, false));
-                        };
-                        let ctx = MatchContext {
-                            step,
-                            hypothesis: h as u32,
-                        };
+                    .map(|&(h, first)| {
                         let mut best = first;
                         for guess in other_guesses(motion, &before[h], &predicted[h]) {
-                            let m = guarded_on(at, matcher_label, || {
-                                matcher.match_scan(view, &grid, &guess, &ctx)
-                            })?;
-                            finite(&m, matcher_label, at)?;
-                            if m.score > best.score {
-                                best = m;
+                            match matching.from(h, &guess)? {
+                                Some(m) if m.score > best.score => best = m,
+                                _ => {}
                             }
                         }
                         Ok((h, best, best.score > first.score))
@@ -581,13 +561,39 @@ impl<'a> Run<'a> {
     }
 }
 
-/// A matcher's pose must be finite: anything else is the plugin's fault.
-fn finite(m: &MatchResult, matcher_label: &str, at: &ScanAt) -> Result<(), EngineError> {
-    if m.pose.is_finite() {
-        Ok(())
-    } else {
-        Err(EngineError::of_plugin(format!(
-            "{matcher_label} returned a non-finite pose ({at})"
-        )))
+/// What one step's matches share: the matcher, the store's maps, the scan.
+struct Matching<'s> {
+    matcher: &'s dyn ScanMatcher,
+    store: &'s dyn MapStore,
+    store_label: &'s str,
+    matcher_label: &'s str,
+    view: &'s ScanView<'s>,
+    step: u64,
+    at: &'s ScanAt,
+}
+
+impl Matching<'_> {
+    /// Hypothesis `h`'s scan matched against its own map from `guess`; none while the store
+    /// gives it no grid (nothing mapped yet). A non-finite pose is the plugin's fault.
+    fn from(&self, h: usize, guess: &Pose2) -> Result<Option<MatchResult>, EngineError> {
+        let at = self.at;
+        let Some(grid) = guarded_on(at, self.store_label, || Ok(self.store.matching_grid(h)))?
+        else {
+            return Ok(None);
+        };
+        let ctx = MatchContext {
+            step: self.step,
+            hypothesis: h as u32,
+        };
+        let m = guarded_on(at, self.matcher_label, || {
+            self.matcher.match_scan(self.view, &grid, guess, &ctx)
+        })?;
+        if !m.pose.is_finite() {
+            return Err(EngineError::of_plugin(format!(
+                "{} returned a non-finite pose ({at})",
+                self.matcher_label
+            )));
+        }
+        Ok(Some(m))
     }
 }
