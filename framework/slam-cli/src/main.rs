@@ -68,9 +68,11 @@ pub struct PipelineArgs {
 enum Command {
     /// Run a pipeline over a log (or the built-in simulator) and write its results.
     Run(commands::RunArgs),
-    /// Localize on a saved map: run a localization pipeline (pipelines/localize-amcl.toml)
-    /// over a log with `--map MAP.yaml` and `--initial-pose X,Y,THETA` (none: global
-    /// localization); the other options are `slam run`'s.
+    /// Localize on a saved map: run a localization pipeline over a log with `--map MAP.yaml`
+    /// (AMCL, pipelines/localize-amcl.toml) or `--state FILE` (a submap graph: Cartographer's
+    /// pure localization, pipelines/localize-cartographer.toml; other states: AMCL on their
+    /// map), and `--initial-pose X,Y,THETA|last` (none: global localization); the other
+    /// options are `slam run`'s.
     Localize(localize::LocalizeArgs),
     /// Validate a pipeline without running it; prints it with every default filled in.
     Check(PipelineArgs),
@@ -107,7 +109,7 @@ impl Command {
                 pipeline(&a.pipeline),
                 a.input.as_deref().unwrap_or("sim")
             ),
-            Command::Localize(a) => format!("localizing on {}", a.map.display()),
+            Command::Localize(a) => format!("localizing on {}", a.source()),
             Command::Check(a) => format!("checking {}", pipeline(a)),
             Command::Plugins(_) => "listing plugins".to_owned(),
             Command::Eval(a) => format!("evaluating {}", a.trajectory.display()),

@@ -114,11 +114,17 @@ fn every_pipeline_survives_extreme_ranges_with_a_small_map() {
         |k| if k % 2 == 0 { "1e7" } else { "1e30" },
         &["1e30", "1e6", "1e5", "-1", "-1e30"],
     );
-    // Localization pipelines localize on a map: the one tinySLAM makes of this log, so they
-    // run after the mapping pipelines.
+    // Localization pipelines localize on a map: AMCL on the one tinySLAM makes of this log,
+    // Cartographer's pure localization in the state Cartographer saves of it, so they run
+    // after the mapping pipelines.
     let localizes = |p: &PathBuf| {
-        std::fs::read_to_string(p).is_ok_and(|t| t.contains("\"frozen_grid_particles\""))
+        std::fs::read_to_string(p).is_ok_and(|t| {
+            t.contains("\"frozen_grid_particles\"") || t.contains("pure_localization = true")
+        })
     };
+    let pure_localization =
+        |p: &PathBuf| std::fs::read_to_string(p).is_ok_and(|t| t.contains("pure_localization = true"));
+    let carto_state = dir.path().join("cartographer.state");
     // (localizes, file): the mapping pipelines first, each group in name order.
     let mut order: Vec<(bool, PathBuf)> = pipelines()
         .into_iter()
@@ -141,10 +147,14 @@ fn every_pipeline_survives_extreme_ranges_with_a_small_map() {
             .arg(&log)
             .args(["--seed", "1", "-q", "--out"])
             .arg(&out);
-        if localizes {
+        if localizes && pure_localization(&p) {
+            cmd.arg("--continue").arg(&carto_state);
+        } else if localizes {
             let map = dir.path().join("tinyslam/map.yaml");
             cmd.arg("--set")
                 .arg(format!("map_store.map={}", map.display()));
+        } else if p.ends_with("cartographer.toml") {
+            cmd.arg("--save-state").arg(&carto_state);
         }
         let (ok, err) = run_limited(&mut cmd, Duration::from_secs(300));
         assert!(ok, "{name}: {err}");

@@ -43,7 +43,7 @@ pub use detect::{BeamAngles, Detect, Detection};
 pub use error::IoError;
 pub use log::{LaserScan, Log, Odometry, acquisition_times};
 pub use map::{
-    MapMode, OccupancyImage, read_map_server, write_map_png, write_map_server,
+    MapMode, OccupancyImage, as_read_from_scale, read_map_server, write_map_png, write_map_server,
     write_map_server_mode,
 };
 pub use rosmsg::yaw_from_quaternion;

@@ -113,6 +113,38 @@ impl MapMode {
     }
 }
 
+/// Scale mode's grey level of occupancy `p` (not NaN).
+fn scale_grey(p: f32) -> u8 {
+    (255.0 * (1.0 - p.clamp(0.0, 1.0))).round() as u8
+}
+
+/// The occupancy map_server reads from a grey level (no `negate`), as f64.
+fn scale_probability(grey: u8) -> f64 {
+    (255.0 - f64::from(grey)) / 255.0
+}
+
+/// The map as map_server would read it back after [`write_map_server_mode`] in scale mode:
+/// each known cell quantised to the image's 256 grey levels, exactly the values
+/// [`read_map_server`] returns for that file (NaN stays unknown). A localizer given a map
+/// from memory (a saved state) uses it to read the very map a `--map` of the export reads.
+pub fn as_read_from_scale(map: &OccupancyImage) -> OccupancyImage {
+    let cells = map
+        .cells
+        .iter()
+        .map(|&p| {
+            if p.is_nan() {
+                f32::NAN
+            } else {
+                scale_probability(scale_grey(p)) as f32
+            }
+        })
+        .collect();
+    OccupancyImage {
+        cells,
+        ..map.clone()
+    }
+}
+
 /// Raw mode's value of an unknown cell.
 const RAW_UNKNOWN: u8 = 255;
 
@@ -172,7 +204,7 @@ pub fn write_map_server_mode(
                     if p.is_nan() {
                         [UNKNOWN_GREY, 0]
                     } else {
-                        [(255.0 * (1.0 - p.clamp(0.0, 1.0))).round() as u8, 255]
+                        [scale_grey(p), 255]
                     }
                 })
                 .collect();
@@ -256,7 +288,7 @@ pub fn read_map_server(yaml_path: &Path) -> Result<(OccupancyImage, MapMode), Io
         let p = if y.negate != 0 {
             f64::from(grey) / 255.0
         } else {
-            (255.0 - f64::from(grey)) / 255.0
+            scale_probability(grey)
         };
         let value = match mode {
             MapMode::Trinary if p > y.occupied_thresh => 1.0,
@@ -740,6 +772,35 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names.len(), 2, "temp files left: {names:?}");
+    }
+
+    /// The in-memory scale reading is the file's, bit for bit, on every grey level's
+    /// neighbourhood (the map a saved state gives a localizer is the one its export gives).
+    #[test]
+    fn scale_in_memory_equals_scale_file_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let cells: Vec<f32> = (0..=1020)
+            .map(|k| k as f32 / 1020.0)
+            .chain([f32::NAN, 0.649_9, 0.650_1, 1e-7])
+            .collect();
+        let map = OccupancyImage {
+            width: cells.len(),
+            height: 1,
+            resolution: 0.05,
+            origin_x: -3.25,
+            origin_y: 0.125,
+            cells,
+        };
+        write_map_server_mode(dir.path(), "m", &map, MapMode::Scale).unwrap();
+        let (file, _) = read_map_server(&dir.path().join("m.yaml")).unwrap();
+        let memory = as_read_from_scale(&map);
+        assert_eq!(
+            (memory.origin_x, memory.origin_y, memory.resolution),
+            (file.origin_x, file.origin_y, file.resolution)
+        );
+        let bits = |m: &OccupancyImage| m.cells.iter().map(|c| c.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&memory), bits(&file));
+        assert_ne!(bits(&memory), bits(&map), "scale mode quantises");
     }
 
     /// Every mode reads back as map_server reads it: raw keeps each probability to 0.005,

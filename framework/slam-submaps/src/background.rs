@@ -35,6 +35,9 @@ pub(crate) struct PairTask {
     pub submap_local: Pose2,
     /// Initial node pose in the grid's frame, from the global poses at sampling time.
     pub initial: Pose2,
+    /// Pure localization's global search: the submap's whole-extent stack and its score
+    /// gate; the loop closure then matches from the pose it found.
+    pub global: Option<(Arc<crate::FullSubmapSearch>, f64)>,
 }
 
 /// The outcome of matching a pair: the node pose in the submap frame when the search passed
@@ -191,19 +194,52 @@ impl Queue {
 
 /// The loop closure's search, gate and refinement (`ConstraintBuilder2D::ComputeConstraint`),
 /// the pair named by its node and submap for matchers that draw.
+///
+/// A global pair (pure localization, start not known) is first searched over the whole
+/// submap at every heading (`FastCorrelativeScanMatcher2D::MatchFullSubmap`), gated by its
+/// own score; the loop closure then searches, gates and refines from the pose found, as from
+/// any guess, so a global constraint passes the same gates as a local one.
 pub(crate) fn match_pair(t: &PairTask, lc: &LoopClosure) -> Result<PairMatch, String> {
     let ctx = MatchContext {
         step: t.node as u64,
         hypothesis: t.submap as u32,
     };
+    let mut initial = t.initial;
+    let mut evaluations = 0;
+    if let Some((full, min_score)) = &t.global {
+        let points: Vec<(f64, f64)> = t.points.iter().map(|p| (p.x, p.y)).collect();
+        let options = slam_scanmatch::branch_and_bound::BnbOptions {
+            linear_search_window: full.half_width,
+            angular_search_window: std::f64::consts::PI,
+            min_score: *min_score,
+        };
+        let (found, n) = slam_scanmatch::branch_and_bound::search_bnb(
+            &full.stack,
+            &points,
+            &full.center,
+            &options,
+        );
+        evaluations += n;
+        match found {
+            Some(m) if !points.is_empty() && m.score > *min_score => initial = m.pose,
+            _ => {
+                return Ok(PairMatch {
+                    node: t.node,
+                    submap: t.submap,
+                    relative: None,
+                    evaluations,
+                });
+            }
+        }
+    }
     let m = lc
-        .match_cloud(&t.points, &t.grid.view(), &t.prepared, &t.initial, &ctx)
+        .match_cloud(&t.points, &t.grid.view(), &t.prepared, &initial, &ctx)
         .map_err(|e| e.0)?;
     Ok(PairMatch {
         node: t.node,
         submap: t.submap,
         relative: m.pose.map(|p| t.submap_local.between(&p)),
-        evaluations: m.evaluations,
+        evaluations: evaluations + m.evaluations,
     })
 }
 

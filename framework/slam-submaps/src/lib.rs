@@ -64,6 +64,7 @@ use slam_core::stages::{
     OptimizeReport, PoseGraph, RobustKernel, StepInfo, TrajectoryPoint,
 };
 use slam_core::{Pose2, Result, SlamError, normalize_angle};
+use slam_scanmatch::branch_and_bound::PrecomputationStack;
 use slam_scanmatch::filter::{AdaptiveVoxel, Point, adaptive_voxel_filter, voxel_filter};
 
 use crate::background::{Batch, PairTask};
@@ -117,6 +118,59 @@ slam_core::params! {
         /// a match does not depend on whether its map was prepared, so runs are the same to
         /// the bit and the cost is the rebuilds (docs/cartographer.md, "Memory").
         precomputation_budget_mib: f64 = 128.0, range(0.0, 1e6);
+        /// Cartographer's pure localization in a loaded state (its
+        /// `pure_localization_trimmer` and frozen trajectories; docs/localization.md). Default
+        /// false: SLAM. On, the loaded submaps and nodes are frozen, new scans run local SLAM
+        /// into temporary submaps of which the last `max_submaps_to_keep` are kept, and loop
+        /// closure matches new nodes against the frozen submaps only. Needs a state
+        /// (`slam localize --state`, or `slam run --continue`).
+        pure_localization: bool = false;
+        /// Temporary submaps kept in pure localization, the older trimmed with the nodes
+        /// only they hold. Default 3: `pure_localization_trimmer.max_submaps_to_keep`.
+        max_submaps_to_keep: u32 = 3, range(2, 100000);
+        /// Pure localization: the start in the map frame, "X,Y,THETA" (m, m, rad); empty:
+        /// unknown, found by the global search (`slam localize --initial-pose` sets it).
+        initial_pose: String = String::new();
+        /// Pure localization, while the new trajectory is not connected to the frozen one:
+        /// share of (new node, frozen submap) pairs searched over the whole submap. Default
+        /// 0.003: `pose_graph.global_sampling_ratio`.
+        global_sampling_ratio: f64 = 0.003, range(0.0, 1.0);
+        /// The whole-submap search's score gate. Default 0.6:
+        /// `constraint_builder.global_localization_min_score`.
+        global_localization_min_score: f64 = 0.6, range(0.0, 1.0);
+        /// Seconds after the last constraint to a frozen submap during which a new node is
+        /// matched in the loop closure's window; later, over whole submaps. Default 10:
+        /// `pose_graph.global_constraint_search_after_n_seconds`.
+        global_constraint_search_after_n_seconds: f64 = 10.0, range(0.0, 1e9);
+    }
+}
+
+/// A frozen submap's branch-and-bound stack over its whole extent, for the global search of
+/// pure localization (Cartographer's `MatchFullSubmap`): the stack, the extent's centre in the
+/// grid frame, and half its longer side.
+#[derive(Debug)]
+pub(crate) struct FullSubmapSearch {
+    pub stack: PrecomputationStack,
+    pub center: Pose2,
+    pub half_width: f64,
+}
+
+/// Cartographer's `kMinProbability`: what unobserved cells score in a search.
+const UNKNOWN_SCORE: f32 = 0.1;
+/// Cartographer's `branch_and_bound_depth` for the full-submap search too.
+const FULL_SEARCH_DEPTH: u32 = 7;
+
+fn parse_pose(s: &str) -> Result<Pose2> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| SlamError::new(format!("initial_pose \"{s}\": {e}")))?;
+    match v[..] {
+        [x, y, t] if v.iter().all(|a| a.is_finite()) => Ok(Pose2::new(x, y, t)),
+        _ => Err(SlamError::new(format!(
+            "initial_pose \"{s}\" is not three finite numbers X,Y,THETA"
+        ))),
     }
 }
 
@@ -174,6 +228,8 @@ struct Node {
     points: Arc<Vec<CloudPoint>>,
     /// Odometry from the previous node to this one.
     odometry: Option<Pose2>,
+    /// The scan's stamp (0 for a loaded node: only pure localization reads it, of new nodes).
+    stamp: f64,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -253,6 +309,23 @@ pub struct SubmapGraphStore {
     frozen: (usize, usize),
     /// First of `scans` processed in this run (the ones before are a loaded state's).
     first_scan: usize,
+    /// Whether a state was loaded (pure localization needs one).
+    loaded: bool,
+    /// Pure localization: the first temporary submap and the first new node not trimmed.
+    kept: (usize, usize),
+    /// Pure localization: the stamp of the newest node tied to a frozen submap by a
+    /// constraint (the start's first node when the start was given), None while unknown.
+    last_connection: Option<f64>,
+    /// Whether the start was given (pure localization).
+    start_known: bool,
+    /// Cartographer's per-trajectory `global_localization_samplers_`.
+    global_sampler: FixedRatioSampler,
+    /// Per submap, its whole-extent search stack, built when first searched globally.
+    full_searches: Vec<Option<Arc<FullSubmapSearch>>>,
+    /// Pure localization's graph: graph vertex → (is submap, index).
+    graph_vertices: Option<Vec<(bool, usize)>>,
+    global_searches: u64,
+    submaps_trimmed: u64,
 }
 
 /// Nodes whose pairs are handed to the pool together ([`background::release`]), ordered by
@@ -293,7 +366,21 @@ impl SubmapGraphStore {
             trajectory_starts: vec![0],
             frozen: (0, 0),
             first_scan: 0,
+            loaded: false,
+            kept: (0, 0),
+            last_connection: None,
+            start_known: false,
+            global_sampler: FixedRatioSampler::default(),
+            full_searches: Vec::new(),
+            graph_vertices: None,
+            global_searches: 0,
+            submaps_trimmed: 0,
         }
+    }
+
+    /// Whether this store localizes in a loaded state (Cartographer's pure localization).
+    fn localizing(&self) -> bool {
+        self.p.pure_localization && self.loaded
     }
 
     /// Local-to-global transform from the newest submap (Cartographer's
@@ -358,7 +445,12 @@ impl SubmapGraphStore {
             global: self.local_to_global().compose(&local),
             points,
             odometry,
+            stamp,
         });
+        // A given start ties the new trajectory to the frozen one from its first node.
+        if self.localizing() && self.start_known && self.last_connection.is_none() {
+            self.last_connection = Some(stamp);
+        }
         for &s in &self.active {
             let sm = &mut self.submaps[s];
             sm.num_range_data += 1;
@@ -399,8 +491,9 @@ impl SubmapGraphStore {
         .collect()
     }
 
-    /// Candidate pairs of this step, in Cartographer's order, after distance and sampler.
-    fn sample_pairs(&mut self) -> Vec<(usize, usize)> {
+    /// Candidate pairs of this step, in Cartographer's order, after distance and sampler:
+    /// (node, submap, whether searched over the whole submap).
+    fn sample_pairs(&mut self) -> Vec<(usize, usize, bool)> {
         let mut pairs = Vec::new();
         let Some(lc) = self.loop_closure.clone() else {
             return pairs;
@@ -409,6 +502,31 @@ impl SubmapGraphStore {
             lc.params().sampling_ratio,
             lc.params().max_constraint_distance,
         );
+        if self.localizing() {
+            // Pure localization: the new node against the frozen submaps only, in the loop
+            // closure's window while the trajectories were connected recently
+            // (`PoseGraph2D::ComputeConstraint`), else over whole submaps through the
+            // trajectory's global sampler. Temporary submaps are trimmed within a few
+            // submaps, so they are not searched.
+            if !self.new_node {
+                return pairs;
+            }
+            let node = self.nodes.len() - 1;
+            let stamp = self.nodes[node].stamp;
+            let after = self.p.global_constraint_search_after_n_seconds;
+            let connected = self.last_connection.is_some_and(|t| stamp < t + after);
+            for s in 0..self.frozen.0 {
+                if connected {
+                    let rel = self.submaps[s].global.between(&self.nodes[node].global);
+                    if rel.norm() <= distance && self.submaps[s].sampler.pulse(ratio) {
+                        pairs.push((node, s, false));
+                    }
+                } else if self.global_sampler.pulse(self.p.global_sampling_ratio) {
+                    pairs.push((node, s, true));
+                }
+            }
+            return pairs;
+        }
         let mut consider = |store: &mut Self, node: usize, submap: usize| {
             let rel = store.submaps[submap]
                 .global
@@ -417,7 +535,7 @@ impl SubmapGraphStore {
                 return;
             }
             if store.submaps[submap].sampler.pulse(ratio) {
-                pairs.push((node, submap));
+                pairs.push((node, submap, false));
             }
         };
         if self.new_node {
@@ -443,7 +561,7 @@ impl SubmapGraphStore {
 
     /// Starts matching the sampled pairs in the background ([`background`]); `join_constraints`
     /// adds their constraints.
-    fn compute_constraints(&mut self, pairs: &[(usize, usize)]) -> Result<()> {
+    fn compute_constraints(&mut self, pairs: &[(usize, usize, bool)]) -> Result<()> {
         let Some(lc) = self.loop_closure.clone() else {
             return Ok(());
         };
@@ -452,7 +570,7 @@ impl SubmapGraphStore {
         }
         let mut need: Vec<usize> = pairs
             .iter()
-            .map(|&(_, s)| s)
+            .map(|&(_, s, _)| s)
             .filter(|&s| self.submaps[s].search.is_none())
             .collect();
         need.sort_unstable();
@@ -481,13 +599,35 @@ impl SubmapGraphStore {
             sm.search = Some((Arc::new(pm), Arc::new(sm.grid.clone())));
         }
         self.keep_precomputations_within_budget(pairs);
+        // Whole-extent stacks of the submaps searched globally, once each.
+        let mut full: Vec<usize> = pairs
+            .iter()
+            .filter(|&&(_, s, g)| g && self.full_searches.get(s).is_none_or(Option::is_none))
+            .map(|&(_, s, _)| s)
+            .collect();
+        full.sort_unstable();
+        full.dedup();
+        let built: Vec<Option<FullSubmapSearch>> = full
+            .par_iter()
+            .map(|&s| Self::full_search(&self.submaps[s].grid))
+            .collect();
+        if self.full_searches.len() < self.submaps.len() {
+            self.full_searches.resize(self.submaps.len(), None);
+        }
+        for (s, f) in full.into_iter().zip(built) {
+            self.full_searches[s] = f.map(Arc::new);
+        }
+        let min_score = self.p.global_localization_min_score;
+        self.global_searches += pairs.iter().filter(|p| p.2).count() as u64;
         let tasks = pairs
             .iter()
-            .map(|&(node, s)| {
+            .map(|&(node, s, global)| {
                 let sm = &self.submaps[s];
                 let nd = &self.nodes[node];
                 let (prepared, grid) = sm.search.as_ref().expect("built above");
+                let full = global.then(|| self.full_searches[s].clone()).flatten();
                 PairTask {
+                    global: full.map(|f| (f, min_score)),
                     node,
                     submap: s,
                     prepared: Arc::clone(prepared),
@@ -509,6 +649,177 @@ impl SubmapGraphStore {
         Ok(())
     }
 
+    /// The whole-extent search of a finished submap's grid; None for an empty grid.
+    fn full_search(grid: &TiledGrid) -> Option<FullSubmapSearch> {
+        let v = grid.view();
+        let (x0, y0, x1, y1) = v.written_bounds()?;
+        let res = v.geometry().resolution;
+        let (ax, ay) = (x0 as f64 * res, y0 as f64 * res);
+        let (bx, by) = (x1 as f64 * res, y1 as f64 * res);
+        Some(FullSubmapSearch {
+            stack: PrecomputationStack::new(&v, UNKNOWN_SCORE, FULL_SEARCH_DEPTH),
+            center: Pose2::new(0.5 * (ax + bx), 0.5 * (ay + by), 0.0),
+            half_width: 0.5 * (bx - ax).max(by - ay),
+        })
+    }
+
+    /// Pure localization's trimmer (Cartographer's `PureLocalizationTrimmer`): of the
+    /// temporary submaps, only the newest `max_submaps_to_keep` stay; the older lose their
+    /// grids, and the nodes only they held lose their clouds, with every constraint of
+    /// either. Trimmed nodes keep their last global pose, from which their scans are
+    /// reported. Called with no search pending (constraint indices do not move under one).
+    fn trim(&mut self) {
+        debug_assert!(self.pending.is_empty());
+        let (first, keep) = (self.kept.0, self.p.max_submaps_to_keep as usize);
+        let ns = self.submaps.len();
+        if ns.saturating_sub(first) <= keep {
+            return;
+        }
+        let from = ns - keep;
+        let defaults = self.defaults();
+        for s in first..from {
+            let sm = &mut self.submaps[s];
+            sm.grid = TiledGrid::new(self.p.resolution, defaults.clone());
+            sm.search = None;
+            sm.freed = None;
+            sm.nodes = Vec::new();
+            if let Some(f) = self.full_searches.get_mut(s) {
+                *f = None;
+            }
+        }
+        self.submaps_trimmed += (from - first) as u64;
+        let first_node = self.submaps[from]
+            .nodes
+            .first()
+            .copied()
+            .unwrap_or(self.nodes.len());
+        for n in &mut self.nodes[self.kept.1..first_node] {
+            n.points = Arc::default();
+        }
+        let (trimmed_nodes, fs) = (self.kept.1..first_node, self.frozen.0);
+        debug_assert!(first >= fs);
+        self.constraints
+            .retain(|c| !(first..from).contains(&c.submap) && !trimmed_nodes.contains(&c.node));
+        self.loop_closures = self
+            .constraints
+            .iter()
+            .filter(|c| c.kind == Kind::Inter)
+            .count();
+        self.kept = (from, first_node);
+    }
+
+    /// Pure localization's graph: the frozen submaps that new nodes have constraints to
+    /// (fixed), the kept temporary submaps and the kept new nodes; None while no constraint
+    /// ties them to a frozen submap (nothing would hold them). Frozen nodes and the frozen
+    /// submaps no new node reaches are left out: fixed, and tied to nothing that moves.
+    fn localizing_graph(&self) -> Option<(PoseGraph, Vec<(bool, usize)>)> {
+        let (fs, _) = self.frozen;
+        let (ks, kn) = self.kept;
+        let (ns, nn) = (self.submaps.len(), self.nodes.len());
+        let live = |c: &&Constraint| c.accepted && c.node >= kn;
+        let mut anchors: Vec<usize> = self
+            .constraints
+            .iter()
+            .filter(live)
+            .filter(|c| c.submap < fs)
+            .map(|c| c.submap)
+            .collect();
+        anchors.sort_unstable();
+        anchors.dedup();
+        if anchors.is_empty() || kn >= nn {
+            return None;
+        }
+        let mut vertices: Vec<(bool, usize)> = anchors.iter().map(|&s| (true, s)).collect();
+        vertices.extend((ks..ns).map(|s| (true, s)));
+        let first_node = vertices.len();
+        vertices.extend((kn..nn).map(|n| (false, n)));
+        let submap_vertex = |s: usize| -> Option<u32> {
+            if s >= ks {
+                Some((anchors.len() + s - ks) as u32)
+            } else {
+                anchors.binary_search(&s).ok().map(|i| i as u32)
+            }
+        };
+        let node_vertex = |n: usize| (first_node + n - kn) as u32;
+        let mut g = PoseGraph {
+            poses: vertices
+                .iter()
+                .map(|&(sub, i)| {
+                    if sub {
+                        self.submaps[i].global
+                    } else {
+                        self.nodes[i].global
+                    }
+                })
+                .collect(),
+            fixed: vertices.iter().map(|&(sub, i)| sub && i < fs).collect(),
+            edges: Vec::new(),
+        };
+        for c in self.constraints.iter().filter(live) {
+            let Some(from) = submap_vertex(c.submap) else {
+                continue;
+            };
+            let (info, robust) = self.constraint_weights(c.kind);
+            g.edges.push(GraphEdge {
+                from,
+                to: node_vertex(c.node),
+                measurement: c.relative,
+                information: info,
+                robust,
+            });
+        }
+        for i in kn + 1..nn {
+            self.consecutive_edges(&mut g, i, node_vertex(i - 1), node_vertex(i));
+        }
+        Some((g, vertices))
+    }
+
+    /// A constraint's information and loss.
+    fn constraint_weights(&self, kind: Kind) -> ([f64; 6], RobustKernel) {
+        let p = &self.p;
+        match kind {
+            Kind::Intra => (
+                Self::info(p.matcher_translation_weight, p.matcher_rotation_weight),
+                RobustKernel::None,
+            ),
+            Kind::Inter => (
+                Self::info(
+                    p.loop_closure_translation_weight,
+                    p.loop_closure_rotation_weight,
+                ),
+                RobustKernel::Huber(p.huber_scale),
+            ),
+        }
+    }
+
+    /// The local-SLAM and odometry edges from node `i − 1` (vertex `a`) to node `i` (`b`).
+    fn consecutive_edges(&self, g: &mut PoseGraph, i: usize, a: u32, b: u32) {
+        let p = &self.p;
+        if p.local_slam_pose_translation_weight > 0.0 || p.local_slam_pose_rotation_weight > 0.0 {
+            g.edges.push(GraphEdge {
+                from: a,
+                to: b,
+                measurement: self.nodes[i - 1].local.between(&self.nodes[i].local),
+                information: Self::info(
+                    p.local_slam_pose_translation_weight,
+                    p.local_slam_pose_rotation_weight,
+                ),
+                robust: RobustKernel::None,
+            });
+        }
+        if let Some(odo) = self.nodes[i].odometry
+            && (p.odometry_translation_weight > 0.0 || p.odometry_rotation_weight > 0.0)
+        {
+            g.edges.push(GraphEdge {
+                from: a,
+                to: b,
+                measurement: odo,
+                information: Self::info(p.odometry_translation_weight, p.odometry_rotation_weight),
+                robust: RobustKernel::None,
+            });
+        }
+    }
+
     /// Bytes the finished submaps' search precomputations hold now.
     fn precomputation_bytes(&self) -> usize {
         self.submaps.iter().map(Submap::precomputation_bytes).sum()
@@ -522,7 +833,7 @@ impl SubmapGraphStore {
     /// would rebuild a stack per pair where a building fits in the distance, as Intel does),
     /// and so is every submap this step's pairs match. The order depends on the poses alone, so a run
     /// is the same whatever the timing; tasks already handed out keep their own reference.
-    fn keep_precomputations_within_budget(&mut self, pairs: &[(usize, usize)]) {
+    fn keep_precomputations_within_budget(&mut self, pairs: &[(usize, usize, bool)]) {
         let mut total = self.precomputation_bytes();
         self.precomputation_peak = self.precomputation_peak.max(total);
         let budget = (self.p.precomputation_budget_mib * 1024.0 * 1024.0) as usize;
@@ -532,7 +843,7 @@ impl SubmapGraphStore {
         let Some(here) = self.nodes.last().map(|n| n.global) else {
             return;
         };
-        let mut matched: Vec<usize> = pairs.iter().map(|&(_, s)| s).collect();
+        let mut matched: Vec<usize> = pairs.iter().map(|&(_, s, _)| s).collect();
         matched.sort_unstable();
         matched.dedup();
         let reach = self
@@ -575,6 +886,11 @@ impl SubmapGraphStore {
                     continue;
                 };
                 self.loop_closures += 1;
+                if self.p.pure_localization && m.submap < self.frozen.0 && m.node >= self.frozen.1
+                {
+                    let t = self.nodes[m.node].stamp;
+                    self.last_connection = Some(self.last_connection.map_or(t, |c| c.max(t)));
+                }
                 merged.push(Constraint {
                     submap: m.submap,
                     node: m.node,
@@ -608,21 +924,8 @@ impl SubmapGraphStore {
         let (fs, fnodes) = self.frozen;
         g.fixed[..fs].fill(true);
         g.fixed[ns..ns + fnodes].fill(true);
-        let p = &self.p;
         for c in self.constraints.iter().filter(|c| c.accepted) {
-            let (info, robust) = match c.kind {
-                Kind::Intra => (
-                    Self::info(p.matcher_translation_weight, p.matcher_rotation_weight),
-                    RobustKernel::None,
-                ),
-                Kind::Inter => (
-                    Self::info(
-                        p.loop_closure_translation_weight,
-                        p.loop_closure_rotation_weight,
-                    ),
-                    RobustKernel::Huber(p.huber_scale),
-                ),
-            };
+            let (info, robust) = self.constraint_weights(c.kind);
             g.edges.push(GraphEdge {
                 from: c.submap as u32,
                 to: (ns + c.node) as u32,
@@ -632,34 +935,7 @@ impl SubmapGraphStore {
             });
         }
         for i in 1..self.nodes.len() {
-            let (a, b) = ((ns + i - 1) as u32, (ns + i) as u32);
-            if p.local_slam_pose_translation_weight > 0.0 || p.local_slam_pose_rotation_weight > 0.0
-            {
-                g.edges.push(GraphEdge {
-                    from: a,
-                    to: b,
-                    measurement: self.nodes[i - 1].local.between(&self.nodes[i].local),
-                    information: Self::info(
-                        p.local_slam_pose_translation_weight,
-                        p.local_slam_pose_rotation_weight,
-                    ),
-                    robust: RobustKernel::None,
-                });
-            }
-            if let Some(odo) = self.nodes[i].odometry
-                && (p.odometry_translation_weight > 0.0 || p.odometry_rotation_weight > 0.0)
-            {
-                g.edges.push(GraphEdge {
-                    from: a,
-                    to: b,
-                    measurement: odo,
-                    information: Self::info(
-                        p.odometry_translation_weight,
-                        p.odometry_rotation_weight,
-                    ),
-                    robust: RobustKernel::None,
-                });
-            }
+            self.consecutive_edges(&mut g, i, (ns + i - 1) as u32, (ns + i) as u32);
         }
         g
     }
@@ -766,13 +1042,14 @@ impl SubmapGraphStore {
 
     /// Composes the submaps at their global poses: per map cell, the sum of the submaps'
     /// log-odds (p against 0.5), sampled at the nearest submap cell.
-    fn compose(&self) -> TiledGrid {
+    fn compose(&self, upto: usize) -> TiledGrid {
         let defaults = self.defaults();
         let res = self.p.resolution;
         let mut out = TiledGrid::new(res, defaults.clone());
         // Log-odds sums and observation counts per output cell, over a dense box.
         let mut boxes = Vec::new();
-        for s in &self.submaps {
+        let mut boxed: Vec<&Submap> = Vec::new();
+        for s in &self.submaps[..upto] {
             let v = s.grid.view();
             let Some((x0, y0, x1, y1)) = v.written_bounds() else {
                 continue;
@@ -807,6 +1084,7 @@ impl SubmapGraphStore {
                 .expect("4")
                 .saturating_add(2);
             boxes.push((bx0, by0, bx1, by1));
+            boxed.push(s);
         }
         let Some(&first) = boxes.first() else {
             return out;
@@ -834,7 +1112,8 @@ impl SubmapGraphStore {
         let mut seen = vec![false; w * h];
         let mut layers: Vec<Vec<f32>> = vec![Vec::new(); w * h];
         let default0 = defaults[0];
-        for (s, &(bx0, by0, bx1, by1)) in self.submaps.iter().zip(&boxes) {
+        // Only the submaps with a box: an empty (trimmed) submap has none.
+        for (s, &(bx0, by0, bx1, by1)) in boxed.into_iter().zip(&boxes) {
             let v = s.grid.view();
             let inv = s.global.compose(&s.local.inverse()).inverse();
             for iy in by0.max(gy0)..by1.min(gy1) {
@@ -1080,6 +1359,7 @@ impl SubmapGraphStore {
                 global: n.global,
                 points: Arc::new(n.points),
                 odometry: n.odometry,
+                stamp: 0.0,
             })
             .collect();
         self.constraints = st
@@ -1120,6 +1400,22 @@ impl SubmapGraphStore {
         self.odometry_since_node = st.odometry_since_node;
         // The new trajectory's first scan is its first node.
         self.last_node = None;
+        self.loaded = true;
+        self.kept = (ns, nn);
+        if self.p.pure_localization {
+            // The new trajectory's local frame is the loaded one's; a start given in the map
+            // frame is placed through the newest frozen submap's local-to-global transform.
+            // Unknown, it starts anywhere (the saved last pose) unconnected, and the global
+            // search places it.
+            if !self.p.initial_pose.trim().is_empty() {
+                let start = parse_pose(&self.p.initial_pose)?;
+                self.pose = self.local_to_global().inverse().compose(&start);
+                self.start_known = true;
+            }
+            if ns == 0 {
+                return err("it holds no submap to localize in".into());
+            }
+        }
         Ok(())
     }
 }
@@ -1193,6 +1489,11 @@ impl MapStore for SubmapGraphStore {
         if self.layout.is_none() {
             return Err(SlamError::new(
                 "the submap_graph store was updated before init",
+            ));
+        }
+        if self.p.pure_localization && !self.loaded {
+            return Err(SlamError::new(
+                "pure_localization localizes in a saved submap graph: give it one (slam localize --state FILE, or slam run --continue FILE)",
             ));
         }
         let [u] = updates else {
@@ -1283,11 +1584,44 @@ impl MapStore for SubmapGraphStore {
         self.join_constraints();
         self.want_graph = false;
         self.nodes_since_optimization = 0;
+        if self.localizing() {
+            // Cartographer trims after each optimisation; trimming before building the next
+            // graph leaves the same submaps in it.
+            self.trim();
+            let (g, vertices) = self.localizing_graph()?;
+            self.graph_vertices = Some(vertices);
+            return Some(g);
+        }
         self.graph_nodes = Some((self.submaps.len(), self.nodes.len()));
         Some(self.build_graph())
     }
 
     fn apply_optimization(&mut self, report: &OptimizeReport) -> Result<()> {
+        if let Some(vertices) = self.graph_vertices.take() {
+            if report.poses.len() != vertices.len() {
+                return Err(SlamError::new(format!(
+                    "the optimiser returned {} poses for a graph of {}",
+                    report.poses.len(),
+                    vertices.len()
+                )));
+            }
+            if let Some(bad) = report.poses.iter().find(|p| !p.is_finite()) {
+                return Err(SlamError::new(format!(
+                    "the optimiser returned a non-finite pose {bad:?}"
+                )));
+            }
+            let (fs, fnodes) = self.frozen;
+            for (&(sub, i), p) in vertices.iter().zip(&report.poses) {
+                // Frozen poses are constants of the problem, whatever the optimiser says.
+                match (sub, i < if sub { fs } else { fnodes }) {
+                    (_, true) => {}
+                    (true, false) => self.submaps[i].global = *p,
+                    (false, false) => self.nodes[i].global = *p,
+                }
+            }
+            self.optimizations += 1;
+            return Ok(());
+        }
         let Some((ns, nn)) = self.graph_nodes.take() else {
             return Err(SlamError::new(
                 "apply_optimization without a pose graph handed out",
@@ -1339,11 +1673,22 @@ impl MapStore for SubmapGraphStore {
     }
 
     fn output_grid(&mut self, _hypothesis: usize) -> GridView<'_> {
-        let g = self.compose();
+        // Pure localization changes no map: its output is the frozen submaps'.
+        let upto = if self.localizing() {
+            self.frozen.0
+        } else {
+            self.submaps.len()
+        };
+        let g = self.compose(upto);
         self.output.insert(g).view()
     }
 
     fn save_state(&self) -> Result<Vec<u8>> {
+        if self.localizing() {
+            return Err(SlamError::new(
+                "a pure-localization run changes no map: its state is the one it loaded",
+            ));
+        }
         if !self.pending.is_empty() {
             return Err(SlamError::new(
                 "the submap_graph store saves its state after finish, once its constraint searches are joined",
@@ -1410,6 +1755,23 @@ impl MapStore for SubmapGraphStore {
         ];
         if n > 0 {
             out.push(("loop_closure_precision".into(), ok as f64 / n as f64));
+        }
+        if self.localizing() {
+            let fs = self.frozen.0;
+            let to_frozen = self
+                .constraints
+                .iter()
+                .filter(|c| c.kind == Kind::Inter && c.submap < fs && c.node >= self.frozen.1)
+                .count();
+            out.extend([
+                ("global_searches".into(), self.global_searches as f64),
+                ("submaps_trimmed".into(), self.submaps_trimmed as f64),
+                ("constraints_to_frozen_kept".into(), to_frozen as f64),
+                (
+                    "connected".into(),
+                    f64::from(u8::from(self.last_connection.is_some())),
+                ),
+            ]);
         }
         out
     }

@@ -327,6 +327,7 @@ fn pair_tasks() -> (Vec<PairTask>, Arc<LoopClosure>) {
                 points: Arc::new(points),
                 submap_local: Pose2::new(0.2, -0.1, 0.0),
                 initial: Pose2::new(0.05 * k as f64, -0.1, 0.02 * k as f64),
+                global: None,
             }
         })
         .collect();

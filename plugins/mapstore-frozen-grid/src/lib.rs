@@ -41,6 +41,10 @@ slam_core::params! {
     pub struct FrozenGridParams {
         /// The map_server YAML of the map to localize on (`slam localize --map` sets it).
         map: String = String::new();
+        /// Or a saved state (`slam run --save-state`) whose map to localize on: its output
+        /// grid read as its scale-mode map_server export would be (`slam localize --state`
+        /// sets it). Exactly one of `map` and `state`.
+        state: String = String::new();
         /// The start in the map frame, "X,Y,THETA" (m, m, rad); empty: unknown, found by
         /// branch and bound over the whole map at the first scan (`slam localize
         /// --initial-pose` sets it).
@@ -142,6 +146,29 @@ fn parse_pose(s: &str) -> std::result::Result<Pose2, String> {
     }
 }
 
+/// The map of a saved state: its output grid (what the run's `map.pgm` shows: cells at the
+/// layout's defaults unknown, layer 0 the occupancy), read as map_server reads the run's
+/// scale-mode export of it, so that `state` and `map` = that export localize alike.
+fn state_map(path: &str) -> Result<slam_io::OccupancyImage> {
+    let state = slam_state::read(std::path::Path::new(path)).map_err(SlamError::new)?;
+    let grid = state.grid().map_err(|e| SlamError::new(format!("{path}: {e}")))?;
+    let defaults = state.output_grid.defaults.clone();
+    let Some(r) = grid.occupancy_raster(|c| c == defaults.as_slice()) else {
+        return Err(SlamError::new(format!(
+            "{path}: the saved map (store `{}`, pipeline `{}`) is empty: nothing to localize against",
+            state.header.store, state.header.pipeline_name
+        )));
+    };
+    Ok(slam_io::as_read_from_scale(&slam_io::OccupancyImage {
+        width: r.width,
+        height: r.height,
+        resolution: r.resolution,
+        origin_x: r.origin_x,
+        origin_y: r.origin_y,
+        cells: r.cells,
+    }))
+}
+
 impl FrozenGridParticles {
     pub fn new(params: FrozenGridParams, seed: u64) -> Result<Self> {
         if params.min_particles > params.max_particles {
@@ -156,9 +183,22 @@ impl FrozenGridParticles {
             Some(parse_pose(&params.initial_pose).map_err(SlamError::new)?)
         };
         let mut map = None;
-        if !params.map.is_empty() {
+        if !params.map.is_empty() && !params.state.is_empty() {
+            return Err(SlamError::new(format!(
+                "both map \"{}\" and state \"{}\" are set: localize on one of them",
+                params.map, params.state
+            )));
+        }
+        let source = if !params.map.is_empty() {
             let (img, _) = slam_io::read_map_server(std::path::Path::new(&params.map))
                 .map_err(|e| SlamError::new(e.to_string()))?;
+            Some((params.map.clone(), img))
+        } else if !params.state.is_empty() {
+            Some((params.state.clone(), state_map(&params.state)?))
+        } else {
+            None
+        };
+        if let Some((path, img)) = source {
             let occupied: Vec<bool> = img
                 .cells
                 .iter()
@@ -166,8 +206,8 @@ impl FrozenGridParticles {
                 .collect();
             if !occupied.iter().any(|&o| o) {
                 return Err(SlamError::new(format!(
-                    "{}: the map has no cell at or above occupancy {}: nothing to localize against",
-                    params.map, params.occupied_threshold
+                    "{path}: the map has no cell at or above occupancy {}: nothing to localize against",
+                    params.occupied_threshold
                 )));
             }
             let field = LikelihoodField::new(
@@ -179,7 +219,7 @@ impl FrozenGridParticles {
                 params.likelihood_max_dist,
             );
             map = Some(Frozen {
-                path: params.map.clone(),
+                path,
                 width: img.width,
                 height: img.height,
                 resolution: img.resolution,
@@ -237,7 +277,7 @@ impl MapStore for FrozenGridParticles {
     fn init(&mut self, layout: &CellLayout, _start: &Pose2) -> Result<()> {
         let Some(map) = &self.map else {
             return Err(SlamError::new(
-                "no map to localize on: set [map_store] map to a map_server YAML (slam localize --map MAP.yaml)",
+                "no map to localize on: set [map_store] map to a map_server YAML or state to a saved state (slam localize --map MAP.yaml or --state FILE)",
             ));
         };
         if layout.defaults.is_empty() || layout.defaults.len() != layout.names.len() {
