@@ -89,7 +89,7 @@ fn amcl_on_a_grid_state_localizes_as_on_its_exported_map() {
     let mapped = tum(&a.join("trajectory.tum"));
     let start = pose_arg(&mapped[0].1);
     let (b, c) = (dir.path().join("state"), dir.path().join("export"));
-    let common = ["--max-scans", "400", "--initial-pose", start.as_str()];
+    let common = ["--initial-pose", start.as_str(), "--max-scans", "400"];
     let mut from_state = vec!["--state", state.to_str().unwrap()];
     from_state.extend(common);
     run_ok(&mut localize("sim:office", &b, &from_state));
