@@ -90,8 +90,8 @@ const SUBMAP_STORE: &str = "submap_graph";
 
 /// The map store plugin a pipeline file names, after the user's `--set`s.
 fn store_plugin(p: &PipelineArgs) -> Result<Option<String>, Failure> {
-    let mut doc = slam_pipeline::PipelineDoc::load(&p.pipeline)
-        .map_err(|e| Failure::Usage(e.to_string()))?;
+    let mut doc =
+        slam_pipeline::PipelineDoc::load(&p.pipeline).map_err(|e| Failure::Usage(e.to_string()))?;
     for o in &p.overrides {
         doc.apply_override(o).map_err(Failure::Usage)?;
     }
@@ -165,8 +165,7 @@ pub fn run_args(a: &LocalizeArgs) -> Result<RunArgs, Failure> {
         },
         (Some(InitialPose::StateEnd), None) => {
             return Err(Failure::Usage(
-                "--initial-pose last takes the last pose of a --state; a --map has none"
-                    .to_owned(),
+                "--initial-pose last takes the last pose of a --state; a --map has none".to_owned(),
             ));
         }
     };

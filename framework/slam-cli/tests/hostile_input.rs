@@ -122,8 +122,9 @@ fn every_pipeline_survives_extreme_ranges_with_a_small_map() {
             t.contains("\"frozen_grid_particles\"") || t.contains("pure_localization = true")
         })
     };
-    let pure_localization =
-        |p: &PathBuf| std::fs::read_to_string(p).is_ok_and(|t| t.contains("pure_localization = true"));
+    let pure_localization = |p: &PathBuf| {
+        std::fs::read_to_string(p).is_ok_and(|t| t.contains("pure_localization = true"))
+    };
     let carto_state = dir.path().join("cartographer.state");
     // (localizes, file): the mapping pipelines first, each group in name order.
     let mut order: Vec<(bool, PathBuf)> = pipelines()

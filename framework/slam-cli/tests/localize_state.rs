@@ -97,12 +97,19 @@ fn amcl_on_a_grid_state_localizes_as_on_its_exported_map() {
     let mut from_map = vec!["--map", yaml.to_str().unwrap()];
     from_map.extend(common);
     run_ok(&mut localize("sim:office", &c, &from_map));
-    assert_eq!(run_json(&b)["pipeline_name"], "AMCL", "a grid state picks AMCL");
+    assert_eq!(
+        run_json(&b)["pipeline_name"],
+        "AMCL",
+        "a grid state picks AMCL"
+    );
     let (tb, tc) = (
         std::fs::read(b.join("trajectory.tum")).unwrap(),
         std::fs::read(c.join("trajectory.tum")).unwrap(),
     );
-    assert!(tb == tc, "--state and --map of its export localize differently");
+    assert!(
+        tb == tc,
+        "--state and --map of its export localize differently"
+    );
     let d = distances(&tum(&b.join("trajectory.tum")), &mapped);
     assert!(d.len() >= 390, "{} poses compared", d.len());
     assert!(mean(&d) < 0.15, "AMCL {} m from the mapping run", mean(&d));
@@ -162,8 +169,8 @@ fn localize_refuses_what_it_cannot_use() {
 /// Cartographer's pure localization in a submap-graph state of the simulated office, from a
 /// known start: the Cartographer localization pipeline is picked, the trajectory follows the
 /// mapping run's, temporary submaps are trimmed to three, new nodes are tied to the frozen
-/// submaps, and the map written is the frozen one, unchanged. From an unknown start, the
-/// global search finds the robot.
+/// submaps, and the map written is the frozen one, unchanged; one thread gives the same run.
+/// From an unknown start, the global search finds the robot.
 #[test]
 fn cartographer_pure_localization_in_a_submap_graph_state() {
     let dir = tempfile::tempdir().unwrap();
@@ -190,7 +197,11 @@ fn cartographer_pure_localization_in_a_submap_graph_state() {
     let j = run_json(&b);
     assert_eq!(j["pipeline_name"], "Cartographer localization");
     let stats = &j["map_store_stats"];
-    let stat = |k: &str| stats[k].as_f64().unwrap_or_else(|| panic!("no {k}: {stats}"));
+    let stat = |k: &str| {
+        stats[k]
+            .as_f64()
+            .unwrap_or_else(|| panic!("no {k}: {stats}"))
+    };
     assert!(stat("submaps_trimmed") > 0.0, "{stats}");
     assert!(stat("constraints_to_frozen_kept") > 0.0, "{stats}");
     let d = distances(&tum(&b.join("trajectory.tum")), &mapped);
@@ -202,17 +213,34 @@ fn cartographer_pure_localization_in_a_submap_graph_state() {
         "the frozen map changed"
     );
 
+    // The same run on one thread: the same trajectory to the bit (the constraint searches
+    // run on a background pool, joined in a fixed order).
+    let one = dir.path().join("one-thread");
+    run_ok(
+        localize(
+            "sim:office",
+            &one,
+            &[
+                "--state",
+                state.to_str().unwrap(),
+                "--initial-pose",
+                start.as_str(),
+            ],
+        )
+        .env("RAYON_NUM_THREADS", "1"),
+    );
+    assert!(
+        std::fs::read(one.join("trajectory.tum")).unwrap()
+            == std::fs::read(b.join("trajectory.tum")).unwrap(),
+        "one thread localizes differently"
+    );
+
     // Unknown start, half-way through the drive: found by the global search.
     let c = dir.path().join("unknown");
     run_ok(&mut localize(
         "sim:office",
         &c,
-        &[
-            "--state",
-            state.to_str().unwrap(),
-            "--time-window",
-            "50..",
-        ],
+        &["--state", state.to_str().unwrap(), "--time-window", "50.."],
     ));
     let found = tum(&c.join("trajectory.tum"));
     let d = distances(&found, &mapped);
@@ -222,7 +250,12 @@ fn cartographer_pure_localization_in_a_submap_graph_state() {
         "the second half of the unknown-start run is {} m off at worst",
         late.iter().cloned().fold(0.0, f64::max)
     );
-    assert!(run_json(&c)["map_store_stats"]["global_searches"].as_f64().unwrap() > 0.0);
+    assert!(
+        run_json(&c)["map_store_stats"]["global_searches"]
+            .as_f64()
+            .unwrap()
+            > 0.0
+    );
 }
 
 fn dataset(rel: &str) -> PathBuf {
@@ -280,7 +313,10 @@ fn pure_localization_on_a_real_log_slice() {
     // SLAM scores about 0.04 m on FR079; odometry 6.5 m over the whole log.
     assert!(t < 0.08, "relations error {t} m on {n} relations");
     let stats = &j["map_store_stats"];
-    assert!(stats["constraints_to_frozen_kept"].as_f64().unwrap() > 0.0, "{stats}");
+    assert!(
+        stats["constraints_to_frozen_kept"].as_f64().unwrap() > 0.0,
+        "{stats}"
+    );
     assert_eq!(stats["connected"].as_f64(), Some(1.0), "{stats}");
     let d = distances(
         &tum(&loc.join("trajectory.tum")),

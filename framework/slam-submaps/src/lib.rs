@@ -886,8 +886,7 @@ impl SubmapGraphStore {
                     continue;
                 };
                 self.loop_closures += 1;
-                if self.p.pure_localization && m.submap < self.frozen.0 && m.node >= self.frozen.1
-                {
+                if self.p.pure_localization && m.submap < self.frozen.0 && m.node >= self.frozen.1 {
                     let t = self.nodes[m.node].stamp;
                     self.last_connection = Some(self.last_connection.map_or(t, |c| c.max(t)));
                 }

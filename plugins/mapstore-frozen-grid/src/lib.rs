@@ -151,7 +151,9 @@ fn parse_pose(s: &str) -> std::result::Result<Pose2, String> {
 /// scale-mode export of it, so that `state` and `map` = that export localize alike.
 fn state_map(path: &str) -> Result<slam_io::OccupancyImage> {
     let state = slam_state::read(std::path::Path::new(path)).map_err(SlamError::new)?;
-    let grid = state.grid().map_err(|e| SlamError::new(format!("{path}: {e}")))?;
+    let grid = state
+        .grid()
+        .map_err(|e| SlamError::new(format!("{path}: {e}")))?;
     let defaults = state.output_grid.defaults.clone();
     let Some(r) = grid.occupancy_raster(|c| c == defaults.as_slice()) else {
         return Err(SlamError::new(format!(
@@ -621,4 +623,40 @@ pub fn plugins() -> Vec<Box<dyn slam_core::PluginFactory>> {
             (Capability::ClosesLoops, false),
         ]),
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn refusal(params: FrozenGridParams) -> String {
+        match FrozenGridParticles::new(params, 1) {
+            Ok(_) => panic!("accepted"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    /// A map source is one of `map` and `state`; a state that is not one is refused naming
+    /// the file.
+    #[test]
+    fn map_sources_are_checked() {
+        let both = refusal(FrozenGridParams {
+            map: "a.yaml".into(),
+            state: "b.state".into(),
+            ..Default::default()
+        });
+        assert!(
+            both.contains("both map \"a.yaml\" and state \"b.state\""),
+            "{both}"
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("not.state");
+        std::fs::write(&file, b"PGM, not a state").unwrap();
+        let name = file.display().to_string();
+        let e = refusal(FrozenGridParams {
+            state: name.clone(),
+            ..Default::default()
+        });
+        assert!(e.contains(&name) && e.contains("not a saved state"), "{e}");
+    }
 }
