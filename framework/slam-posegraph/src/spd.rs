@@ -153,6 +153,8 @@ pub struct SpdSolver {
     factor_ok: bool,
     factor_buf: MemBuffer,
     solve_buf: MemBuffer,
+    /// Scratch of [`SpdSolver::solve_rows`], for its column count.
+    block_buf: Option<(usize, MemBuffer)>,
 }
 
 impl SpdSolver {
@@ -176,6 +178,7 @@ impl SpdSolver {
             factor_ok: false,
             factor_buf,
             solve_buf,
+            block_buf: None,
         })
     }
 
@@ -221,6 +224,28 @@ impl SpdSolver {
     }
 }
 
+impl SpdSolver {
+    /// Overwrites the n×k row-major block `rhs` with A⁻¹·rhs (all k columns in one pass over
+    /// the factor).
+    pub fn solve_rows(&mut self, rhs: &mut [f64], k: usize) {
+        assert!(self.factor_ok, "solve without a successful factorisation");
+        let n = self.pattern.n;
+        assert_eq!(rhs.len(), n * k, "block does not fit the pattern");
+        if self.block_buf.as_ref().is_none_or(|(cols, _)| *cols != k) {
+            let scratch = self.symbolic.solve_in_place_scratch::<f64>(k, Par::Seq);
+            self.block_buf = Some((k, MemBuffer::new(scratch)));
+        }
+        let (_, buf) = self.block_buf.as_mut().expect("just set");
+        let llt = LltRef::new(&self.symbolic, &self.factor);
+        llt.solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_row_major_slice_mut(rhs, n, k),
+            Par::Seq,
+            MemStack::new(buf),
+        );
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -238,6 +263,11 @@ mod tests {
         let mut x = [5.0, 5.0, 3.0]; // A·(1, 1, 1)
         s.solve(&mut x);
         assert!(x.iter().all(|v| (v - 1.0).abs() < 1e-12), "{x:?}");
+        // Two right-hand sides, row-major: columns A·(1, 1, 1) and A·(1, −1, 2).
+        let mut block = [5.0, 3.0, 5.0, 1.0, 3.0, 3.0];
+        s.solve_rows(&mut block, 2);
+        let want = [1.0, 1.0, 1.0, -1.0, 1.0, 2.0];
+        assert!(block.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12), "{block:?}");
         assert!(!s.factorize(&[4.0, 1.0, 3.0, 1.0, -2.0]));
     }
 }

@@ -1,39 +1,112 @@
 //! A certifiable solver that scales: the local solve verified by the sparse certificate, and a
 //! Riemannian staircase (Boumal's, as in SE-Sync, Rosen et al. IJRR 2019, Algorithm 1) when
-//! the verification finds a negative eigenvalue.
+//! the verification finds a negative eigenvalue, or from the start ([`StartMode::Lifted`]).
 //!
-//! 1. Sparse pose adjustment on F (chordal heading residual, tight tolerances) from the given
-//!    poses, then [`certify`]: on every published benchmark graph this is certified at once
-//!    (the rank-2 problem's local optimum is the global one), and costs one sparse Cholesky
-//!    per LM iteration plus two for the certificate.
-//! 2. Otherwise (S has a negative eigenvalue: a saddle of the rank-2 problem), the rank is
-//!    raised: Y (3n×r, node i's rows `Xᵢ` (2×r, orthonormal rows) and translation `pᵢ` (1×r)) gets a
-//!    zero column, and the step `Y + α·v·e_{r+1}ᵀ` along the eigenvector v of S's smallest
-//!    eigenvalue (a descent direction of the lifted problem, SE-Sync's saddle escape) is
-//!    line-searched and retracted. The rank-(r+1) problem
-//!    `min Σ κ‖Xⱼ − R̃ᵀXᵢ‖²_F + τ‖pⱼ − pᵢ − t̃ᵀXᵢ‖²` is then solved by preconditioned Riemannian
-//!    gradient descent on the product of Stiefel manifolds (tangent projection
-//!    `ξ − sym(ξXᵢᵀ)Xᵢ`, polar retraction, Polak–Ribière+ conjugate directions carried over
-//!    by projection, Armijo backtracking, preconditioner (Q + δI)⁻¹ by sparse Cholesky,
-//!    SE-Sync's choice of preconditioner).
-//! 3. Rounding (SE-Sync's): the two leading right singular vectors V of the stacked `Xᵢ`
+//! 1. [`StartMode::Local`] (default): sparse pose adjustment on F (chordal heading residual,
+//!    tight tolerances) from the given poses, then [`certify`]: on every published benchmark
+//!    graph this is certified at once (the rank-2 problem's local optimum is the global one).
+//!    [`StartMode::Lifted`]: the given poses lifted to rank `initial_rank` (SE-Sync's r0 = 5)
+//!    with zero columns, and step 3 at once.
+//! 2. Otherwise (S has a negative eigenvalue: a saddle of the rank-r problem), the rank is
+//!    raised: Y (3n×r, node i's rows `Xᵢ` (2×r, orthonormal rows) and translation `pᵢ` (1×r))
+//!    gets a zero column, and the step `Y + α·v·e_{r+1}ᵀ` along the eigenvector v of S's
+//!    smallest eigenvalue (a descent direction of the lifted problem, SE-Sync's saddle escape)
+//!    is line-searched and retracted.
+//! 3. The rank-r problem `min Σ κ‖Xⱼ − R̃ᵀXᵢ‖²_F + τ‖pⱼ − pᵢ − t̃ᵀXᵢ‖²` on the product of
+//!    Stiefel manifolds (× the free translations) is solved by the Riemannian trust region with
+//!    Steihaug–Toint truncated CG (Absil, Baker & Gallivan 2007), SE-Sync's solver and
+//!    defaults: tangent projection `ξ − sym(ξXᵢᵀ)Xᵢ`, polar retraction, Riemannian Hessian
+//!    `P_Y(2·S(Y)·V)` as one faer sparse × dense product per CG step, regularised Cholesky
+//!    preconditioner (Q + λI)⁻¹ with condition number ≤ 1e6. The earlier preconditioned
+//!    Riemannian conjugate gradients stay selectable ([`SubproblemSolver`]).
+//! 4. Rounding (SE-Sync's): the two leading right singular vectors V of the stacked `Xᵢ`
 //!    (from the r×r Gram matrix, Jacobi eigenvalues), a column flipped if most `XᵢV` have a
 //!    negative determinant, each projected onto SO(2); translations by linear least squares;
-//!    a final sparse pose adjustment from there; [`certify`] again. Escalation stops at
-//!    `max_rank`.
+//!    a final sparse pose adjustment from there; [`certify`] again; if refused, step 2 from
+//!    the rank-r point. Escalation stops at `max_rank`.
 //!
-//! Deviation from SE-Sync: the rank-r subproblems use preconditioned conjugate gradients, not
-//! the truncated-Newton trust region; they are only solved when the rank-2 verification
-//! fails (never on the benchmark graphs), and the certificate is of the rounded, polished
-//! rank-2 poses, not of the rank-r SDP point.
+//! Deviation from SE-Sync: the certificate is of the rounded, polished rank-2 poses (which is
+//! what is returned), not of the rank-r SDP point; the translations stay in Y (SE-Sync
+//! eliminates them), so Q is the sparse connection Laplacian and no dense reduced matrix is
+//! formed; λ_max(Q) for the preconditioner's regularisation is Gershgorin's bound, not a
+//! Lanczos estimate (at most a factor ~2 larger).
 
 use crate::certificate::{Certificate, CertificateOptions, assemble_q, certify};
 use crate::init;
 use crate::sesync::{chordal_weights, kappa_tau};
-use crate::spa::{RotationError, SpaSettings, SparsePoseAdjustment};
+use crate::spa::{RotationError, SpaSettings, SparsePoseAdjustment, spa_cost};
 use crate::spd::{BlockPattern, SpdSolver};
 use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraph, PoseGraphView};
+use faer::sparse::linalg::matmul::sparse_dense_matmul;
+use faer::sparse::{SparseColMat, Triplet};
+use faer::{Accum, MatMut, MatRef, Par};
 use slam_core::{Pose2, Result, SlamError, normalize_angle};
+
+/// How the rank-r subproblems are solved.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SubproblemSolver {
+    /// Riemannian trust region with truncated conjugate gradients (Absil, Baker & Gallivan
+    /// 2007; SE-Sync's solver).
+    TrustRegion,
+    /// Preconditioned Riemannian conjugate gradients with Armijo backtracking (the earlier
+    /// solver, kept for the paired comparison in docs/pose-graphs.md).
+    ConjugateGradient,
+}
+
+/// Where the staircase starts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StartMode {
+    /// The verified local solve at rank 2; the staircase only when it is not certified.
+    Local,
+    /// SE-Sync's: the given poses lifted to rank `initial_rank`, the rank-r problem solved,
+    /// rounded, polished and certified, the rank raised while that fails.
+    Lifted,
+}
+
+/// Settings of the trust-region subproblem solver; the defaults are SE-Sync's (`SESyncOpts`
+/// and the `TNTParams` it leaves at their defaults).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrustRegionSettings {
+    /// Stop when the Riemannian gradient's norm is below this (SE-Sync `grad_norm_tol`).
+    pub gradient_tolerance: f64,
+    /// Stop when the preconditioned gradient's norm is below this
+    /// (`preconditioned_grad_norm_tol`).
+    pub preconditioned_gradient_tolerance: f64,
+    /// Stop when an accepted step lowers F by less than this fraction
+    /// (`rel_func_decrease_tol`).
+    pub relative_decrease_tolerance: f64,
+    /// Stop when an accepted step is shorter than this (`stepsize_tol`).
+    pub stepsize_tolerance: f64,
+    /// Outer iterations (`max_iterations`).
+    pub max_iterations: u32,
+    /// Truncated-CG iterations per outer iteration (`max_tCG_iterations`).
+    pub max_inner_iterations: u32,
+    /// Initial trust-region radius, in the preconditioner's norm (`TNTParams::Delta0`).
+    pub initial_radius: f64,
+    /// tCG stops when ‖r‖ ≤ ‖r₀‖·min(κ, ‖r₀‖^θ) (`STPCG_kappa`, `STPCG_theta`).
+    pub kappa: f64,
+    pub theta: f64,
+    /// The preconditioner is (Q + λI)⁻¹ with λ = λ_max(Q)/(c − 1), so its condition number
+    /// is at most c (`reg_Cholesky_precon_max_condition_number`).
+    pub preconditioner_max_condition: f64,
+}
+
+impl Default for TrustRegionSettings {
+    fn default() -> Self {
+        TrustRegionSettings {
+            gradient_tolerance: 1e-2,
+            preconditioned_gradient_tolerance: 1e-4,
+            relative_decrease_tolerance: 1e-7,
+            stepsize_tolerance: 1e-3,
+            max_iterations: 1000,
+            max_inner_iterations: 10000,
+            initial_radius: 1.0,
+            kappa: 0.1,
+            theta: 0.5,
+            preconditioner_max_condition: 1e6,
+        }
+    }
+}
 
 /// Settings of the staircase.
 #[derive(Clone, Debug, PartialEq)]
@@ -42,7 +115,12 @@ pub struct StaircaseSettings {
     pub spa: SpaSettings,
     /// Highest rank tried (≥ 3).
     pub max_rank: usize,
-    /// Riemannian gradient iterations per rank.
+    /// First rank of [`StartMode::Lifted`] (SE-Sync's `r0`, 5).
+    pub initial_rank: usize,
+    pub start: StartMode,
+    pub solver: SubproblemSolver,
+    pub trust_region: TrustRegionSettings,
+    /// Iterations per rank of [`SubproblemSolver::ConjugateGradient`].
     pub max_riemannian_iterations: u32,
     pub certificate: CertificateOptions,
 }
@@ -57,7 +135,11 @@ impl Default for StaircaseSettings {
                 rotation_error: RotationError::Chordal,
                 ..SpaSettings::default()
             },
-            max_rank: 6,
+            max_rank: 10,
+            initial_rank: 5,
+            start: StartMode::Local,
+            solver: SubproblemSolver::TrustRegion,
+            trust_region: TrustRegionSettings::default(),
             max_riemannian_iterations: 5000,
             certificate: CertificateOptions::default(),
         }
@@ -72,6 +154,12 @@ pub struct StaircaseOutcome {
     /// Rank at which the certified (or last) poses were rounded: 2 when the local solve was
     /// certified directly.
     pub rank: usize,
+    /// Iterations of the rank-r solver, all ranks (trust region: outer iterations).
+    pub riemannian_iterations: u32,
+    /// Hessian-vector products of the truncated CG, all ranks (0 for the CG solver).
+    pub hessian_vector_products: u64,
+    /// Levenberg–Marquardt iterations of the local solves (the first and each polish).
+    pub local_iterations: u32,
 }
 
 /// Y at rank r: per node 3 rows of r entries (2 rotation rows, the translation row).
@@ -289,6 +377,231 @@ fn riemannian_descent(
     (y, iterations)
 }
 
+fn dot(u: &[f64], v: &[f64]) -> f64 {
+    u.iter().zip(v).map(|(a, b)| a * b).sum()
+}
+
+/// Q with both triangles, for faer's sparse × dense products.
+fn full_matrix(pattern: &BlockPattern, q: &[f64]) -> Result<SparseColMat<usize, f64>> {
+    let p = pattern.pattern();
+    let mut triplets = Vec::with_capacity(2 * q.len());
+    for col in 0..p.n {
+        for k in p.col_ptr[col]..p.col_ptr[col + 1] {
+            let row = p.row_idx[k];
+            triplets.push(Triplet::new(row, col, q[k]));
+            if row != col {
+                triplets.push(Triplet::new(col, row, q[k]));
+            }
+        }
+    }
+    SparseColMat::try_new_from_triplets(p.n, p.n, &triplets)
+        .map_err(|e| SlamError::new(format!("staircase: Q does not assemble: {e:?}")))
+}
+
+/// The rank-r problem's constant data: Q (both triangles) and the regularised Cholesky
+/// preconditioner (Q + λI)⁻¹.
+struct RankProblem<'a> {
+    edges: &'a [GraphEdge],
+    q: SparseColMat<usize, f64>,
+    precond: SpdSolver,
+}
+
+impl RankProblem<'_> {
+    /// M⁻¹ applied column by column, then projected onto the tangent space at `y`
+    /// (SE-Sync's `precondition`).
+    fn precondition(&mut self, y: &Lifted, v: &[f64]) -> Vec<f64> {
+        let mut z = v.to_vec();
+        self.precond.solve_rows(&mut z, y.r);
+        project(y, &mut z);
+        z
+    }
+
+    /// The Riemannian Hessian at `y` along the tangent vector `v`:
+    /// P_Y(2Q·V − 2·blkdiag(Λᵢ ⊕ 0)·V) = P_Y(2 S(Y)·V), the Euclidean Hessian less the
+    /// Weingarten term sym(∇F_i X_iᵀ)·V_i of the Stiefel factors (Absil et al. 2008, eq. 5.15).
+    fn hessian(&self, y: &Lifted, lambdas: &[[f64; 3]], v: &[f64], out: &mut [f64]) {
+        let r = y.r;
+        let rows = v.len() / r;
+        sparse_dense_matmul(
+            MatMut::from_row_major_slice_mut(out, rows, r),
+            Accum::Replace,
+            self.q.as_ref(),
+            MatRef::from_row_major_slice(v, rows, r),
+            2.0,
+            Par::Seq,
+        );
+        for (i, l) in lambdas.iter().enumerate() {
+            let base = 3 * i * r;
+            for k in 0..r {
+                let (a, b) = (v[base + k], v[base + r + k]);
+                out[base + k] -= 2.0 * (l[0] * a + l[1] * b);
+                out[base + r + k] -= 2.0 * (l[1] * a + l[2] * b);
+            }
+        }
+        project(y, out);
+    }
+}
+
+/// Λᵢ = sym(½∇Fᵢ·Xᵢᵀ) per node, (Λ₀₀, Λ₀₁, Λ₁₁).
+fn lambda_blocks(y: &Lifted, grad: &[f64]) -> Vec<[f64; 3]> {
+    let r = y.r;
+    let n = y.y.len() / (3 * r);
+    (0..n)
+        .map(|i| {
+            let g = |row: usize| &grad[(3 * i + row) * r..(3 * i + row + 1) * r];
+            let (x0, x1) = (y.row(i, 0), y.row(i, 1));
+            [
+                0.5 * dot(g(0), x0),
+                0.25 * (dot(g(0), x1) + dot(g(1), x0)),
+                0.5 * dot(g(1), x1),
+            ]
+        })
+        .collect()
+}
+
+/// Iteration counts of one rank-r solve.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct SolveStats {
+    iterations: u32,
+    hessian_vector_products: u64,
+}
+
+/// Steihaug–Toint truncated preconditioned CG on the trust-region subproblem
+/// `min ⟨g, s⟩ + ½⟨s, H s⟩, ‖s‖_M ≤ Δ` (Conn, Gould & Toint 2000, Alg. 7.5.1; the M-norms
+/// by their recurrences, as SE-Sync's STPCG). Returns the step, H·step, and the iterations.
+fn truncated_cg(
+    problem: &mut RankProblem<'_>,
+    y: &Lifted,
+    lambdas: &[[f64; 3]],
+    grad: &[f64],
+    delta: f64,
+    settings: &TrustRegionSettings,
+) -> (Vec<f64>, Vec<f64>, u32, bool) {
+    let dim = grad.len();
+    let mut s = vec![0.0; dim];
+    let mut hs = vec![0.0; dim];
+    let mut r = grad.to_vec();
+    let mut z = problem.precondition(y, &r);
+    let mut d: Vec<f64> = z.iter().map(|v| -v).collect();
+    let mut hd = vec![0.0; dim];
+    let mut rz = dot(&r, &z);
+    let (mut s_m2, mut s_m_d, mut d_m2) = (0.0, 0.0, rz);
+    let r0 = dot(&r, &r).sqrt();
+    let target = r0 * r0.powf(settings.theta).min(settings.kappa);
+    let mut iterations = 0;
+    let mut boundary = false;
+    while iterations < settings.max_inner_iterations {
+        iterations += 1;
+        problem.hessian(y, lambdas, &d, &mut hd);
+        let curvature = dot(&d, &hd);
+        let alpha = rz / curvature;
+        let next_m2 = s_m2 + 2.0 * alpha * s_m_d + alpha * alpha * d_m2;
+        if !(curvature > 0.0) || next_m2 >= delta * delta || !alpha.is_finite() {
+            // Negative curvature or leaving the region: go to the boundary along d.
+            let tau = if d_m2 > 0.0 {
+                (-s_m_d + (s_m_d * s_m_d + d_m2 * (delta * delta - s_m2)).max(0.0).sqrt()) / d_m2
+            } else {
+                0.0
+            };
+            for k in 0..dim {
+                s[k] += tau * d[k];
+                hs[k] += tau * hd[k];
+            }
+            boundary = true;
+            break;
+        }
+        for k in 0..dim {
+            s[k] += alpha * d[k];
+            hs[k] += alpha * hd[k];
+            r[k] += alpha * hd[k];
+        }
+        s_m2 = next_m2;
+        if dot(&r, &r).sqrt() <= target {
+            break;
+        }
+        z = problem.precondition(y, &r);
+        let rz_next = dot(&r, &z);
+        let beta = rz_next / rz;
+        rz = rz_next;
+        s_m_d = beta * (s_m_d + alpha * d_m2);
+        d_m2 = rz + beta * beta * d_m2;
+        for k in 0..dim {
+            d[k] = -z[k] + beta * d[k];
+        }
+    }
+    (s, hs, iterations, boundary)
+}
+
+/// The Riemannian trust region with truncated CG (Absil, Baker & Gallivan 2007, Alg. 1;
+/// SE-Sync's TNT, its acceptance and radius rules: ρ > 0.05 accepts, ρ < 0.05 shrinks by
+/// 0.25, ρ > 0.9 on the boundary grows by 2.5) on the rank-r problem from `y`.
+fn trust_region(
+    mut y: Lifted,
+    problem: &mut RankProblem<'_>,
+    settings: &TrustRegionSettings,
+) -> (Lifted, SolveStats) {
+    const ETA1: f64 = 0.05;
+    const ETA2: f64 = 0.9;
+    const SHRINK: f64 = 0.25;
+    const GROW: f64 = 2.5;
+    let dim = y.y.len();
+    let mut egrad = vec![0.0; dim];
+    let mut f = objective_and_gradient(&y, problem.edges, Some(&mut egrad));
+    let mut delta = settings.initial_radius;
+    let mut stats = SolveStats::default();
+    let mut fresh = true;
+    let mut grad = vec![0.0; dim];
+    let mut lambdas = Vec::new();
+    while stats.iterations < settings.max_iterations {
+        if fresh {
+            grad.copy_from_slice(&egrad);
+            project(&y, &mut grad);
+            let gnorm = dot(&grad, &grad).sqrt();
+            let pg = problem.precondition(&y, &grad);
+            if gnorm < settings.gradient_tolerance
+                || dot(&pg, &pg).sqrt() < settings.preconditioned_gradient_tolerance
+            {
+                break;
+            }
+            lambdas = lambda_blocks(&y, &egrad);
+            fresh = false;
+        }
+        stats.iterations += 1;
+        let (step, hstep, inner, on_boundary) = truncated_cg(problem, &y, &lambdas, &grad, delta, settings);
+        stats.hessian_vector_products += u64::from(inner);
+        let predicted = -(dot(&grad, &step) + 0.5 * dot(&step, &hstep));
+        let mut trial = y.clone();
+        trial.y.iter_mut().zip(&step).for_each(|(v, s)| *v += s);
+        trial.retract();
+        let ft = objective_and_gradient(&trial, problem.edges, None);
+        let rho = if predicted > 0.0 {
+            (f - ft) / predicted
+        } else {
+            f64::NEG_INFINITY
+        };
+        if rho < ETA1 {
+            delta *= SHRINK;
+        } else if rho > ETA2 && on_boundary {
+            delta *= GROW;
+        }
+        if rho > ETA1 {
+            let decrease = f - ft;
+            let step_norm = dot(&step, &step).sqrt();
+            y = trial;
+            f = objective_and_gradient(&y, problem.edges, Some(&mut egrad));
+            fresh = true;
+            if decrease < settings.relative_decrease_tolerance * f.abs()
+                || step_norm < settings.stepsize_tolerance
+            {
+                break;
+            }
+        } else if delta < 1e-14 * settings.initial_radius {
+            break;
+        }
+    }
+    (y, stats)
+}
+
 /// The λ-weighted certificate matrix S(Y) = Q − blkdiag(Λᵢ ⊕ 0) at a rank-r point, Λᵢ =
 /// sym(Gᵢ Xᵢᵀ) with Gᵢ the rotation rows of ½∇F (= (QY)ᵢ).
 fn certificate_matrix(
@@ -468,6 +781,23 @@ fn round_headings(y: &Lifted) -> Vec<f64> {
         .collect()
 }
 
+/// The largest eigenvalue of the symmetric matrix with these upper values, bounded above by
+/// Gershgorin's row sums (the preconditioner's regularisation only needs its scale).
+fn gershgorin_bound(pattern: &BlockPattern, values: &[f64]) -> f64 {
+    let p = pattern.pattern();
+    let mut rows = vec![0.0f64; p.n];
+    for col in 0..p.n {
+        for k in p.col_ptr[col]..p.col_ptr[col + 1] {
+            let row = p.row_idx[k];
+            rows[row] += values[k].abs();
+            if row != col {
+                rows[col] += values[k].abs();
+            }
+        }
+    }
+    rows.into_iter().fold(0.0, f64::max)
+}
+
 /// The staircase on `graph` (its poses the start, one fixed node the gauge).
 pub fn staircase(
     graph: &PoseGraphView<'_>,
@@ -479,75 +809,153 @@ pub fn staircase(
             settings.max_rank
         )));
     }
+    if settings.start == StartMode::Lifted
+        && !(2..=settings.max_rank).contains(&settings.initial_rank)
+    {
+        return Err(SlamError::new(format!(
+            "staircase: initial_rank {} is not in 2..=max_rank ({})",
+            settings.initial_rank, settings.max_rank
+        )));
+    }
     let edges = graph.edges.as_slice();
     let weighted = chordal_weights(edges);
     let mut spa = SparsePoseAdjustment::new(SpaSettings {
         rotation_error: RotationError::Chordal,
         ..settings.spa.clone()
     });
-    let mut report = spa.optimize(graph)?;
+    let n = graph.poses.len();
+    let mut local_iterations = 0;
+    let (mut report, mut certificate, mut y, mut solve_first) = match settings.start {
+        StartMode::Local => {
+            let report = spa.optimize(graph)?;
+            local_iterations += report.iterations;
+            let certificate = certify(&report.poses, &weighted, &settings.certificate)?;
+            let y = Lifted::from_poses(&report.poses, 2);
+            (report, certificate, y, false)
+        }
+        StartMode::Lifted => {
+            crate::spa::validate(graph)?;
+            let cost = spa_cost(graph.poses.as_slice(), edges, RotationError::Chordal)?;
+            let report = OptimizeReport {
+                poses: graph.poses.as_slice().to_vec(),
+                iterations: 0,
+                initial_cost: cost,
+                final_cost: cost,
+                converged: false,
+            };
+            let certificate = certify(graph.poses.as_slice(), &weighted, &settings.certificate)?;
+            let mut y = Lifted::from_poses(graph.poses.as_slice(), 2);
+            while y.r < settings.initial_rank {
+                y = y.widen();
+            }
+            (report, certificate, y, true)
+        }
+    };
     let initial_cost = report.initial_cost;
-    let mut certificate = certify(&report.poses, &weighted, &settings.certificate)?;
     let mut rank = 2;
-    let n = report.poses.len();
-    if certificate.certified || n < 2 {
-        return Ok(StaircaseOutcome {
+    let mut stats = SolveStats::default();
+    let outcome = |report: OptimizeReport,
+                   certificate: Certificate,
+                   rank: usize,
+                   stats: SolveStats,
+                   local_iterations: u32| {
+        let mut report = report;
+        report.initial_cost = initial_cost;
+        report.iterations = local_iterations + stats.iterations;
+        StaircaseOutcome {
             report,
             certificate,
             rank,
-        });
+            riemannian_iterations: stats.iterations,
+            hessian_vector_products: stats.hessian_vector_products,
+            local_iterations,
+        }
+    };
+    if certificate.certified || n < 2 {
+        return Ok(outcome(report, certificate, rank, stats, local_iterations));
     }
     let anchor = graph.fixed.iter().position(|&f| f).unwrap_or(0);
     let (pattern, q) = assemble_q(n, &weighted);
     let diag = pattern.diagonal();
-    let mean_diag = diag.iter().map(|&d| q[d]).sum::<f64>() / diag.len() as f64;
     let mut precond_vals = q.clone();
+    let regularisation = match settings.solver {
+        SubproblemSolver::TrustRegion => {
+            gershgorin_bound(&pattern, &q)
+                / (settings.trust_region.preconditioner_max_condition - 1.0).max(1.0)
+        }
+        // The CG solver's own choice, unchanged: 1e-6 of the mean diagonal.
+        SubproblemSolver::ConjugateGradient => {
+            1e-6 * diag.iter().map(|&d| q[d]).sum::<f64>() / diag.len() as f64
+        }
+    };
     for &d in &diag {
-        precond_vals[d] += 1e-6 * mean_diag;
+        precond_vals[d] += regularisation;
     }
     let mut precond = SpdSolver::new(pattern.pattern().clone())?;
     if !precond.factorize(&precond_vals) {
-        return Err(SlamError::new("staircase: Q + δI does not factorise"));
+        return Err(SlamError::new("staircase: Q + λI does not factorise"));
     }
+    let mut problem = RankProblem {
+        edges: &weighted,
+        q: full_matrix(&pattern, &q)?,
+        precond,
+    };
     let mut eig_solver = SpdSolver::new(pattern.pattern().clone())?;
-    let mut y = Lifted::from_poses(&report.poses, 2);
-    let mut iterations = report.iterations;
-    while y.r < settings.max_rank && !certificate.certified {
-        let s = certificate_matrix(&pattern, &q, &y, &weighted);
-        let Some((v, lambda)) = lowest_eigenvector(&pattern, &s, &mut eig_solver) else {
-            break;
-        };
-        if lambda >= 0.0 {
-            break;
-        }
-        // Escape along v in the new column: F changes by α²·vᵀSv < 0 to second order.
-        let mut lifted = y.widen();
-        let f0 = objective_and_gradient(&lifted, &weighted, None);
-        let scale = (y.y.iter().map(|v| v * v).sum::<f64>()).sqrt();
-        let mut alpha = scale;
-        let mut escaped = None;
-        for _ in 0..60 {
-            let mut trial = lifted.clone();
-            let r = trial.r;
-            for (row, vi) in v.iter().enumerate() {
-                trial.y[row * r + r - 1] += alpha * vi;
-            }
-            trial.retract();
-            if objective_and_gradient(&trial, &weighted, None) < f0 {
-                escaped = Some(trial);
+    loop {
+        if !solve_first {
+            if y.r >= settings.max_rank {
                 break;
             }
-            alpha *= 0.5;
+            let s = certificate_matrix(&pattern, &q, &y, &weighted);
+            let Some((v, lambda)) = lowest_eigenvector(&pattern, &s, &mut eig_solver) else {
+                break;
+            };
+            if lambda >= 0.0 {
+                break;
+            }
+            // Escape along v in the new column: F changes by α²·vᵀSv < 0 to second order.
+            let lifted = y.widen();
+            let f0 = objective_and_gradient(&lifted, &weighted, None);
+            let scale = (y.y.iter().map(|v| v * v).sum::<f64>()).sqrt();
+            let mut alpha = scale;
+            let mut escaped = None;
+            for _ in 0..60 {
+                let mut trial = lifted.clone();
+                let r = trial.r;
+                for (row, vi) in v.iter().enumerate() {
+                    trial.y[row * r + r - 1] += alpha * vi;
+                }
+                trial.retract();
+                if objective_and_gradient(&trial, &weighted, None) < f0 {
+                    escaped = Some(trial);
+                    break;
+                }
+                alpha *= 0.5;
+            }
+            let Some(start) = escaped else { break };
+            y = start;
         }
-        let Some(start) = escaped else { break };
-        lifted = start;
-        let (solved, its) = riemannian_descent(
-            lifted,
-            &weighted,
-            &mut precond,
-            settings.max_riemannian_iterations,
-        );
-        iterations += its;
+        solve_first = false;
+        let (solved, its) = match settings.solver {
+            SubproblemSolver::TrustRegion => trust_region(y, &mut problem, &settings.trust_region),
+            SubproblemSolver::ConjugateGradient => {
+                let (solved, its) = riemannian_descent(
+                    y,
+                    &weighted,
+                    &mut problem.precond,
+                    settings.max_riemannian_iterations,
+                );
+                (
+                    solved,
+                    SolveStats {
+                        iterations: its,
+                        hessian_vector_products: 0,
+                    },
+                )
+            }
+        };
+        stats.iterations += its.iterations;
+        stats.hessian_vector_products += its.hessian_vector_products;
         y = solved;
         rank = y.r;
         // Round, re-solve the translations, polish at rank 2, certify.
@@ -567,20 +975,17 @@ pub fn staircase(
             edges: edges.to_vec(),
         };
         let polished = spa.optimize(&start.view())?;
-        iterations += polished.iterations;
+        local_iterations += polished.iterations;
         let c = certify(&polished.poses, &weighted, &settings.certificate)?;
         if c.objective < certificate.objective || c.certified {
             report = polished;
             certificate = c;
         }
+        if certificate.certified {
+            break;
+        }
     }
-    report.initial_cost = initial_cost;
-    report.iterations = iterations;
-    Ok(StaircaseOutcome {
-        report,
-        certificate,
-        rank,
-    })
+    Ok(outcome(report, certificate, rank, stats, local_iterations))
 }
 
 #[cfg(test)]

@@ -14,7 +14,9 @@ use slam_core::{Stage, StageKind, factory};
 use slam_posegraph::certificate::CertificateOptions;
 use slam_posegraph::robust::{Kernel, Kernels};
 use slam_posegraph::spa::{RotationError, SpaSettings, SparsePoseAdjustment};
-use slam_posegraph::staircase::{StaircaseSettings, staircase};
+use slam_posegraph::staircase::{
+    StaircaseSettings, StartMode, SubproblemSolver, TrustRegionSettings, staircase,
+};
 
 slam_core::params! {
     /// Parameters of the `sparse_pose_adjustment` optimizer.
@@ -92,9 +94,19 @@ slam_core::params! {
         /// Relative cost decrease below which a local solve stops (tight: the certificate
         /// needs a converged point).
         function_tolerance: f64 = 1e-12, range(0.0, 1.0);
-        /// Highest rank of the staircase (the local solve is rank 2).
-        max_rank: u32 = 6, range(3, 20);
-        /// Riemannian gradient iterations per rank.
+        /// Highest rank of the staircase (the local solve is rank 2; SE-Sync's rmax 10).
+        max_rank: u32 = 10, range(3, 20);
+        /// "local": the verified local solve first, the staircase only if it is not certified;
+        /// "lifted": SE-Sync's staircase from rank `initial_rank` at once.
+        start: String = "local".to_string(), one_of("local", "lifted");
+        /// First rank of `start = "lifted"` (SE-Sync's r0).
+        initial_rank: u32 = 5, range(2, 20);
+        /// Rank-r solver: "trust_region" (truncated-Newton RTR, SE-Sync's) or "cg"
+        /// (preconditioned Riemannian conjugate gradients, the earlier solver).
+        subproblem_solver: String = "trust_region".to_string(), one_of("trust_region", "cg");
+        /// Outer trust-region iterations per rank (SE-Sync's max_iterations).
+        max_trust_region_iterations: u32 = 1000, range(1, 1000000);
+        /// Riemannian gradient iterations per rank of the "cg" solver.
         max_riemannian_iterations: u32 = 5000, range(1, 1000000);
         /// Relative suboptimality the certificate must prove.
         relative_suboptimality: f64 = 1e-6, range(1e-15, 1.0);
@@ -125,6 +137,21 @@ impl From<&StaircaseParams> for StaircaseSettings {
                 ..d.spa
             },
             max_rank: p.max_rank as usize,
+            initial_rank: p.initial_rank as usize,
+            start: if p.start == "lifted" {
+                StartMode::Lifted
+            } else {
+                StartMode::Local
+            },
+            solver: if p.subproblem_solver == "cg" {
+                SubproblemSolver::ConjugateGradient
+            } else {
+                SubproblemSolver::TrustRegion
+            },
+            trust_region: TrustRegionSettings {
+                max_iterations: p.max_trust_region_iterations,
+                ..d.trust_region
+            },
             max_riemannian_iterations: p.max_riemannian_iterations,
             certificate: CertificateOptions {
                 relative_suboptimality: p.relative_suboptimality,

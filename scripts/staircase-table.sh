@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# Regenerates the staircase table of docs/pose-graphs.md: every pose-graph file under
+# posegraphs/ solved for SE-Sync's F from the chordal initialisation, one process per solver,
+# the solvers interleaved file by file:
+#   main       `slam optimize --optimizer riemannian_staircase` of the build given as MAIN_SLAM
+#              (the CG staircase the trust region replaced; skipped when MAIN_SLAM is unset)
+#   spa        sparse_pose_adjustment + certificate           (this build's example)
+#   local      riemannian_staircase, start = local (default)
+#   lifted-rtr SE-Sync's staircase from rank 5, trust-region subproblems
+#   lifted-cg  the same with conjugate-gradient subproblems
+# Usage: MAIN_SLAM=/path/to/old/slam scripts/staircase-table.sh [TIMEOUT_SECONDS] > rows.tsv
+# Each line: file, solver, nodes, edges, F, certified, seconds (init + solve + certificate),
+# rank, Riemannian iterations, Hessian-vector products, LM iterations, CPU seconds of the
+# process (user + sys, file reading included).
+set -uo pipefail
+limit=${1:-600}
+root=$(cd "$(dirname "$0")/.." && pwd)
+data=${SLAM_DATA_DIR:-$root/../shared/datasets}/posegraphs
+example=${CARGO_TARGET_DIR:-$root/target}/release/examples/staircase_table
+files=$(cd "$data" && find . -type f \( -name '*.g2o' -o -name '*.graph' -o -name '*.txt' \) \
+  ! -path '*/groundtruth/*' ! -path '*/groundTruth/*' | sed 's|^\./||' | sort)
+cpu() { awk '/^CPU/ {print $2 + $3}' "$1"; }
+for f in $files; do
+  path=$data/$f
+  if [ -n "${MAIN_SLAM:-}" ]; then
+    if json=$(/usr/bin/time -f 'CPU %U %S' -o /tmp/staircase-time timeout "$limit" \
+        "$MAIN_SLAM" optimize "$path" --optimizer riemannian_staircase --json 2>/dev/null); then
+      python3 -c '
+import json, sys
+j = json.loads(sys.argv[1]); c = j["certificate"]
+print("\t".join(map(str, [sys.argv[2], "main", j["nodes"], j["edges"], f"{j[\"F\"]:.9f}",
+  "yes" if c["certified"] else "NO", f"{j[\"seconds\"][\"total\"]:.3f}", "", "", "",
+  j["iterations"], sys.argv[3]])))' "$json" "$f" "$(cpu /tmp/staircase-time)"
+    else
+      printf '%s\tmain\tfailed or > %s s\n' "$f" "$limit"
+    fi
+  fi
+  for mode in spa local lifted-rtr lifted-cg; do
+    if line=$(/usr/bin/time -f 'CPU %U %S' -o /tmp/staircase-time timeout "$limit" \
+        "$example" "$path" "$mode" 2>/dev/null); then
+      printf '%s\t%s\n' "$(echo "$line" | sed "s|^[^\t]*|$f|")" "$(cpu /tmp/staircase-time)"
+    else
+      printf '%s\t%s\tfailed or > %s s\n' "$f" "$mode" "$limit"
+    fi
+  done
+done
