@@ -28,8 +28,8 @@ for f in $files; do
       python3 -c '
 import json, sys
 j = json.loads(sys.argv[1]); c = j["certificate"]
-print("\t".join(map(str, [sys.argv[2], "main", j["nodes"], j["edges"], f"{j[\"F\"]:.9f}",
-  "yes" if c["certified"] else "NO", f"{j[\"seconds\"][\"total\"]:.3f}", "", "", "",
+print("\t".join(map(str, [sys.argv[2], "main", j["nodes"], j["edges"], "%.9f" % j["F"],
+  "yes" if c["certified"] else "NO", "%.3f" % j["seconds"]["total"], "", "", "",
   j["iterations"], sys.argv[3]])))' "$json" "$f" "$(cpu /tmp/staircase-time)"
     else
       printf '%s\tmain\tfailed or > %s s\n' "$f" "$limit"

@@ -1024,4 +1024,98 @@ mod tests {
         let want = crate::sesync::objective(&wound, &edges).unwrap();
         assert!((f2 - want).abs() < 1e-9 * want, "{f2} vs {want}");
     }
+
+    fn rank_problem(edges: &[GraphEdge], n: usize) -> RankProblem<'_> {
+        let (pattern, q) = assemble_q(n, edges);
+        let mut precond = SpdSolver::new(pattern.pattern().clone()).unwrap();
+        let mut vals = q.clone();
+        let lambda = gershgorin_bound(&pattern, &q) / (1e6 - 1.0);
+        for d in pattern.diagonal() {
+            vals[d] += lambda;
+        }
+        assert!(precond.factorize(&vals));
+        RankProblem {
+            edges,
+            q: full_matrix(&pattern, &q).unwrap(),
+            precond,
+        }
+    }
+
+    /// The Riemannian Hessian is symmetric and is the second derivative of F along the polar
+    /// retraction (a second-order retraction) at a non-critical rank-3 point.
+    #[test]
+    fn the_riemannian_hessian_is_the_second_derivative_along_the_retraction() {
+        let (graph, wound) = winding_ring(9, 4, true);
+        let edges = chordal_weights(&graph.edges);
+        let problem = rank_problem(&edges, wound.len());
+        let mut y = Lifted::from_poses(&wound, 2).widen();
+        for (k, v) in y.y.iter_mut().enumerate() {
+            *v += 0.05 * ((k * 37 % 13) as f64 - 6.0);
+        }
+        y.retract();
+        let mut egrad = vec![0.0; y.y.len()];
+        objective_and_gradient(&y, &edges, Some(&mut egrad));
+        let lambdas = lambda_blocks(&y, &egrad);
+        let tangent = |seed: usize| {
+            let mut v: Vec<f64> = (0..y.y.len())
+                .map(|k| ((k * seed + 3) % 17) as f64 / 17.0 - 0.5)
+                .collect();
+            project(&y, &mut v);
+            v
+        };
+        let (u, v) = (tangent(7), tangent(11));
+        let (mut hu, mut hv) = (vec![0.0; u.len()], vec![0.0; v.len()]);
+        problem.hessian(&y, &lambdas, &u, &mut hu);
+        problem.hessian(&y, &lambdas, &v, &mut hv);
+        let (a, b) = (dot(&u, &hv), dot(&v, &hu));
+        assert!((a - b).abs() <= 1e-9 * a.abs().max(b.abs()), "{a} vs {b}");
+        // d²/dt² F(R(Y + tV)) at 0 = ⟨V, Hess V⟩ + ⟨grad, c''(0)⟩, and the polar retraction's
+        // c''(0) is normal to the tangent space, so the Riemannian gradient term vanishes.
+        let f_at = |t: f64| {
+            let mut z = y.clone();
+            z.y.iter_mut().zip(&v).for_each(|(a, b)| *a += t * b);
+            z.retract();
+            objective_and_gradient(&z, &edges, None)
+        };
+        let h = 1e-4;
+        let second = (f_at(h) - 2.0 * f_at(0.0) + f_at(-h)) / (h * h);
+        let exact = dot(&v, &hv);
+        assert!(
+            (second - exact).abs() <= 1e-4 * exact.abs().max(1.0),
+            "finite difference {second} vs Hessian {exact}"
+        );
+    }
+
+    /// From a perturbed rank-3 point the trust region reaches SE-Sync's gradient tolerance in
+    /// a few outer iterations, lowering F at every accepted step.
+    #[test]
+    fn the_trust_region_reaches_the_gradient_tolerance() {
+        let (graph, _) = winding_ring(12, 5, false);
+        let truth = graph.poses.clone();
+        let edges = chordal_weights(&graph.edges);
+        let mut problem = rank_problem(&edges, truth.len());
+        let mut y = Lifted::from_poses(&truth, 2).widen();
+        for (k, v) in y.y.iter_mut().enumerate() {
+            *v += 0.2 * ((k * 29 % 11) as f64 - 5.0) / 5.0;
+        }
+        y.retract();
+        let f0 = objective_and_gradient(&y, &edges, None);
+        let settings = TrustRegionSettings {
+            preconditioned_gradient_tolerance: 0.0,
+            relative_decrease_tolerance: 0.0,
+            stepsize_tolerance: 0.0,
+            ..TrustRegionSettings::default()
+        };
+        let (solved, stats) = trust_region(y, &mut problem, &settings);
+        let mut g = vec![0.0; solved.y.len()];
+        let f = objective_and_gradient(&solved, &edges, Some(&mut g));
+        project(&solved, &mut g);
+        let gnorm = dot(&g, &g).sqrt();
+        assert!(f < f0, "{f} vs {f0}");
+        assert!(
+            gnorm < settings.gradient_tolerance && stats.iterations < 50,
+            "|grad| {gnorm} after {stats:?}"
+        );
+        assert!(stats.hessian_vector_products >= u64::from(stats.iterations));
+    }
 }

@@ -420,3 +420,79 @@ fn the_staircase_escapes_a_local_minimum_and_certifies_the_optimum() {
         );
     }
 }
+
+/// SE-Sync's staircase (rank 5 from the chordal start, trust-region subproblems) on published
+/// graphs: the published F* (CSAIL 31.70, kitti_07 2 × 11.97), certified, in a few outer
+/// iterations; the conjugate-gradient subproblems reach the same optimum on CSAIL.
+#[test]
+fn the_lifted_trust_region_staircase_reaches_the_published_optimum() {
+    use slam_posegraph::staircase::{StaircaseSettings, StartMode, SubproblemSolver, staircase};
+    for (relative, f_star, solver) in [
+        (
+            "posegraphs/se-sync/CSAIL.g2o",
+            31.7037,
+            SubproblemSolver::TrustRegion,
+        ),
+        (
+            "posegraphs/se-sync/kitti_07.g2o",
+            23.9338,
+            SubproblemSolver::TrustRegion,
+        ),
+        (
+            "posegraphs/se-sync/CSAIL.g2o",
+            31.7037,
+            SubproblemSolver::ConjugateGradient,
+        ),
+    ] {
+        let file = read_graph(&require_dataset(relative)).unwrap();
+        let mut problem = isotropic_graph(&file.graph);
+        problem.poses = chordal(
+            problem.poses.len(),
+            &problem.edges,
+            0,
+            problem.poses[0],
+        )
+        .unwrap();
+        let settings = StaircaseSettings {
+            start: StartMode::Lifted,
+            solver,
+            ..StaircaseSettings::default()
+        };
+        let out = staircase(&problem.view(), &settings).unwrap();
+        let f = objective(&out.report.poses, &file.graph.edges).unwrap();
+        assert!(
+            out.certificate.certified && (f - f_star).abs() < 1e-4 * f_star,
+            "{relative} {solver:?}: F {f} vs {f_star}, {:?}",
+            out.certificate
+        );
+        assert!(out.rank == 5 && out.riemannian_iterations > 0, "{out:?}");
+        if solver == SubproblemSolver::TrustRegion {
+            assert!(
+                out.riemannian_iterations <= 20 && out.hessian_vector_products > 0,
+                "{relative}: {} outer, {} Hessian-vector products",
+                out.riemannian_iterations,
+                out.hessian_vector_products
+            );
+        }
+    }
+}
+
+/// A start rank outside 2..=max_rank and a max_rank below 3 are refused with one line.
+#[test]
+fn bad_staircase_ranks_are_refused() {
+    use slam_posegraph::staircase::{StaircaseSettings, StartMode, staircase};
+    let (graph, _) = slam_posegraph::synthetic::winding_ring(8, 0, false);
+    let lifted = StaircaseSettings {
+        start: StartMode::Lifted,
+        initial_rank: 12,
+        ..StaircaseSettings::default()
+    };
+    let e = staircase(&graph.view(), &lifted).unwrap_err().to_string();
+    assert!(e.contains("initial_rank 12") && !e.contains('\n'), "{e}");
+    let low = StaircaseSettings {
+        max_rank: 2,
+        ..StaircaseSettings::default()
+    };
+    let e = staircase(&graph.view(), &low).unwrap_err().to_string();
+    assert!(e.contains("max_rank 2 is below 3"), "{e}");
+}

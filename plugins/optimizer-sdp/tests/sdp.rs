@@ -23,6 +23,18 @@ fn local_optimizer() -> SparsePoseAdjustment {
     })
 }
 
+/// The staircase behind the optimizer contract.
+struct StaircaseOptimizer(slam_posegraph::staircase::StaircaseSettings);
+
+impl Optimizer for StaircaseOptimizer {
+    fn optimize(
+        &mut self,
+        graph: &slam_core::stages::PoseGraphView<'_>,
+    ) -> slam_core::Result<slam_core::stages::OptimizeReport> {
+        Ok(slam_posegraph::staircase::staircase(graph, &self.0)?.report)
+    }
+}
+
 fn sdp() -> SdpRelaxation {
     SdpRelaxation::new(SdpSettings::default())
 }
@@ -135,6 +147,19 @@ fn reaches_the_optimum_on_a_prefix_of_intel() {
     let local = run(&graph, Init::Chordal, &mut local_optimizer());
     let relaxed = run(&graph, Init::Odometry, &mut sdp());
     assert!(relaxed.certificate.unwrap().certified);
+    // SE-Sync's staircase (rank 5, trust region) from the odometry start agrees.
+    let mut lifted = StaircaseOptimizer(slam_posegraph::staircase::StaircaseSettings {
+        start: slam_posegraph::staircase::StartMode::Lifted,
+        ..Default::default()
+    });
+    let st = run(&graph, Init::Odometry, &mut lifted);
+    assert!(st.certificate.unwrap().certified);
+    assert!(
+        (st.f - relaxed.f).abs() <= 1e-6 * relaxed.f,
+        "staircase {} vs relaxation {}",
+        st.f,
+        relaxed.f
+    );
     assert!(
         (relaxed.f - local.f).abs() <= 1e-6 * local.f,
         "{} vs {}",
@@ -209,4 +234,44 @@ fn results_are_bit_identical_for_any_thread_count() {
             .install(|| sdp().optimize(&iso.view()).unwrap().poses)
     };
     assert_eq!(with(1), with(2));
+}
+
+/// The staircase with trust-region subproblems, both from the local solve (escalating when it
+/// is refused) and SE-Sync's way (lifted to rank 5 at once), reaches the relaxation's optimum
+/// from the wound starts that trap the local solve, and certifies it.
+#[test]
+fn the_trust_region_staircase_reaches_the_relaxations_optimum() {
+    use slam_posegraph::staircase::{StaircaseSettings, StartMode, SubproblemSolver, staircase};
+    for (n, chord) in [(8, 0), (12, 3), (30, 4)] {
+        let (graph, wound) = ring(n, chord);
+        let mut problem = isotropic_graph(&graph);
+        problem.poses = wound;
+        let relaxed = sdp().optimize(&problem.view()).unwrap();
+        let f_sdp = objective(&relaxed.poses, &graph.edges).unwrap();
+        assert!(
+            certify(&relaxed.poses, &graph.edges, &CertificateOptions::default())
+                .unwrap()
+                .certified
+        );
+        for start in [StartMode::Local, StartMode::Lifted] {
+            let settings = StaircaseSettings {
+                start,
+                solver: SubproblemSolver::TrustRegion,
+                ..StaircaseSettings::default()
+            };
+            let st = staircase(&problem.view(), &settings).unwrap();
+            let f = objective(&st.report.poses, &graph.edges).unwrap();
+            assert!(
+                st.certificate.certified && st.rank > 2 && st.riemannian_iterations > 0,
+                "ring {n}, {start:?}: {:?} rank {}",
+                st.certificate,
+                st.rank
+            );
+            assert!(
+                (f - f_sdp).abs() <= 1e-6 * f_sdp,
+                "ring {n}, {start:?}: staircase {f} vs relaxation {f_sdp}"
+            );
+            assert!(st.hessian_vector_products >= u64::from(st.riemannian_iterations));
+        }
+    }
 }

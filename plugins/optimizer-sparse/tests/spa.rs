@@ -254,3 +254,46 @@ fn plugin_is_built_from_params() {
     let r = opt.optimize(&g.view()).unwrap();
     assert!(r.iterations <= 3 && r.final_cost < r.initial_cost, "{r:?}");
 }
+
+/// `riemannian_staircase` with its trust-region subproblems, from the wound ring that traps the
+/// local solve (so the rank-r path runs), both starts: the same poses, bit for bit, in pools of
+/// 1 and 2 threads; the parameters reach the library.
+#[test]
+fn the_staircase_is_bit_identical_for_any_thread_count() {
+    let f = plugins()
+        .into_iter()
+        .find(|f| f.info().name == "riemannian_staircase")
+        .unwrap();
+    let (graph, wound) = slam_posegraph::synthetic::winding_ring(30, 4, true);
+    let mut problem = slam_posegraph::sesync::isotropic_graph(&graph);
+    problem.poses = wound;
+    for start in ["local", "lifted"] {
+        let mut values = ParamValues::defaults(&f.info().params);
+        values.0.insert(
+            "start".into(),
+            slam_core::params::ParamValue::Str(start.into()),
+        );
+        let solve = || {
+            let Stage::Optimizer(mut opt) = f.create(&values, 0).unwrap() else {
+                panic!("not an optimizer")
+            };
+            opt.optimize(&problem.view()).unwrap()
+        };
+        let reference = solve();
+        let c = slam_posegraph::certificate::certify(
+            &reference.poses,
+            &slam_posegraph::sesync::chordal_weights(&problem.edges),
+            &Default::default(),
+        )
+        .unwrap();
+        assert!(c.certified, "{start}: {c:?}");
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let again = pool.install(solve);
+            assert_eq!(reference, again, "{start}, {threads} threads");
+        }
+    }
+}
