@@ -261,8 +261,10 @@ fn the_trust_region_staircase_reaches_the_relaxations_optimum() {
             };
             let st = staircase(&problem.view(), &settings).unwrap();
             let f = objective(&st.report.poses, &graph.edges).unwrap();
+            // With chords the local solve may unwind the start by itself (rank 2).
+            let climbed = st.rank > 2 && st.riemannian_iterations > 0;
             assert!(
-                st.certificate.certified && st.rank > 2 && st.riemannian_iterations > 0,
+                st.certificate.certified && (climbed || (start == StartMode::Local && chord > 0)),
                 "ring {n}, {start:?}: {:?} rank {}",
                 st.certificate,
                 st.rank
