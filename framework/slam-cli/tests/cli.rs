@@ -501,9 +501,7 @@ fn without_the_sdp_feature_the_relaxation_is_refused_before_the_run() {
 fn optimizer_certify_records_each_certificate_in_run_json() {
     // Cartographer on the loop world closes loops and optimises its graph; with the
     // certifiable solver as the optimizer the result is certified, and run.json says so.
-    // (The relaxation, `sdp_relaxation`, returns this graph's rounded optimum without the
-    // stationarity the certificate checks: gap −1.4 and λmin −0.12 at F = 2.9e7; not
-    // certified.)
+    // (`sdp_relaxation` certifies it too: `the_relaxation_certifies_the_loop_world`.)
     let r = cartographer_loop_run(&[
         "optimizer.plugin=riemannian_staircase",
         "optimizer.certify=true",
@@ -523,6 +521,22 @@ fn optimizer_certify_records_each_certificate_in_run_json() {
     }
     let toml = r["pipeline_toml"].as_str().unwrap();
     assert!(toml.contains("certify = true"), "{toml}");
+}
+
+/// The relaxation on the loop world (odometry weights 1e5, F = 2.9e7): its rounding is the
+/// certified optimum and is returned unpolished (a polish step made S indefinite: gap −1.4,
+/// λmin −0.12 < −η = −0.10, refused).
+#[cfg(feature = "sdp")]
+#[test]
+fn the_relaxation_certifies_the_loop_world() {
+    let r = cartographer_loop_run(&["optimizer.plugin=sdp_relaxation", "optimizer.certify=true"]);
+    let certs = r["certificates"].as_array().expect("certificates");
+    assert!(!certs.is_empty());
+    for c in certs {
+        assert_eq!(c["certified"], true, "{c}");
+        let f = c["objective"].as_f64().unwrap();
+        assert!(f > 1e7 && c["gap"].as_f64().unwrap().abs() <= 1e-6 * f, "{c}");
+    }
 }
 
 #[test]

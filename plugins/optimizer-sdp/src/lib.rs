@@ -31,9 +31,9 @@ flips one column if most blocks have a negative determinant (the reflection fix)
 each 2×2 block onto SO(2), and recovers the translations by linear least squares with those
 rotations ([`slam_posegraph::init::translations`]). The result is aligned with the anchor (the
 fixed node, or node 0). When the relaxation is tight the rounded poses are the global optimum,
-and `slam_posegraph::certificate::certify` confirms it; `refine_iterations` > 0 polishes them
-with Levenberg–Marquardt on F first (the interior-point solution is accurate to its tolerance
-only).
+and `slam_posegraph::certificate::certify` confirms it; when it refuses them,
+`refine_iterations` > 0 polishes them with Levenberg–Marquardt on F (the interior-point
+solution is accurate to its tolerance only). A certified rounding is returned unpolished.
 
 Costs in the report follow the optimizer contract (`½ Σ ρ(eᵀΩe)` with the graph's own
 information); what is minimised is F above (isotropic translation weight, chordal heading
@@ -66,8 +66,8 @@ slam_core::params! {
         /// Duality-gap (absolute and relative) and feasibility tolerance of the interior-point
         /// solve. Default 1e-8, clarabel's `tol_gap_abs`, `tol_gap_rel` and `tol_feas`.
         tolerance: f64 = 1e-8, range(1e-14, 1e-2);
-        /// Levenberg–Marquardt iterations on F from the rounded poses (0: return the rounding
-        /// as it is). Default 20.
+        /// Levenberg–Marquardt iterations on F from the rounded poses when the certificate
+        /// refuses them (0: return the rounding as it is). Default 20.
         refine_iterations: u32 = 20, range(0, 100000);
     }
 }

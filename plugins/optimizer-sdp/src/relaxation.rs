@@ -9,7 +9,7 @@ use slam_core::{Pose2, Result, SlamError, normalize_angle};
 
 use crate::SdpSettings;
 use slam_core::pose_graph::edge_cost;
-use slam_posegraph::certificate::{assemble_q, edge_blocks};
+use slam_posegraph::certificate::{assemble_q, certify, edge_blocks};
 use slam_posegraph::init::translations;
 use slam_posegraph::sesync::{chordal_weights, isotropic_graph};
 use slam_posegraph::spa::{RotationError, SpaSettings, SparsePoseAdjustment, validate};
@@ -431,7 +431,13 @@ impl Optimizer for SdpRelaxation {
         }
         let outcome = self.relax(graph)?;
         let mut poses = outcome.poses;
-        if self.settings.refine_iterations > 0 {
+        // The polish only for a rounding the certificate refuses: on a certified rounding it
+        // can only add the linear solves' rounding noise. With weights 1e10 (the loop world,
+        // F = 2.9e7) one damped step from the certified rounding left S with an eigenvalue of
+        // −0.12 < −η and the function tolerance then stopped the polish (docs/pose-graphs.md).
+        let rounded_certified = certify(&poses, &chordal_weights(edges), &Default::default())
+            .is_ok_and(|c| c.certified);
+        if self.settings.refine_iterations > 0 && !rounded_certified {
             // diag(τ, τ, Ω_θθ) with the chordal residual: half the relaxation's objective.
             let mut problem = isotropic_graph(&slam_core::stages::PoseGraph {
                 poses: poses.clone(),

@@ -277,3 +277,22 @@ fn the_trust_region_staircase_reaches_the_relaxations_optimum() {
         }
     }
 }
+
+/// A rounding the certificate accepts is returned as it is: the polish runs only on refused
+/// roundings (on the loop world's 1e10 weights one polish step from a certified rounding made
+/// S indefinite beyond η, docs/pose-graphs.md).
+#[test]
+fn a_certified_rounding_is_not_polished() {
+    let (graph, _) = ring(12, 3);
+    let problem = isotropic_graph(&graph);
+    let rounded = SdpRelaxation::new(SdpSettings {
+        refine_iterations: 0,
+        ..SdpSettings::default()
+    })
+    .optimize(&problem.view())
+    .unwrap();
+    let c = certify(&rounded.poses, &graph.edges, &CertificateOptions::default()).unwrap();
+    assert!(c.certified, "{c:?}");
+    let refined = sdp().optimize(&problem.view()).unwrap();
+    assert_eq!(rounded.poses, refined.poses);
+}
