@@ -535,7 +535,10 @@ fn the_relaxation_certifies_the_loop_world() {
     for c in certs {
         assert_eq!(c["certified"], true, "{c}");
         let f = c["objective"].as_f64().unwrap();
-        assert!(f > 1e7 && c["gap"].as_f64().unwrap().abs() <= 1e-6 * f, "{c}");
+        assert!(
+            f > 1e7 && c["gap"].as_f64().unwrap().abs() <= 1e-6 * f,
+            "{c}"
+        );
     }
 }
 

@@ -267,7 +267,10 @@ mod tests {
         let mut block = [5.0, 3.0, 5.0, 1.0, 3.0, 3.0];
         s.solve_rows(&mut block, 2);
         let want = [1.0, 1.0, 1.0, -1.0, 1.0, 2.0];
-        assert!(block.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12), "{block:?}");
+        assert!(
+            block.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12),
+            "{block:?}"
+        );
         assert!(!s.factorize(&[4.0, 1.0, 3.0, 1.0, -2.0]));
     }
 }

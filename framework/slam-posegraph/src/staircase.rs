@@ -36,10 +36,10 @@ use crate::init;
 use crate::sesync::{chordal_weights, kappa_tau};
 use crate::spa::{RotationError, SpaSettings, SparsePoseAdjustment, spa_cost};
 use crate::spd::{BlockPattern, SpdSolver};
-use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraph, PoseGraphView};
 use faer::sparse::linalg::matmul::sparse_dense_matmul;
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Accum, MatMut, MatRef, Par};
+use slam_core::stages::{GraphEdge, OptimizeReport, Optimizer, PoseGraph, PoseGraphView};
 use slam_core::{Pose2, Result, SlamError, normalize_angle};
 
 /// How the rank-r subproblems are solved.
@@ -499,7 +499,11 @@ fn truncated_cg(
         if !(curvature > 0.0) || next_m2 >= delta * delta || !alpha.is_finite() {
             // Negative curvature or leaving the region: go to the boundary along d.
             let tau = if d_m2 > 0.0 {
-                (-s_m_d + (s_m_d * s_m_d + d_m2 * (delta * delta - s_m2)).max(0.0).sqrt()) / d_m2
+                (-s_m_d
+                    + (s_m_d * s_m_d + d_m2 * (delta * delta - s_m2))
+                        .max(0.0)
+                        .sqrt())
+                    / d_m2
             } else {
                 0.0
             };
@@ -567,7 +571,8 @@ fn trust_region(
             fresh = false;
         }
         stats.iterations += 1;
-        let (step, hstep, inner, on_boundary) = truncated_cg(problem, &y, &lambdas, &grad, delta, settings);
+        let (step, hstep, inner, on_boundary) =
+            truncated_cg(problem, &y, &lambdas, &grad, delta, settings);
         stats.hessian_vector_products += u64::from(inner);
         let predicted = -(dot(&grad, &step) + 0.5 * dot(&step, &hstep));
         let mut trial = y.clone();

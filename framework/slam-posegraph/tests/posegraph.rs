@@ -446,13 +446,7 @@ fn the_lifted_trust_region_staircase_reaches_the_published_optimum() {
     ] {
         let file = read_graph(&require_dataset(relative)).unwrap();
         let mut problem = isotropic_graph(&file.graph);
-        problem.poses = chordal(
-            problem.poses.len(),
-            &problem.edges,
-            0,
-            problem.poses[0],
-        )
-        .unwrap();
+        problem.poses = chordal(problem.poses.len(), &problem.edges, 0, problem.poses[0]).unwrap();
         let settings = StaircaseSettings {
             start: StartMode::Lifted,
             solver,

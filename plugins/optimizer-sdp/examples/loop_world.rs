@@ -71,7 +71,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     &weighted,
                 );
             }
-            let st = staircase(&polish_graph(&out.poses).view(), &StaircaseSettings::default())?;
+            let st = staircase(
+                &polish_graph(&out.poses).view(),
+                &StaircaseSettings::default(),
+            )?;
             report(
                 &format!("sdp rounded + staircase (rank {})", st.rank),
                 &st.report.poses,
@@ -79,7 +82,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             );
         }
     }
-    let st = staircase(&polish_graph(&graph.poses).view(), &StaircaseSettings::default())?;
+    let st = staircase(
+        &polish_graph(&graph.poses).view(),
+        &StaircaseSettings::default(),
+    )?;
     report("file poses + staircase", &st.report.poses, &weighted);
     Ok(())
 }
