@@ -264,7 +264,7 @@ mod tests {
         s.solve(&mut x);
         assert!(x.iter().all(|v| (v - 1.0).abs() < 1e-12), "{x:?}");
         // Two right-hand sides, row-major: columns A·(1, 1, 1) and A·(1, −1, 2).
-        let mut block = [5.0, 3.0, 5.0, 1.0, 3.0, 3.0];
+        let mut block = [5.0, 3.0, 5.0, 0.0, 3.0, 3.0];
         s.solve_rows(&mut block, 2);
         let want = [1.0, 1.0, 1.0, -1.0, 1.0, 2.0];
         assert!(
