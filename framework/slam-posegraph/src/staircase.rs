@@ -386,11 +386,11 @@ fn full_matrix(pattern: &BlockPattern, q: &[f64]) -> Result<SparseColMat<usize, 
     let p = pattern.pattern();
     let mut triplets = Vec::with_capacity(2 * q.len());
     for col in 0..p.n {
-        for k in p.col_ptr[col]..p.col_ptr[col + 1] {
-            let row = p.row_idx[k];
-            triplets.push(Triplet::new(row, col, q[k]));
+        let range = p.col_ptr[col]..p.col_ptr[col + 1];
+        for (&row, &v) in p.row_idx[range.clone()].iter().zip(&q[range]) {
+            triplets.push(Triplet::new(row, col, v));
             if row != col {
-                triplets.push(Triplet::new(col, row, q[k]));
+                triplets.push(Triplet::new(col, row, v));
             }
         }
     }
@@ -496,7 +496,8 @@ fn truncated_cg(
         let curvature = dot(&d, &hd);
         let alpha = rz / curvature;
         let next_m2 = s_m2 + 2.0 * alpha * s_m_d + alpha * alpha * d_m2;
-        if !(curvature > 0.0) || next_m2 >= delta * delta || !alpha.is_finite() {
+        if curvature.is_nan() || curvature <= 0.0 || next_m2 >= delta * delta || !alpha.is_finite()
+        {
             // Negative curvature or leaving the region: go to the boundary along d.
             let tau = if d_m2 > 0.0 {
                 (-s_m_d
@@ -792,11 +793,11 @@ fn gershgorin_bound(pattern: &BlockPattern, values: &[f64]) -> f64 {
     let p = pattern.pattern();
     let mut rows = vec![0.0f64; p.n];
     for col in 0..p.n {
-        for k in p.col_ptr[col]..p.col_ptr[col + 1] {
-            let row = p.row_idx[k];
-            rows[row] += values[k].abs();
+        let range = p.col_ptr[col]..p.col_ptr[col + 1];
+        for (&row, &v) in p.row_idx[range.clone()].iter().zip(&values[range]) {
+            rows[row] += v.abs();
             if row != col {
-                rows[col] += values[k].abs();
+                rows[col] += v.abs();
             }
         }
     }
