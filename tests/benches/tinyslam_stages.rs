@@ -48,6 +48,41 @@ fn bench(c: &mut Criterion) {
                 .unwrap()
         })
     });
+    // The speculative batches: their size against rayon's cost per batch (the result is the
+    // same for every size and thread count; docs/performance.md has the measurement).
+    let mut group = c.benchmark_group("monte_carlo batch");
+    for (batch, parallel) in [
+        (matcher_monte_carlo::BATCH, false),
+        (64, true),
+        (128, true),
+        (256, true),
+        (512, true),
+        (1024, true),
+    ] {
+        let m = matcher.clone().with_batches(batch, parallel);
+        let name = if parallel {
+            format!("{batch}, parallel")
+        } else {
+            format!("{batch}, calling thread")
+        };
+        group.bench_function(&name, |b| {
+            let mut step = 0;
+            b.iter(|| {
+                step += 1;
+                m.match_scan(
+                    &scan,
+                    &grid.view(),
+                    &guess,
+                    &MatchContext {
+                        step,
+                        hypothesis: 0,
+                    },
+                )
+                .unwrap()
+            })
+        });
+    }
+    group.finish();
     for (name, model) in [
         ("tinyslam_blend", &blend as &dyn CellModel),
         ("mean_probability", &mean as &dyn CellModel),

@@ -30,6 +30,7 @@ its inputs.
 
 use std::cmp::Ordering;
 
+use rayon::prelude::*;
 use slam_core::capabilities::Capability;
 use slam_core::grid::{GridView, TILE_CELLS, TILE_SHIFT, TILE_SIDE, floor_to_cell};
 use slam_core::rng;
@@ -88,6 +89,10 @@ pub struct MonteCarloMatcher {
     variant: Variant,
     bilinear: bool,
     seed: u64,
+    /// Largest speculative batch of candidates ([`BATCH`] by default).
+    batch: usize,
+    /// Whether batches are scored on all of rayon's threads (the result is the same).
+    parallel: bool,
 }
 
 /// Mean occupancy of `map` at the cells of `points` (base-frame end points) seen from `pose`.
@@ -141,6 +146,10 @@ struct Occupancy {
     /// The tile of defaults unwritten tiles point at.
     _fill: Vec<f32>,
 }
+
+// SAFETY: the table's pointers are only read, and point into the tiles of the view it was
+// made from (a `Sync` borrow that outlives the match) or into `_fill`, which it owns.
+unsafe impl Sync for Occupancy {}
 
 impl Occupancy {
     /// Costs one pointer per tile of the table, once per match (a match reads thousands of
@@ -352,6 +361,111 @@ impl Points {
 /// Candidates scored together (see [`Points::scores_above`]).
 const LANES: usize = 4;
 
+/// Stream words one candidate's draws take: three standard normals of two `u64` (two
+/// words each) apiece, so candidate k's draws start at word `12 k` of the match's stream.
+const WORDS_PER_CANDIDATE: u128 = 12;
+
+/// Candidates one task of a parallel batch draws and scores: one seek of the stream each.
+const CHUNK: usize = 32;
+
+/// Batches smaller than this are scored on the calling thread: the fork costs more than it
+/// saves.
+const PARALLEL_MIN: usize = 2 * CHUNK;
+
+/// Largest speculative batch of the tinySLAM rule (chosen by measurement,
+/// docs/performance.md). Its batches are cut where a recentring can first happen, so only
+/// an improvement after the failures passed a third drops scored candidates.
+pub const BATCH: usize = 256;
+
+/// Largest batch of the slam-constructor rule, where every improvement moves the centre
+/// and drops the rest of the batch: small, and so scored on the calling thread.
+const BATCH_SLAM_CONSTRUCTOR: usize = 4 * LANES;
+
+/// Candidates drawn and scored speculatively, in sequence order.
+#[derive(Default)]
+struct Batch {
+    cands: Vec<Pose2>,
+    scores: Vec<Option<f64>>,
+}
+
+/// What scores a match's candidates: the score's inputs and the match's random stream.
+struct Scorer<'a> {
+    points: &'a [(f64, f64)],
+    map: &'a GridView<'a>,
+    fast: Option<&'a (Points, Occupancy)>,
+    stream: &'a rng::StreamRng,
+}
+
+impl Scorer<'_> {
+    /// The candidates' mean occupancies where they beat `beat`; `None` where one cannot
+    /// (nearest reads: rejected early, see `Points::mean_occupancy_above`).
+    fn lanes(&self, q: &[Pose2; LANES], beat: f64) -> [Option<f64>; LANES] {
+        match self.fast {
+            Some((f, occ)) => f.scores_above(occ, q, beat),
+            None => q.map(|q| Some(mean_occupancy_with(self.points, self.map, &q, true))),
+        }
+    }
+
+    fn one(&self, q: &Pose2, beat: f64) -> Option<f64> {
+        match self.fast {
+            Some((f, occ)) => f.mean_occupancy_above(occ, q, beat),
+            None => Some(mean_occupancy_with(self.points, self.map, q, true)),
+        }
+    }
+
+    /// Draws candidates `first .. first + n` of the search around `around` with σ
+    /// `(sigma_xy, sigma_theta)` and scores them against `beat`, into `batch`. A candidate
+    /// depends on its index alone (the stream is sought to its draws), never on which
+    /// thread or task scores it, so the batch is the same whatever the thread count.
+    fn fill(
+        &self,
+        batch: &mut Batch,
+        first: u64,
+        n: usize,
+        (around, sigma_xy, sigma_theta): (Pose2, f64, f64),
+        beat: f64,
+        parallel: bool,
+    ) {
+        batch.cands.resize(n, around);
+        batch.scores.resize(n, None);
+        let task = |c: usize, cands: &mut [Pose2], scores: &mut [Option<f64>]| {
+            let mut rng = self.stream.clone();
+            rng.set_word_pos(u128::from(first + (c * CHUNK) as u64) * WORDS_PER_CANDIDATE);
+            for q in cands.iter_mut() {
+                let z = [(); 3].map(|_| rng::standard_normal(&mut rng));
+                *q = Pose2::new(
+                    around.x + sigma_xy * z[0],
+                    around.y + sigma_xy * z[1],
+                    normalize_angle(around.theta + sigma_theta * z[2]),
+                );
+            }
+            for (q, s) in cands.chunks(LANES).zip(scores.chunks_mut(LANES)) {
+                // A short last group is padded with its last candidate; the copies'
+                // scores are not used.
+                let mut lanes = [q[q.len() - 1]; LANES];
+                lanes[..q.len()].copy_from_slice(q);
+                s.copy_from_slice(&self.lanes(&lanes, beat)[..s.len()]);
+            }
+        };
+        let (cands, scores) = (&mut batch.cands[..], &mut batch.scores[..]);
+        if parallel && n >= PARALLEL_MIN {
+            cands
+                .par_chunks_mut(CHUNK)
+                .zip(scores.par_chunks_mut(CHUNK))
+                .enumerate()
+                .for_each(|(c, (q, s))| task(c, q, s));
+        } else {
+            for (c, (q, s)) in cands
+                .chunks_mut(CHUNK)
+                .zip(scores.chunks_mut(CHUNK))
+                .enumerate()
+            {
+                task(c, q, s);
+            }
+        }
+    }
+}
+
 impl MonteCarloMatcher {
     pub fn new(params: MonteCarloParams, seed: u64) -> Result<Self> {
         let variant = match params.variant.as_str() {
@@ -365,7 +479,37 @@ impl MonteCarloMatcher {
             variant,
             bilinear,
             seed,
+            batch: BATCH,
+            parallel: true,
         })
+    }
+
+    /// The same matcher with batches of at most `batch` candidates (at least 1), scored in
+    /// parallel or on the calling thread: the search and its result do not change, only
+    /// its speed (for the tests and the benchmarks).
+    pub fn with_batches(mut self, batch: usize, parallel: bool) -> Self {
+        self.batch = batch.max(1);
+        self.parallel = parallel;
+        self
+    }
+
+    /// How many of the candidates to come the next batch scores: at most `self.batch`, and
+    /// none past the earliest point where the search can end or, under the tinySLAM rule,
+    /// recentre (an improvement does not count as a failure, so at least that many
+    /// candidates are walked before either).
+    fn batch_len(&self, failures: u32, attempts: u32, third: u32) -> usize {
+        let p = &self.params;
+        let mut n = u32::try_from(self.batch).unwrap_or(u32::MAX);
+        n = n.min(p.max_failures - failures);
+        if p.max_attempts > 0 {
+            n = n.min(p.max_attempts - attempts);
+        }
+        match self.variant {
+            Variant::TinySlam if failures <= third => n = n.min(third + 1 - failures),
+            Variant::TinySlam => {}
+            Variant::SlamConstructor => n = n.min(BATCH_SLAM_CONSTRUCTOR as u32),
+        }
+        n.max(1) as usize
     }
 
     pub fn params(&self) -> &MonteCarloParams {
@@ -418,20 +562,18 @@ impl ScanMatcher for MonteCarloMatcher {
             });
         }
         let p = &self.params;
-        let mut rng = rng::stream(self.seed, &[ctx.step, ctx.hypothesis as u64]);
+        let stream = rng::stream(self.seed, &[ctx.step, ctx.hypothesis as u64]);
         let fast = (!self.bilinear).then(|| (Points::new(&points), Occupancy::new(map)));
-        // The candidates' mean occupancies where they beat `beat`; `None` where one cannot
-        // (nearest reads: rejected early, see `Points::mean_occupancy_above`).
-        let score_above = |q: &[Pose2; LANES], beat: f64| match &fast {
-            Some((f, occ)) => f.scores_above(occ, q, beat),
-            None => q.map(|q| Some(mean_occupancy_with(&points, map, &q, true))),
+        let scorer = Scorer {
+            points: &points,
+            map,
+            fast: fast.as_ref(),
+            stream: &stream,
         };
         let (mut sigma_xy, mut sigma_theta) = (p.sigma_xy, p.sigma_theta);
-        let initial = match &fast {
-            Some((f, occ)) => f.mean_occupancy_above(occ, guess, f64::NEG_INFINITY),
-            None => Some(mean_occupancy_with(&points, map, guess, true)),
-        }
-        .expect("nothing beats −∞ without a score");
+        let initial = scorer
+            .one(guess, f64::NEG_INFINITY)
+            .expect("nothing beats −∞ without a score");
         let (mut best, mut best_score) = (*guess, initial);
         // tinySLAM's `lastbestpos`: the centre candidates are drawn around.
         let (mut centre, mut centre_score) = (*guess, initial);
@@ -440,40 +582,36 @@ impl ScanMatcher for MonteCarloMatcher {
         let go_on = |failures: u32, attempts: u32| {
             failures < p.max_failures && (p.max_attempts == 0 || attempts < p.max_attempts)
         };
-        // The next standard-normal triples of the stream, drawn ahead (x, y, θ per
-        // candidate, as both references draw them) so that `LANES` candidates are scored at
-        // once. A candidate is the centre (or best) plus σ times its triple, so the triples
-        // stay valid when the centre or σ change; the candidates made from them do not, and
-        // are made again.
-        let mut draws = [[0.0f64; 3]; LANES];
-        let mut drawn = 0;
+        // Candidate k of the search is the centre (or best) plus σ times the k-th
+        // standard-normal triple of the stream, whatever happened before it: a batch of the
+        // candidates to come is scored speculatively (on all cores), all against the state
+        // as it is now, and then walked in sequence order exactly as one candidate at a time
+        // would be. Where the walk changes the centre or σ the rest of the batch is dropped
+        // and the next batch starts right after the candidate that changed them, so the
+        // search takes the path of the serial one bit for bit.
+        let mut batch = Batch::default();
         'search: while go_on(failures, attempts) {
-            while drawn < LANES {
-                draws[drawn] = [(); 3].map(|_| rng::standard_normal(&mut rng));
-                drawn += 1;
-            }
             let around = match self.variant {
                 Variant::TinySlam => centre,
                 Variant::SlamConstructor => best,
             };
-            let cands: [Pose2; LANES] = draws.map(|z| {
-                Pose2::new(
-                    around.x + sigma_xy * z[0],
-                    around.y + sigma_xy * z[1],
-                    normalize_angle(around.theta + sigma_theta * z[2]),
-                )
-            });
-            // Against the best score before the batch: a later candidate that cannot beat
-            // it cannot beat a better one either, and one that can is compared below with
-            // the best as it then is.
-            let scores = score_above(&cands, best_score);
-            let mut used = 0;
-            for (cand, s) in cands.into_iter().zip(scores) {
+            let n = self.batch_len(failures, attempts, third);
+            scorer.fill(
+                &mut batch,
+                attempts as u64,
+                n,
+                (around, sigma_xy, sigma_theta),
+                best_score,
+                self.parallel,
+            );
+            for (&cand, &s) in batch.cands.iter().zip(&batch.scores) {
                 if !go_on(failures, attempts) {
                     break 'search;
                 }
-                used += 1;
                 attempts += 1;
+                // Scored against the best before the batch: a candidate that cannot beat
+                // that cannot beat a better one either, and one that can is compared here
+                // with the best as it is now.
                 let improved = s.is_some_and(|s| s > best_score);
                 if improved {
                     best = cand;
@@ -508,8 +646,6 @@ impl ScanMatcher for MonteCarloMatcher {
                     break;
                 }
             }
-            draws.copy_within(used.., 0);
-            drawn -= used;
         }
         Ok(MatchResult {
             pose: best,

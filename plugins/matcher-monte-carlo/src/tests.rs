@@ -675,3 +675,95 @@ fn a_map_of_several_layers_scores_as_the_reference_too() {
         assert_eq!(fast.map(f64::to_bits), Some(full.to_bits()), "{q:?}");
     }
 }
+
+#[test]
+fn seeking_the_stream_gives_each_candidate_its_draws() {
+    // Candidate k's triple, drawn in sequence, is what a seek to its words draws: across the
+    // stream's block boundaries (16 words) and its buffer's (64 words) too.
+    let s = rng::stream(5, &[9, 0]);
+    let mut seq = s.clone();
+    let triples: Vec<[u64; 3]> = (0..200)
+        .map(|_| [(); 3].map(|_| rng::standard_normal(&mut seq).to_bits()))
+        .collect();
+    for k in [0usize, 1, 3, 5, 16, 63, 64, 150, 199] {
+        let mut r = s.clone();
+        r.set_word_pos(k as u128 * WORDS_PER_CANDIDATE);
+        let z = [(); 3].map(|_| rng::standard_normal(&mut r).to_bits());
+        assert_eq!(z, triples[k], "candidate {k}");
+    }
+}
+
+#[test]
+fn the_search_is_the_same_for_any_batch_and_thread_count() {
+    // Batches of every size, scored on one thread or two, on the calling thread or not: the
+    // pose, the score and the candidate count of the reference search, bit for bit.
+    let g = room_grid();
+    let s = room_scan(&TRUTH);
+    let pools: Vec<rayon::ThreadPool> = [1, 2]
+        .map(|n| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .unwrap()
+        })
+        .into();
+    for variant in ["tinyslam", "slam_constructor"] {
+        let base = MonteCarloMatcher::new(
+            MonteCarloParams {
+                variant: variant.into(),
+                max_attempts: if variant == "tinyslam" { 0 } else { 400 },
+                max_failures: if variant == "tinyslam" { 1000 } else { 200 },
+                ..MonteCarloParams::default()
+            },
+            11,
+        )
+        .unwrap();
+        let pts = base.score_points(&s.view());
+        for step in 0..4u64 {
+            let guess = Pose2::new(
+                TRUTH.x - 0.03 * step as f64,
+                TRUTH.y + 0.08,
+                TRUTH.theta - 0.04,
+            );
+            let c = ctx(step);
+            let (pose, score, evaluations) = reference_search(&base, &pts, &g.view(), &guess, &c);
+            let want = (pose.x.to_bits(), pose.y.to_bits(), pose.theta.to_bits());
+            // Several batches of either rule, so that their cuts are tested.
+            let least = if variant == "tinyslam" {
+                4 * BATCH
+            } else {
+                4 * BATCH_SLAM_CONSTRUCTOR
+            };
+            assert!(
+                evaluations as usize > least,
+                "{variant}: {evaluations} candidates only"
+            );
+            for (batch, parallel) in [
+                (1, false),
+                (7, true),
+                (64, true),
+                (BATCH, false),
+                (BATCH, true),
+                (1000, true),
+            ] {
+                let m = base.clone().with_batches(batch, parallel);
+                for (threads, pool) in [1, 2].iter().zip(&pools) {
+                    let r = pool
+                        .install(|| m.match_scan(&s.view(), &g.view(), &guess, &c))
+                        .unwrap();
+                    let got = (
+                        r.pose.x.to_bits(),
+                        r.pose.y.to_bits(),
+                        r.pose.theta.to_bits(),
+                    );
+                    let at = format!(
+                        "{variant}, step {step}, batch {batch}, parallel {parallel}, {threads} threads"
+                    );
+                    assert_eq!(got, want, "{at}");
+                    assert_eq!(r.score.to_bits(), score.to_bits(), "{at}");
+                    assert_eq!(r.evaluations, evaluations, "{at}");
+                }
+            }
+        }
+    }
+}
