@@ -439,16 +439,24 @@ impl Scorer<'_> {
                     normalize_angle(around.theta + sigma_theta * z[2]),
                 );
             }
+            // The walk's best when it reaches a candidate is at least `beat` and every
+            // score before it in the batch, so a task may reject against the best score of
+            // its own earlier candidates too: a rejection stays one the walk would have
+            // counted as a failure, and a kept score is the full score.
+            let mut bar = beat;
             for (q, s) in cands.chunks(LANES).zip(scores.chunks_mut(LANES)) {
                 // A short last group is padded with its last candidate; the copies'
                 // scores are not used.
                 let mut lanes = [q[q.len() - 1]; LANES];
                 lanes[..q.len()].copy_from_slice(q);
-                s.copy_from_slice(&self.lanes(&lanes, beat)[..s.len()]);
+                s.copy_from_slice(&self.lanes(&lanes, bar)[..s.len()]);
+                for v in s.iter().flatten() {
+                    bar = bar.max(*v);
+                }
             }
         };
         let (cands, scores) = (&mut batch.cands[..], &mut batch.scores[..]);
-        if parallel && n >= PARALLEL_MIN {
+        if parallel && n >= PARALLEL_MIN && rayon::current_num_threads() > 1 {
             cands
                 .par_chunks_mut(CHUNK)
                 .zip(scores.par_chunks_mut(CHUNK))
@@ -564,96 +572,115 @@ impl ScanMatcher for MonteCarloMatcher {
         let p = &self.params;
         let stream = rng::stream(self.seed, &[ctx.step, ctx.hypothesis as u64]);
         let fast = (!self.bilinear).then(|| (Points::new(&points), Occupancy::new(map)));
-        let scorer = Scorer {
-            points: &points,
-            map,
-            fast: fast.as_ref(),
-            stream: &stream,
-        };
-        let (mut sigma_xy, mut sigma_theta) = (p.sigma_xy, p.sigma_theta);
-        let initial = scorer
-            .one(guess, f64::NEG_INFINITY)
-            .expect("nothing beats −∞ without a score");
-        let (mut best, mut best_score) = (*guess, initial);
-        // tinySLAM's `lastbestpos`: the centre candidates are drawn around.
-        let (mut centre, mut centre_score) = (*guess, initial);
-        let (mut failures, mut attempts) = (0u32, 0u32);
-        let third = p.max_failures / 3;
-        let go_on = |failures: u32, attempts: u32| {
-            failures < p.max_failures && (p.max_attempts == 0 || attempts < p.max_attempts)
-        };
-        // Candidate k of the search is the centre (or best) plus σ times the k-th
-        // standard-normal triple of the stream, whatever happened before it: a batch of the
-        // candidates to come is scored speculatively (on all cores), all against the state
-        // as it is now, and then walked in sequence order exactly as one candidate at a time
-        // would be. Where the walk changes the centre or σ the rest of the batch is dropped
-        // and the next batch starts right after the candidate that changed them, so the
-        // search takes the path of the serial one bit for bit.
-        let mut batch = Batch::default();
-        'search: while go_on(failures, attempts) {
-            let around = match self.variant {
-                Variant::TinySlam => centre,
-                Variant::SlamConstructor => best,
+        let search = || {
+            let scorer = Scorer {
+                points: &points,
+                map,
+                fast: fast.as_ref(),
+                stream: &stream,
             };
-            let n = self.batch_len(failures, attempts, third);
-            scorer.fill(
-                &mut batch,
-                attempts as u64,
-                n,
-                (around, sigma_xy, sigma_theta),
-                best_score,
-                self.parallel,
-            );
-            for (&cand, &s) in batch.cands.iter().zip(&batch.scores) {
-                if !go_on(failures, attempts) {
-                    break 'search;
-                }
-                attempts += 1;
-                // Scored against the best before the batch: a candidate that cannot beat
-                // that cannot beat a better one either, and one that can is compared here
-                // with the best as it is now.
-                let improved = s.is_some_and(|s| s > best_score);
-                if improved {
-                    best = cand;
-                    best_score = s.expect("an improvement has a score");
-                } else {
-                    failures += 1;
-                }
-                // Whether the candidates still to come in this batch were drawn around the
-                // wrong pose or with the wrong σ.
-                let moved = match self.variant {
-                    Variant::TinySlam => {
-                        let recentre = failures > third && best_score > centre_score;
-                        if recentre {
-                            centre = best;
-                            centre_score = best_score;
-                            failures = 0;
-                            sigma_xy *= 0.5;
-                            sigma_theta *= 0.5;
-                        }
-                        recentre
-                    }
-                    Variant::SlamConstructor => {
-                        if improved && failures > third {
-                            failures = 0;
-                            sigma_xy *= 0.5;
-                            sigma_theta *= 0.5;
-                        }
-                        improved
-                    }
+            let (mut sigma_xy, mut sigma_theta) = (p.sigma_xy, p.sigma_theta);
+            let initial = scorer
+                .one(guess, f64::NEG_INFINITY)
+                .expect("nothing beats −∞ without a score");
+            let (mut best, mut best_score) = (*guess, initial);
+            // tinySLAM's `lastbestpos`: the centre candidates are drawn around.
+            let (mut centre, mut centre_score) = (*guess, initial);
+            let (mut failures, mut attempts) = (0u32, 0u32);
+            let third = p.max_failures / 3;
+            let go_on = |failures: u32, attempts: u32| {
+                failures < p.max_failures && (p.max_attempts == 0 || attempts < p.max_attempts)
+            };
+            // Candidate k of the search is the centre (or best) plus σ times the k-th
+            // standard-normal triple of the stream, whatever happened before it: a batch of the
+            // candidates to come is scored speculatively (on all cores), all against the state
+            // as it is now, and then walked in sequence order exactly as one candidate at a time
+            // would be. Where the walk changes the centre or σ the rest of the batch is dropped
+            // and the next batch starts right after the candidate that changed them, so the
+            // search takes the path of the serial one bit for bit.
+            let mut batch = Batch::default();
+            'search: while go_on(failures, attempts) {
+                let around = match self.variant {
+                    Variant::TinySlam => centre,
+                    Variant::SlamConstructor => best,
                 };
-                if moved {
-                    break;
+                let n = self.batch_len(failures, attempts, third);
+                scorer.fill(
+                    &mut batch,
+                    attempts as u64,
+                    n,
+                    (around, sigma_xy, sigma_theta),
+                    best_score,
+                    self.parallel,
+                );
+                for (&cand, &s) in batch.cands.iter().zip(&batch.scores) {
+                    if !go_on(failures, attempts) {
+                        break 'search;
+                    }
+                    attempts += 1;
+                    // Scored against a bar no higher than the best is now (the best before the
+                    // batch, or a better score before it in its task): a candidate that cannot
+                    // beat that cannot beat the best either, and one that can is compared here
+                    // with the best as it is now.
+                    let improved = s.is_some_and(|s| s > best_score);
+                    if improved {
+                        best = cand;
+                        best_score = s.expect("an improvement has a score");
+                    } else {
+                        failures += 1;
+                    }
+                    // Whether the candidates still to come in this batch were drawn around the
+                    // wrong pose or with the wrong σ.
+                    let moved = match self.variant {
+                        Variant::TinySlam => {
+                            let recentre = failures > third && best_score > centre_score;
+                            if recentre {
+                                centre = best;
+                                centre_score = best_score;
+                                failures = 0;
+                                sigma_xy *= 0.5;
+                                sigma_theta *= 0.5;
+                            }
+                            recentre
+                        }
+                        Variant::SlamConstructor => {
+                            if improved && failures > third {
+                                failures = 0;
+                                sigma_xy *= 0.5;
+                                sigma_theta *= 0.5;
+                            }
+                            improved
+                        }
+                    };
+                    if moved {
+                        break;
+                    }
                 }
             }
-        }
-        Ok(MatchResult {
-            pose: best,
-            score: best_score,
-            initial_score: initial,
-            log_likelihood: 0.0,
-            evaluations: attempts.saturating_add(1),
-        })
+            MatchResult {
+                pose: best,
+                score: best_score,
+                initial_score: initial,
+                log_likelihood: 0.0,
+                evaluations: attempts.saturating_add(1),
+            }
+        };
+        // Called from outside rayon's pool (the engine's single hypothesis runs on the
+        // calling thread), every parallel batch would be handed to the pool and waited for:
+        // two thread wake-ups per batch. Moving the whole search into the pool once per
+        // match makes each batch a fork among the pool's threads, which the forking thread
+        // finishes alone when the others are busy. With one thread the search stays on the
+        // calling thread (and in the hot-path gate's count).
+        Ok(
+            if self.parallel
+                && rayon::current_num_threads() > 1
+                && rayon::current_thread_index().is_none()
+            {
+                rayon::scope(|_| search())
+            } else {
+                search()
+            },
+        )
     }
 }
 
