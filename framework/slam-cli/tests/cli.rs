@@ -4,7 +4,7 @@ use std::path::Path;
 use std::process::Command;
 
 mod common;
-use common::{repo, slam};
+use common::{repo, run_json, slam};
 
 fn run_ok(cmd: &mut Command) -> (String, String) {
     let out = cmd.output().expect("slam runs");
@@ -430,10 +430,6 @@ fn conformance_reports_and_its_exit_status_says_whether_plugins_conform() {
     assert!(e.contains("no scan matcher plugin `nope`"), "{e}");
     let e = run_err(slam().args(["conformance", "--plugin", "matcher/x"]));
     assert!(e.contains("unknown stage kind `matcher`"), "{e}");
-}
-
-fn run_json(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap()
 }
 
 /// `run.json` of Cartographer on 300 scans of the loop world with `sets` overrides.

@@ -8,29 +8,7 @@ use std::process::Command;
 use slam_core::Pose2;
 
 mod common;
-use common::{repo, run, run_ok, slam};
-
-fn tum(path: &Path) -> Vec<(f64, Pose2)> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .filter(|l| !l.starts_with('#'))
-        .map(|l| {
-            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
-            (v[0], Pose2::new(v[1], v[2], 2.0 * v[6].atan2(v[7])))
-        })
-        .collect()
-}
-
-fn slam_run(pipeline: &str, input: &str, out: &Path, extra: &[&str]) -> Command {
-    let mut cmd = slam();
-    cmd.arg("run")
-        .arg(repo().join(pipeline))
-        .args(["--input", input, "--seed", "1", "--quiet", "--out"])
-        .arg(out)
-        .args(extra);
-    cmd
-}
+use common::{repo, run, run_json, run_ok, slam, slam_run, tum_poses};
 
 fn localize(input: &str, out: &Path, extra: &[&str]) -> Command {
     let mut cmd = slam();
@@ -44,10 +22,6 @@ fn localize(input: &str, out: &Path, extra: &[&str]) -> Command {
 
 fn pose_arg(p: &Pose2) -> String {
     format!("{},{},{}", p.x, p.y, p.theta)
-}
-
-fn run_json(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap()
 }
 
 /// Distances from each pose of `a` to the pose of `b` at the same stamp (stamps `b` lacks
@@ -86,7 +60,7 @@ fn amcl_on_a_grid_state_localizes_as_on_its_exported_map() {
             state.to_str().unwrap(),
         ],
     ));
-    let mapped = tum(&a.join("trajectory.tum"));
+    let mapped = tum_poses(&a.join("trajectory.tum"));
     let start = pose_arg(&mapped[0].1);
     let (b, c) = (dir.path().join("state"), dir.path().join("export"));
     let common = ["--initial-pose", start.as_str(), "--max-scans", "400"];
@@ -110,7 +84,7 @@ fn amcl_on_a_grid_state_localizes_as_on_its_exported_map() {
         tb == tc,
         "--state and --map of its export localize differently"
     );
-    let d = distances(&tum(&b.join("trajectory.tum")), &mapped);
+    let d = distances(&tum_poses(&b.join("trajectory.tum")), &mapped);
     assert!(d.len() >= 390, "{} poses compared", d.len());
     assert!(mean(&d) < 0.15, "AMCL {} m from the mapping run", mean(&d));
 }
@@ -181,7 +155,7 @@ fn cartographer_pure_localization_in_a_submap_graph_state() {
         &a,
         &["--save-state", state.to_str().unwrap()],
     ));
-    let mapped = tum(&a.join("trajectory.tum"));
+    let mapped = tum_poses(&a.join("trajectory.tum"));
     let start = pose_arg(&mapped[0].1);
     let b = dir.path().join("known");
     run_ok(&mut localize(
@@ -204,7 +178,7 @@ fn cartographer_pure_localization_in_a_submap_graph_state() {
     };
     assert!(stat("submaps_trimmed") > 0.0, "{stats}");
     assert!(stat("constraints_to_frozen_kept") > 0.0, "{stats}");
-    let d = distances(&tum(&b.join("trajectory.tum")), &mapped);
+    let d = distances(&tum_poses(&b.join("trajectory.tum")), &mapped);
     assert!(d.len() > 800, "{} poses compared", d.len());
     assert!(mean(&d) < 0.05, "{} m from the mapping run", mean(&d));
     assert!(d.iter().cloned().fold(0.0, f64::max) < 0.3);
@@ -242,7 +216,7 @@ fn cartographer_pure_localization_in_a_submap_graph_state() {
         &c,
         &["--state", state.to_str().unwrap(), "--time-window", "50.."],
     ));
-    let found = tum(&c.join("trajectory.tum"));
+    let found = tum_poses(&c.join("trajectory.tum"));
     let d = distances(&found, &mapped);
     let late = &d[d.len() / 2..];
     assert!(
@@ -319,8 +293,8 @@ fn pure_localization_on_a_real_log_slice() {
     );
     assert_eq!(stats["connected"].as_f64(), Some(1.0), "{stats}");
     let d = distances(
-        &tum(&loc.join("trajectory.tum")),
-        &tum(&slam_dir.join("trajectory.tum")),
+        &tum_poses(&loc.join("trajectory.tum")),
+        &tum_poses(&slam_dir.join("trajectory.tum")),
     );
     assert!(d.len() > 100, "{} poses compared", d.len());
     let worst = d.iter().cloned().fold(0.0, f64::max);

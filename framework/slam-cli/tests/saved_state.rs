@@ -8,7 +8,7 @@ use slam_core::grid::{GridState, rasterize};
 use slam_core::stages::CellLayout;
 
 mod common;
-use common::{repo, slam};
+use common::{repo, run_json, slam, slam_run, tum_poses};
 
 fn ok(cmd: &mut Command) -> String {
     let out = cmd.output().expect("slam runs");
@@ -23,16 +23,6 @@ fn fails(cmd: &mut Command) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
-fn run(pipeline: &str, input: &str, out: &Path, extra: &[&str]) -> Command {
-    let mut cmd = slam();
-    cmd.arg("run")
-        .arg(repo().join(pipeline))
-        .args(["--input", input, "--seed", "1", "--quiet", "--out"])
-        .arg(out)
-        .args(extra);
-    cmd
-}
-
 /// The map store the pipeline builds, initialised as a run initialises it.
 fn fresh_store(pipeline: &str) -> (slam_engine::Stages, CellLayout) {
     let search = slam_host::SearchPath::standard(&[]);
@@ -42,19 +32,6 @@ fn fresh_store(pipeline: &str) -> (slam_engine::Stages, CellLayout) {
     let layout = stages.check_compatibility().unwrap();
     stages.map_store.init(&layout, &Pose2::IDENTITY).unwrap();
     (stages, layout)
-}
-
-fn tum_poses(path: &Path) -> Vec<(f64, Pose2)> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .filter(|l| !l.starts_with('#'))
-        .map(|l| {
-            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
-            let yaw = 2.0 * v[6].atan2(v[7]);
-            (v[0], Pose2::new(v[1], v[2], yaw))
-        })
-        .collect()
 }
 
 /// Per store: the state's output grid is the run's map.pgm byte for byte; a fresh store given
@@ -68,7 +45,7 @@ fn each_store_round_trips_its_state_byte_for_byte() {
     ] {
         let dir = tempfile::tempdir().unwrap();
         let file = dir.path().join("run.state");
-        ok(&mut run(
+        ok(&mut slam_run(
             pipeline,
             "sim:office",
             &dir.path().join("out"),
@@ -121,7 +98,7 @@ fn each_store_round_trips_its_state_byte_for_byte() {
 
 fn saved(dir: &Path) -> PathBuf {
     let file = dir.join("tiny.state");
-    ok(&mut run(
+    ok(&mut slam_run(
         "pipelines/tinyslam.toml",
         "sim:office",
         &dir.join("first"),
@@ -136,7 +113,7 @@ fn another_version_family_or_a_cut_file_is_refused_in_one_line() {
     let file = saved(dir.path());
     let bytes = std::fs::read(&file).unwrap();
     let try_continue = |pipeline: &str, path: &Path| {
-        fails(&mut run(
+        fails(&mut slam_run(
             pipeline,
             "sim:office",
             &dir.path().join("next"),
@@ -174,7 +151,7 @@ fn another_version_family_or_a_cut_file_is_refused_in_one_line() {
 fn slam_optimize_reads_the_exported_pose_graph() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("carto");
-    ok(&mut run(
+    ok(&mut slam_run(
         "pipelines/cartographer.toml",
         "sim:office",
         &out,
@@ -220,7 +197,7 @@ fn continued_mapping_on_aces_starts_where_the_first_half_ended() {
         let dir = tempfile::tempdir().unwrap();
         let file = dir.path().join("first.state");
         let input = bag.to_str().unwrap();
-        ok(&mut run(
+        ok(&mut slam_run(
             pipeline,
             input,
             &dir.path().join("first"),
@@ -232,7 +209,7 @@ fn continued_mapping_on_aces_starts_where_the_first_half_ended() {
             ],
         ));
         let second = dir.path().join("second");
-        ok(&mut run(
+        ok(&mut slam_run(
             pipeline,
             input,
             &second,
@@ -255,9 +232,7 @@ fn continued_mapping_on_aces_starts_where_the_first_half_ended() {
             (end.x - start.x).hypot(end.y - start.y) < 0.5,
             "{pipeline}: {end:?} -> {start:?}"
         );
-        let json: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(second.join("run.json")).unwrap())
-                .unwrap();
+        let json = run_json(&second);
         let r = &json["evaluation"]["relations_freiburg"];
         let mean = r["translation_abs"]["mean"].as_f64().unwrap();
         assert!(r["n_used"].as_u64().unwrap() > 20, "{pipeline}: {r}");

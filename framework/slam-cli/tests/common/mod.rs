@@ -1,9 +1,12 @@
-//! What the command-line tests share: the `slam` binary under test, the repository root, and
-//! running a command to its exit status and combined output.
+//! What the command-line tests share: the `slam` binary under test, the repository root,
+//! running a command to its exit status and combined output, a seeded `slam run`, and
+//! reading what a run wrote (its trajectory, its `run.json`).
 #![allow(dead_code)] // each test binary uses its own subset
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
+
+use slam_core::Pose2;
 
 pub fn slam() -> Command {
     Command::new(env!("CARGO_BIN_EXE_slam"))
@@ -11,6 +14,32 @@ pub fn slam() -> Command {
 
 pub fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// `slam run PIPELINE --input INPUT --seed 1 --quiet --out OUT EXTRA…`, the pipeline named
+/// relative to the repository root.
+pub fn slam_run(pipeline: &str, input: &str, out: &Path, extra: &[&str]) -> Command {
+    let mut cmd = slam();
+    cmd.arg("run")
+        .arg(repo().join(pipeline))
+        .args(["--input", input, "--seed", "1", "--quiet", "--out"])
+        .arg(out)
+        .args(extra);
+    cmd
+}
+
+/// A trajectory file's (stamp, pose) pairs, read as the project reads TUM files.
+pub fn tum_poses(path: &Path) -> Vec<(f64, Pose2)> {
+    slam_io::read_tum(path)
+        .unwrap_or_else(|e| panic!("{e}"))
+        .into_iter()
+        .map(|p| (p.stamp, p.pose))
+        .collect()
+}
+
+/// The `run.json` a run wrote into `dir`.
+pub fn run_json(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap()
 }
 
 /// Runs `cmd` with no input: (succeeded, stdout + stderr).
