@@ -20,6 +20,8 @@ import os
 import subprocess
 import sys
 
+from halves import second_half_relations
+
 log, relations, half, out = sys.argv[1:5]
 slam = os.environ.get("SLAM", "target/release/slam")
 steps = os.environ.get("STEPS", "first,loc,full").split(",")
@@ -47,21 +49,7 @@ def invoke(d, argv):
         return json.load(f), rss
 
 
-# The log's first scan stamp: time windows count from it.
-probe = os.path.join(out, "probe")
-if not done(probe):
-    subprocess.run([slam, "run", "pipelines/odometry.toml", "--input", log, "--quiet",
-                    "--max-scans", "1", "--out", probe], check=True)
-with open(os.path.join(probe, "trajectory.tum")) as f:
-    t0 = float(next(l for l in f if not l.startswith("#")).split()[0])
-cut = t0 + float(half)
-kept = os.path.join(out, "second-half.relations")
-with open(relations) as f, open(kept, "w") as g:
-    for line in f:
-        v = line.split()
-        if len(v) >= 2 and not line.lstrip().startswith("#") and float(v[0]) >= cut \
-                and float(v[1]) >= cut:
-            g.write(line)
+_, kept = second_half_relations(slam, log, relations, half, out)
 
 state = os.path.join(out, "first.state")
 first_dir = os.path.join(out, "first")
