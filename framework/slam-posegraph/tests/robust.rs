@@ -3,7 +3,7 @@
 //! certificate of GNC's inlier subgraph holds.
 
 use slam_core::datasets::require_dataset;
-use slam_core::stages::{Optimizer, RobustKernel};
+use slam_core::stages::{Optimizer, PoseGraph, RobustKernel};
 use slam_posegraph::certificate::CertificateOptions;
 use slam_posegraph::io::read_graph;
 use slam_posegraph::robust::{
@@ -22,6 +22,20 @@ fn optimizer() -> SparsePoseAdjustment {
     })
 }
 
+/// The graph's least-squares optimum without kernels (SE-Sync's objective, from the chordal
+/// initialisation): what the robust back ends are scored against.
+fn clean_optimum(graph: &PoseGraph, has_vertices: bool) -> Outcome {
+    solve(
+        graph,
+        has_vertices,
+        Init::Chordal,
+        Objective::SeSync,
+        &mut optimizer(),
+        None,
+    )
+    .unwrap()
+}
+
 struct Run {
     clean: Outcome,
     robust: Outcome,
@@ -30,15 +44,7 @@ struct Run {
 
 fn run(relative: &str, fraction: f64, seed: u64, kernel: Kernel) -> Run {
     let file = read_graph(&require_dataset(relative)).unwrap();
-    let clean = solve(
-        &file.graph,
-        file.has_vertices,
-        Init::Chordal,
-        Objective::SeSync,
-        &mut optimizer(),
-        None,
-    )
-    .unwrap();
+    let clean = clean_optimum(&file.graph, file.has_vertices);
     let (graph, added) = inject_outliers(&file.graph, fraction, seed).unwrap();
     let robust = solve_robust(
         &graph,
@@ -130,15 +136,7 @@ fn the_optimizer_applies_its_loop_closure_kernel_to_kernel_edges() {
             e.robust = RobustKernel::Huber(1.0);
         }
     }
-    let clean = solve(
-        &file.graph,
-        false,
-        Init::Chordal,
-        Objective::SeSync,
-        &mut optimizer(),
-        None,
-    )
-    .unwrap();
+    let clean = clean_optimum(&file.graph, false);
     let mut gnc = SparsePoseAdjustment::new(SpaSettings {
         loop_closure_kernel: Kernel::Gnc(3.368),
         ..optimizer().settings().clone()
@@ -241,15 +239,7 @@ fn gnc_geman_mcclure_recovers_csail_with_five_percent_wrong_closures() {
 fn kernels_per_class_act_on_their_class() {
     let file = read_graph(&require_dataset("posegraphs/se-sync/CSAIL.g2o")).unwrap();
     let (graph, _) = inject_outliers(&file.graph, 0.05, 1).unwrap();
-    let clean = solve(
-        &file.graph,
-        false,
-        Init::Chordal,
-        Objective::SeSync,
-        &mut optimizer(),
-        None,
-    )
-    .unwrap();
+    let clean = clean_optimum(&file.graph, false);
     let lc = loop_closures(&graph.edges);
     let go = |kernels: Kernels| {
         let out = solve_robust(
