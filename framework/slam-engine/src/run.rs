@@ -203,15 +203,15 @@ impl<'a> Run<'a> {
         let before = self.poses(stages, &at)?;
         let mut poses = before.clone();
         let doubted = k > 0 && self.predict(stages, &motion, &mut poses, &at)?;
-        let mut matches = self.match_hypotheses(stages, &view, &poses, &at)?;
+        let matching = self.matching(stages, &view, &at);
+        let mut matches = self.match_hypotheses(&matching, &poses)?;
         self.retry_low_matches(
             stages,
-            &view,
+            &matching,
             &motion,
             (&before, &poses),
             doubted,
             &mut matches,
-            &at,
         )?;
         self.health.record(&matches);
         let updates = self.fuse(stages, &poses, &matches, &at)?;
@@ -299,12 +299,9 @@ impl<'a> Run<'a> {
     /// Corrects every hypothesis against its own map, in parallel.
     fn match_hypotheses(
         &mut self,
-        stages: &Stages,
-        view: &ScanView<'_>,
+        matching: &Matching<'_>,
         poses: &[Pose2],
-        at: &ScanAt,
     ) -> Result<Vec<Option<MatchResult>>, EngineError> {
-        let matching = self.matching(stages, view, at);
         timed(&mut self.out.timings.scan_matcher, || {
             poses
                 .par_iter()
@@ -317,16 +314,14 @@ impl<'a> Run<'a> {
     /// A match far below the usual, or every match of an interval whose odometry the tracker
     /// doubts, is retried from the other motion guesses (`retry.rs`); the best score wins.
     /// `(before, predicted)` are the hypotheses' poses before and after the prediction.
-    #[allow(clippy::too_many_arguments)]
     fn retry_low_matches(
         &mut self,
         stages: &Stages,
-        view: &ScanView<'_>,
+        matching: &Matching<'_>,
         motion: &MotionInput,
         (before, predicted): (&[Pose2], &[Pose2]),
         doubted: bool,
         matches: &mut [Option<MatchResult>],
-        at: &ScanAt,
     ) -> Result<(), EngineError> {
         let bar = self.health.bar(stages.retry_below);
         self.health.doubted += u64::from(doubted);
@@ -339,7 +334,6 @@ impl<'a> Run<'a> {
             .filter_map(|(h, m)| m.map(|m| (h, m)))
             .filter(|(_, m)| doubted || bar.is_some_and(|b| m.score < b))
             .collect();
-        let matching = self.matching(stages, view, at);
         let retried: Vec<(usize, MatchResult, bool)> =
             timed(&mut self.out.timings.scan_matcher, || {
                 low.par_iter()
