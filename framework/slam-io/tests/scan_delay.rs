@@ -7,7 +7,6 @@ use slam_io::detect::Detect;
 use slam_io::scan_delay::{DelayOptions, estimate_scan_delay, scan_rotation};
 use slam_io::{LaserScan, Log, Odometry, ReadOptions, read_log};
 use slam_sim::{SimConfig, simulate};
-use std::time::Instant;
 
 fn office() -> slam_sim::SimOutput {
     simulate(&SimConfig::default()).expect("the default config simulates")
@@ -196,33 +195,14 @@ fn logs_without_timing_evidence_are_refused_with_a_reason() {
     }
 }
 
-/// Benchmark bags: the delay is estimated and timed.
-fn estimate_bag(
-    name: &str,
-    label: &str,
-    read: &ReadOptions,
-) -> (slam_io::scan_delay::DelayEstimate, f64) {
+/// A benchmark bag read with `read`, and its delay estimate.
+fn estimate_bag(name: &str, label: &str, read: &ReadOptions) -> slam_io::scan_delay::DelayEstimate {
     let path = require_dataset(&format!("bags/benchmark/{name}.orig.bag"));
     let log = read_log(&path, read).unwrap_or_else(|e| panic!("{e}"));
-    // The fastest of three runs: the machine may be shared with builds.
-    let mut secs = f64::INFINITY;
-    let mut est = None;
-    for _ in 0..3 {
-        let start = Instant::now();
-        let e = estimate_scan_delay(&log, &DelayOptions::default())
-            .unwrap_or_else(|e| panic!("{name}: {e}"));
-        secs = secs.min(start.elapsed().as_secs_f64());
-        assert!(est.is_none_or(|p| p == e), "the estimate is deterministic");
-        est = Some(e);
-    }
-    let est = est.unwrap();
-    eprintln!(
-        "{name} ({} scans, {}): {est}; {:.0} ms",
-        log.scans.len(),
-        label,
-        secs * 1e3
-    );
-    (est, secs)
+    let est = estimate_scan_delay(&log, &DelayOptions::default())
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
+    eprintln!("{name} ({} scans, {}): {est}", log.scans.len(), label);
+    est
 }
 
 #[test]
@@ -235,7 +215,7 @@ fn aces_and_fr079_laser_stamps_are_late() {
         ("aces", "default corrections", corrected_but_not_delayed()),
         ("fr079", "default corrections", corrected_but_not_delayed()),
     ] {
-        let (est, _) = estimate_bag(name, label, &read);
+        let est = estimate_bag(name, label, &read);
         assert!(
             (0.05..=0.20).contains(&est.seconds),
             "{name}: {est} (the relations say 0.10–0.15 s)"
@@ -265,23 +245,25 @@ fn corrected_but_not_delayed() -> ReadOptions {
     }
 }
 
+/// The estimate's time is measured by `cargo bench -p slam-io --bench reading`, not here.
 #[test]
-fn intel_delay_is_estimated_quickly() {
-    let by_stamp = estimate_bag("intel", "by stamp", &ReadOptions::as_recorded());
-    let acquisition = estimate_bag(
-        "intel",
-        "acquisition order",
-        &ReadOptions {
+fn intel_delay_is_near_zero_and_deterministic_in_either_order() {
+    for read in [
+        ReadOptions::as_recorded(),
+        ReadOptions {
             acquisition_order: Detect::On,
             ..ReadOptions::as_recorded()
         },
-    );
-    for (est, secs) in [by_stamp, acquisition] {
-        assert!(est.seconds.abs() < 0.5 && est.std_error < 0.05, "{est}");
-        // Well under half a second in release builds (debug builds are far slower).
-        if !cfg!(debug_assertions) {
-            assert!(secs < 0.5, "{secs} s");
-        }
+    ] {
+        let path = require_dataset("bags/benchmark/intel.orig.bag");
+        let log = read_log(&path, &read).unwrap_or_else(|e| panic!("{e}"));
+        let first = estimate_scan_delay(&log, &DelayOptions::default()).expect("intel estimates");
+        let again = estimate_scan_delay(&log, &DelayOptions::default()).expect("intel estimates");
+        assert_eq!(first, again, "the estimate is deterministic");
+        assert!(
+            first.seconds.abs() < 0.5 && first.std_error < 0.05,
+            "{first}"
+        );
     }
 }
 
