@@ -23,6 +23,8 @@ import random
 import subprocess
 import sys
 
+import halves
+
 here = os.path.dirname(os.path.abspath(__file__))
 spec = importlib.util.spec_from_file_location("relerr", os.path.join(here, "relation-errors.py"))
 relerr = importlib.util.module_from_spec(spec)
@@ -33,8 +35,7 @@ slam = os.environ.get("SLAM", "target/release/slam")
 BOUNDS = (0.3, 0.2)
 AFTER = (2, 5, 10, 20)
 
-with open(os.path.join(out, "probe", "trajectory.tum")) as f:
-    t0 = float(next(l for l in f if not l.startswith("#")).split()[0])
+t0 = halves.first_scan_stamp(out)
 ref, ref_at = relerr.load_tum(os.path.join(out, "first", "trajectory.tum"))
 first_end = ref[-1][0] - t0
 rng = random.Random(seed)

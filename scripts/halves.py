@@ -8,6 +8,12 @@ import os
 import subprocess
 
 
+def first_scan_stamp(out):
+    """The log's first scan stamp, from the probe run in OUT (second_half_relations makes it)."""
+    with open(os.path.join(out, "probe", "trajectory.tum")) as f:
+        return float(next(l for l in f if not l.startswith("#")).split()[0])
+
+
 def second_half_relations(slam, log, relations, half, out):
     """Writes OUT/second-half.relations: the relations whose two stamps are at least HALF
     seconds after the log's first scan. Returns (absolute stamp of the cut, that file). The
@@ -16,9 +22,7 @@ def second_half_relations(slam, log, relations, half, out):
     if not os.path.exists(os.path.join(probe, "run.json")):
         subprocess.run([slam, "run", "pipelines/odometry.toml", "--input", log, "--quiet",
                         "--max-scans", "1", "--out", probe], check=True)
-    with open(os.path.join(probe, "trajectory.tum")) as f:
-        t0 = float(next(l for l in f if not l.startswith("#")).split()[0])
-    cut = t0 + float(half)
+    cut = first_scan_stamp(out) + float(half)
     kept = os.path.join(out, "second-half.relations")
     with open(relations) as f, open(kept, "w") as g:
         for line in f:

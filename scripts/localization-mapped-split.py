@@ -19,6 +19,8 @@ import os
 import statistics
 import sys
 
+import halves
+
 here = os.path.dirname(os.path.abspath(__file__))
 spec = importlib.util.spec_from_file_location("relerr", os.path.join(here, "relation-errors.py"))
 relerr = importlib.util.module_from_spec(spec)
@@ -32,8 +34,7 @@ def offset(d):
         return json.load(f)["input"]["laser_offset"]["x"]
 
 
-with open(os.path.join(out, "probe", "trajectory.tum")) as f:
-    t0 = float(next(l for l in f if not l.startswith("#")).split()[0])
+t0 = halves.first_scan_stamp(out)
 rels = relerr.load_relations(os.path.join(out, "second-half.relations"))
 cut = min(min(r[0], r[1]) for r in rels)
 full, full_at = relerr.load_tum(os.path.join(out, "full", "trajectory.tum"))
