@@ -4,6 +4,7 @@ mod assemble;
 mod child;
 mod commands;
 mod conformance;
+mod convert;
 mod failure;
 mod input;
 mod inspect;
@@ -83,6 +84,12 @@ enum Command {
     /// Read a log as `slam run` would, check it and summarise it: streams, scans, beams,
     /// rates, stamp gaps, odometry coverage, and how long reading took.
     Inspect(inspect::InspectArgs),
+    /// Rewrite a ROS log (ROS1 bag, MCAP, rosbag2) as a rosbag2-style MCAP file (CDR messages,
+    /// zstd chunks by default), which reads several times faster than a bz2 ROS1 bag. Carries
+    /// every LaserScan, Odometry and TF message whole, with its topic, frames, header stamp and
+    /// record time, and a ROS1 header.seq in the MCAP sequence field (the recording order);
+    /// drops topics of other types and ROS1 connection headers. CARMEN logs are not converted.
+    Convert(convert::ConvertArgs),
     /// Check plugins (from libraries, or built in) against their stage's contract on
     /// simulated data; exits with status 1 if one does not conform.
     Conformance(conformance::ConformanceArgs),
@@ -114,6 +121,7 @@ impl Command {
             Command::Plugins(_) => "listing plugins".to_owned(),
             Command::Eval(a) => format!("evaluating {}", a.trajectory.display()),
             Command::Inspect(a) => format!("inspecting {}", a.log.display()),
+            Command::Convert(a) => format!("converting {}", a.input.display()),
             Command::Conformance(_) => "checking plugins' conformance".to_owned(),
             Command::Sweep(a) => format!("running the sweep {}", a.sweep.display()),
             Command::Report(_) => "writing the sweep report".to_owned(),
@@ -168,6 +176,7 @@ fn dispatch(command: Command, verbose: bool) -> Result<(), Failure> {
         Command::Plugins(a) => Ok(commands::plugins(&a, verbose)?),
         Command::Eval(a) => Ok(commands::eval(&a)?),
         Command::Inspect(a) => Ok(inspect::inspect(&a)?),
+        Command::Convert(a) => Ok(convert::convert(&a)?),
         Command::Conformance(a) => match conformance::conformance(&a, verbose)? {
             true => Ok(()),
             false => Err(Failure::Runtime(

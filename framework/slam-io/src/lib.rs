@@ -26,6 +26,7 @@ text formats). Malformed input never panics.
 */
 mod atomic;
 pub mod carmen;
+pub mod convert;
 pub mod detect;
 mod error;
 pub mod inspect;
@@ -39,6 +40,7 @@ pub mod scan_delay;
 mod tum;
 
 pub use atomic::{atomic_write, atomic_write_with};
+pub use convert::{Compression, Converted, convert};
 pub use detect::{BeamAngles, Detect, Detection};
 pub use error::IoError;
 pub use log::{LaserScan, Log, Odometry, acquisition_times};

@@ -39,15 +39,61 @@ pub(crate) struct Topic {
     error: Option<String>,
 }
 
+/// What a container says of one message besides its bytes: its record (log) and publish times
+/// in nanoseconds and its MCAP sequence number.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub(crate) struct Times {
+    pub log_time: u64,
+    pub publish_time: u64,
+    pub sequence: u32,
+    /// `sequence` is the message's ROS1 `header.seq` (an MCAP file written by `slam convert`
+    /// from a ROS1 bag; see [`crate::convert::HEADER_SEQ_KEY`]): it gives the recording order.
+    pub header_seq: bool,
+}
+
+/// One message as the container holds it, kept for `slam convert`.
+#[derive(Clone)]
+pub(crate) struct Taped {
+    /// Index into the collector's topics.
+    pub topic: usize,
+    pub times: Times,
+    pub wire: Wire,
+    pub data: Vec<u8>,
+}
+
 /// Accumulates decoded messages per topic, in container order.
 #[derive(Clone, Default)]
 pub(crate) struct Collector {
     topics: Vec<Topic>,
     by_name: HashMap<String, usize>,
+    /// When set, every message as the container holds it, in container order (for
+    /// `slam convert`; reading never sets it).
+    pub tape: Option<Vec<Taped>>,
 }
 
 impl Collector {
-    pub fn add(&mut self, topic: &str, type_name: &str, wire: Wire, data: &[u8]) {
+    /// A collector that also keeps every message's bytes and times ([`Collector::tape`]).
+    pub fn taping() -> Collector {
+        Collector {
+            tape: Some(Vec::new()),
+            ..Default::default()
+        }
+    }
+
+    /// Name, type and kind of topic `i` (an index of [`Taped::topic`]).
+    pub fn topic(&self, i: usize) -> (&str, &str, Option<Kind>) {
+        let t = &self.topics[i];
+        (&t.name, &t.type_name, t.kind)
+    }
+
+    pub fn add_timed(
+        &mut self,
+        topic: &str,
+        type_name: &str,
+        wire: Wire,
+        data: &[u8],
+        times: Times,
+    ) {
         let idx = match self.by_name.get(topic) {
             Some(&i) => i,
             None => {
@@ -66,9 +112,18 @@ impl Collector {
                 self.topics.len() - 1
             }
         };
+        if let Some(tape) = &mut self.tape {
+            tape.push(Taped {
+                topic: idx,
+                times,
+                wire,
+                data: data.to_vec(),
+            });
+        }
         let t = &mut self.topics[idx];
         t.count += 1;
         let Some(kind) = t.kind else { return };
+        let seq = times.header_seq.then_some(times.sequence);
         if t.error.is_some() {
             return;
         }
@@ -77,8 +132,14 @@ impl Collector {
             Wire::Cdr { .. } => MsgReader::cdr(data),
         };
         let res = reader.and_then(|mut r| match kind {
-            Kind::Scan => rosmsg::decode_scan(&mut r).map(|m| t.scans.push(m)),
-            Kind::Odom => rosmsg::decode_odom(&mut r).map(|m| t.odoms.push(m)),
+            Kind::Scan => rosmsg::decode_scan(&mut r).map(|mut m| {
+                m.seq = seq.or(m.seq);
+                t.scans.push(m)
+            }),
+            Kind::Odom => rosmsg::decode_odom(&mut r).map(|mut m| {
+                m.seq = seq.or(m.seq);
+                t.odoms.push(m)
+            }),
             Kind::Tf => rosmsg::decode_tf(&mut r).map(|v| t.tfs.extend(v)),
         });
         if let Err(e) = res {

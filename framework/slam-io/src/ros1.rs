@@ -11,7 +11,7 @@
 //! Ops: 0x02 message data, 0x03 bag header, 0x04 index data, 0x05 chunk, 0x06 chunk info,
 //! 0x07 connection.
 
-use crate::ros::{self, Collector, Cut};
+use crate::ros::{self, Collector, Cut, Times};
 use crate::rosmsg::Wire;
 use crate::{IoError, Log, ReadOptions};
 use std::collections::HashMap;
@@ -255,7 +255,7 @@ struct Scan {
     conns: HashMap<u32, Conn>,
     col: Collector,
     /// Messages whose connection record had not been seen yet.
-    pending: Vec<(u32, Vec<u8>)>,
+    pending: Vec<(u32, Vec<u8>, Times)>,
     /// Message records seen.
     messages: usize,
 }
@@ -270,9 +270,24 @@ impl Scan {
             OP_MSG => {
                 self.messages += 1;
                 let id = rec.u32_field("conn")?;
+                // The record time (sec, nsec), read only when converting: reading needs none.
+                let times = if self.col.tape.is_some() {
+                    let t = rec.u64_field("time")?;
+                    let ns = (t & 0xffff_ffff) * 1_000_000_000 + (t >> 32);
+                    Times {
+                        log_time: ns,
+                        publish_time: ns,
+                        ..Times::default()
+                    }
+                } else {
+                    Times::default()
+                };
                 match self.conns.get(&id) {
-                    Some(c) => self.col.add(&c.topic, &c.type_name, Wire::Ros1, rec.data),
-                    None => self.pending.push((id, rec.data.to_vec())),
+                    Some(c) => {
+                        self.col
+                            .add_timed(&c.topic, &c.type_name, Wire::Ros1, rec.data, times)
+                    }
+                    None => self.pending.push((id, rec.data.to_vec(), times)),
                 }
             }
             _ => {}
@@ -286,7 +301,7 @@ pub(crate) fn read(
     bytes: &[u8],
     opts: &ReadOptions,
 ) -> Result<(Log, Vec<crate::Stream>), IoError> {
-    let (col, notes, cut) = walk_bag(path, bytes)?;
+    let (col, notes, cut) = walk_bag(path, bytes, Collector::default())?;
     ros::assemble_cut(
         path,
         "ROS1 bag",
@@ -300,7 +315,16 @@ pub(crate) fn read(
 /// Walks the container and collects the messages per topic, plus notes on repairs.
 #[cfg(test)]
 pub(crate) fn walk(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>), IoError> {
-    walk_bag(path, bytes).map(|(col, notes, _)| (col, notes))
+    walk_bag(path, bytes, Collector::default()).map(|(col, notes, _)| (col, notes))
+}
+
+/// Walks the container into `col` (a taping one for `slam convert`).
+pub(crate) fn walk_into(
+    path: &Path,
+    bytes: &[u8],
+    col: Collector,
+) -> Result<(Collector, Vec<String>, Option<Cut>), IoError> {
+    walk_bag(path, bytes, col)
 }
 
 /// Whether the record at `pos` runs past the end of `buf` by its own length fields: the file
@@ -383,7 +407,11 @@ const UNFINISHED_CHUNK_LIMIT: usize = 1 << 28;
 /// off (no index, or an index beyond the end of the file) is read up to where it is intact:
 /// the record the cut falls in is dropped, except for the whole messages of a chunk that can
 /// be decoded up to the cut.
-fn walk_bag(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>, Option<Cut>), IoError> {
+fn walk_bag(
+    path: &Path,
+    bytes: &[u8],
+    col: Collector,
+) -> Result<(Collector, Vec<String>, Option<Cut>), IoError> {
     let err = |m: String| IoError::format(path, m);
     if !bytes.starts_with(MAGIC) {
         return Err(err(
@@ -423,7 +451,10 @@ fn walk_bag(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>, Option
         index_pos as usize
     };
 
-    let mut scan = Scan::default();
+    let mut scan = Scan {
+        col,
+        ..Scan::default()
+    };
     let mut records: Vec<(usize, Record<'_>)> = Vec::new();
     let mut repaired_index = 0usize;
     let mut chunks = 0usize;
@@ -646,9 +677,11 @@ fn walk_bag(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>, Option
     }
     let pending = std::mem::take(&mut scan.pending);
     let mut orphans = 0usize;
-    for (id, data) in pending {
+    for (id, data, times) in pending {
         match scan.conns.get(&id) {
-            Some(c) => scan.col.add(&c.topic, &c.type_name, Wire::Ros1, &data),
+            Some(c) => scan
+                .col
+                .add_timed(&c.topic, &c.type_name, Wire::Ros1, &data, times),
             None => orphans += 1,
         }
     }

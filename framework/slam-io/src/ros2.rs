@@ -10,7 +10,7 @@
 //! the summary section nor the footer: a file cut off by a crash is read up to its last intact
 //! message, with a note ([`ros::Cut`]).
 
-use crate::ros::{self, Collector, Cut};
+use crate::ros::{self, Collector, Cut, Times};
 use crate::rosmsg::Wire;
 use crate::{IoError, Log, ReadOptions};
 use mcap::McapError;
@@ -147,12 +147,19 @@ pub(crate) fn read_db3(
 
 /// One stored message into the collector, the same for both storages: only `cdr` is decoded;
 /// other encodings are listed (so topic errors show them) but never decoded.
-fn add_message(col: &mut Collector, topic: &str, type_name: &str, encoding: &str, data: &[u8]) {
+fn add_message(
+    col: &mut Collector,
+    topic: &str,
+    type_name: &str,
+    encoding: &str,
+    data: &[u8],
+    times: Times,
+) {
     if encoding == "cdr" {
-        col.add(topic, type_name, Wire::Cdr { little: true }, data);
+        col.add_timed(topic, type_name, Wire::Cdr { little: true }, data, times);
     } else {
         let t = format!("{type_name} ({encoding})");
-        col.add(topic, &t, Wire::Cdr { little: true }, &[]);
+        col.add_timed(topic, &t, Wire::Cdr { little: true }, &[], times);
     }
 }
 
@@ -165,7 +172,11 @@ const MCAP_RECORD_LIMIT: usize = 1 << 28;
 /// Feeds every intact message of an MCAP file to `col`. A file that ends in the middle of a
 /// record (or before its footer) is cut: returns where, after the messages before the cut
 /// (which may be none).
-fn collect_mcap(path: &Path, bytes: &[u8], col: &mut Collector) -> Result<Option<Cut>, IoError> {
+pub(crate) fn collect_mcap(
+    path: &Path,
+    bytes: &[u8],
+    col: &mut Collector,
+) -> Result<Option<Cut>, IoError> {
     let limit = bytes.len().max(MCAP_RECORD_LIMIT);
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default().with_record_length_limit(limit),
@@ -224,7 +235,17 @@ fn collect_mcap(path: &Path, bytes: &[u8], col: &mut Collector) -> Result<Option
                     )
                 })?;
                 let schema = ch.schema.as_ref().map(|s| s.name.as_str()).unwrap_or("");
-                add_message(col, &ch.topic, schema, &ch.message_encoding, &data);
+                let times = Times {
+                    log_time: header.log_time,
+                    publish_time: header.publish_time,
+                    sequence: header.sequence,
+                    header_seq: ch
+                        .metadata
+                        .get(crate::convert::HEADER_SEQ_KEY)
+                        .map(String::as_str)
+                        == Some(crate::convert::HEADER_SEQ_VALUE),
+                };
+                add_message(col, &ch.topic, schema, &ch.message_encoding, &data, times);
                 messages += 1;
             }
             Record::DataEnd(_) => data_end = true,
@@ -237,7 +258,11 @@ fn collect_mcap(path: &Path, bytes: &[u8], col: &mut Collector) -> Result<Option
 /// Feeds the messages of a rosbag2 sqlite3 file to `col`, in the order rosbag2 plays them
 /// (by timestamp). The schema: `topics(id, name, type, serialization_format, …)` and
 /// `messages(id, topic_id, timestamp, data)`, `data` the serialized message as in MCAP.
-fn collect_db3(path: &Path, col: &mut Collector, notes: &mut Vec<String>) -> Result<(), IoError> {
+pub(crate) fn collect_db3(
+    path: &Path,
+    col: &mut Collector,
+    notes: &mut Vec<String>,
+) -> Result<(), IoError> {
     let err = |e: rusqlite::Error| {
         IoError::format(
             path,
@@ -268,7 +293,7 @@ fn collect_db3(path: &Path, col: &mut Collector, notes: &mut Vec<String>) -> Res
         topics.insert(r.get(0).map_err(err)?, topic);
     }
     let mut stmt = db
-        .prepare("SELECT topic_id, data FROM messages ORDER BY timestamp, id")
+        .prepare("SELECT topic_id, data, timestamp FROM messages ORDER BY timestamp, id")
         .map_err(err)?;
     let mut rows = stmt.query([]).map_err(err)?;
     let mut orphans = 0usize;
@@ -279,8 +304,16 @@ fn collect_db3(path: &Path, col: &mut Collector, notes: &mut Vec<String>) -> Res
             r.get_ref(1).map_err(err)?.as_blob().map_err(|e| {
                 IoError::format(path, format!("a message's data is not a blob: {e}"))
             })?;
+        // rosbag2 stores the receive time; a negative one (corrupt) is kept as 0.
+        let stamp: i64 = r.get(2).map_err(err)?;
+        let ns = u64::try_from(stamp).unwrap_or(0);
+        let times = Times {
+            log_time: ns,
+            publish_time: ns,
+            ..Times::default()
+        };
         match topics.get(&id) {
-            Some(t) => add_message(col, &t.name, &t.type_name, &t.format, data),
+            Some(t) => add_message(col, &t.name, &t.type_name, &t.format, data, times),
             None => orphans += 1,
         }
     }

@@ -139,6 +139,21 @@ impl<'a> MsgReader<'a> {
             .collect())
     }
 
+    /// Bytes not read yet.
+    pub fn remaining(&self) -> usize {
+        self.buf.len() - self.pos
+    }
+
+    /// `std_msgs/Header` as recorded: (seq (ROS1 only), sec, nanosec, frame_id as written).
+    pub fn header_raw(&mut self) -> Result<(Option<u32>, i64, u32, String), String> {
+        let (seq, sec) = match self.wire {
+            Wire::Ros1 => (Some(self.u32()?), i64::from(self.u32()?)),
+            Wire::Cdr { .. } => (None, i64::from(self.i32()?)),
+        };
+        let nsec = self.u32()?;
+        Ok((seq, sec, nsec, self.string()?))
+    }
+
     /// `std_msgs/Header` → (stamp in seconds, frame_id, seq). ROS1 has a `seq` and an
     /// unsigned `sec`; ROS2 (`builtin_interfaces/Time`) has no `seq` and a signed `sec`.
     pub fn header(&mut self) -> Result<(f64, String, Option<u32>), String> {
