@@ -74,7 +74,7 @@ fn fr079_and_its_conversion_find_the_same_quirks() {
         .as_array()
         .unwrap()
         .iter()
-        .find(|d| d["quirk"] == "direction_from_twist")
+        .find(|d| d["quirk"] == "odometry_direction_from_twist")
         .unwrap();
     assert_eq!(twist["applied"], true, "{twist}");
     assert_eq!(input_a, input_b);

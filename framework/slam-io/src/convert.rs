@@ -467,4 +467,42 @@ mod tests {
         }
         assert!(schema_text(Kind::Tf).starts_with("geometry_msgs/TransformStamped[] transforms"));
     }
+
+    #[test]
+    fn record_times_stamps_and_recording_order_are_carried_over() {
+        let bag = slam_core::datasets::require_dataset("bags/benchmark/aces.orig.bag");
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("aces.mcap");
+        let c = convert(&bag, &out, Compression::Lz4).unwrap();
+        assert!(c.dropped.is_empty() && c.topics.len() == 4, "{c:?}");
+        let bytes = std::fs::read(&bag).unwrap();
+        let (mut src, _, _) = crate::ros1::walk_into(&bag, &bytes, Collector::taping()).unwrap();
+        let mut conv = Collector::taping();
+        let mcap = std::fs::read(&out).unwrap();
+        assert!(
+            crate::ros2::collect_mcap(&out, &mcap, &mut conv)
+                .unwrap()
+                .is_none()
+        );
+        let (a, b) = (src.tape.take().unwrap(), conv.tape.take().unwrap());
+        assert_eq!(a.len(), b.len());
+        let mut seqs = 0;
+        for (x, y) in a.iter().zip(&b) {
+            let (name, _, kind) = src.topic(x.topic);
+            assert_eq!(name, conv.topic(y.topic).0);
+            assert_eq!(x.times.log_time, y.times.log_time);
+            // Seconds since 1970 in nanoseconds: the record time, not a count.
+            assert!(x.times.log_time > 900_000_000 * 1_000_000_000);
+            let kind = kind.unwrap();
+            let (_, seq) = reencode(kind, x.wire, &x.data).unwrap();
+            if kind != Kind::Tf {
+                assert!(y.times.header_seq);
+                assert_eq!(Some(y.times.sequence), seq);
+                seqs += 1;
+            }
+            // The stamps and every other field: the CDR written is what re-encoding gives.
+            assert_eq!(reencode(kind, y.wire, &y.data).unwrap().0, y.data);
+        }
+        assert_eq!(seqs, 7374 + 7375);
+    }
 }
