@@ -491,8 +491,8 @@ mod tests {
             let (name, _, kind) = src.topic(x.topic);
             assert_eq!(name, conv.topic(y.topic).0);
             assert_eq!(x.times.log_time, y.times.log_time);
-            // Seconds since 1970 in nanoseconds: the record time, not a count.
-            assert!(x.times.log_time > 900_000_000 * 1_000_000_000);
+            // The record time was read: ACES is recorded from 70.18 s on, in nanoseconds.
+            assert!(x.times.log_time >= 70_179_699_000, "{:?}", x.times);
             let kind = kind.unwrap();
             let (_, seq) = reencode(kind, x.wire, &x.data).unwrap();
             if kind != Kind::Tf {
