@@ -131,6 +131,10 @@ fn bad_paths_are_refused_in_one_line_naming_the_file() {
     let junk = dir.path().join("junk.bag");
     std::fs::write(&junk, b"#ROSBAG V2.0\nnot a record").unwrap();
     one_line(&[&junk, &mcap], "junk.bag", &junk);
+    // A CARMEN log: not converted (yet), said so.
+    let carmen = dir.path().join("fixture.log");
+    std::fs::write(&carmen, "FLASER 2 1.0 2.0 0 0 0 0 0 0 1.0 h 1.0\n").unwrap();
+    one_line(&[&carmen, &mcap], "CARMEN log cannot be converted", &carmen);
     assert!(
         std::fs::read(&mcap).unwrap() == before,
         "the output is untouched"
@@ -139,5 +143,5 @@ fn bad_paths_are_refused_in_one_line_naming_the_file() {
         .unwrap()
         .map(|e| e.unwrap().file_name())
         .collect();
-    assert_eq!(left.len(), 3, "no temporary file left: {left:?}");
+    assert_eq!(left.len(), 4, "no temporary file left: {left:?}");
 }
