@@ -591,39 +591,58 @@ pub fn write_outputs(
     map_modes: &[MapMode],
 ) -> Result<Vec<String>, String> {
     let err = |f: &str, e: &dyn std::fmt::Display| format!("{}: {e}", dir.join(f).display());
-    let mut files = Vec::new();
-    write_tum(&dir.join("trajectory.tum"), &out.trajectory)
-        .map_err(|e| err("trajectory.tum", &e))?;
-    files.push("trajectory.tum".to_owned());
-    write_tum(&dir.join("trajectory_online.tum"), &out.trajectory_online)
-        .map_err(|e| err("trajectory_online.tum", &e))?;
-    files.push("trajectory_online.tum".to_owned());
-    if let Some(gt) = ground_truth {
-        write_tum(&dir.join("ground_truth.tum"), gt).map_err(|e| err("ground_truth.tum", &e))?;
-        files.push("ground_truth.tum".to_owned());
-    }
-    if let Some(r) = map {
-        let img = OccupancyImage::from(r);
-        write_map_server(dir, "map", &img).map_err(|e| err("map.pgm", &e))?;
-        files.push("map.pgm".to_owned());
-        files.push("map.yaml".to_owned());
-        for &mode in map_modes.iter().filter(|&&m| m != MapMode::Trinary) {
-            let stem = format!("map_{}", mode.name());
-            let image = format!("{stem}.{}", mode.extension());
-            write_map_server_mode(dir, &stem, &img, mode).map_err(|e| err(&image, &e))?;
-            files.push(image);
-            files.push(format!("{stem}.yaml"));
-        }
-        let traj: Vec<Pose2> = out.trajectory.iter().map(|p| p.pose).collect();
-        let gt: Vec<Pose2> = ground_truth
-            .map(|g| g.iter().map(|p| p.pose).collect())
-            .unwrap_or_default();
-        let mut lines: Vec<(&str, &[Pose2], [u8; 3])> = Vec::new();
-        if !gt.is_empty() {
-            lines.push(("ground truth", &gt, [0, 160, 0]));
-        }
-        lines.push(("trajectory", &traj, [220, 30, 30]));
-        write_map_png(&dir.join("map.png"), &img, &lines).map_err(|e| err("map.png", &e))?;
+    let img = map.map(OccupancyImage::from);
+    // The preview PNG (rendered whole, then deflated) is the largest part of writing the
+    // outputs: it goes to the second core while this one writes the trajectories and the
+    // map_server files. Each file is the same as written one after the other; the list of
+    // files and the first error keep that order.
+    let (files, png) = rayon::join(
+        || -> Result<Vec<String>, String> {
+            let mut files = Vec::new();
+            write_tum(&dir.join("trajectory.tum"), &out.trajectory)
+                .map_err(|e| err("trajectory.tum", &e))?;
+            files.push("trajectory.tum".to_owned());
+            write_tum(&dir.join("trajectory_online.tum"), &out.trajectory_online)
+                .map_err(|e| err("trajectory_online.tum", &e))?;
+            files.push("trajectory_online.tum".to_owned());
+            if let Some(gt) = ground_truth {
+                write_tum(&dir.join("ground_truth.tum"), gt)
+                    .map_err(|e| err("ground_truth.tum", &e))?;
+                files.push("ground_truth.tum".to_owned());
+            }
+            if let Some(img) = &img {
+                write_map_server(dir, "map", img).map_err(|e| err("map.pgm", &e))?;
+                files.push("map.pgm".to_owned());
+                files.push("map.yaml".to_owned());
+                for &mode in map_modes.iter().filter(|&&m| m != MapMode::Trinary) {
+                    let stem = format!("map_{}", mode.name());
+                    let image = format!("{stem}.{}", mode.extension());
+                    write_map_server_mode(dir, &stem, img, mode).map_err(|e| err(&image, &e))?;
+                    files.push(image);
+                    files.push(format!("{stem}.yaml"));
+                }
+            }
+            Ok(files)
+        },
+        || -> Result<bool, String> {
+            let Some(img) = &img else {
+                return Ok(false);
+            };
+            let traj: Vec<Pose2> = out.trajectory.iter().map(|p| p.pose).collect();
+            let gt: Vec<Pose2> = ground_truth
+                .map(|g| g.iter().map(|p| p.pose).collect())
+                .unwrap_or_default();
+            let mut lines: Vec<(&str, &[Pose2], [u8; 3])> = Vec::new();
+            if !gt.is_empty() {
+                lines.push(("ground truth", &gt, [0, 160, 0]));
+            }
+            lines.push(("trajectory", &traj, [220, 30, 30]));
+            write_map_png(&dir.join("map.png"), img, &lines).map_err(|e| err("map.png", &e))?;
+            Ok(true)
+        },
+    );
+    let mut files = files?;
+    if png? {
         files.push("map.png".to_owned());
     }
     Ok(files)

@@ -653,6 +653,25 @@ impl<'a> GridViewMut<'a> {
         Some(unsafe { std::slice::from_raw_parts_mut(p.add(in_tile(ix, iy) * n), n) })
     }
 
+    /// The cells of the tile at `key` for writing, laid out as [`GridView::tile`] says
+    /// (`layers · TILE_CELLS` values, cell-major), or null where the view may not write it.
+    /// A raw pointer rather than a slice, so that a cell model walking a ray can hold the
+    /// cells of several tiles at once (and prefetch them) with one bounds test per tile
+    /// instead of one per cell; writing through it is sound while this view is borrowed
+    /// mutably and not used otherwise.
+    #[inline]
+    pub fn tile_ptr_mut(&mut self, key: TileKey) -> *mut f32 {
+        let g = &self.geometry;
+        let (tx, ty) = (
+            key.tx as i64 - g.tile_x0 as i64,
+            key.ty as i64 - g.tile_y0 as i64,
+        );
+        if tx < 0 || ty < 0 || tx >= g.tiles_w as i64 || ty >= g.tiles_h as i64 {
+            return std::ptr::null_mut();
+        }
+        self.tiles.as_slice()[ty as usize * g.tiles_w as usize + tx as usize].0
+    }
+
     /// Reads a cell (writable or not, tiles outside the footprint read as defaults). Panics
     /// for a layer the view does not have.
     #[inline]
@@ -1059,12 +1078,25 @@ pub fn rasterize(view: &GridView<'_>, unknown: impl Fn(&[f32]) -> bool) -> Optio
     let (x0, y0, x1, y1) = view.written_bounds()?;
     let (w, h) = ((x1 - x0) as usize, (y1 - y0) as usize);
     let mut cells = vec![f32::NAN; w * h];
-    for j in 0..h {
-        for i in 0..w {
-            if let Some(c) = view.cell(x0 + i as i32, y0 + j as i32)
-                && !unknown(c)
-            {
-                cells[j * w + i] = c[0];
+    // Tile by tile rather than cell by cell: one table lookup per tile instead of one per
+    // cell (a large map's raster is millions of cells). The same cells, so the same raster.
+    let n = view.layers as usize;
+    for ty in (y0 >> TILE_SHIFT)..=((y1 - 1) >> TILE_SHIFT) {
+        for tx in (x0 >> TILE_SHIFT)..=((x1 - 1) >> TILE_SHIFT) {
+            let Some(tile) = view.tile(TileKey { tx, ty }) else {
+                continue;
+            };
+            let (cx0, cx1) = ((tx << TILE_SHIFT).max(x0), ((tx + 1) << TILE_SHIFT).min(x1));
+            let (cy0, cy1) = ((ty << TILE_SHIFT).max(y0), ((ty + 1) << TILE_SHIFT).min(y1));
+            for iy in cy0..cy1 {
+                let row = (iy - y0) as usize * w;
+                for ix in cx0..cx1 {
+                    let k = in_tile(ix, iy) * n;
+                    let c = &tile[k..k + n];
+                    if !unknown(c) {
+                        cells[row + (ix - x0) as usize] = c[0];
+                    }
+                }
             }
         }
     }
@@ -1380,6 +1412,83 @@ mod tests {
         assert_eq!(v.get(0, 0, 0), 0.5);
         assert_eq!(v.get(1, 10_000, -10_000), 0.0);
         assert_eq!(g.allocated_tiles(), 2);
+    }
+
+    #[test]
+    fn the_raster_is_every_cell_read_one_by_one() {
+        // Scattered tiles on both sides of the origin, two layers, some cells still at the
+        // defaults (unknown): the raster built tile by tile must be the cell-by-cell one.
+        let mut g = TiledGrid::new(0.05, vec![0.5, 0.0]);
+        let keys: Vec<TileKey> = [(-3, 2), (0, 0), (4, -1), (1, 5), (-1, -2)]
+            .map(|(tx, ty)| TileKey { tx, ty })
+            .to_vec();
+        {
+            let mut v = g.view_mut(&keys);
+            for (n, k) in keys.iter().enumerate() {
+                for i in 0..TILE_CELLS as i32 {
+                    let (ix, iy) = (k.tx * TILE_SIDE + i % 32, k.ty * TILE_SIDE + i / 32);
+                    if (i * 7 + n as i32) % 5 != 0 {
+                        let c = v.cell_mut(ix, iy).unwrap();
+                        c[0] = (i as f32 * 0.37 + n as f32).fract();
+                        c[1] = 1.0;
+                    }
+                }
+            }
+        }
+        let view = g.view();
+        let unknown = |c: &[f32]| c[1] == 0.0;
+        let r = rasterize(&view, unknown).unwrap();
+        let (x0, y0, x1, y1) = view.written_bounds().unwrap();
+        assert_eq!(
+            (r.width, r.height),
+            ((x1 - x0) as usize, (y1 - y0) as usize)
+        );
+        let mut known = 0;
+        for iy in y0..y1 {
+            for ix in x0..x1 {
+                let want = view.cell(ix, iy).filter(|c| !unknown(c)).map(|c| c[0]);
+                let got = r.cells[(iy - y0) as usize * r.width + (ix - x0) as usize];
+                match want {
+                    Some(w) => {
+                        assert_eq!(got.to_bits(), w.to_bits(), "({ix}, {iy})");
+                        known += 1;
+                    }
+                    None => assert!(got.is_nan(), "({ix}, {iy})"),
+                }
+            }
+        }
+        assert!(known > 3 * TILE_CELLS && known < 5 * TILE_CELLS, "{known}");
+    }
+
+    #[test]
+    fn a_writable_tile_pointer_is_where_cell_mut_writes() {
+        let mut g = TiledGrid::new(0.05, vec![0.5, 0.0]);
+        let keys = [TileKey { tx: -1, ty: 2 }, TileKey { tx: 3, ty: 0 }];
+        let mut v = g.view_mut(&keys);
+        for k in keys {
+            let tile = v.tile_ptr_mut(k);
+            assert!(!tile.is_null());
+            for (ix, iy) in [(0, 0), (31, 0), (0, 31), (5, 17), (31, 31)] {
+                let (cx, cy) = (k.tx * TILE_SIDE + ix, k.ty * TILE_SIDE + iy);
+                let cell = v.cell_mut(cx, cy).unwrap().as_mut_ptr();
+                // The layout `GridView::tile` documents: cell-major, rows of 32 cells.
+                assert_eq!(
+                    cell,
+                    tile.wrapping_add(((iy * TILE_SIDE + ix) * 2) as usize)
+                );
+            }
+        }
+        // Not in the footprint, outside the table, and far outside it: nothing to write.
+        for k in [
+            TileKey { tx: 0, ty: 0 },
+            TileKey { tx: 4, ty: 0 },
+            TileKey {
+                tx: i32::MIN,
+                ty: i32::MAX,
+            },
+        ] {
+            assert!(v.tile_ptr_mut(k).is_null(), "{k:?}");
+        }
     }
 
     fn geometry(tiles_w: u32, tiles_h: u32) -> GridGeometry {

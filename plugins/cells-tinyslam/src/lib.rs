@@ -16,7 +16,11 @@ Both models trace their rays once more in `footprint`, with the very same arithm
 footprint holds exactly the tiles `integrate` writes.
 */
 
-use slam_core::grid::{GridViewMut, TILE_SHIFT, TileKey, cells_on_segment, floor_to_i32};
+use slam_core::grid::{
+    GridViewMut, TILE_SHIFT, TILE_SIDE, TileKey, cells_on_segment, floor_to_i32,
+};
+
+const TILE_MASK: i32 = TILE_SIDE - 1;
 use slam_core::scan::Beam;
 use slam_core::stages::{CellLayout, CellModel};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory, normalize_angle};
@@ -84,20 +88,42 @@ fn tile_of(ix: i32, iy: i32) -> TileKey {
     }
 }
 
-/// Collects the tiles of visited cells; consecutive cells mostly share a tile.
+/// Collects the tiles of visited cells. Consecutive cells mostly share a tile, and the rays
+/// of one scan fan out over the same tiles near the laser: a small table of recently seen
+/// tiles keeps most repeats out of the list, which is sorted and deduplicated at the end
+/// (the same set either way, so the same footprint).
 struct TileCollector {
     keys: Vec<TileKey>,
+    last: TileKey,
+    seen: [TileKey; SEEN],
 }
+
+const SEEN: usize = 64;
 
 impl TileCollector {
     fn new() -> Self {
-        TileCollector { keys: Vec::new() }
+        // A key no cell has (|ix| < 2^31 gives |tx| < 2^26), so the table starts empty.
+        let none = TileKey {
+            tx: i32::MIN,
+            ty: i32::MIN,
+        };
+        TileCollector {
+            keys: Vec::new(),
+            last: none,
+            seen: [none; SEEN],
+        }
     }
 
     #[inline]
     fn visit(&mut self, ix: i32, iy: i32) {
         let k = tile_of(ix, iy);
-        if self.keys.last() != Some(&k) {
+        if k == self.last {
+            return;
+        }
+        self.last = k;
+        let slot = (k.tx.wrapping_mul(7) ^ k.ty) as usize % SEEN;
+        if self.seen[slot] != k {
+            self.seen[slot] = k;
             self.keys.push(k);
         }
     }
@@ -162,8 +188,14 @@ fn v_profile(k: i64, n: i64, h: i64) -> f64 {
         // by zero here, BreezySLAM aborts).
         return if k == n { 1.0 } else { 0.0 };
     }
-    let peak = n - h;
-    (1.0 - (k - peak).abs() as f64 / h as f64).max(0.0)
+    let d = (k - n + h).abs();
+    // `(1 − d/h).max(0)` without the division where it gives 0 (d ≥ h: d/h ≥ 1 exactly),
+    // which is most of a ray: the same value bit for bit, a division per cell less.
+    if d >= h {
+        0.0
+    } else {
+        1.0 - d as f64 / h as f64
+    }
 }
 
 /// Angular step between consecutive beams (median of the signed differences), for spreading
@@ -201,13 +233,14 @@ impl TinySlamBlend {
         &self.params
     }
 
-    /// Walks every ray `integrate` traces. `visit(ix, iy, target, no_return)`.
-    fn trace(
+    /// Every ray `integrate` traces, as the cells of its Bresenham line's ends and of its
+    /// hit: `ray(start, end, hit cell, hit)` (`hit` false for a no-return).
+    fn rays(
         &self,
         scan: &ScanView<'_>,
         pose: &Pose2,
         res: f64,
-        mut visit: impl FnMut(i32, i32, f64, bool),
+        mut ray: impl FnMut((i32, i32), (i32, i32), (i32, i32), bool),
     ) {
         let p = &self.params;
         let half = p.hole_width / 2.0;
@@ -253,11 +286,7 @@ impl TinySlamBlend {
                 // `ts_map_update` extends every ray, no-returns included, by hole_width/2.
                 let ext = range + half;
                 let c2 = cell_of(ox + ext * dx, oy + ext * dy, res);
-                bresenham(c1, c2, cp, |ix, iy, k, n, h| {
-                    // No-returns carry TS_NO_OBSTACLE, for which the ramp increment is 0.
-                    let target = if b.hit { v_profile(k, n, h) } else { 0.0 };
-                    visit(ix, iy, target, !b.hit);
-                });
+                ray(c1, c2, cp, b.hit);
             }
         }
     }
@@ -274,7 +303,9 @@ impl CellModel for TinySlamBlend {
 
     fn footprint(&self, scan: &ScanView<'_>, pose: &Pose2, resolution: f64) -> Vec<TileKey> {
         let mut tiles = TileCollector::new();
-        self.trace(scan, pose, resolution, |ix, iy, _, _| tiles.visit(ix, iy));
+        self.rays(scan, pose, resolution, |c1, c2, cp, _| {
+            bresenham(c1, c2, cp, |ix, iy, _, _, _| tiles.visit(ix, iy));
+        });
         tiles.finish()
     }
 
@@ -297,17 +328,61 @@ impl CellModel for TinySlamBlend {
         // TS_NO_OBSTACLE points are integrated with quality / 4.
         let alpha_free = alpha / 4.0;
         let res = grid.resolution();
-        self.trace(scan, pose, res, |ix, iy, target, no_return| {
-            // Cells outside the writable footprint are skipped: the store chose not to let
-            // this scan change them.
-            if let Some(cell) = grid.cell_mut(ix, iy) {
-                let a = if no_return { alpha_free } else { alpha };
-                let p = (1.0 - a) * cell[0] as f64 + a * target;
-                cell[0] = p.clamp(0.0, 1.0) as f32;
+        let layers = grid.layers() as usize;
+        // A ray at a time: first its cells' addresses (one tile lookup per tile the ray
+        // crosses, each cell prefetched), then the blends in the ray's order. The map is far
+        // larger than the caches (Intel: 9330 tiles, 36 MiB) and each cell of a long ray sits
+        // on its own cache line, so the blends otherwise wait for one miss after another.
+        // Within a ray every cell is visited once (Bresenham steps the major axis each time),
+        // and rays are blended one after another as before: every cell sees the same
+        // updates in the same order, bit for bit.
+        let mut cells: Vec<(*mut f32, f64)> = Vec::new();
+        self.rays(scan, pose, res, |c1, c2, cp, hit| {
+            cells.clear();
+            let mut key = tile_of(c1.0, c1.1);
+            let mut tile = grid.tile_ptr_mut(key);
+            bresenham(c1, c2, cp, |ix, iy, k, n, h| {
+                let here = tile_of(ix, iy);
+                if here != key {
+                    key = here;
+                    tile = grid.tile_ptr_mut(key);
+                }
+                // Cells outside the writable footprint are skipped: the store chose not to
+                // let this scan change them.
+                if tile.is_null() {
+                    return;
+                }
+                let i = (((iy & TILE_MASK) << TILE_SHIFT) | (ix & TILE_MASK)) as usize * layers;
+                // SAFETY: a writable tile holds layers·TILE_CELLS values and i < that.
+                let cell = unsafe { tile.add(i) };
+                prefetch(cell);
+                // No-returns carry TS_NO_OBSTACLE, for which the ramp increment is 0.
+                cells.push((cell, if hit { v_profile(k, n, h) } else { 0.0 }));
+            });
+            let a = if hit { alpha } else { alpha_free };
+            for &(cell, target) in &cells {
+                // SAFETY: `cell` points into a tile of `grid`, which this call borrows
+                // mutably, and no reference to it is alive.
+                unsafe {
+                    let p = (1.0 - a) * *cell as f64 + a * target;
+                    *cell = p.clamp(0.0, 1.0) as f32;
+                }
             }
         });
         Ok(())
     }
+}
+
+/// Asks for the cache line of a cell about to be blended.
+#[inline(always)]
+fn prefetch(p: *const f32) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch is a hint; it does not fault, whatever the address.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p as *const i8);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
 }
 
 // ---------------------------------------------------------------- mean_probability

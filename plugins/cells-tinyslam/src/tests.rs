@@ -419,3 +419,92 @@ fn span_rays_are_centred_on_their_beam() {
     assert_eq!(at(2.0), 0.5);
     assert_eq!(at(-2.0), 0.5);
 }
+
+/// tinySLAM's blend as it was written before the ray's cells were collected and prefetched:
+/// one `cell_mut` (a bounds test and a table read) per cell, the V profile with its division
+/// everywhere. The kept reference for `blend_is_the_reference_blend_bit_for_bit`.
+fn reference_blend(
+    model: &TinySlamBlend,
+    grid: &mut GridViewMut<'_>,
+    scan: &ScanView<'_>,
+    pose: &Pose2,
+    quality: f32,
+) {
+    let alpha = (model.params.quality * quality as f64).clamp(0.0, 1.0);
+    let alpha_free = alpha / 4.0;
+    let res = grid.resolution();
+    model.rays(scan, pose, res, |c1, c2, cp, hit| {
+        bresenham(c1, c2, cp, |ix, iy, k, n, h| {
+            let target = if hit {
+                let peak = n - h;
+                if h == 0 {
+                    if k == n { 1.0 } else { 0.0 }
+                } else {
+                    (1.0 - (k - peak).abs() as f64 / h as f64).max(0.0)
+                }
+            } else {
+                0.0
+            };
+            if let Some(cell) = grid.cell_mut(ix, iy) {
+                let a = if hit { alpha } else { alpha_free };
+                let p = (1.0 - a) * cell[0] as f64 + a * target;
+                cell[0] = p.clamp(0.0, 1.0) as f32;
+            }
+        });
+    });
+}
+
+#[test]
+fn blend_is_the_reference_blend_bit_for_bit() {
+    // Long rays across many tiles, hole widths from below a cell to several tiles, spread
+    // rays, no-returns, and views that may write only part of the footprint (every other
+    // tile refused): every cell of every layer must equal the reference's bit for bit.
+    let variants = [
+        BlendParams::default(),
+        BlendParams {
+            span: 1,
+            hole_width: 0.03,
+            ..Default::default()
+        },
+        BlendParams {
+            span: 1,
+            hole_width: 4.0,
+            no_return_range: 7.0,
+            ..Default::default()
+        },
+    ];
+    for (v, params) in variants.into_iter().enumerate() {
+        let model = TinySlamBlend::new(params);
+        for partial in [false, true] {
+            let mut fast = new_grid(&model);
+            let mut slow = new_grid(&model);
+            for i in 0..30 {
+                let (s, pose) = random_scan(7000 + i, 25.0);
+                let mut fp = model.footprint(&s.view(), &pose, RES);
+                if partial {
+                    fp.retain(|k| (k.tx + k.ty) % 2 == 0);
+                }
+                let q = 0.3 + 0.02 * i as f32;
+                model
+                    .integrate(&mut fast.view_mut(&fp), &s.view(), &pose, q)
+                    .unwrap();
+                reference_blend(&model, &mut slow.view_mut(&fp), &s.view(), &pose, q);
+            }
+            let fv = fast.view();
+            let mut compared = 0;
+            every_cell(&slow, |ix, iy, c| {
+                assert_eq!(
+                    fv.cell(ix, iy).map(|f| f[0].to_bits()),
+                    Some(c[0].to_bits()),
+                    "variant {v}, partial {partial}: cell ({ix}, {iy})"
+                );
+                compared += 1;
+            });
+            assert_eq!(fv.written_bounds(), slow.view().written_bounds());
+            assert!(
+                compared > (TILE_SIDE * TILE_SIDE) as usize * 40,
+                "{compared}"
+            );
+        }
+    }
+}

@@ -167,13 +167,21 @@ impl Occupancy {
         // Rows padded to a power of two, so that a slot is a shift and an or, not a
         // multiplication; the padding is never read (the bounds test is on `tiles_w`).
         let row_shift = g.tiles_w.next_power_of_two().trailing_zeros();
-        let mut table = vec![fill.as_ptr(); (g.tiles_h as usize) << row_shift];
-        for (slot, t) in map.tiles().iter().enumerate() {
-            if !t.is_null() {
-                let (tx, ty) = (slot % g.tiles_w as usize, slot / g.tiles_w as usize);
-                table[(ty << row_shift) | tx] = t.as_ptr();
-            }
+        // One pass over the table, row by row (it is built once per match, and on a large
+        // map it is a few hundred KiB: written once rather than filled, then overwritten).
+        let (w, padded) = (g.tiles_w as usize, 1usize << row_shift);
+        let mut table = Vec::with_capacity((g.tiles_h as usize) << row_shift);
+        for row in map.tiles().chunks(w.max(1)) {
+            table.extend(row.iter().map(|t| {
+                if t.is_null() {
+                    fill.as_ptr()
+                } else {
+                    t.as_ptr()
+                }
+            }));
+            table.resize(table.len() + padded - row.len(), fill.as_ptr());
         }
+        table.resize((g.tiles_h as usize) << row_shift, fill.as_ptr());
         Occupancy {
             table,
             tile_x0: g.tile_x0,
