@@ -1,5 +1,6 @@
 //! Point-cloud filters of Cartographer's `sensor/internal/voxel_filter.cc`.
 
+use std::cell::RefCell;
 use std::collections::HashSet;
 
 use slam_core::ScanView;
@@ -45,12 +46,38 @@ pub fn voxel_filter(points: &[Point], size: f64) -> Vec<Point> {
     if size <= 0.0 {
         return points.to_vec();
     }
-    let mut seen: HashSet<(i64, i64)> = HashSet::with_capacity(points.len());
-    points
-        .iter()
-        .copied()
-        .filter(|&(x, y)| seen.insert(((x / size).floor() as i64, (y / size).floor() as i64)))
-        .collect()
+    SEEN.with_borrow_mut(|seen| {
+        seen.clear();
+        seen.reserve(points.len());
+        points
+            .iter()
+            .copied()
+            .filter(|&(x, y)| seen.insert((floor_i64(x / size), floor_i64(y / size))))
+            .collect()
+    })
+}
+
+/// The voxels a filter has seen. Which points are kept depends only on the set's contents, so
+/// the hasher is free: foldhash's, seeded by a constant, instead of the standard SipHash (the
+/// hashing was a third of the filters' time), and one set per thread, cleared between calls
+/// (the adaptive filter runs up to a dozen filters per scan).
+type VoxelSet = HashSet<(i64, i64), foldhash::fast::FixedState>;
+
+thread_local! {
+    static SEEN: RefCell<VoxelSet> =
+        RefCell::new(VoxelSet::with_hasher(foldhash::fast::FixedState::with_seed(0)));
+}
+
+/// `x.floor() as i64` without the libm call: exact below 2⁶², the libm path beyond (and for
+/// non-finite values, which convert as the saturating cast does).
+#[inline]
+pub fn floor_i64(x: f64) -> i64 {
+    if x.abs() < (1u64 << 62) as f64 {
+        let t = x as i64;
+        if (t as f64) > x { t - 1 } else { t }
+    } else {
+        x.floor() as i64
+    }
 }
 
 /// Parameters of the adaptive voxel filter (`AdaptiveVoxelFilterOptions`).
@@ -128,5 +155,65 @@ mod tests {
         assert_eq!(adaptive_voxel_filter(small, &o).len(), 150);
         let far = [(60.0, 0.0), (1.0, 0.0)];
         assert_eq!(adaptive_voxel_filter(&far, &o), vec![(1.0, 0.0)]);
+    }
+
+    #[test]
+    fn the_filter_keeps_the_points_of_a_plain_set_and_floor() {
+        let plain = |points: &[Point], size: f64| -> Vec<Point> {
+            let mut seen = std::collections::HashSet::new();
+            points
+                .iter()
+                .copied()
+                .filter(|&(x, y)| {
+                    seen.insert(((x / size).floor() as i64, (y / size).floor() as i64))
+                })
+                .collect()
+        };
+        let mut u = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            u ^= u << 13;
+            u ^= u >> 7;
+            u ^= u << 17;
+            (u >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for trial in 0..300 {
+            let n = trial * 7 % 900;
+            let mut pts: Vec<Point> = (0..n)
+                .map(|_| ((next() - 0.5) * 60.0, (next() - 0.5) * 60.0))
+                .collect();
+            // Voxel edges exactly, far and non-finite coordinates.
+            pts.extend([
+                (0.05, -0.05),
+                (-0.025, 0.0),
+                (1e300, -1e300),
+                (f64::NAN, 1.0),
+                (f64::INFINITY, 0.0),
+            ]);
+            for size in [0.025, 0.05, 0.5, 0.37] {
+                let bits = |v: Vec<Point>| -> Vec<(u64, u64)> {
+                    v.iter().map(|p| (p.0.to_bits(), p.1.to_bits())).collect()
+                };
+                assert_eq!(
+                    bits(voxel_filter(&pts, size)),
+                    bits(plain(&pts, size)),
+                    "trial {trial}, {size}"
+                );
+            }
+        }
+        for x in [
+            -1e300,
+            -4.7e18,
+            -2.5,
+            -1.0,
+            -0.5,
+            -0.0,
+            0.0,
+            0.5,
+            3.0,
+            4.7e18,
+            f64::NAN,
+        ] {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+        }
     }
 }

@@ -17,6 +17,8 @@ inserter (`mapping/2d/probability_grid_range_data_inserter_2d.cc`, `mapping/prob
   precision gives that set).
 */
 
+use std::cell::Cell;
+
 use slam_core::grid::{GridViewMut, TileKey, cells_on_segment, tiles_on_segment};
 use slam_core::stages::{CellLayout, CellModel};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory};
@@ -146,7 +148,7 @@ impl ProbabilityOdds {
             return 0;
         }
         let (lo, hi) = (self.params.min_probability, self.params.max_probability);
-        let q = ((p as f64 - lo) * ((LEVELS - 1) as f64 / (hi - lo))).round() as i64 + 1;
+        let q = round_to_i64((p as f64 - lo) * ((LEVELS - 1) as f64 / (hi - lo))) + 1;
         q.clamp(1, LEVELS as i64) as u16
     }
 
@@ -193,7 +195,8 @@ impl ProbabilityOdds {
         mut visit: impl FnMut(i32, i32, bool),
     ) {
         let (ox, oy) = scan.origin_in_world(pose);
-        let mut rays: Vec<(f64, f64, bool)> = Vec::with_capacity(scan.beams().len());
+        let mut rays = RAYS.take();
+        rays.clear();
         self.rays(scan, pose, |x, y, ret| rays.push((x, y, ret)));
         for &(x, y, ret) in &rays {
             if ret {
@@ -206,7 +209,30 @@ impl ProbabilityOdds {
                 cells_on_segment(res, ox, oy, x, y, |ix, iy, _| visit(ix, iy, false));
             }
         }
+        RAYS.set(rays);
     }
+}
+
+/// `x.round() as i64` without the libm call (`round` is not an instruction on the baseline
+/// x86-64 target, and it was a tenth of the insertion's time): the truncation and the
+/// fraction `x − trunc(x)` are exact below 2⁵², so ties go away from zero as `round`'s do.
+#[inline]
+pub fn round_to_i64(x: f64) -> i64 {
+    if x.abs() < (1u64 << 52) as f64 {
+        let t = x as i64;
+        let f = x - t as f64;
+        t + (f >= 0.5) as i64 - (f <= -0.5) as i64
+    } else {
+        x.round() as i64
+    }
+}
+
+thread_local! {
+    /// The changed cells of this thread's last insertion, kept for the next one: a scan
+    /// changes thousands of cells, and the two active submaps are filled on two threads.
+    static CHANGED: Cell<Vec<(i32, i32, f32)>> = const { Cell::new(Vec::new()) };
+    /// The rays of this thread's last insertion.
+    static RAYS: Cell<Vec<(f64, f64, bool)>> = const { Cell::new(Vec::new()) };
 }
 
 #[inline]
@@ -253,7 +279,8 @@ impl CellModel for ProbabilityOdds {
         }
         let res = grid.resolution();
         // Changed cells hold the marker until the scan is done; their new values wait here.
-        let mut changed: Vec<(i32, i32, f32)> = Vec::with_capacity(scan.beams().len() * 64);
+        let mut changed = CHANGED.take();
+        changed.clear();
         self.trace(scan, pose, res, |ix, iy, hit| {
             if let Some(cell) = grid.cell_mut(ix, iy)
                 && cell[0] != MARKER
@@ -262,11 +289,12 @@ impl CellModel for ProbabilityOdds {
                 cell[0] = MARKER;
             }
         });
-        for (ix, iy, p) in changed {
+        for &(ix, iy, p) in &changed {
             if let Some(cell) = grid.cell_mut(ix, iy) {
                 cell[0] = p;
             }
         }
+        CHANGED.set(changed);
         Ok(())
     }
 }
