@@ -65,7 +65,7 @@ type VoxelSet = HashSet<(i64, i64), foldhash::fast::FixedState>;
 
 thread_local! {
     static SEEN: RefCell<VoxelSet> =
-        RefCell::new(VoxelSet::with_hasher(foldhash::fast::FixedState::with_seed(0)));
+        const { RefCell::new(VoxelSet::with_hasher(foldhash::fast::FixedState::with_seed(0))) };
 }
 
 /// `x.floor() as i64` without the libm call: exact below 2⁶², the libm path beyond (and for
