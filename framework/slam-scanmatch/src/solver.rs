@@ -33,7 +33,7 @@ fn cubic(p: [f64; 4], x: f64) -> (f64, f64) {
 /// The smoothed correspondence cost 1 − p at a world point (Ceres' `BiCubicInterpolator` over
 /// cell centres, as `OccupiedSpaceCostFunction2D`), with its gradient in world units.
 ///
-/// The 4 × 4 neighbourhood is read from its tile once when it lies in one tile (nine in ten
+/// The 4 × 4 neighbourhood is read from its tile once when it lies in one tile (four in five
 /// points at 32-cell tiles), and the four row splines are computed lane by lane; the float
 /// operations are those of [`bicubic_cost_reference`], in its order, so the result is the same
 /// bit for bit (a test compares them).
