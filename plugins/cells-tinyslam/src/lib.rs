@@ -19,11 +19,12 @@ footprint holds exactly the tiles `integrate` writes.
 use slam_core::grid::{
     GridViewMut, TILE_SHIFT, TILE_SIDE, TileKey, cells_on_segment, floor_to_i32,
 };
-
-const TILE_MASK: i32 = TILE_SIDE - 1;
 use slam_core::scan::Beam;
 use slam_core::stages::{CellLayout, CellModel};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory, normalize_angle};
+
+/// A cell's coordinates within its tile are the low `TILE_SHIFT` bits of its own.
+const TILE_MASK: i32 = TILE_SIDE - 1;
 
 slam_core::params! {
     /// Parameters of the `tinyslam_blend` cell model.
