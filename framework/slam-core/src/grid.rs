@@ -702,7 +702,12 @@ pub struct TiledGrid {
     defaults: Vec<f32>,
     tiles: Vec<Option<Arc<Tile>>>,
     ptrs: Vec<TilePtr>,
+    /// The last [`TiledGrid::view_mut`]'s table: null but for the slots in `scratch_set`, for
+    /// the table laid out as `scratch_geometry`. Only those slots are nulled for the next
+    /// view, not the whole table (a few hundred KiB per insertion on a large map).
     scratch_mut: Vec<TilePtrMut>,
+    scratch_set: Vec<usize>,
+    scratch_geometry: Option<GridGeometry>,
     /// Tile requests refused because they lay outside the bounds (see [`MAX_TABLE_TILES`]).
     refused: u64,
 }
@@ -724,6 +729,8 @@ impl Clone for TiledGrid {
             tiles: self.tiles.clone(),
             ptrs: self.ptrs.clone(),
             scratch_mut: Vec::new(),
+            scratch_set: Vec::new(),
+            scratch_geometry: None,
             refused: self.refused,
         }
     }
@@ -748,6 +755,8 @@ impl TiledGrid {
             tiles: Vec::new(),
             ptrs: Vec::new(),
             scratch_mut: Vec::new(),
+            scratch_set: Vec::new(),
+            scratch_geometry: None,
             refused: 0,
         }
     }
@@ -900,9 +909,17 @@ impl TiledGrid {
     pub fn view_mut(&mut self, keys: &[TileKey]) -> GridViewMut<'_> {
         self.cover(keys);
         let g = self.geometry;
-        self.scratch_mut.clear();
-        self.scratch_mut
-            .resize(self.tiles.len(), TilePtrMut(std::ptr::null_mut()));
+        if self.scratch_geometry == Some(g) && self.scratch_mut.len() == self.tiles.len() {
+            for &slot in &self.scratch_set {
+                self.scratch_mut[slot] = TilePtrMut(std::ptr::null_mut());
+            }
+        } else {
+            self.scratch_mut.clear();
+            self.scratch_mut
+                .resize(self.tiles.len(), TilePtrMut(std::ptr::null_mut()));
+            self.scratch_geometry = Some(g);
+        }
+        self.scratch_set.clear();
         for k in keys {
             let (tx, ty) = (
                 k.tx as i64 - g.tile_x0 as i64,
@@ -922,6 +939,7 @@ impl TiledGrid {
             let ptr = Arc::make_mut(tile).0.as_mut_ptr();
             self.ptrs[slot] = TilePtr(ptr);
             self.scratch_mut[slot] = TilePtrMut(ptr);
+            self.scratch_set.push(slot);
         }
         GridViewMut {
             geometry: g,
@@ -1055,6 +1073,8 @@ impl TiledGrid {
             tiles,
             ptrs,
             scratch_mut: Vec::new(),
+            scratch_set: Vec::new(),
+            scratch_geometry: None,
             refused: state.refused,
         })
     }
@@ -1458,6 +1478,31 @@ mod tests {
             }
         }
         assert!(known > 3 * TILE_CELLS && known < 5 * TILE_CELLS, "{known}");
+    }
+
+    #[test]
+    fn a_view_writes_only_its_own_footprint_after_earlier_views() {
+        // view_mut nulls only the slots its previous view set: a tile of an earlier
+        // footprint must not stay writable in a later one, including across a table growth.
+        let mut g = TiledGrid::new(0.05, vec![0.5]);
+        let a = [TileKey { tx: 0, ty: 0 }, TileKey { tx: 1, ty: 0 }];
+        let b = [TileKey { tx: 1, ty: 0 }, TileKey { tx: 0, ty: 1 }];
+        let far = [TileKey { tx: -7, ty: 9 }];
+        for (keys, not) in [
+            (&a[..], &b[1..]),
+            (&b[..], &a[..1]),
+            (&far[..], &b[..]),
+            (&a[..], &far[..]),
+        ] {
+            let mut v = g.view_mut(keys);
+            for &k in keys {
+                assert!(!v.tile_ptr_mut(k).is_null(), "{k:?} of {keys:?}");
+            }
+            for &k in not {
+                assert!(v.tile_ptr_mut(k).is_null(), "{k:?} outside {keys:?}");
+                assert!(v.cell_mut(k.tx * TILE_SIDE, k.ty * TILE_SIDE).is_none());
+            }
+        }
     }
 
     #[test]
