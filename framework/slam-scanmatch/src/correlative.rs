@@ -477,16 +477,7 @@ mod simd {
         use super::super::offset_sums;
         use super::*;
 
-        /// A deterministic stream of values in [0, 1).
-        fn stream(seed: u64) -> impl FnMut() -> f64 {
-            let mut x = seed;
-            move || {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                (x >> 11) as f64 / (1u64 << 53) as f64
-            }
-        }
+        use crate::test_grids::unit_values;
 
         #[test]
         fn the_avx2_discretisation_gives_the_scalar_cells_and_box() {
@@ -494,7 +485,7 @@ mod simd {
                 eprintln!("no AVX2 on this CPU: nothing to compare");
                 return;
             }
-            let mut r = stream(7);
+            let mut r = unit_values(7);
             for trial in 0..200 {
                 // Lengths around the four-point groups, ranges to 40 m, cell edges hit exactly.
                 let n = trial % 13;
@@ -533,7 +524,7 @@ mod simd {
                 eprintln!("no AVX2 on this CPU: nothing to compare");
                 return;
             }
-            let mut r = stream(11);
+            let mut r = unit_values(11);
             let (w, h) = (37usize, 23usize);
             let mut cells: Vec<f32> = (0..w * h + crate::dense::PADDING)
                 .map(|_| r() as f32)

@@ -169,13 +169,7 @@ mod tests {
                 })
                 .collect()
         };
-        let mut u = 0x2545_f491_4f6c_dd1du64;
-        let mut next = move || {
-            u ^= u << 13;
-            u ^= u >> 7;
-            u ^= u << 17;
-            (u >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = crate::test_grids::unit_values(0x2545_f491_4f6c_dd1d);
         for trial in 0..300 {
             let n = trial * 7 % 900;
             let mut pts: Vec<Point> = (0..n)

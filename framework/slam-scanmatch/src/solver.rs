@@ -264,16 +264,7 @@ mod tests {
     use crate::test_grids::random_grid;
     use slam_core::grid::TiledGrid;
 
-    /// A deterministic stream of values in [0, 1).
-    fn stream(seed: u64) -> impl FnMut() -> f64 {
-        let mut x = seed;
-        move || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
+    use crate::test_grids::unit_values;
 
     fn bits(v: (f64, f64, f64)) -> [u64; 3] {
         [v.0.to_bits(), v.1.to_bits(), v.2.to_bits()]
@@ -316,7 +307,7 @@ mod tests {
 
     #[test]
     fn the_tile_read_bicubic_cost_is_the_per_cell_one_bit_for_bit() {
-        let mut r = stream(11);
+        let mut r = unit_values(11);
         let grid = random_grid(5);
         for unknown in [0.1f32, 0.5, 0.3] {
             assert_same(&grid, unknown, &points(&mut r, grid.view().resolution()));

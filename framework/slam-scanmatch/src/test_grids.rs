@@ -33,3 +33,9 @@ pub fn random_grid(seed: u64) -> TiledGrid {
         }
     })
 }
+
+/// Seeded values in [0, 1) for the tests' random inputs (the project's seeded stream).
+pub fn unit_values(seed: u64) -> impl FnMut() -> f64 {
+    let mut rng = stream(seed, &[2]);
+    move || uniform01(&mut rng)
+}
