@@ -17,15 +17,7 @@ const CONVERGED_RAD: f64 = 0.2;
 /// The simulated world rendered at 5 cm as a scale-mode map_server map in `dir`.
 fn world_map(world: &str, dir: &Path) -> PathBuf {
     let w = slam_sim::World::builtin(world).expect("a built-in world");
-    let r = slam_sim::render_world(&w, 0.05);
-    let img = OccupancyImage {
-        width: r.width,
-        height: r.height,
-        resolution: r.resolution,
-        origin_x: r.origin_x,
-        origin_y: r.origin_y,
-        cells: r.cells,
-    };
+    let img = OccupancyImage::from(slam_sim::render_world(&w, 0.05));
     slam_io::write_map_server_mode(dir, "map", &img, MapMode::Scale).unwrap();
     dir.join("map.yaml")
 }

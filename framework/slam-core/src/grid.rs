@@ -1093,6 +1093,24 @@ pub struct Raster {
     pub cells: Vec<f32>,
 }
 
+impl Raster {
+    /// The cell containing world point `(x, y)`, if inside the raster.
+    pub fn cell_of(&self, x: f64, y: f64) -> Option<(usize, usize)> {
+        let fx = ((x - self.origin_x) / self.resolution).floor();
+        let fy = ((y - self.origin_y) / self.resolution).floor();
+        if fx < 0.0 || fy < 0.0 || fx >= self.width as f64 || fy >= self.height as f64 {
+            return None;
+        }
+        Some((fx as usize, fy as usize))
+    }
+
+    /// The value of the cell containing world point `(x, y)`, if inside the raster.
+    pub fn value_at(&self, x: f64, y: f64) -> Option<f32> {
+        self.cell_of(x, y)
+            .map(|(ix, iy)| self.cells[iy * self.width + ix])
+    }
+}
+
 /// Cuts the written area of a view into a dense raster.
 pub fn rasterize(view: &GridView<'_>, unknown: impl Fn(&[f32]) -> bool) -> Option<Raster> {
     let (x0, y0, x1, y1) = view.written_bounds()?;

@@ -33,4 +33,4 @@ pub use raycast::RayCaster;
 #[cfg(feature = "log")]
 pub use sim::{SimOutput, simulate};
 pub use sim::{SimScan, SimSensors, simulate_sensors};
-pub use world::{Bounds, OccupancyRaster, Segment, World, render_world};
+pub use world::{Bounds, Segment, World, render_world};

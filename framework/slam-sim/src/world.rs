@@ -17,6 +17,7 @@
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
+use slam_core::grid::Raster;
 
 use crate::error::{SimError, parse_error};
 use crate::geom;
@@ -352,42 +353,12 @@ fn loop_world() -> World {
 // ---------------------------------------------------------------------------------------------
 // Ground-truth raster.
 
-/// An occupancy raster of a world: `cells[iy * width + ix]` is 1.0 where a wall passes
-/// through the cell and 0.0 elsewhere. Cell `(ix, iy)` covers
-/// `[origin_x + ix·resolution, origin_x + (ix+1)·resolution)` and likewise in y, so row 0 is
-/// the bottom (smallest y) row, as in ROS `nav_msgs/OccupancyGrid`.
-#[derive(Clone, Debug, PartialEq)]
-pub struct OccupancyRaster {
-    pub width: usize,
-    pub height: usize,
-    pub origin_x: f64,
-    pub origin_y: f64,
-    pub resolution: f64,
-    pub cells: Vec<f32>,
-}
-
-impl OccupancyRaster {
-    /// The cell containing world point `(x, y)`, if inside the raster.
-    pub fn cell_of(&self, x: f64, y: f64) -> Option<(usize, usize)> {
-        let fx = ((x - self.origin_x) / self.resolution).floor();
-        let fy = ((y - self.origin_y) / self.resolution).floor();
-        if fx < 0.0 || fy < 0.0 || fx >= self.width as f64 || fy >= self.height as f64 {
-            return None;
-        }
-        Some((fx as usize, fy as usize))
-    }
-
-    /// Occupancy at world point `(x, y)`; 0.0 outside the raster.
-    pub fn at(&self, x: f64, y: f64) -> f32 {
-        self.cell_of(x, y)
-            .map_or(0.0, |(ix, iy)| self.cells[iy * self.width + ix])
-    }
-}
-
 /// Rasterises the walls at `resolution` metres per cell, with a one-metre free margin around
 /// the walls' bounds; the origin is a multiple of the resolution so rasters of different
-/// worlds at the same resolution share a grid.
-pub fn render_world(world: &World, resolution: f64) -> OccupancyRaster {
+/// worlds at the same resolution share a grid. A cell is 1.0 where a wall passes through it
+/// and 0.0 elsewhere (never NaN: the world is known everywhere); row 0 is the bottom
+/// (smallest y) row, as in ROS `nav_msgs/OccupancyGrid`.
+pub fn render_world(world: &World, resolution: f64) -> Raster {
     assert!(
         resolution.is_finite() && resolution > 0.0,
         "resolution must be positive"
@@ -397,7 +368,7 @@ pub fn render_world(world: &World, resolution: f64) -> OccupancyRaster {
     let origin_y = ((y0 - 1.0) / resolution).floor() * resolution;
     let width = (((x1 + 1.0 - origin_x) / resolution).ceil() as usize).max(1);
     let height = (((y1 + 1.0 - origin_y) / resolution).ceil() as usize).max(1);
-    let mut raster = OccupancyRaster {
+    let mut raster = Raster {
         width,
         height,
         origin_x,

@@ -372,10 +372,10 @@ fn raster_marks_walls_and_leaves_corridors_free() {
     assert_eq!(r.cells.len(), r.width * r.height);
     assert!(r.origin_x <= -1.0 && r.origin_y <= -1.0);
     assert!((r.width as f64 * 0.05) >= 32.0 && (r.height as f64 * 0.05) >= 22.0);
-    assert_eq!(r.at(15.0, 4.0), 1.0, "corridor wall");
-    assert_eq!(r.at(0.0, 10.0), 1.0, "shell");
-    assert_eq!(r.at(15.0, 5.0), 0.0, "corridor centre");
-    assert_eq!(r.at(10.0, 4.0), 0.0, "door opening");
-    assert_eq!(r.at(-0.5, -0.5), 0.0, "margin");
+    assert_eq!(r.value_at(15.0, 4.0), Some(1.0), "corridor wall");
+    assert_eq!(r.value_at(0.0, 10.0), Some(1.0), "shell");
+    assert_eq!(r.value_at(15.0, 5.0), Some(0.0), "corridor centre");
+    assert_eq!(r.value_at(10.0, 4.0), Some(0.0), "door opening");
+    assert_eq!(r.value_at(-0.5, -0.5), Some(0.0), "margin");
     assert!(r.cells.iter().all(|&c| c == 0.0 || c == 1.0));
 }
