@@ -634,13 +634,7 @@ fn a_scan_delay_reads_the_odometry_earlier() {
     let (_auto, auto) = fr079_odometry_run(&[]);
     let c = rotation(&auto);
     assert!(c < 0.8 * a, "rotation error {c} estimated, {a} without");
-    let d = &auto["input"]["detections"];
-    let delay = d
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|d| d["quirk"] == "scan_delay")
-        .unwrap();
+    let delay = common::detection(&auto["input"], "scan_delay");
     assert_eq!(delay["applied"], true, "{delay}");
     assert!(
         delay["evidence"]

@@ -5,7 +5,7 @@
 use std::path::Path;
 
 mod common;
-use common::{run, run_json, run_ok, slam, slam_run};
+use common::{detection, run, run_json, run_ok, slam, slam_run};
 
 fn convert(input: &Path, output: &Path, extra: &[&str]) -> String {
     run_ok(slam().arg("convert").arg(input).arg(output).args(extra))
@@ -30,27 +30,40 @@ fn tinyslam(input: &Path, scans: usize) -> (Vec<u8>, serde_json::Value) {
     (tum, input)
 }
 
-/// The source and its conversion: the same trajectory and the same detections, notes, scan
-/// and odometry counts and laser offset; converting the conversion gives the same bytes.
+/// Converts `source` into `mcap` with `extra` options and runs tinySLAM on the first `scans`
+/// scans of both: the same trajectory and the same detections, notes, scan and odometry
+/// counts and laser offset. Returns what convert printed, the trajectory's bytes and the
+/// input section.
+fn same_run(
+    source: &Path,
+    mcap: &Path,
+    scans: usize,
+    extra: &[&str],
+) -> (String, Vec<u8>, serde_json::Value) {
+    let printed = convert(source, mcap, extra);
+    let (tum_a, input_a) = tinyslam(source, scans);
+    let (tum_b, input_b) = tinyslam(mcap, scans);
+    assert!(tum_a == tum_b, "trajectories differ");
+    assert_eq!(input_a, input_b);
+    (printed, tum_a, input_a)
+}
+
+/// [`same_run`], and converting the conversion gives the same bytes.
 fn same_run_and_round_trip(source: &Path, scans: usize) {
     let dir = tempfile::tempdir().unwrap();
     let once = dir.path().join("once.mcap");
     let twice = dir.path().join("twice.mcap");
-    let out = convert(source, &once, &[]);
+    let (out, tum, input) = same_run(source, &once, scans, &[]);
     assert!(out.contains("/scan [sensor_msgs/msg/LaserScan]"), "{out}");
     convert(&once, &twice, &[]);
     assert!(
         std::fs::read(&once).unwrap() == std::fs::read(&twice).unwrap(),
         "a converted file does not convert to itself"
     );
-    let (tum_a, input_a) = tinyslam(source, scans);
-    let (tum_b, input_b) = tinyslam(&once, scans);
-    assert!(tum_a.len() > 100 * scans / 2, "a real trajectory");
-    assert!(tum_a == tum_b, "trajectories differ");
-    let detections = input_a["detections"].to_string();
+    assert!(tum.len() > 100 * scans / 2, "a real trajectory");
+    let detections = input["detections"].to_string();
     // The ROS1 bag's acquisition order is known (header.seq): the conversion must carry it.
     assert!(!detections.contains("unknown"), "{detections}");
-    assert_eq!(input_a, input_b);
 }
 
 #[test]
@@ -65,19 +78,14 @@ fn fr079_and_its_conversion_find_the_same_quirks() {
     // that find both read the whole log, so a short run checks them.
     let bag = slam_core::datasets::require_dataset("bags/benchmark/fr079.orig.bag");
     let dir = tempfile::tempdir().unwrap();
-    let mcap = dir.path().join("fr079.mcap");
-    convert(&bag, &mcap, &["--compression", "lz4"]);
-    let (tum_a, input_a) = tinyslam(&bag, 100);
-    let (tum_b, input_b) = tinyslam(&mcap, 100);
-    assert!(tum_a == tum_b, "trajectories differ");
-    let twist = input_a["detections"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|d| d["quirk"] == "odometry_direction_from_twist")
-        .unwrap();
+    let (_, _, input) = same_run(
+        &bag,
+        &dir.path().join("fr079.mcap"),
+        100,
+        &["--compression", "lz4"],
+    );
+    let twist = detection(&input, "odometry_direction_from_twist");
     assert_eq!(twist["applied"], true, "{twist}");
-    assert_eq!(input_a, input_b);
 }
 
 #[test]
@@ -85,12 +93,12 @@ fn an_mcap_from_another_writer_converts_to_the_same_run() {
     // rosbags' MCAP of ACES (no header.seq: the recording order is unknown in both).
     let bag = slam_core::datasets::require_dataset("bags/derived/aces_ros2/aces_ros2.mcap");
     let dir = tempfile::tempdir().unwrap();
-    let mcap = dir.path().join("aces.mcap");
-    convert(&bag, &mcap, &["--compression", "none"]);
-    let (tum_a, input_a) = tinyslam(&bag, 200);
-    let (tum_b, input_b) = tinyslam(&mcap, 200);
-    assert!(tum_a == tum_b, "trajectories differ");
-    assert_eq!(input_a, input_b);
+    same_run(
+        &bag,
+        &dir.path().join("aces.mcap"),
+        200,
+        &["--compression", "none"],
+    );
 }
 
 #[test]

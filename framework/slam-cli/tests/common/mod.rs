@@ -42,6 +42,16 @@ pub fn run_json(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap()
 }
 
+/// The detection of `quirk` in a run.json's `input` section (panics when it has none).
+pub fn detection<'a>(input: &'a serde_json::Value, quirk: &str) -> &'a serde_json::Value {
+    input["detections"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|d| d["quirk"] == quirk)
+        .unwrap_or_else(|| panic!("no {quirk} detection: {input}"))
+}
+
 /// Runs `cmd` with no input: (succeeded, stdout + stderr).
 pub fn run(cmd: &mut Command) -> (bool, String) {
     let out = cmd.stdin(Stdio::null()).output().expect("the command runs");
