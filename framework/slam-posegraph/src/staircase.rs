@@ -1532,16 +1532,23 @@ mod tests {
         assert!(quad(&other) > best);
     }
 
-    /// Simplified: the Hessian is the second derivative of F(X, P(X)) along the retraction.
-    #[test]
-    fn the_simplified_hessian_is_the_second_derivative_of_the_reduced_objective() {
+    /// The Hessian tests' point: the wound ring of 9 poses lifted to rank 3 and pushed off
+    /// the manifold (and off any critical point) by a fixed pattern, not yet retracted; with
+    /// its chordal edges and pose count.
+    fn off_critical_ring() -> (Vec<GraphEdge>, usize, Lifted) {
         let (graph, wound) = winding_ring(9, 4, true);
-        let edges = chordal_weights(&graph.edges);
-        let mut problem = simplified_problem(&edges, wound.len());
         let mut y = Lifted::from_poses(&wound, 2).widen();
         for (k, v) in y.y.iter_mut().enumerate() {
             *v += 0.05 * ((k * 37 % 13) as f64 - 6.0);
         }
+        (chordal_weights(&graph.edges), wound.len(), y)
+    }
+
+    /// Simplified: the Hessian is the second derivative of F(X, P(X)) along the retraction.
+    #[test]
+    fn the_simplified_hessian_is_the_second_derivative_of_the_reduced_objective() {
+        let (edges, n, mut y) = off_critical_ring();
+        let mut problem = simplified_problem(&edges, n);
         problem.retract(&mut y);
         let mut egrad = vec![0.0; y.y.len()];
         let f0 = problem.objective(&y, Some(&mut egrad));
@@ -1577,13 +1584,8 @@ mod tests {
     /// retraction (a second-order retraction) at a non-critical rank-3 point.
     #[test]
     fn the_riemannian_hessian_is_the_second_derivative_along_the_retraction() {
-        let (graph, wound) = winding_ring(9, 4, true);
-        let edges = chordal_weights(&graph.edges);
-        let mut problem = rank_problem(&edges, wound.len());
-        let mut y = Lifted::from_poses(&wound, 2).widen();
-        for (k, v) in y.y.iter_mut().enumerate() {
-            *v += 0.05 * ((k * 37 % 13) as f64 - 6.0);
-        }
+        let (edges, n, mut y) = off_critical_ring();
+        let mut problem = rank_problem(&edges, n);
         y.retract();
         let mut egrad = vec![0.0; y.y.len()];
         objective_and_gradient(&y, &edges, Some(&mut egrad));
