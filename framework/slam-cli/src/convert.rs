@@ -14,7 +14,7 @@ pub struct ConvertArgs {
     /// The MCAP file to write (atomically; never the input).
     pub output: PathBuf,
     /// Chunk compression: zstd, lz4 or none.
-    #[arg(long, default_value = "zstd", value_parser = clap::builder::ValueParser::new(|s: &str| s.parse::<Compression>()))]
+    #[arg(long, value_name = "zstd|lz4|none", default_value = "zstd")]
     pub compression: Compression,
 }
 
