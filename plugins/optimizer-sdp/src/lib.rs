@@ -43,11 +43,6 @@ residual), robust kernels ignored. The data are scaled to unit mean diagonal bef
 use slam_core::capabilities::Capability;
 use slam_core::{Stage, StageKind, factory};
 
-// clarabel's PSD cone calls BLAS/LAPACK symbols that only the system OpenBLAS defines; naming
-// the crate links it.
-#[cfg(feature = "sdp")]
-extern crate openblas_src as _;
-
 #[cfg(feature = "sdp")]
 mod relaxation;
 #[cfg(feature = "sdp")]
