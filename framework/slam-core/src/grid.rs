@@ -12,6 +12,7 @@ use std::sync::Arc;
 
 use abi_stable::{StableAbi, std_types::RSlice};
 
+use crate::rounding::floor_to_i32;
 use crate::{Pose2, ScanView};
 
 /// log2 of the tile side in cells.
@@ -50,17 +51,6 @@ pub struct GridGeometry {
     pub tile_y0: i32,
     pub tiles_w: u32,
     pub tiles_h: u32,
-}
-
-/// `v.floor() as i32`, bit for bit (NaN gives 0, values beyond `i32` saturate), without the
-/// call to libm's `floor` that the baseline x86-64 target (no SSE4.1 `roundsd`) compiles
-/// `f64::floor` to: that call was 15 % of tinySLAM's run time (docs/performance.md). The
-/// truncation `as i32` rounds towards zero; one is taken off where that rounded up, i.e. for
-/// negative non-integers.
-#[inline(always)]
-pub fn floor_to_i32(v: f64) -> i32 {
-    let t = v as i32;
-    t.saturating_sub(i32::from((t as f64) > v))
 }
 
 /// Bound of [`floor_to_cell`]'s result, cells: 32 times [`MAX_TILE_COORD`]'s cells, so a cell
@@ -1359,7 +1349,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn floor_to_i32_is_floor_as_i32_bit_for_bit() {
+    fn floor_to_cell_is_floor_as_i32_within_far_cell() {
         let mut specials = vec![
             0.0,
             -0.0,
@@ -1389,7 +1379,6 @@ mod tests {
             x += 0.0137;
         }
         for v in specials {
-            assert_eq!(floor_to_i32(v), v.floor() as i32, "{v:e}");
             let far = FAR_CELL as f64;
             if v.abs() <= far {
                 assert_eq!(floor_to_cell(v), v.floor() as i32, "{v:e}");

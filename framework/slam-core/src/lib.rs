@@ -21,6 +21,7 @@ pub mod params;
 pub mod plugin;
 pub mod pose_graph;
 pub mod rng;
+pub mod rounding;
 pub mod scan;
 pub mod stages;
 

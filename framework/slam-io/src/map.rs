@@ -5,6 +5,7 @@ use crate::{IoError, atomic_write, atomic_write_with};
 use image::{ExtendedColorType, ImageEncoder, ImageFormat, Rgb, RgbImage};
 use slam_core::Pose2;
 use slam_core::grid::Raster;
+use slam_core::rounding::round_to_u8;
 use std::io::Cursor;
 use std::path::Path;
 
@@ -129,16 +130,7 @@ impl MapMode {
 
 /// Scale mode's grey level of occupancy `p` (not NaN).
 fn scale_grey(p: f32) -> u8 {
-    round_grey(255.0 * (1.0 - p.clamp(0.0, 1.0)))
-}
-
-/// `v.round() as u8` for v in [0, 255], without libm's `roundf` (a call per pixel on the
-/// baseline x86-64 target): the integer part plus one where the fraction is at least ½,
-/// which is rounding half away from zero; `v − ⌊v⌋` is exact for v ≥ 0 (Sterbenz).
-#[inline]
-fn round_grey(v: f32) -> u8 {
-    let t = v as u8;
-    if v - t as f32 >= 0.5 { t + 1 } else { t }
+    round_to_u8(255.0 * (1.0 - p.clamp(0.0, 1.0)))
 }
 
 /// The occupancy map_server reads from a grey level (no `negate`), as f64.
@@ -380,7 +372,7 @@ fn render_map(map: &OccupancyImage, trajectories: &[MapLine<'_>]) -> RgbImage {
         let g = if p.is_nan() {
             UNKNOWN_GREY
         } else {
-            round_grey(255.0 * (1.0 - p.clamp(0.0, 1.0)))
+            round_to_u8(255.0 * (1.0 - p.clamp(0.0, 1.0)))
         };
         Rgb([g, g, g])
     });
@@ -756,23 +748,6 @@ fn plot_segment(img: &mut RgbImage, a: (f64, f64), b: (f64, f64), colour: [u8; 3
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn grey_rounding_is_libm_round() {
-        // Every 61st f32 in [0, 255] and the neighbours of each half-way point and integer.
-        let mut vs: Vec<f32> = (0..=255f32.to_bits())
-            .step_by(61)
-            .map(f32::from_bits)
-            .collect();
-        for k in 0..=255 {
-            for c in [k as f32, k as f32 + 0.5] {
-                vs.extend([c.next_down(), c, c.next_up()]);
-            }
-        }
-        for v in vs.into_iter().filter(|v| (0.0..=255.0).contains(v)) {
-            assert_eq!(round_grey(v), v.round() as u8, "{v:e}");
-        }
-    }
 
     /// 3 wide, 2 high. Row j=0 (low y): occupied, free, unknown. Row j=1: mid, 0.65, 0.196.
     fn tiny() -> OccupancyImage {

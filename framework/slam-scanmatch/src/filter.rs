@@ -4,6 +4,7 @@ use std::cell::RefCell;
 use std::collections::HashSet;
 
 use slam_core::ScanView;
+use slam_core::rounding::floor_to_i64;
 
 /// A 2D point in the sensor's (base) frame, metres.
 pub type Point = (f64, f64);
@@ -52,7 +53,7 @@ pub fn voxel_filter(points: &[Point], size: f64) -> Vec<Point> {
         points
             .iter()
             .copied()
-            .filter(|&(x, y)| seen.insert((floor_i64(x / size), floor_i64(y / size))))
+            .filter(|&(x, y)| seen.insert((floor_to_i64(x / size), floor_to_i64(y / size))))
             .collect()
     })
 }
@@ -66,18 +67,6 @@ type VoxelSet = HashSet<(i64, i64), foldhash::fast::FixedState>;
 thread_local! {
     static SEEN: RefCell<VoxelSet> =
         const { RefCell::new(VoxelSet::with_hasher(foldhash::fast::FixedState::with_seed(0))) };
-}
-
-/// `x.floor() as i64` without the libm call: exact below 2⁶², the libm path beyond (and for
-/// non-finite values, which convert as the saturating cast does).
-#[inline]
-pub fn floor_i64(x: f64) -> i64 {
-    if x.abs() < (1u64 << 62) as f64 {
-        let t = x as i64;
-        if (t as f64) > x { t - 1 } else { t }
-    } else {
-        x.floor() as i64
-    }
 }
 
 /// Parameters of the adaptive voxel filter (`AdaptiveVoxelFilterOptions`).
@@ -193,21 +182,6 @@ mod tests {
                     "trial {trial}, {size}"
                 );
             }
-        }
-        for x in [
-            -1e300,
-            -4.7e18,
-            -2.5,
-            -1.0,
-            -0.5,
-            -0.0,
-            0.0,
-            0.5,
-            3.0,
-            4.7e18,
-            f64::NAN,
-        ] {
-            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
         }
     }
 }

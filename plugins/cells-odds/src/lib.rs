@@ -20,6 +20,7 @@ inserter (`mapping/2d/probability_grid_range_data_inserter_2d.cc`, `mapping/prob
 use std::cell::Cell;
 
 use slam_core::grid::{GridViewMut, TileKey, cells_on_segment, tiles_on_segment};
+use slam_core::rounding::round_to_i64;
 use slam_core::stages::{CellLayout, CellModel};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory};
 
@@ -210,20 +211,6 @@ impl ProbabilityOdds {
             }
         }
         RAYS.set(rays);
-    }
-}
-
-/// `x.round() as i64` without the libm call (`round` is not an instruction on the baseline
-/// x86-64 target, and it was a tenth of the insertion's time): the truncation and the
-/// fraction `x − trunc(x)` are exact below 2⁵², so ties go away from zero as `round`'s do.
-#[inline]
-pub fn round_to_i64(x: f64) -> i64 {
-    if x.abs() < (1u64 << 52) as f64 {
-        let t = x as i64;
-        let f = x - t as f64;
-        t + (f >= 0.5) as i64 - (f <= -0.5) as i64
-    } else {
-        x.round() as i64
     }
 }
 

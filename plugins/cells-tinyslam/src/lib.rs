@@ -16,9 +16,8 @@ Both models trace their rays once more in `footprint`, with the very same arithm
 footprint holds exactly the tiles `integrate` writes.
 */
 
-use slam_core::grid::{
-    GridViewMut, TILE_SHIFT, TILE_SIDE, TileKey, cells_on_segment, floor_to_i32,
-};
+use slam_core::grid::{GridViewMut, TILE_SHIFT, TILE_SIDE, TileKey, cells_on_segment};
+use slam_core::rounding::floor_to_i32;
 use slam_core::scan::Beam;
 use slam_core::stages::{CellLayout, CellModel};
 use slam_core::{Pose2, Result, ScanView, SlamError, Stage, StageKind, factory, normalize_angle};
