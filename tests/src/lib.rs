@@ -148,6 +148,9 @@ pub fn build_fixture_cdylib(manifest_dir: &Path, lib_name: &str, target_dir: &Pa
         .args(["build", "--quiet", "--offline"])
         .arg("--target-dir")
         .arg(target_dir)
+        // The fixtures are loaded, never debugged: without debug information their build
+        // (abi_stable and slam-core's dependencies included) takes a fraction of the disk.
+        .env("CARGO_PROFILE_DEV_DEBUG", "0")
         .current_dir(manifest_dir)
         .status()
         .expect("cargo runs");
@@ -255,6 +258,7 @@ pub fn build_against_core_variant(variant: &str, edit: impl Fn(&str, String) -> 
         .args(["build", "--quiet", "--offline", "-p", "core-variant-plugin"])
         .arg("--target-dir")
         .arg(&target)
+        .env("CARGO_PROFILE_DEV_DEBUG", "0")
         .current_dir(&ws)
         .status()
         .expect("cargo runs");
