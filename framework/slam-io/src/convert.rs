@@ -15,9 +15,9 @@
 //! The CDR encoding is the reader's own layout (rosmsg.rs) inverted: the three layouts are
 //! small and fixed.
 
-use crate::ros::{Collector, Kind, Taped};
+use crate::ros::{Collector, Kind, Taped, Walked};
 use crate::rosmsg::{MsgReader, Wire};
-use crate::{IoError, LogFormat, ReadOptions};
+use crate::{IoError, ReadOptions};
 use std::collections::BTreeMap;
 use std::io::Cursor;
 use std::path::Path;
@@ -71,43 +71,15 @@ pub fn convert(
     compression: Compression,
 ) -> Result<Converted, IoError> {
     refuse_overwrite(input, output)?;
-    let format = crate::detect_format(input)?;
-    let mut col = Collector::taping();
-    let mut notes = Vec::new();
-    let mut cuts = Vec::new();
-    let name = match format {
-        LogFormat::Ros1Bag => {
-            let bytes = std::fs::read(input).map_err(|e| IoError::io(input, &e))?;
-            let (c, n, cut) = crate::ros1::walk_into(input, &bytes, col)?;
-            (col, notes) = (c, n);
-            cuts.extend(cut);
-            "ROS1 bag"
-        }
-        LogFormat::Mcap => {
-            let bytes = std::fs::read(input).map_err(|e| IoError::io(input, &e))?;
-            cuts.extend(crate::ros2::collect_mcap(input, &bytes, &mut col)?);
-            "MCAP"
-        }
-        LogFormat::Rosbag2Db3 => {
-            crate::ros2::collect_db3(input, &mut col, &mut notes)?;
-            "rosbag2 sqlite3"
-        }
-        LogFormat::Rosbag2Dir => {
-            let mcap = crate::ros2::storage_files(input, "mcap")?;
-            if mcap.is_empty() {
-                for f in crate::ros2::storage_files(input, "db3")? {
-                    crate::ros2::collect_db3(&f, &mut col, &mut notes)?;
-                }
-                "rosbag2 (sqlite3)"
-            } else {
-                for f in &mcap {
-                    let bytes = std::fs::read(f).map_err(|e| IoError::io(f, &e))?;
-                    cuts.extend(crate::ros2::collect_mcap(f, &bytes, &mut col)?);
-                }
-                "rosbag2 (MCAP)"
-            }
-        }
-        LogFormat::Carmen | LogFormat::CarmenGz => {
+    // The readers' own dispatch: the same containers walked, the same inputs refused.
+    let Walked {
+        mut col,
+        notes,
+        cuts,
+        format: name,
+    } = match crate::open(input)? {
+        crate::Opened::Ros(c) => crate::ros::walk(input, &c, Collector::taping())?,
+        crate::Opened::Carmen(_) | crate::Opened::CarmenGz(_) => {
             return Err(IoError::format(
                 input,
                 "a CARMEN log cannot be converted yet: `slam convert` reads ROS logs (ROS1 bag, MCAP, rosbag2)",

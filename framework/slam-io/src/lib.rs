@@ -295,22 +295,15 @@ pub fn prepare(log: &mut Log, opts: &ReadOptions) -> Result<(), IoError> {
 }
 
 fn read_format(path: &Path, opts: &ReadOptions) -> Result<(Log, Vec<Stream>), IoError> {
-    if path.is_dir() {
-        return match detect_dir(path) {
-            Some(LogFormat::Rosbag2Dir) => ros2::read_dir(path, opts),
-            _ => Err(IoError::format(path, NOT_ROSBAG2)),
-        };
-    }
-    // SQLite reads its file itself: only its head is read here.
-    if detect_format(path)? == LogFormat::Rosbag2Db3 {
-        return ros2::read_db3(path, opts);
-    }
-    let bytes = std::fs::read(path).map_err(|e| IoError::io(path, &e))?;
-    match detect_bytes(path, &bytes)? {
-        LogFormat::Ros1Bag => ros1::read(path, &bytes, opts),
-        LogFormat::Mcap => ros2::read_file(path, &bytes, opts),
-        LogFormat::Carmen => Ok((carmen::read(path, &bytes, opts)?, carmen_streams(&bytes))),
-        LogFormat::CarmenGz => {
+    match open(path)? {
+        Opened::Ros(c) => {
+            let walked = ros::walk(path, &c, ros::Collector::default())?;
+            // The container's bytes are not needed to assemble the log.
+            drop(c);
+            walked.assemble(path, opts)
+        }
+        Opened::Carmen(bytes) => Ok((carmen::read(path, &bytes, opts)?, carmen_streams(&bytes))),
+        Opened::CarmenGz(bytes) => {
             let mut text = Vec::new();
             flate2::read::MultiGzDecoder::new(bytes.as_slice())
                 .read_to_end(&mut text)
@@ -322,10 +315,41 @@ fn read_format(path: &Path, opts: &ReadOptions) -> Result<(Log, Vec<Stream>), Io
             }
             Ok((carmen::read(path, &text, opts)?, carmen_streams(&text)))
         }
-        // Only directories are rosbag2 bags; detect_bytes never says so for a file.
-        LogFormat::Rosbag2Dir => ros2::read_dir(path, opts),
-        LogFormat::Rosbag2Db3 => ros2::read_db3(path, opts),
     }
+}
+
+/// A log as its format is detected: a ROS container for [`ros::walk`], or a CARMEN file's
+/// bytes (gzip'd or not).
+pub(crate) enum Opened {
+    Ros(ros::Container),
+    Carmen(Vec<u8>),
+    CarmenGz(Vec<u8>),
+}
+
+/// Detects the format of the log at `path` and reads what its reader needs: a file whole, but
+/// a directory's storage files and a sqlite3 file are left to their reader. Shared by the
+/// readers and `slam convert`.
+pub(crate) fn open(path: &Path) -> Result<Opened, IoError> {
+    if path.is_dir() {
+        return match detect_dir(path) {
+            Some(LogFormat::Rosbag2Dir) => Ok(Opened::Ros(ros::Container::Dir)),
+            _ => Err(IoError::format(path, NOT_ROSBAG2)),
+        };
+    }
+    // SQLite reads its file itself: only its head is read here.
+    if detect_format(path)? == LogFormat::Rosbag2Db3 {
+        return Ok(Opened::Ros(ros::Container::Db3));
+    }
+    let bytes = std::fs::read(path).map_err(|e| IoError::io(path, &e))?;
+    Ok(match detect_bytes(path, &bytes)? {
+        LogFormat::Ros1Bag => Opened::Ros(ros::Container::Ros1Bag(bytes)),
+        LogFormat::Mcap => Opened::Ros(ros::Container::Mcap(bytes)),
+        LogFormat::Carmen => Opened::Carmen(bytes),
+        LogFormat::CarmenGz => Opened::CarmenGz(bytes),
+        // Only directories are rosbag2 bags; detect_bytes never says so for a file.
+        LogFormat::Rosbag2Dir => Opened::Ros(ros::Container::Dir),
+        LogFormat::Rosbag2Db3 => Opened::Ros(ros::Container::Db3),
+    })
 }
 
 /// The format [`read_log`] would read `path` as, from its first 64 KiB (or, for a directory,

@@ -1,7 +1,8 @@
 //! What ROS1 bags and ROS2 MCAP files have in common once their containers are opened:
 //! messages grouped by topic, then topic selection, odometry (from an Odometry topic or from
 //! the odom→base transform in `/tf`), the laser's mounting offset from `/tf_static` (or
-//! `/tf`), and sorting. The container readers only feed [`Collector`].
+//! `/tf`), and sorting. The container readers only feed [`Collector`]; [`walk`] picks the
+//! reader of a container's form, for `read_log` and `slam convert` alike.
 
 use crate::rosmsg::{self, MsgReader, OdomMsg, TfMsg, Wire};
 use crate::{Detect, IoError, LaserScan, Log, Odometry, ReadOptions};
@@ -307,6 +308,55 @@ pub(crate) fn assemble_cut(
         log.notes.push(note);
     }
     Ok((log, streams))
+}
+
+/// A ROS log as [`crate::open`] finds it: a ROS1 bag or an MCAP file read whole, a rosbag2
+/// sqlite3 file (SQLite reads it itself) or a rosbag2 directory.
+pub(crate) enum Container {
+    Ros1Bag(Vec<u8>),
+    Mcap(Vec<u8>),
+    Db3,
+    Dir,
+}
+
+/// A ROS container walked: its messages, the reader's notes (repairs, skipped messages),
+/// where it is cut off, and the format's display name (`Log::source`, `slam convert`).
+pub(crate) struct Walked {
+    pub col: Collector,
+    pub notes: Vec<String>,
+    pub cuts: Vec<Cut>,
+    pub format: &'static str,
+}
+
+/// Walks a ROS container of any form into `col` (a taping one for `slam convert`). The one
+/// dispatch the readers and the converter share, so both refuse the same inputs (both storages
+/// in one rosbag2 directory, an MCAP file cut off before its first message) with one error.
+pub(crate) fn walk(path: &Path, container: &Container, col: Collector) -> Result<Walked, IoError> {
+    match container {
+        Container::Ros1Bag(bytes) => {
+            let (col, notes, cut) = crate::ros1::walk_into(path, bytes, col)?;
+            Ok(Walked {
+                col,
+                notes,
+                cuts: cut.into_iter().collect(),
+                format: "ROS1 bag",
+            })
+        }
+        Container::Mcap(bytes) => crate::ros2::walk_mcap(path, bytes, col),
+        Container::Db3 => crate::ros2::walk_db3(path, col),
+        Container::Dir => crate::ros2::walk_dir(path, col),
+    }
+}
+
+impl Walked {
+    /// The [`Log`] and every stream, as [`assemble_cut`] makes them.
+    pub fn assemble(
+        self,
+        path: &Path,
+        opts: &ReadOptions,
+    ) -> Result<(Log, Vec<crate::Stream>), IoError> {
+        assemble_cut(path, self.format, self.col, opts, self.notes, self.cuts)
+    }
 }
 
 /// A transform link child→parent: either fixed or a time series.

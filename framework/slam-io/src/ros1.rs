@@ -11,9 +11,9 @@
 //! Ops: 0x02 message data, 0x03 bag header, 0x04 index data, 0x05 chunk, 0x06 chunk info,
 //! 0x07 connection.
 
-use crate::ros::{self, Collector, Cut, Times};
+use crate::IoError;
+use crate::ros::{Collector, Cut, Times};
 use crate::rosmsg::Wire;
-use crate::{IoError, Log, ReadOptions};
 use std::collections::HashMap;
 use std::io::Read;
 use std::path::Path;
@@ -296,29 +296,14 @@ impl Scan {
     }
 }
 
-pub(crate) fn read(
-    path: &Path,
-    bytes: &[u8],
-    opts: &ReadOptions,
-) -> Result<(Log, Vec<crate::Stream>), IoError> {
-    let (col, notes, cut) = walk_bag(path, bytes, Collector::default())?;
-    ros::assemble_cut(
-        path,
-        "ROS1 bag",
-        col,
-        opts,
-        notes,
-        cut.into_iter().collect(),
-    )
-}
-
 /// Walks the container and collects the messages per topic, plus notes on repairs.
 #[cfg(test)]
 pub(crate) fn walk(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>), IoError> {
     walk_bag(path, bytes, Collector::default()).map(|(col, notes, _)| (col, notes))
 }
 
-/// Walks the container into `col` (a taping one for `slam convert`).
+/// Walks the container into `col` (a taping one for `slam convert`): the messages, the notes
+/// on repairs, and where the bag is cut off; one cut off before its first message is refused.
 pub(crate) fn walk_into(
     path: &Path,
     bytes: &[u8],

@@ -8,11 +8,11 @@
 //!
 //! MCAP is walked record by record with the `mcap` crate's streaming reader, which needs neither
 //! the summary section nor the footer: a file cut off by a crash is read up to its last intact
-//! message, with a note ([`ros::Cut`]).
+//! message, with a note ([`Cut`]).
 
-use crate::ros::{self, Collector, Cut, Times};
+use crate::IoError;
+use crate::ros::{Collector, Cut, Times, Walked};
 use crate::rosmsg::Wire;
-use crate::{IoError, Log, ReadOptions};
 use mcap::McapError;
 use mcap::read::ChannelAccumulator;
 use mcap::records::Record;
@@ -55,10 +55,9 @@ fn split_key(p: &Path) -> (String, Option<u64>, String) {
     }
 }
 
-pub(crate) fn read_dir(
-    dir: &Path,
-    opts: &ReadOptions,
-) -> Result<(Log, Vec<crate::Stream>), IoError> {
+/// Walks a rosbag2 directory's storage files (all `.mcap` or all `.db3`, split files in the
+/// order of their number) into `col`.
+pub(crate) fn walk_dir(dir: &Path, mut col: Collector) -> Result<Walked, IoError> {
     let mcap = storage_files(dir, "mcap")?;
     let db3 = storage_files(dir, "db3")?;
     if !mcap.is_empty() && !db3.is_empty() {
@@ -67,7 +66,6 @@ pub(crate) fn read_dir(
             "rosbag2 directory holds both .mcap and .db3 storage files; give one of the files",
         ));
     }
-    let mut col = Collector::default();
     let mut notes = Vec::new();
     let mut cuts = Vec::new();
     let format = if !mcap.is_empty() {
@@ -95,29 +93,28 @@ pub(crate) fn read_dir(
             "rosbag2 directory has no storage file (expected *.mcap or *.db3)",
         ));
     };
-    ros::assemble_cut(dir, format, col, opts, notes, cuts)
+    Ok(Walked {
+        col,
+        notes,
+        cuts,
+        format,
+    })
 }
 
-pub(crate) fn read_file(
-    path: &Path,
-    bytes: &[u8],
-    opts: &ReadOptions,
-) -> Result<(Log, Vec<crate::Stream>), IoError> {
-    let mut col = Collector::default();
+/// Walks an MCAP file (its bytes) into `col`; one cut off before its first message is refused.
+pub(crate) fn walk_mcap(path: &Path, bytes: &[u8], mut col: Collector) -> Result<Walked, IoError> {
     let cut = collect_mcap(path, bytes, &mut col)?;
     if let Some(c) = &cut
         && col.messages() == 0
     {
         return Err(before_first(c));
     }
-    ros::assemble_cut(
-        path,
-        "MCAP",
+    Ok(Walked {
         col,
-        opts,
-        Vec::new(),
-        cut.into_iter().collect(),
-    )
+        notes: Vec::new(),
+        cuts: cut.into_iter().collect(),
+        format: "MCAP",
+    })
 }
 
 fn before_first(c: &Cut) -> IoError {
@@ -130,19 +127,16 @@ fn before_first(c: &Cut) -> IoError {
     )
 }
 
-/// A bare rosbag2 sqlite3 file.
-pub(crate) fn read_db3(
-    path: &Path,
-    opts: &ReadOptions,
-) -> Result<(Log, Vec<crate::Stream>), IoError> {
-    let mut col = Collector::default();
+/// Walks a bare rosbag2 sqlite3 file into `col`.
+pub(crate) fn walk_db3(path: &Path, mut col: Collector) -> Result<Walked, IoError> {
     let mut notes = Vec::new();
     collect_db3(path, &mut col, &mut notes)?;
-    let streams = col.streams();
-    Ok((
-        ros::assemble(path, "rosbag2 sqlite3", col, opts, notes)?,
-        streams,
-    ))
+    Ok(Walked {
+        col,
+        notes,
+        cuts: Vec::new(),
+        format: "rosbag2 sqlite3",
+    })
 }
 
 /// One stored message into the collector, the same for both storages: only `cdr` is decoded;
