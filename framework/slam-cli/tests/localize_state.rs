@@ -304,3 +304,57 @@ fn pure_localization_on_a_real_log_slice() {
         mean(&d)
     );
 }
+
+/// Intel's failure slice (docs/localization.md, "Localization in a saved first half"): map
+/// 0..700 s and save, localize 2240..2420 s from the pose the full-log `cartographer.toml` run
+/// (seed 1) has at 2240 s, near the start, so in the same frame as the 0..700 map. From 2260 s
+/// the robot drives through a room the map lacks; with a 7-m constraint window its scans
+/// matched walls 4-10 m off (score >= 0.55), and once the trimmer dropped the constraints of
+/// the nodes before the room those moved the kept window by metres (relations 0.10 m on
+/// average, 5.6 m at worst). The shipped pipeline's 2-m window holds it (0.016 m, 0.054 m).
+#[test]
+fn pure_localization_holds_through_ground_the_map_lacks() {
+    let bag = dataset("bags/benchmark/intel.orig.bag");
+    let rels = dataset("relations/intel.relations");
+    let (bag, rels) = (bag.to_str().unwrap(), rels.to_str().unwrap());
+    let dir = tempfile::tempdir().unwrap();
+    let state = dir.path().join("first.state");
+    let state_arg = state.to_str().unwrap();
+    run_ok(&mut slam_run(
+        "pipelines/cartographer.toml",
+        bag,
+        &dir.path().join("first"),
+        &["--time-window", "..700", "--save-state", state_arg],
+    ));
+    let loc = dir.path().join("loc");
+    // The full-log run's pose at 2240.0 s (its trajectory.tum, stamp 976055097.34).
+    let start = pose_arg(&Pose2::new(-0.0351, -0.0406, -3.06193));
+    run_ok(&mut localize(
+        bag,
+        &loc,
+        &[
+            "--state",
+            state_arg,
+            "--initial-pose",
+            &start,
+            "--time-window",
+            "2240..2420",
+            "--relations",
+            rels,
+        ],
+    ));
+    let j = run_json(&loc);
+    let r = &j["evaluation"]["relations_freiburg"];
+    let (n, t, worst) = (
+        r["n_used"].as_u64().unwrap(),
+        r["translation_abs"]["mean"].as_f64().unwrap(),
+        r["translation_abs"]["max"].as_f64().unwrap(),
+    );
+    assert!(n >= 90, "{n} relations in the slice");
+    // The full-log SLAM run scores about 0.02 m on Intel.
+    assert!(
+        t < 0.04 && worst < 0.3,
+        "relations error {t} m on average, {worst} m at worst, on {n} relations"
+    );
+    assert_eq!(j["map_store_stats"]["connected"].as_f64(), Some(1.0));
+}
