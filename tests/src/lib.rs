@@ -74,6 +74,26 @@ pub fn store_stat(out: &RunOutput, name: &str) -> f64 {
         .unwrap_or_else(|| panic!("store stat {name} missing"))
 }
 
+/// A built-in world's waypoint path driven `passes` times over (its path ends where it
+/// starts), simulated with `seed`: the log and its ground truth.
+pub fn simulate_passes(world: &str, passes: usize, seed: u64) -> (Log, Vec<StampedPose>) {
+    let path = slam_sim::World::builtin(world)
+        .expect("a built-in world")
+        .path;
+    let mut waypoints = path.clone();
+    for _ in 1..passes {
+        waypoints.extend_from_slice(&path[1..]);
+    }
+    let cfg = slam_sim::SimConfig {
+        world: world.to_owned(),
+        waypoints,
+        seed,
+        ..Default::default()
+    };
+    let out = slam_sim::simulate(&cfg).expect("the built-in worlds simulate");
+    (out.log, out.ground_truth)
+}
+
 /// A simulated run of a built-in world, truncated to `max_scans`.
 pub fn simulate(world: &str, seed: u64, max_scans: Option<usize>) -> (Log, Vec<StampedPose>) {
     let cfg = slam_sim::SimConfig {

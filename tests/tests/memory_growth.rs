@@ -6,25 +6,7 @@
 
 use slam_engine::RunOutput;
 use slam_io::Log;
-use slam_sim::{SimConfig, World};
-use slam_tests::{ate_rmse, pipeline, run, store_stat as stat};
-
-/// The office world's ring driven `passes` times (its path ends where it starts).
-fn drive(passes: usize) -> (Log, Vec<slam_core::StampedPose>) {
-    let ring = World::builtin("office").expect("built-in").path;
-    let mut waypoints = ring.clone();
-    for _ in 1..passes {
-        waypoints.extend_from_slice(&ring[1..]);
-    }
-    let cfg = SimConfig {
-        world: "office".into(),
-        waypoints,
-        seed: 4,
-        ..SimConfig::default()
-    };
-    let out = slam_sim::simulate(&cfg).expect("the office simulates");
-    (out.log, out.ground_truth)
-}
+use slam_tests::{ate_rmse, pipeline, run, simulate_passes, store_stat as stat};
 
 /// Small submaps, so that a pass of the 52 m ring finishes some thirty of them and the
 /// trimmer's lag (it runs once more than `min_added_submaps_count` were added) is a small
@@ -52,8 +34,8 @@ fn carto(log: &Log, trimmer: bool) -> RunOutput {
 
 #[test]
 fn memory_after_a_second_pass_stays_within_1_2x_with_the_trimmer() {
-    let (once, _) = drive(1);
-    let (twice, gt) = drive(2);
+    let (once, _) = simulate_passes("office", 1, 4);
+    let (twice, gt) = simulate_passes("office", 2, 4);
     let (on1, on2) = (carto(&once, true), carto(&twice, true));
     let (off1, off2) = (carto(&once, false), carto(&twice, false));
     let mem = |o: &RunOutput| stat(o, "memory_bytes");

@@ -1,9 +1,11 @@
 //! Particles carrying submap graphs (`pipelines/hybrids/particle-submap-graphs.toml`,
 //! `plugins/mapstore-particle-graphs`): loop-closure hypotheses that compete, on the simulated
-//! loop whose corridor aliasing misleads a single graph (docs/cartographer.md), and thread-count
-//! independence.
+//! loop whose corridor aliasing misleads a single graph (docs/cartographer.md), thread-count
+//! independence, and the overlapping-submaps trimmer in every particle's graph.
 
-use slam_tests::{ate_rmse, in_pool, pipeline, run, same_run, simulate, store_stat as stat};
+use slam_tests::{
+    ate_rmse, in_pool, pipeline, run, same_run, simulate, simulate_passes, store_stat as stat,
+};
 
 const HYBRID: &str = "hybrids/particle-submap-graphs.toml";
 
@@ -53,4 +55,45 @@ fn results_do_not_depend_on_the_thread_count() {
         "branch and bound ran"
     );
     assert!(same_run(&one, &two));
+}
+
+/// The store forwards every `submap_graph` key to each particle's graph, the overlapping-submaps
+/// trimmer's among them (Cartographer's example values, as tests/memory_growth.rs). On the
+/// office ring driven twice the reported particle's graph trims submaps, the particle set's
+/// memory (tiles that particles share since a resampling counted once) after two passes stays
+/// within 1.2× of one pass (measured 1.04×; 1.82× without the trimmer), the trajectory stays
+/// accurate (ATE 0.057 m; 0.040 m without), and a trimming run is the same with one thread or
+/// two (resampled particles copy trimmed graphs).
+#[test]
+fn the_trimmer_runs_in_every_particles_graph() {
+    let (once, _) = simulate_passes("office", 1, 4);
+    let (twice, gt) = simulate_passes("office", 2, 4);
+    let opts = [
+        "map_store.particles=3",
+        "map_store.num_range_data=10",
+        "map_store.optimize_every_n_nodes=30",
+        "map_store.fresh_submaps_count=1",
+        "map_store.min_covered_area=2",
+        "map_store.min_added_submaps_count=5",
+    ];
+    let go = |log| run(&pipeline(HYBRID), &opts, log, 2).unwrap();
+    let one_pass = go(&once);
+    let (one_thread, two_threads) = (in_pool(1, || go(&twice)), in_pool(2, || go(&twice)));
+    let ratio = stat(&two_threads, "map_bytes") / stat(&one_pass, "map_bytes");
+    let ate = ate_rmse(&gt, &two_threads.trajectory);
+    eprintln!(
+        "memory two passes / one {ratio:.2}×; submaps trimmed {} of {}; resamplings {}; ATE \
+         {ate:.4} m",
+        stat(&two_threads, "submaps_trimmed"),
+        stat(&two_threads, "submaps"),
+        stat(&two_threads, "resamplings"),
+    );
+    assert!(stat(&two_threads, "submaps_trimmed") > 0.0);
+    assert!(
+        stat(&two_threads, "resamplings") > 0.0,
+        "particles were copied"
+    );
+    assert!(ratio < 1.2, "{ratio:.3}× after two passes");
+    assert!(ate < 0.1, "ATE {ate} m");
+    assert!(same_run(&one_thread, &two_threads));
 }

@@ -236,6 +236,34 @@ fn dataset(rel: &str) -> PathBuf {
     slam_core::datasets::require_dataset(rel)
 }
 
+/// Maps `window` of `bag` with `cartographer.toml` into `dir/first` and saves the state as
+/// `dir/first.state`, which it returns.
+fn map_and_save(bag: &str, window: &str, dir: &Path) -> PathBuf {
+    let state = dir.join("first.state");
+    run_ok(&mut slam_run(
+        "pipelines/cartographer.toml",
+        bag,
+        &dir.join("first"),
+        &[
+            "--time-window",
+            window,
+            "--save-state",
+            state.to_str().unwrap(),
+        ],
+    ));
+    state
+}
+
+/// Relations used, mean and worst absolute translation error of a run (Freiburg variant).
+fn relations_error(run: &serde_json::Value) -> (u64, f64, f64) {
+    let r = &run["evaluation"]["relations_freiburg"];
+    (
+        r["n_used"].as_u64().unwrap(),
+        r["translation_abs"]["mean"].as_f64().unwrap(),
+        r["translation_abs"]["max"].as_f64().unwrap(),
+    )
+}
+
 /// A bounded real-log run (FR079, 230 s of its 1061): map 0..200 s with Cartographer and
 /// save, localize 200..230 s in the state from its last pose. The localized trajectory scores
 /// on the relations of that slice about as SLAM does, stays with the continued SLAM run of
@@ -247,14 +275,8 @@ fn pure_localization_on_a_real_log_slice() {
     let rels = dataset("relations/fr079.relations");
     let (bag, rels) = (bag.to_str().unwrap(), rels.to_str().unwrap());
     let dir = tempfile::tempdir().unwrap();
-    let state = dir.path().join("first.state");
+    let state = map_and_save(bag, "..200", dir.path());
     let state_arg = state.to_str().unwrap();
-    run_ok(&mut slam_run(
-        "pipelines/cartographer.toml",
-        bag,
-        &dir.path().join("first"),
-        &["--time-window", "..200", "--save-state", state_arg],
-    ));
     let slam_dir = dir.path().join("slam");
     run_ok(&mut slam_run(
         "pipelines/cartographer.toml",
@@ -278,11 +300,7 @@ fn pure_localization_on_a_real_log_slice() {
         ],
     ));
     let j = run_json(&loc);
-    let r = &j["evaluation"]["relations_freiburg"];
-    let (n, t) = (
-        r["n_used"].as_u64().unwrap(),
-        r["translation_abs"]["mean"].as_f64().unwrap(),
-    );
+    let (n, t, _) = relations_error(&j);
     assert!(n >= 25, "{n} relations in the slice");
     // SLAM scores about 0.04 m on FR079; odometry 6.5 m over the whole log.
     assert!(t < 0.08, "relations error {t} m on {n} relations");
@@ -318,14 +336,8 @@ fn pure_localization_holds_through_ground_the_map_lacks() {
     let rels = dataset("relations/intel.relations");
     let (bag, rels) = (bag.to_str().unwrap(), rels.to_str().unwrap());
     let dir = tempfile::tempdir().unwrap();
-    let state = dir.path().join("first.state");
+    let state = map_and_save(bag, "..700", dir.path());
     let state_arg = state.to_str().unwrap();
-    run_ok(&mut slam_run(
-        "pipelines/cartographer.toml",
-        bag,
-        &dir.path().join("first"),
-        &["--time-window", "..700", "--save-state", state_arg],
-    ));
     let loc = dir.path().join("loc");
     // The full-log run's pose at 2240.0 s (its trajectory.tum, stamp 976055097.34).
     let start = pose_arg(&Pose2::new(-0.0351, -0.0406, -3.06193));
@@ -344,12 +356,7 @@ fn pure_localization_holds_through_ground_the_map_lacks() {
         ],
     ));
     let j = run_json(&loc);
-    let r = &j["evaluation"]["relations_freiburg"];
-    let (n, t, worst) = (
-        r["n_used"].as_u64().unwrap(),
-        r["translation_abs"]["mean"].as_f64().unwrap(),
-        r["translation_abs"]["max"].as_f64().unwrap(),
-    );
+    let (n, t, worst) = relations_error(&j);
     assert!(n >= 90, "{n} relations in the slice");
     // The full-log SLAM run scores about 0.02 m on Intel.
     assert!(

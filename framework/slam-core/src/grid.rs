@@ -1350,36 +1350,18 @@ mod tests {
 
     #[test]
     fn floor_to_cell_is_floor_as_i32_within_far_cell() {
-        let mut specials = vec![
-            0.0,
-            -0.0,
-            0.5,
-            -0.5,
-            1.0,
-            -1.0,
-            -1.0 + f64::EPSILON,
-            -1e-300,
-            2147483647.0,
-            2147483647.5,
-            2147483648.0,
-            -2147483648.0,
-            -2147483648.5,
-            -2147483649.0,
-            1e300,
-            -1e300,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::NAN,
-            f64::MIN_POSITIVE,
-        ];
-        // Cell coordinates around every boundary of a 5 cm grid, as `world_to_cell` sees them.
-        let mut x = -3.0f64;
-        while x < 3.0 {
-            specials.extend([x, x / 0.05, (x / 0.05).next_up(), (x / 0.05).next_down()]);
-            x += 0.0137;
-        }
+        // The rounding module's edge values, and the edges of FAR_CELL itself.
+        let far = FAR_CELL as f64;
+        let mut specials = crate::rounding::tests::hard_values();
+        specials.extend([
+            far,
+            -far,
+            far.next_up(),
+            (-far).next_down(),
+            far + 0.5,
+            -far - 0.5,
+        ]);
         for v in specials {
-            let far = FAR_CELL as f64;
             if v.abs() <= far {
                 assert_eq!(floor_to_cell(v), v.floor() as i32, "{v:e}");
             } else if !v.is_nan() {

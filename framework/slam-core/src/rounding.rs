@@ -50,13 +50,13 @@ pub fn round_to_u8(v: f32) -> u8 {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// Values at every edge the functions have: signed zeros, halves, the ends of the exact
     /// ranges and of the integer types, non-finite values, and xorshift values of wide
     /// magnitude and on exact halves.
-    fn hard_values() -> Vec<f64> {
+    pub(crate) fn hard_values() -> Vec<f64> {
         let mut v = vec![
             0.0,
             -0.0,
