@@ -254,6 +254,33 @@ fn map_and_save(bag: &str, window: &str, dir: &Path) -> PathBuf {
     state
 }
 
+/// `slam localize` of `window` of `bag` in `state` from `initial_pose`, evaluated on `rels`,
+/// into `out`: its run.json.
+fn localize_slice(
+    bag: &str,
+    out: &Path,
+    state: &str,
+    initial_pose: &str,
+    window: &str,
+    rels: &str,
+) -> serde_json::Value {
+    run_ok(&mut localize(
+        bag,
+        out,
+        &[
+            "--state",
+            state,
+            "--initial-pose",
+            initial_pose,
+            "--time-window",
+            window,
+            "--relations",
+            rels,
+        ],
+    ));
+    run_json(out)
+}
+
 /// Relations used, mean and worst absolute translation error of a run (Freiburg variant).
 fn relations_error(run: &serde_json::Value) -> (u64, f64, f64) {
     let r = &run["evaluation"]["relations_freiburg"];
@@ -285,21 +312,7 @@ fn pure_localization_on_a_real_log_slice() {
         &["--time-window", "200..230", "--continue", state_arg],
     ));
     let loc = dir.path().join("loc");
-    run_ok(&mut localize(
-        bag,
-        &loc,
-        &[
-            "--state",
-            state_arg,
-            "--initial-pose",
-            "last",
-            "--time-window",
-            "200..230",
-            "--relations",
-            rels,
-        ],
-    ));
-    let j = run_json(&loc);
+    let j = localize_slice(bag, &loc, state_arg, "last", "200..230", rels);
     let (n, t, _) = relations_error(&j);
     assert!(n >= 25, "{n} relations in the slice");
     // SLAM scores about 0.04 m on FR079; odometry 6.5 m over the whole log.
@@ -341,21 +354,7 @@ fn pure_localization_holds_through_ground_the_map_lacks() {
     let loc = dir.path().join("loc");
     // The full-log run's pose at 2240.0 s (its trajectory.tum, stamp 976055097.34).
     let start = pose_arg(&Pose2::new(-0.0351, -0.0406, -3.06193));
-    run_ok(&mut localize(
-        bag,
-        &loc,
-        &[
-            "--state",
-            state_arg,
-            "--initial-pose",
-            &start,
-            "--time-window",
-            "2240..2420",
-            "--relations",
-            rels,
-        ],
-    ));
-    let j = run_json(&loc);
+    let j = localize_slice(bag, &loc, state_arg, &start, "2240..2420", rels);
     let (n, t, worst) = relations_error(&j);
     assert!(n >= 90, "{n} relations in the slice");
     // The full-log SLAM run scores about 0.02 m on Intel.
