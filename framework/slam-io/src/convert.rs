@@ -448,7 +448,7 @@ mod tests {
         let c = convert(&bag, &out, Compression::Lz4).unwrap();
         assert!(c.dropped.is_empty() && c.topics.len() == 4, "{c:?}");
         let bytes = std::fs::read(&bag).unwrap();
-        let (mut src, _, _) = crate::ros1::walk_into(&bag, &bytes, Collector::taping()).unwrap();
+        let (mut src, _, _) = crate::ros1::walk_bag(&bag, &bytes, Collector::taping()).unwrap();
         let mut conv = Collector::taping();
         let mcap = std::fs::read(&out).unwrap();
         assert!(

@@ -334,7 +334,7 @@ pub(crate) struct Walked {
 pub(crate) fn walk(path: &Path, container: &Container, col: Collector) -> Result<Walked, IoError> {
     match container {
         Container::Ros1Bag(bytes) => {
-            let (col, notes, cut) = crate::ros1::walk_into(path, bytes, col)?;
+            let (col, notes, cut) = crate::ros1::walk_bag(path, bytes, col)?;
             Ok(Walked {
                 col,
                 notes,

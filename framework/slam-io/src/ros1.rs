@@ -302,16 +302,6 @@ pub(crate) fn walk(path: &Path, bytes: &[u8]) -> Result<(Collector, Vec<String>)
     walk_bag(path, bytes, Collector::default()).map(|(col, notes, _)| (col, notes))
 }
 
-/// Walks the container into `col` (a taping one for `slam convert`): the messages, the notes
-/// on repairs, and where the bag is cut off; one cut off before its first message is refused.
-pub(crate) fn walk_into(
-    path: &Path,
-    bytes: &[u8],
-    col: Collector,
-) -> Result<(Collector, Vec<String>, Option<Cut>), IoError> {
-    walk_bag(path, bytes, col)
-}
-
 /// Whether the record at `pos` runs past the end of `buf` by its own length fields: the file
 /// (or chunk) is cut inside it.
 fn is_cut(buf: &[u8], pos: usize) -> bool {
@@ -388,11 +378,11 @@ struct CutChunk {
 /// rosbag's chunks are 768 kB.
 const UNFINISHED_CHUNK_LIMIT: usize = 1 << 28;
 
-/// Walks the container and collects the messages per topic, plus notes on repairs. A bag cut
-/// off (no index, or an index beyond the end of the file) is read up to where it is intact:
-/// the record the cut falls in is dropped, except for the whole messages of a chunk that can
-/// be decoded up to the cut.
-fn walk_bag(
+/// Walks the container into `col` (a taping one for `slam convert`): the messages per topic,
+/// the notes on repairs, and where the bag is cut off. A bag cut off (no index, or an index
+/// beyond the end of the file) is read up to where it is intact: the record the cut falls in
+/// is dropped, except for the whole messages of a chunk that can be decoded up to the cut.
+pub(crate) fn walk_bag(
     path: &Path,
     bytes: &[u8],
     col: Collector,
