@@ -30,6 +30,7 @@ means the laser stamps are late, as on ACES and FR079.
 */
 
 use crate::log::{LaserScan, Log};
+use rayon::prelude::*;
 use std::f64::consts::PI;
 use std::fmt;
 
@@ -520,65 +521,77 @@ pub fn estimate_scan_delay(
             .collect();
     }
 
-    // Scan rotations; consecutive pairs share a scan, so its histogram is kept for the next.
-    let mut previous: Option<(usize, Option<Vec<f64>>)> = None;
-    let mut histograms = |k: usize| {
-        let first = match previous.take() {
-            Some((j, h)) if j == k => h,
-            _ => angle_histogram(&log.scans[k], opts),
-        };
-        let second = angle_histogram(&log.scans[k + 1], opts);
-        previous = Some((k + 1, second.clone()));
-        (first, second)
+    // Angle histograms of every scan a kept pair holds, once each (consecutive pairs share a
+    // scan); each is a function of its scan alone, so computing them on rayon's threads gives
+    // the same values as one after the other.
+    let mut needed: Vec<usize> = blocks.iter().flatten().flat_map(|&k| [k, k + 1]).collect();
+    needed.sort_unstable();
+    needed.dedup();
+    let histograms: Vec<Option<Vec<f64>>> = needed
+        .par_iter()
+        .map(|&k| angle_histogram(&log.scans[k], opts))
+        .collect();
+    let histogram = |k: usize| {
+        let i = needed
+            .binary_search(&k)
+            .expect("every pair's scans have a histogram");
+        histograms[i].as_deref()
     };
     let grid: Vec<f64> = {
         let n = (dmax / opts.grid_step).round() as i64;
         (-n..=n).map(|i| i as f64 * opts.grid_step).collect()
     };
     let delta = opts.huber_deg.to_radians();
+    // Each block's Huber cost on the grid (the bootstrap only adds rows) and its confident
+    // pairs, block by block on rayon's threads, kept in block order.
+    let per_block: Vec<(Vec<f64>, Vec<Pair>)> = blocks
+        .par_iter()
+        .map(|block| {
+            let mut row = vec![0.0f64; grid.len()];
+            let mut pairs = Vec::new();
+            let (mut h1_grid, mut h2_grid) = (vec![0.0; grid.len()], vec![0.0; grid.len()]);
+            for &k in block {
+                let (Some(h1), Some(h2)) = (histogram(k), histogram(k + 1)) else {
+                    continue;
+                };
+                let Some(rot) = histogram_rotation(h1, h2, opts) else {
+                    continue;
+                };
+                let confident = rot.similarity >= opts.min_similarity
+                    && rot.peak_ratio >= opts.min_peak_ratio
+                    && !rot.at_search_bound
+                    && rot.radians.abs() <= max_rot;
+                if !confident {
+                    continue;
+                }
+                let (t1, t2) = (log.scans[k].acquired, log.scans[k + 1].acquired);
+                track.along_grid(t1, &grid, &mut h1_grid);
+                track.along_grid(t2, &grid, &mut h2_grid);
+                let plausible = h1_grid
+                    .iter()
+                    .zip(&h2_grid)
+                    .all(|(a, b)| (b - a).abs() <= max_rot);
+                if !plausible {
+                    continue;
+                }
+                for ((c, a), b) in row.iter_mut().zip(&h1_grid).zip(&h2_grid) {
+                    *c += huber(rot.radians - (b - a), delta);
+                }
+                pairs.push(Pair {
+                    t1,
+                    t2,
+                    rotation: rot.radians,
+                });
+            }
+            (row, pairs)
+        })
+        .collect();
     let mut pairs: Vec<Pair> = Vec::new();
-    // Huber cost of each block on the grid: the bootstrap only adds rows.
     let mut block_cost: Vec<Vec<f64>> = Vec::new();
-    let (mut h1_grid, mut h2_grid) = (vec![0.0; grid.len()], vec![0.0; grid.len()]);
-    for block in &blocks {
-        let mut row = vec![0.0f64; grid.len()];
-        let mut used = 0;
-        for &k in block {
-            let (Some(h1), Some(h2)) = histograms(k) else {
-                continue;
-            };
-            let Some(rot) = histogram_rotation(&h1, &h2, opts) else {
-                continue;
-            };
-            let confident = rot.similarity >= opts.min_similarity
-                && rot.peak_ratio >= opts.min_peak_ratio
-                && !rot.at_search_bound
-                && rot.radians.abs() <= max_rot;
-            if !confident {
-                continue;
-            }
-            let (t1, t2) = (log.scans[k].acquired, log.scans[k + 1].acquired);
-            track.along_grid(t1, &grid, &mut h1_grid);
-            track.along_grid(t2, &grid, &mut h2_grid);
-            let plausible = h1_grid
-                .iter()
-                .zip(&h2_grid)
-                .all(|(a, b)| (b - a).abs() <= max_rot);
-            if !plausible {
-                continue;
-            }
-            for ((c, a), b) in row.iter_mut().zip(&h1_grid).zip(&h2_grid) {
-                *c += huber(rot.radians - (b - a), delta);
-            }
-            pairs.push(Pair {
-                t1,
-                t2,
-                rotation: rot.radians,
-            });
-            used += 1;
-        }
-        if used > 0 {
+    for (row, block_pairs) in per_block {
+        if !block_pairs.is_empty() {
             block_cost.push(row);
+            pairs.extend(block_pairs);
         }
     }
     let n_blocks = block_cost.len();
@@ -616,31 +629,34 @@ pub fn estimate_scan_delay(
     }
     let seconds = golden_section(&cost, grid[best - 1], grid[best + 1], 1e-5);
 
-    let mut replicate = vec![0.0f64; grid.len()];
-    let mut estimates = Vec::with_capacity(opts.bootstrap);
-    let mut at_bound = 0;
-    for b in 0..opts.bootstrap {
-        replicate.iter_mut().for_each(|v| *v = 0.0);
-        for j in 0..n_blocks {
-            let z = slam_core::rng::derive_seed(opts.seed, &[b as u64, j as u64]);
-            let row = &block_cost[(z % n_blocks as u64) as usize];
-            replicate.iter_mut().zip(row).for_each(|(v, c)| *v += c);
-        }
-        let k = argmin(&replicate);
-        if k == 0 || k + 1 == grid.len() {
-            at_bound += 1;
-            estimates.push(grid[k]);
-        } else {
-            let (l, c, r) = (replicate[k - 1], replicate[k], replicate[k + 1]);
-            let denom = l - 2.0 * c + r;
-            let sub = if denom > 0.0 {
-                (0.5 * (l - r) / denom).clamp(-0.5, 0.5)
+    // Replicates are independent (each block drawn from its own seeded value), so they are
+    // computed on rayon's threads and kept in order: the same estimates as one by one.
+    let replicates: Vec<(f64, bool)> = (0..opts.bootstrap)
+        .into_par_iter()
+        .map(|b| {
+            let mut replicate = vec![0.0f64; grid.len()];
+            for j in 0..n_blocks {
+                let z = slam_core::rng::derive_seed(opts.seed, &[b as u64, j as u64]);
+                let row = &block_cost[(z % n_blocks as u64) as usize];
+                replicate.iter_mut().zip(row).for_each(|(v, c)| *v += c);
+            }
+            let k = argmin(&replicate);
+            if k == 0 || k + 1 == grid.len() {
+                (grid[k], true)
             } else {
-                0.0
-            };
-            estimates.push(grid[k] + sub * opts.grid_step);
-        }
-    }
+                let (l, c, r) = (replicate[k - 1], replicate[k], replicate[k + 1]);
+                let denom = l - 2.0 * c + r;
+                let sub = if denom > 0.0 {
+                    (0.5 * (l - r) / denom).clamp(-0.5, 0.5)
+                } else {
+                    0.0
+                };
+                (grid[k] + sub * opts.grid_step, false)
+            }
+        })
+        .collect();
+    let at_bound = replicates.iter().filter(|r| r.1).count();
+    let estimates: Vec<f64> = replicates.iter().map(|r| r.0).collect();
     let std_error = if estimates.len() > 1 {
         let m = estimates.iter().sum::<f64>() / estimates.len() as f64;
         (estimates.iter().map(|e| (e - m).powi(2)).sum::<f64>() / (estimates.len() - 1) as f64)

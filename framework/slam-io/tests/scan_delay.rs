@@ -87,6 +87,26 @@ fn injected_delays_are_recovered_on_the_simulator() {
     }
 }
 
+/// The histograms, the blocks' costs and the bootstrap replicates run on rayon's threads:
+/// the estimate must be the same on any number of them, down to the last bit (Debug prints
+/// every f64 exactly).
+#[test]
+fn the_estimate_is_the_same_on_any_number_of_threads() {
+    let log = delayed(&office().log, 0.1);
+    let on = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| format!("{:?}", estimate_scan_delay(&log, &DelayOptions::default())))
+    };
+    let one = on(1);
+    assert!(one.starts_with("Ok("), "{one}");
+    for threads in [2, 3, 4] {
+        assert_eq!(on(threads), one, "{threads} threads");
+    }
+}
+
 #[test]
 fn thinning_to_max_pairs_keeps_whole_blocks_and_the_estimate() {
     let log = delayed(&office().log, 0.1);
