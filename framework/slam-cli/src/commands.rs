@@ -306,6 +306,23 @@ fn run_into(
         }
     }
 
+    // The state is taken first and the stages are dropped before the outputs are rendered:
+    // the store (every particle's map, or the submaps with their branch-and-bound stacks) is
+    // then freed before the map's images exist, so the run's peak memory is not the store
+    // and the images together. A state that fails to save is reported once the outputs are
+    // written, so they are not lost.
+    let saved = a.save_state.as_ref().map(|path| {
+        save_state(
+            path,
+            &mut stages,
+            &store_plugin,
+            &cell_plugin,
+            &pipeline,
+            &pipeline_text,
+        )
+    });
+    drop(stages);
+    slam_core::memory::return_freed_memory();
     let map = output.map.take();
     let mut files = report::write_outputs(&out_dir, &output, map, gt.as_deref(), &a.map_modes)?;
     if let Some(graph) = &output.final_graph {
@@ -314,30 +331,7 @@ fn run_into(
             .map_err(|e| e.to_string())?;
         files.push("pose_graph.g2o".to_owned());
     }
-    if let Some(path) = &a.save_state {
-        let store = &mut stages.map_store;
-        let label = format!("map store plugin `{store_plugin}`");
-        let content = slam_engine::guarded(&label, || store.save_state())
-            .map_err(|e| Failure::Runtime(format!("--save-state {}: {e}", path.display())))?;
-        let best = store.best();
-        let trajectory = store.trajectory(best);
-        let output_grid = slam_core::grid::GridState::of_view(&store.output_grid(best));
-        let state = slam_state::SavedState {
-            header: slam_state::StateHeader {
-                pipeline_hash: slam_state::pipeline_hash(&pipeline_text),
-                pipeline_name: pipeline.name.clone(),
-                pipeline: pipeline_text.clone(),
-                store: store_plugin.clone(),
-                store_version: pipeline.stage(StageKind::MapStore).info.version.clone(),
-                cell_model: cell_plugin.clone(),
-                written_by: format!("slam {}", crate::version()),
-            },
-            output_grid,
-            trajectory,
-            store: content,
-        };
-        slam_state::write(path, &state).map_err(Failure::Runtime)?;
-    }
+    saved.transpose()?;
     let summary = report::RunReport::new(
         provenance.clone(),
         &pipeline,
@@ -381,6 +375,39 @@ fn run_into(
         eprintln!("{line}");
     }
     Ok(())
+}
+
+/// Writes the map store's state (`--save-state`) as slam_state's versioned file.
+fn save_state(
+    path: &Path,
+    stages: &mut slam_engine::Stages,
+    store_plugin: &str,
+    cell_plugin: &str,
+    pipeline: &slam_pipeline::ResolvedPipeline,
+    pipeline_text: &str,
+) -> Result<(), Failure> {
+    let store = &mut stages.map_store;
+    let label = format!("map store plugin `{store_plugin}`");
+    let content = slam_engine::guarded(&label, || store.save_state())
+        .map_err(|e| Failure::Runtime(format!("--save-state {}: {e}", path.display())))?;
+    let best = store.best();
+    let trajectory = store.trajectory(best);
+    let output_grid = slam_core::grid::GridState::of_view(&store.output_grid(best));
+    let state = slam_state::SavedState {
+        header: slam_state::StateHeader {
+            pipeline_hash: slam_state::pipeline_hash(pipeline_text),
+            pipeline_name: pipeline.name.clone(),
+            pipeline: pipeline_text.to_owned(),
+            store: store_plugin.to_owned(),
+            store_version: pipeline.stage(StageKind::MapStore).info.version.clone(),
+            cell_model: cell_plugin.to_owned(),
+            written_by: format!("slam {}", crate::version()),
+        },
+        output_grid,
+        trajectory,
+        store: content,
+    };
+    slam_state::write(path, &state).map_err(|e| Failure::Runtime(format!("--save-state: {e}")))
 }
 
 fn sanitize(name: &str) -> String {

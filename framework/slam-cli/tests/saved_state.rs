@@ -238,3 +238,28 @@ fn continued_mapping_on_aces_starts_where_the_first_half_ended() {
         );
     }
 }
+
+/// A state that cannot be written fails the run with the path in the message, and the run's
+/// trajectory and map are written all the same: the outputs are never lost to it.
+#[test]
+fn a_state_that_cannot_be_written_fails_the_run_after_its_outputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let blocked = dir.path().join("a-file");
+    std::fs::write(&blocked, b"not a directory").unwrap();
+    let state = blocked.join("run.state");
+    let err = fails(&mut slam_run(
+        "pipelines/gmapping.toml",
+        "sim:office",
+        &out,
+        &["--max-scans", "60", "--save-state", state.to_str().unwrap()],
+    ));
+    assert!(
+        err.contains("--save-state") && err.contains(&*state.to_string_lossy()),
+        "{err}"
+    );
+    for file in ["trajectory.tum", "map.pgm", "map.yaml"] {
+        assert!(out.join(file).is_file(), "{file} missing; stderr:\n{err}");
+    }
+    assert_eq!(tum_poses(&out.join("trajectory.tum")).len(), 60);
+}

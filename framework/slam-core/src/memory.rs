@@ -52,6 +52,18 @@ fn address_space_limit() -> Option<u64> {
     None
 }
 
+/// Hands the memory freed into the allocator's heap back to the system, where the allocator
+/// keeps it otherwise: a map store that frees most of itself at the end of input (a particle
+/// set keeping only its best particle) then makes room for the output map's raster and
+/// images instead of the run's peak growing by them. glibc's `malloc_trim`; elsewhere nothing.
+pub fn return_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only releases free heap pages; it is safe at any time.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
+
 /// A byte count for messages: `12.3 GiB`, `456 MiB`.
 pub fn human(bytes: u64) -> String {
     let gib = bytes as f64 / (1u64 << 30) as f64;

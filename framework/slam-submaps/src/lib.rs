@@ -1297,7 +1297,7 @@ impl SubmapGraphStore {
         }
         // The output grid holds at most MAX_TABLE_TILES tiles a side: compose no wider a box
         // (around the first submap) than it can hold, so submaps scattered by a far or
-        // diverged pose cannot make the dense box below unbounded.
+        // diverged pose cannot make the composition unbounded.
         let max = slam_core::grid::MAX_TABLE_TILES * slam_core::grid::TILE_SIDE;
         let window = |lo: i32, hi: i32, at: i32| {
             if hi as i64 - lo as i64 <= max as i64 {
@@ -1309,58 +1309,86 @@ impl SubmapGraphStore {
         };
         (gx0, gx1) = window(gx0, gx1, first.0);
         (gy0, gy1) = window(gy0, gy1, first.1);
-        let (w, h) = ((gx1 - gx0) as usize, (gy1 - gy0) as usize);
-        let mut logodds = vec![0.0f32; w * h];
-        let mut seen = vec![false; w * h];
-        let mut layers: Vec<Vec<f32>> = vec![Vec::new(); w * h];
+        // Tile by tile, each tile from the submaps whose box reaches it, in submap order: every
+        // cell sums the same log-odds in the same order as over one dense box, without a box
+        // of the whole map in memory (on a 1.75-km loop that box was over 40 M cells).
+        use slam_core::grid::{TILE_CELLS, TILE_SHIFT, TILE_SIDE};
+        let (tx0, ty0) = (gx0 >> TILE_SHIFT, gy0 >> TILE_SHIFT);
+        let (tx1, ty1) = ((gx1 - 1) >> TILE_SHIFT, (gy1 - 1) >> TILE_SHIFT);
+        let tiles_w = (tx1 - tx0 + 1) as usize;
+        let mut reach: Vec<Vec<u32>> = vec![Vec::new(); tiles_w * (ty1 - ty0 + 1) as usize];
+        for (i, &(bx0, by0, bx1, by1)) in boxes.iter().enumerate() {
+            let (x0, y0, x1, y1) = (bx0.max(gx0), by0.max(gy0), bx1.min(gx1), by1.min(gy1));
+            if x0 >= x1 || y0 >= y1 {
+                continue;
+            }
+            for ty in y0 >> TILE_SHIFT..=(y1 - 1) >> TILE_SHIFT {
+                for tx in x0 >> TILE_SHIFT..=(x1 - 1) >> TILE_SHIFT {
+                    reach[(ty - ty0) as usize * tiles_w + (tx - tx0) as usize].push(i as u32);
+                }
+            }
+        }
+        let n_layers = defaults.len();
         let default0 = defaults[0];
-        // Only the submaps with a box: an empty (trimmed) submap has none.
-        for (s, &(bx0, by0, bx1, by1)) in boxed.into_iter().zip(&boxes) {
-            let v = s.grid.view();
-            let inv = s.global.compose(&s.local.inverse()).inverse();
-            for iy in by0.max(gy0)..by1.min(gy1) {
-                for ix in bx0.max(gx0)..bx1.min(gx1) {
-                    let (x, y) = ((ix as f64 + 0.5) * res, (iy as f64 + 0.5) * res);
-                    let (lx, ly) = inv.transform_point(x, y);
-                    let (cx, cy) = v.world_to_cell(lx, ly);
-                    let Some(cell) = v.cell(cx, cy) else {
-                        continue;
-                    };
-                    if cell[0] == default0 {
-                        continue;
+        let composed: Vec<(TileKey, Vec<bool>, Vec<f32>)> = reach
+            .par_iter()
+            .enumerate()
+            .filter_map(|(t, submaps)| {
+                let key = TileKey {
+                    tx: tx0 + (t % tiles_w) as i32,
+                    ty: ty0 + (t / tiles_w) as i32,
+                };
+                let (cx0, cy0) = (key.tx * TILE_SIDE, key.ty * TILE_SIDE);
+                let mut logodds = [0.0f32; TILE_CELLS];
+                let mut seen = vec![false; TILE_CELLS];
+                let mut cells = vec![0.0f32; TILE_CELLS * n_layers];
+                for &i in submaps {
+                    let (s, (bx0, by0, bx1, by1)) = (boxed[i as usize], boxes[i as usize]);
+                    let v = s.grid.view();
+                    let inv = s.global.compose(&s.local.inverse()).inverse();
+                    let (x0, x1) = (bx0.max(gx0).max(cx0), bx1.min(gx1).min(cx0 + TILE_SIDE));
+                    let (y0, y1) = (by0.max(gy0).max(cy0), by1.min(gy1).min(cy0 + TILE_SIDE));
+                    for iy in y0..y1 {
+                        for ix in x0..x1 {
+                            let (x, y) = ((ix as f64 + 0.5) * res, (iy as f64 + 0.5) * res);
+                            let (lx, ly) = inv.transform_point(x, y);
+                            let (cx, cy) = v.world_to_cell(lx, ly);
+                            let Some(cell) = v.cell(cx, cy) else {
+                                continue;
+                            };
+                            if cell[0] == default0 {
+                                continue;
+                            }
+                            let k = ((iy - cy0) * TILE_SIDE + (ix - cx0)) as usize;
+                            let p = cell[0].clamp(1e-3, 1.0 - 1e-3);
+                            logodds[k] += (p / (1.0 - p)).ln();
+                            seen[k] = true;
+                            cells[k * n_layers..(k + 1) * n_layers].copy_from_slice(cell);
+                        }
                     }
-                    let k = (iy - gy0) as usize * w + (ix - gx0) as usize;
-                    let p = cell[0].clamp(1e-3, 1.0 - 1e-3);
-                    logodds[k] += (p / (1.0 - p)).ln();
-                    seen[k] = true;
-                    layers[k] = cell.to_vec();
                 }
-            }
-        }
-        let mut keys: Vec<TileKey> = Vec::new();
-        for iy in gy0..gy1 {
-            for ix in gx0..gx1 {
-                if seen[(iy - gy0) as usize * w + (ix - gx0) as usize] {
-                    keys.push(TileKey {
-                        tx: ix >> slam_core::grid::TILE_SHIFT,
-                        ty: iy >> slam_core::grid::TILE_SHIFT,
-                    });
+                if !seen.contains(&true) {
+                    return None;
                 }
-            }
-        }
+                for k in 0..TILE_CELLS {
+                    if seen[k] {
+                        let o = logodds[k].exp();
+                        cells[k * n_layers] = o / (1.0 + o);
+                    }
+                }
+                Some((key, seen, cells))
+            })
+            .collect();
+        let mut keys: Vec<TileKey> = composed.iter().map(|(k, _, _)| *k).collect();
         keys.sort_unstable();
-        keys.dedup();
         {
             let mut view = out.view_mut(&keys);
-            for iy in gy0..gy1 {
-                for ix in gx0..gx1 {
-                    let k = (iy - gy0) as usize * w + (ix - gx0) as usize;
-                    if seen[k]
-                        && let Some(cell) = view.cell_mut(ix, iy)
-                    {
-                        cell.copy_from_slice(&layers[k]);
-                        let o = logodds[k].exp();
-                        cell[0] = o / (1.0 + o);
+            for (key, seen, cells) in &composed {
+                for (k, _) in seen.iter().enumerate().filter(|(_, s)| **s) {
+                    let ix = key.tx * TILE_SIDE + k as i32 % TILE_SIDE;
+                    let iy = key.ty * TILE_SIDE + k as i32 / TILE_SIDE;
+                    if let Some(cell) = view.cell_mut(ix, iy) {
+                        cell.copy_from_slice(&cells[k * n_layers..(k + 1) * n_layers]);
                     }
                 }
             }

@@ -558,3 +558,140 @@ fn the_overlapping_submaps_trimmer_removes_covered_submaps_with_their_own_nodes(
             .count()
     );
 }
+
+/// The submaps composed as one dense box over the whole map: per cell, the log-odds of every
+/// submap in order and the last submap's layers (the composition as first written, kept here
+/// as the reference for the tile-by-tile one).
+fn compose_over_one_box(s: &SubmapGraphStore) -> TiledGrid {
+    let defaults = s.defaults();
+    let res = s.p.resolution;
+    let mut out = TiledGrid::new(res, defaults.clone());
+    let transform = |m: &Submap| m.global.compose(&m.local.inverse());
+    let mut boxes = Vec::new();
+    for m in &s.submaps {
+        let (x0, y0, x1, y1) = m.grid.view().written_bounds().unwrap();
+        let t = transform(m);
+        let c = [(x0, y0), (x1, y0), (x0, y1), (x1, y1)].map(|(ix, iy)| {
+            let (x, y) = t.transform_point(ix as f64 * res, iy as f64 * res);
+            ((x / res).floor() as i32, (y / res).floor() as i32)
+        });
+        boxes.push((
+            c.iter().map(|c| c.0).min().unwrap() - 1,
+            c.iter().map(|c| c.1).min().unwrap() - 1,
+            c.iter().map(|c| c.0).max().unwrap() + 2,
+            c.iter().map(|c| c.1).max().unwrap() + 2,
+        ));
+    }
+    let gx0 = boxes.iter().map(|b| b.0).min().unwrap();
+    let gy0 = boxes.iter().map(|b| b.1).min().unwrap();
+    let gx1 = boxes.iter().map(|b| b.2).max().unwrap();
+    let gy1 = boxes.iter().map(|b| b.3).max().unwrap();
+    let (w, h) = ((gx1 - gx0) as usize, (gy1 - gy0) as usize);
+    let mut logodds = vec![0.0f32; w * h];
+    let mut layers: Vec<Option<Vec<f32>>> = vec![None; w * h];
+    for (m, &(bx0, by0, bx1, by1)) in s.submaps.iter().zip(&boxes) {
+        let v = m.grid.view();
+        let inv = transform(m).inverse();
+        for iy in by0..by1 {
+            for ix in bx0..bx1 {
+                let (lx, ly) =
+                    inv.transform_point((ix as f64 + 0.5) * res, (iy as f64 + 0.5) * res);
+                let (cx, cy) = v.world_to_cell(lx, ly);
+                let Some(cell) = v.cell(cx, cy).filter(|c| c[0] != defaults[0]) else {
+                    continue;
+                };
+                let k = (iy - gy0) as usize * w + (ix - gx0) as usize;
+                let p = cell[0].clamp(1e-3, 1.0 - 1e-3);
+                logodds[k] += (p / (1.0 - p)).ln();
+                layers[k] = Some(cell.to_vec());
+            }
+        }
+    }
+    let mut keys: Vec<TileKey> = (0..w * h)
+        .filter(|&k| layers[k].is_some())
+        .map(|k| TileKey {
+            tx: (gx0 + (k % w) as i32) >> slam_core::grid::TILE_SHIFT,
+            ty: (gy0 + (k / w) as i32) >> slam_core::grid::TILE_SHIFT,
+        })
+        .collect();
+    keys.sort_unstable();
+    keys.dedup();
+    let mut view = out.view_mut(&keys);
+    for k in 0..w * h {
+        if let Some(l) = &layers[k] {
+            let cell = view
+                .cell_mut(gx0 + (k % w) as i32, gy0 + (k / w) as i32)
+                .unwrap();
+            cell.copy_from_slice(l);
+            let o = logodds[k].exp();
+            cell[0] = o / (1.0 + o);
+        }
+    }
+    out
+}
+
+#[test]
+fn the_tile_by_tile_composition_is_the_dense_one_bit_for_bit() {
+    let mut s = SubmapGraphStore::new(SubmapParams::default());
+    let layout = CellLayout {
+        names: vec!["occupancy".into(), "hits".into()],
+        defaults: vec![0.5, 0.0],
+    };
+    s.init(&layout, &Pose2::IDENTITY).unwrap();
+    // Overlapping, rotated and offset submaps, some crossing tile borders off the grid's
+    // 32-cell lattice, with a second layer whose value says which submap wrote it last.
+    let poses = [
+        (Pose2::new(0.0, 0.0, 0.0), Pose2::new(0.0, 0.0, 0.0)),
+        (Pose2::new(1.3, 0.2, 0.0), Pose2::new(1.31, 0.17, 0.05)),
+        (Pose2::new(2.5, -1.0, 0.0), Pose2::new(2.43, -1.12, 0.9)),
+        (Pose2::new(-3.0, 4.0, 0.0), Pose2::new(-2.9, 4.2, -2.6)),
+        (Pose2::new(0.4, 0.3, 0.0), Pose2::new(0.38, 0.33, 0.01)),
+    ];
+    for (i, (local, global)) in poses.into_iter().enumerate() {
+        let values = random_grid(11 + i as u64);
+        let mut grid = TiledGrid::new(0.05, layout.defaults.clone());
+        let keys: Vec<TileKey> = values.view().written_tiles().map(|(k, _)| k).collect();
+        let (src, mut dst) = (values.view(), grid.view_mut(&keys));
+        for iy in -64..64 {
+            for ix in -64..64 {
+                let p = src.get(0, ix, iy);
+                if p != 0.5 {
+                    dst.cell_mut(ix, iy)
+                        .unwrap()
+                        .copy_from_slice(&[p, 1.0 + i as f32]);
+                }
+            }
+        }
+        s.submaps.push(Submap {
+            local,
+            global,
+            grid,
+            num_range_data: 1,
+            finished: true,
+            nodes: Vec::new(),
+            search: None,
+            freed: None,
+            sampler: FixedRatioSampler::default(),
+            trimmed: false,
+        });
+    }
+    let (tiles, reference) = (s.compose(s.submaps.len()), compose_over_one_box(&s));
+    let (a, b) = (tiles.view(), reference.view());
+    assert_eq!(a.geometry(), b.geometry());
+    let written: Vec<_> = a.written_tiles().map(|(k, _)| k).collect();
+    assert_eq!(
+        written,
+        b.written_tiles().map(|(k, _)| k).collect::<Vec<_>>()
+    );
+    assert!(written.len() > 40, "{} tiles", written.len());
+    for ((key, x), (_, y)) in a.written_tiles().zip(b.written_tiles()) {
+        let same = x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
+        assert!(same, "tile {key:?} differs");
+    }
+    // The second layer is composed too: the last submap's where several overlap.
+    let second: Vec<f32> = a
+        .written_tiles()
+        .flat_map(|(_, t)| t.chunks(2).map(|c| c[1]).collect::<Vec<_>>())
+        .collect();
+    assert!(second.contains(&5.0) && second.contains(&2.0));
+}

@@ -108,6 +108,18 @@ pub struct ParticleStore {
     memory_bound: u64,
     /// The best particle's trajectory of the runs a loaded state holds.
     previous: Vec<TrajectoryPoint>,
+    /// The set's size and tile counts at the end of input: `finish` keeps only the best
+    /// particle, and `stats` reports the set as it was.
+    at_finish: Option<SetCounts>,
+}
+
+/// What `stats` reports of the particle set as a whole.
+#[derive(Clone, Copy, Debug)]
+struct SetCounts {
+    particles: usize,
+    distinct_tiles: usize,
+    particle_tiles: usize,
+    refused_tiles: u64,
 }
 
 /// What `save_state` writes: the best particle (store format [`STATE_VERSION`]).
@@ -140,6 +152,7 @@ impl ParticleStore {
             budget: None,
             memory_bound: 0,
             previous: Vec::new(),
+            at_finish: None,
             params,
         }
     }
@@ -183,6 +196,26 @@ impl ParticleStore {
         distinct.sort_unstable();
         distinct.dedup();
         (distinct.len(), total)
+    }
+
+    /// The set's counts as `stats` reports them: those at `finish` once it has run.
+    fn set_counts(&self) -> SetCounts {
+        if let Some(c) = self.at_finish {
+            return c;
+        }
+        let (distinct_tiles, particle_tiles) = self.tile_counts();
+        SetCounts {
+            particles: self.particles.len(),
+            distinct_tiles,
+            particle_tiles,
+            // The most of any particle's map (copies inherit their source's count).
+            refused_tiles: self
+                .particles
+                .iter()
+                .map(|p| p.grid.refused_tiles())
+                .max()
+                .unwrap_or(0),
+        }
     }
 
     fn check_init(&self, what: &str) -> Result<()> {
@@ -413,6 +446,20 @@ impl MapStore for ParticleStore {
             .collect())
     }
 
+    /// End of input: only the best particle is kept. The result is its map and trajectory
+    /// (GMapping's output, and what `save_state` writes); the other particles' own tiles,
+    /// most of a long run's memory, are freed before the map is rasterised and written.
+    fn finish(&mut self) -> Result<()> {
+        if self.particles.len() > 1 {
+            self.at_finish = Some(self.set_counts());
+            let best = self.best();
+            self.particles.swap(0, best);
+            self.particles.truncate(1);
+            self.weights = vec![1.0];
+        }
+        Ok(())
+    }
+
     fn best(&self) -> usize {
         let mut best = 0;
         for (i, p) in self.particles.iter().enumerate() {
@@ -492,30 +539,24 @@ impl MapStore for ParticleStore {
     }
 
     fn stats(&self) -> Vec<(String, f64)> {
-        let (distinct, total) = self.tile_counts();
+        let c = self.set_counts();
         let mean_neff = if self.updates == 0 {
             self.params.particles as f64
         } else {
             self.neff_sum / self.updates as f64
         };
         vec![
-            ("particles".to_owned(), self.particles.len() as f64),
+            ("particles".to_owned(), c.particles as f64),
             ("neff_last".to_owned(), self.neff),
             ("neff_min".to_owned(), self.min_neff),
             ("neff_mean".to_owned(), mean_neff),
             ("resamplings".to_owned(), self.resamplings as f64),
             ("processed_scans".to_owned(), self.updates as f64),
-            ("distinct_tiles".to_owned(), distinct as f64),
-            ("particle_tiles".to_owned(), total as f64),
+            ("distinct_tiles".to_owned(), c.distinct_tiles as f64),
+            ("particle_tiles".to_owned(), c.particle_tiles as f64),
             // Tiles the grid bound refused (slam_core::grid::MAX_TABLE_TILES), the most of any
-            // particle's map (copies inherit their source's count).
-            (
-                "refused_tiles".to_owned(),
-                self.particles
-                    .iter()
-                    .map(|p| p.grid.refused_tiles() as f64)
-                    .fold(0.0, f64::max),
-            ),
+            // particle's map.
+            ("refused_tiles".to_owned(), c.refused_tiles as f64),
         ]
     }
 }

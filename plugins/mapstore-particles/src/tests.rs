@@ -140,6 +140,44 @@ fn copies_share_map_tiles_until_they_write() {
 }
 
 #[test]
+fn finish_keeps_the_best_particle_and_reports_the_whole_set() {
+    let mut s = store(3, 0.0); // never resamples: the particles keep their own weights
+    let keys = [TileKey { tx: 0, ty: 0 }, TileKey { tx: 1, ty: 0 }];
+    s.update(&step(0), &updates(&[-3.0, -1.0, -2.0])).unwrap();
+    for mut t in s
+        .insertion_targets(&[keys.to_vec(), keys.to_vec(), keys.to_vec()])
+        .unwrap()
+    {
+        t.grid.cell_mut(t.hypothesis as i32, 0).unwrap()[1] = 1.0 + t.hypothesis as f32;
+    }
+    let best = s.best();
+    assert_eq!(best, 1, "the highest weight sum");
+    let trajectory = s.trajectory(best);
+    let pose = s.pose(best);
+    let stats_before = s.stats();
+    s.finish().unwrap();
+    assert_eq!(s.hypotheses(), 1, "only the best particle is kept");
+    assert_eq!(s.best(), 0);
+    assert_eq!(s.pose(0), pose);
+    assert_eq!(s.trajectory(0), trajectory);
+    let map = s.output_grid(0);
+    assert_eq!(map.get(1, 1, 0), 2.0, "the best particle's own map");
+    assert_eq!(map.get(1, 0, 0), 0.0, "not another particle's");
+    assert_eq!(s.tile_counts(), (2, 2), "the others' tiles are freed");
+    // The statistics still describe the set as it was at the end of input.
+    assert_eq!(s.stats(), stats_before);
+    let stat = |k: &str| stats_before.iter().find(|(n, _)| n == k).unwrap().1;
+    assert_eq!(
+        (
+            stat("particles"),
+            stat("distinct_tiles"),
+            stat("particle_tiles")
+        ),
+        (3.0, 6.0, 6.0)
+    );
+}
+
+#[test]
 fn resampling_is_seeded_and_long_trees_drop() {
     let run = |seed| {
         let mut s = ParticleStore::new(
