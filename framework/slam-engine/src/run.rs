@@ -466,9 +466,6 @@ impl<'a> Run<'a> {
         })?;
         let labels = self.labels;
         optimize_if_requested(stages, &|k| labels.get(k), &mut self.out)?;
-        // What the store freed at its finish goes back to the system before the raster and the
-        // images of the map are built.
-        slam_core::memory::return_freed_memory();
 
         let store = &stages.map_store;
         let (best, best_map) = guarded_on(at, label, || {
@@ -508,6 +505,9 @@ impl<'a> Run<'a> {
         })?;
         let labels = self.labels;
         optimize_if_requested(stages, &|k| labels.get(k), &mut self.out)?;
+        // What the store freed at its finish goes back to the system before the raster and the
+        // images of the map are built.
+        slam_core::memory::return_freed_memory();
 
         let store = &mut stages.map_store;
         let best = guarded(label, || Ok(store.best()))?;
