@@ -367,15 +367,7 @@ fn pixels(map: &OccupancyImage, poses: &[Pose2]) -> Vec<(f64, f64)> {
 /// The map's grey levels with the trajectories drawn on them (of a validated map).
 fn render_map(map: &OccupancyImage, trajectories: &[MapLine<'_>]) -> RgbImage {
     let (w, h) = (map.width as u32, map.height as u32);
-    let mut img = RgbImage::from_fn(w, h, |i, r| {
-        let p = map.at_image(i as usize, r as usize);
-        let g = if p.is_nan() {
-            UNKNOWN_GREY
-        } else {
-            round_to_u8(255.0 * (1.0 - p.clamp(0.0, 1.0)))
-        };
-        Rgb([g, g, g])
-    });
+    let mut img = RgbImage::from_fn(w, h, |i, r| grey_pixel(map, i, r));
     for (_, poses, colour) in trajectories {
         let pts = pixels(map, poses);
         if let [only] = pts.as_slice() {
@@ -386,6 +378,17 @@ fn render_map(map: &OccupancyImage, trajectories: &[MapLine<'_>]) -> RgbImage {
         }
     }
     img
+}
+
+/// A cell's grey on the preview: 255·(1−p), unknown mid-grey.
+fn grey_pixel(map: &OccupancyImage, i: u32, r: u32) -> Rgb<u8> {
+    let p = map.at_image(i as usize, r as usize);
+    let g = if p.is_nan() {
+        UNKNOWN_GREY
+    } else {
+        round_to_u8(255.0 * (1.0 - p.clamp(0.0, 1.0)))
+    };
+    Rgb([g, g, g])
 }
 
 /// The length of a map's scale bar, metres: the round length (1, 2 or 5 × a power of ten)
@@ -540,14 +543,15 @@ fn corners(img_w: u32, img_h: u32, w: u32, h: u32, margin: u32, prefer: [usize; 
     })
 }
 
-/// How much of the picture a box would hide: trajectory pixels weigh most, then mapped
-/// (known) cells; unknown cells cost nothing.
-fn hidden(base: &RgbImage, grey: &RgbImage, r: Rect) -> u64 {
+/// How much of the picture a box would hide: trajectory pixels (where the rendered map
+/// differs from its cells' grey) weigh most, then mapped (known) cells; unknown cells cost
+/// nothing.
+fn hidden(img: &RgbImage, map: &OccupancyImage, r: Rect) -> u64 {
     let mut cost = 0;
     for y in r.y..r.y + r.h {
         for x in r.x..r.x + r.w {
-            let g = grey.get_pixel(x, y);
-            if base.get_pixel(x, y) != g {
+            let g = &grey_pixel(map, x, y);
+            if img.get_pixel(x, y) != g {
                 cost += 1000;
             } else if g.0 != [UNKNOWN_GREY; 3] {
                 cost += 1;
@@ -571,9 +575,6 @@ fn draw_overlay(img: &mut RgbImage, map: &OccupancyImage, trajectories: &[MapLin
         .map(|(label, poses, colour)| (*label, pixels(map, poses), *colour))
         .filter(|(_, p, _)| !p.is_empty())
         .collect();
-    let grey = render_map(map, &[]);
-    let base = img.clone();
-
     // Legend: a line per trajectory, then the start and end markers.
     let labels: Vec<&str> = drawn.iter().map(|d| d.0).chain(["start", "end"]).collect();
     let chars = labels.iter().map(|l| l.chars().count()).max().unwrap_or(0) as u32;
@@ -594,15 +595,23 @@ fn draw_overlay(img: &mut RgbImage, map: &OccupancyImage, trajectories: &[MapLin
         return out;
     }
     // Where several corners hide as little, the legend goes top right, the bar bottom left.
-    let best = |bw: u32, bh: u32, prefer: [usize; 4], taken: &[Rect]| {
-        corners(w, h, bw, bh, margin, prefer)
+    // What each corner would hide is judged on the map and trajectories alone, before any
+    // marker or panel is drawn: costed up front instead of on a copy of the whole image.
+    let candidates = |with: bool, bw: u32, bh: u32, prefer: [usize; 4]| {
+        with.then(|| corners(w, h, bw, bh, margin, prefer).map(|c| (c, hidden(img, map, c))))
+    };
+    let legend_corners = candidates(with_legend, legend_w, legend_h, [1, 0, 3, 2]);
+    let scale_corners = candidates(with_scale, scale_w, scale_h, [2, 3, 0, 1]);
+    let best = |corners: Option<[(Rect, u64); 4]>, taken: &[Rect]| {
+        corners?
             .into_iter()
-            .filter(|c| {
+            .filter(|(c, _)| {
                 !taken.iter().any(|t| {
                     c.x < t.x + t.w && t.x < c.x + c.w && c.y < t.y + t.h && t.y < c.y + c.h
                 })
             })
-            .min_by_key(|c| hidden(&base, &grey, *c))
+            .min_by_key(|(_, cost)| *cost)
+            .map(|(c, _)| c)
     };
     let marker = 6 * s + 3;
     if with_legend {
@@ -628,7 +637,7 @@ fn draw_overlay(img: &mut RgbImage, map: &OccupancyImage, trajectories: &[MapLin
                 });
             }
         }
-        if let Some(r) = best(legend_w, legend_h, [1, 0, 3, 2], &[]) {
+        if let Some(r) = best(legend_corners, &[]) {
             panel(img, r);
             for (i, text) in labels.iter().enumerate() {
                 let y = r.y + gap + i as u32 * (line + gap);
@@ -661,7 +670,7 @@ fn draw_overlay(img: &mut RgbImage, map: &OccupancyImage, trajectories: &[MapLin
     }
     if with_scale {
         let taken: Vec<Rect> = out.legend.into_iter().collect();
-        if let Some(r) = best(scale_w, scale_h, [2, 3, 0, 1], &taken) {
+        if let Some(r) = best(scale_corners, &taken) {
             panel(img, r);
             draw_text(img, r.x + gap, r.y + gap, &label, s);
             let y = r.y + gap + 8 * s + gap;

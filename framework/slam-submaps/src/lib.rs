@@ -319,6 +319,9 @@ pub struct SubmapGraphStore {
     precomputations_built: u64,
     precomputation_peak: usize,
     precomputations_freed: u64,
+    /// The precomputations' bytes and the store's at the end of input, before `finish` freed
+    /// the precomputations: what `stats` reports from then on.
+    held_at_finish: Option<(usize, usize)>,
     /// First node of each trajectory (a loaded state's, then this run's).
     trajectory_starts: Vec<usize>,
     /// Submaps and nodes of a loaded state: held fixed in the graph.
@@ -382,6 +385,7 @@ impl SubmapGraphStore {
             optimizations: 0,
             precomputations_built: 0,
             precomputation_peak: 0,
+            held_at_finish: None,
             precomputations_freed: 0,
             trajectory_starts: vec![0],
             frozen: (0, 0),
@@ -1877,6 +1881,17 @@ impl MapStore for SubmapGraphStore {
     fn finish(&mut self) -> Result<()> {
         self.join_constraints();
         self.want_graph = !self.nodes.is_empty();
+        // No submap is matched after the end of input: the branch-and-bound stacks are freed
+        // before the map is composed and rasterised (on a large map they are a third of the
+        // store). A store loaded again (`--continue`) builds them anew, as after a budget free.
+        self.held_at_finish = Some((self.precomputation_bytes(), self.memory_bytes()));
+        for sm in &mut self.submaps {
+            sm.search = None;
+            sm.freed = None;
+        }
+        for f in &mut self.full_searches {
+            *f = None;
+        }
         Ok(())
     }
 
@@ -1946,7 +1961,9 @@ impl MapStore for SubmapGraphStore {
                 .flat_map(|(_, b)| b.wait())
                 .map(|m| m.evaluations)
                 .sum::<u64>();
-        let stack_bytes = self.precomputation_bytes();
+        let (stack_bytes, memory_bytes) = self
+            .held_at_finish
+            .unwrap_or_else(|| (self.precomputation_bytes(), self.memory_bytes()));
         let intra = self
             .constraints
             .iter()
@@ -1977,7 +1994,7 @@ impl MapStore for SubmapGraphStore {
                 self.precomputations_freed as f64,
             ),
             ("optimizations".into(), self.optimizations as f64),
-            ("memory_bytes".into(), self.memory_bytes() as f64),
+            ("memory_bytes".into(), memory_bytes as f64),
         ];
         if self.p.fresh_submaps_count > 0 && !self.localizing() {
             out.extend([

@@ -630,16 +630,16 @@ fn compose_over_one_box(s: &SubmapGraphStore) -> TiledGrid {
     out
 }
 
-#[test]
-fn the_tile_by_tile_composition_is_the_dense_one_bit_for_bit() {
+/// Five finished submaps of random two-layer grids at overlapping, rotated and offset poses,
+/// some crossing tile borders off the grid's 32-cell lattice; the second layer says which
+/// submap wrote a cell.
+fn store_of_random_submaps() -> SubmapGraphStore {
     let mut s = SubmapGraphStore::new(SubmapParams::default());
     let layout = CellLayout {
         names: vec!["occupancy".into(), "hits".into()],
         defaults: vec![0.5, 0.0],
     };
     s.init(&layout, &Pose2::IDENTITY).unwrap();
-    // Overlapping, rotated and offset submaps, some crossing tile borders off the grid's
-    // 32-cell lattice, with a second layer whose value says which submap wrote it last.
     let poses = [
         (Pose2::new(0.0, 0.0, 0.0), Pose2::new(0.0, 0.0, 0.0)),
         (Pose2::new(1.3, 0.2, 0.0), Pose2::new(1.31, 0.17, 0.05)),
@@ -675,6 +675,12 @@ fn the_tile_by_tile_composition_is_the_dense_one_bit_for_bit() {
             trimmed: false,
         });
     }
+    s
+}
+
+#[test]
+fn the_tile_by_tile_composition_is_the_dense_one_bit_for_bit() {
+    let s = store_of_random_submaps();
     let (tiles, reference) = (s.compose(s.submaps.len()), compose_over_one_box(&s));
     let (a, b) = (tiles.view(), reference.view());
     assert_eq!(a.geometry(), b.geometry());
@@ -694,4 +700,44 @@ fn the_tile_by_tile_composition_is_the_dense_one_bit_for_bit() {
         .flat_map(|(_, t)| t.chunks(2).map(|c| c[1]).collect::<Vec<_>>())
         .collect();
     assert!(second.contains(&5.0) && second.contains(&2.0));
+}
+
+#[test]
+fn finish_frees_the_precomputations_and_reports_them_as_they_were() {
+    let mut s = store_of_random_submaps();
+    let lc = test_loop_closure();
+    for sm in &mut s.submaps {
+        let prepared = lc.prepare(&sm.grid.view()).unwrap();
+        sm.search = Some((Arc::new(prepared), Arc::new(sm.grid.clone())));
+    }
+    let held = s.precomputation_bytes();
+    assert!(held > 0);
+    let stat = |s: &SubmapGraphStore, k: &str| {
+        s.stats()
+            .into_iter()
+            .find(|(n, _)| n == k)
+            .map(|(_, v)| v)
+            .unwrap()
+    };
+    let memory = stat(&s, "memory_bytes");
+    let map = s.compose(s.submaps.len());
+    s.finish().unwrap();
+    assert!(
+        s.submaps
+            .iter()
+            .all(|m| m.search.is_none() && m.freed.is_none())
+    );
+    assert_eq!(s.precomputation_bytes(), 0);
+    // The statistics describe the store at the end of input.
+    assert_eq!(stat(&s, "precomputation_bytes"), held as f64);
+    assert_eq!(stat(&s, "memory_bytes"), memory);
+    // The map is composed from the grids, not the stacks: the same after.
+    let after = s.compose(s.submaps.len());
+    let tiles = |g: &TiledGrid| {
+        g.view()
+            .written_tiles()
+            .map(|(k, t)| (k, t.iter().map(|v| v.to_bits()).collect::<Vec<_>>()))
+            .collect::<Vec<_>>()
+    };
+    assert!(tiles(&map) == tiles(&after));
 }
