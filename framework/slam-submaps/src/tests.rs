@@ -429,6 +429,15 @@ fn a_matcher_error_in_a_background_match_is_raised_at_the_join_naming_the_step()
     assert!(msg.contains("prepared for 0 loop-closure steps"), "{msg}");
 }
 
+/// A statistic the store reports.
+fn stat(s: &SubmapGraphStore, k: &str) -> f64 {
+    s.stats()
+        .into_iter()
+        .find(|(n, _)| n == k)
+        .map(|(_, v)| v)
+        .unwrap()
+}
+
 /// Drives 6 m out and back along a line, each node writing a 1 m² patch of known cells
 /// around it into its submaps, optimising (poses kept) every 4 nodes; returns the store.
 fn out_and_back(fresh_submaps_count: u32) -> SubmapGraphStore {
@@ -481,13 +490,6 @@ fn the_overlapping_submaps_trimmer_removes_covered_submaps_with_their_own_nodes(
     let trimmed: Vec<usize> = (0..on.submaps.len())
         .filter(|&i| on.submaps[i].trimmed)
         .collect();
-    let stat = |s: &SubmapGraphStore, k: &str| {
-        s.stats()
-            .into_iter()
-            .find(|(n, _)| n == k)
-            .map(|(_, v)| v)
-            .unwrap()
-    };
     eprintln!(
         "{} of {} submaps trimmed ({trimmed:?}), {} nodes, {} constraints; memory {} → {} B",
         trimmed.len(),
@@ -712,13 +714,6 @@ fn finish_frees_the_precomputations_and_reports_them_as_they_were() {
     }
     let held = s.precomputation_bytes();
     assert!(held > 0);
-    let stat = |s: &SubmapGraphStore, k: &str| {
-        s.stats()
-            .into_iter()
-            .find(|(n, _)| n == k)
-            .map(|(_, v)| v)
-            .unwrap()
-    };
     let memory = stat(&s, "memory_bytes");
     let map = s.compose(s.submaps.len());
     s.finish().unwrap();
