@@ -792,6 +792,26 @@ impl TiledGrid {
         }
     }
 
+    /// Whether the two grids are one map: the same table, layers and refusals, and every tile
+    /// the same shared tile (as right after a clone). Writing the same input into both then
+    /// gives the same map.
+    pub fn shares_every_tile_with(&self, other: &TiledGrid) -> bool {
+        self.geometry == other.geometry
+            && self.layers == other.layers
+            && self.defaults == other.defaults
+            && self.refused == other.refused
+            && self.tiles.len() == other.tiles.len()
+            && self
+                .tiles
+                .iter()
+                .zip(&other.tiles)
+                .all(|(a, b)| match (a, b) {
+                    (Some(a), Some(b)) => Arc::ptr_eq(a, b),
+                    (None, None) => true,
+                    _ => false,
+                })
+    }
+
     fn tile(&self, key: TileKey) -> Option<&Arc<Tile>> {
         let g = &self.geometry;
         let (tx, ty) = (

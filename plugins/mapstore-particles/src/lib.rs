@@ -24,6 +24,7 @@ Each particle has a pose, a weight, a map and a node of a trajectory tree:
   replicates the best particle N times, weights reset, as GMapping starts from one map.
 */
 
+use std::collections::HashMap;
 use std::sync::Arc;
 
 use slam_core::capabilities::Capability;
@@ -111,6 +112,10 @@ pub struct ParticleStore {
     /// The set's size and tile counts at the end of input: `finish` keeps only the best
     /// particle, and `stats` reports the set as it was.
     at_finish: Option<SetCounts>,
+    /// Particles given no insertion target this step, each `(copy, source)`: at the same pose
+    /// with the same map as an earlier particle, they take its map once the scan is in
+    /// (`end_step`).
+    copies: Vec<(usize, usize)>,
 }
 
 /// What `stats` reports of the particle set as a whole.
@@ -153,6 +158,7 @@ impl ParticleStore {
             memory_bound: 0,
             previous: Vec::new(),
             at_finish: None,
+            copies: Vec::new(),
             params,
         }
     }
@@ -196,6 +202,13 @@ impl ParticleStore {
         distinct.sort_unstable();
         distinct.dedup();
         (distinct.len(), total)
+    }
+
+    /// Gives each particle left out of the last insertion the map of the particle it copies.
+    fn share_copies(&mut self) {
+        for (copy, source) in std::mem::take(&mut self.copies) {
+            self.particles[copy].grid = self.particles[source].grid.clone();
+        }
     }
 
     /// The set's counts as `stats` reports them: those at `finish` once it has run.
@@ -345,6 +358,7 @@ impl MapStore for ParticleStore {
 
     fn update(&mut self, step: &StepInfo, updates: &[HypothesisUpdate]) -> Result<()> {
         self.check_init("an update")?;
+        self.share_copies();
         if updates.len() != self.particles.len() {
             return Err(SlamError::new(format!(
                 "the particles map store has {} particles and got {} updates",
@@ -432,11 +446,35 @@ impl MapStore for ParticleStore {
         }
         self.check_memory(footprints)?;
         self.inserted |= footprints.iter().any(|f| !f.is_empty());
+        self.share_copies();
+        // Particles at the same pose with the same map (copies of one parent right after a
+        // resampling, or every particle at the first scan) would write the same cells with
+        // the same values: the scan goes into the first of them only, and the others take
+        // its map in `end_step`, so they keep sharing its tiles instead of each copying them.
+        let mut first_at: HashMap<[u64; 3], Vec<usize>> = HashMap::new();
+        for (h, p) in self.particles.iter().enumerate() {
+            let key = [
+                p.pose.x.to_bits(),
+                p.pose.y.to_bits(),
+                p.pose.theta.to_bits(),
+            ];
+            let firsts = first_at.entry(key).or_default();
+            let source = firsts.iter().copied().find(|&f| {
+                footprints[f] == footprints[h]
+                    && self.particles[f].grid.shares_every_tile_with(&p.grid)
+            });
+            match source {
+                Some(f) => self.copies.push((h, f)),
+                None => firsts.push(h),
+            }
+        }
+        let copies = &self.copies;
         Ok(self
             .particles
             .iter_mut()
             .zip(footprints)
             .enumerate()
+            .filter(|(h, _)| !copies.iter().any(|&(c, _)| c == *h))
             .map(|(h, (p, fp))| InsertionTarget {
                 hypothesis: h as u32,
                 pose: p.pose,
@@ -446,10 +484,16 @@ impl MapStore for ParticleStore {
             .collect())
     }
 
+    fn end_step(&mut self, _step: &StepInfo) -> Result<()> {
+        self.share_copies();
+        Ok(())
+    }
+
     /// End of input: only the best particle is kept. The result is its map and trajectory
     /// (GMapping's output, and what `save_state` writes); the other particles' own tiles,
     /// most of a long run's memory, are freed before the map is rasterised and written.
     fn finish(&mut self) -> Result<()> {
+        self.share_copies();
         if self.particles.len() > 1 {
             self.at_finish = Some(self.set_counts());
             let best = self.best();

@@ -121,21 +121,40 @@ fn copies_share_map_tiles_until_they_write() {
     let p = s.particles();
     assert!(p[0].grid.shares_tile_with(&p[2].grid, keys[0]));
     assert_eq!(s.tile_counts(), (2, 6), "three maps, one set of tiles");
-    // Each copy writes one tile: only that tile is unshared.
+    // The three copies stand at one pose with one map: the scan goes into the first only, and
+    // the others take its map at the end of the step, so the written tile stays shared.
     let fps = vec![vec![keys[0]]; 3];
-    for mut t in s.insertion_targets(&fps).unwrap() {
-        t.grid.cell_mut(5, 5).unwrap()[1] = t.hypothesis as f32;
+    let targets = s.insertion_targets(&fps).unwrap();
+    let targeted: Vec<u32> = targets.iter().map(|t| t.hypothesis).collect();
+    assert_eq!(targeted, [0], "one insertion for the three copies");
+    for mut t in targets {
+        t.grid.cell_mut(5, 5).unwrap()[1] = 7.0;
     }
+    s.end_step(&step(1)).unwrap();
     let p = s.particles();
-    assert!(!p[0].grid.shares_tile_with(&p[1].grid, keys[0]));
-    assert!(p[0].grid.shares_tile_with(&p[1].grid, keys[1]));
-    assert_eq!(p[0].grid.allocated_tiles(), 2);
-    assert_eq!(s.tile_counts(), (4, 6));
+    assert!(p[0].grid.shares_tile_with(&p[2].grid, keys[0]));
+    assert!(p[0].grid.shares_every_tile_with(&p[1].grid));
+    assert_eq!(
+        s.tile_counts(),
+        (2, 6),
+        "the parent's written tile is freed"
+    );
     assert_eq!(
         s.matching_grid(2).unwrap().get(1, 1, 0),
         1.0,
         "history kept"
     );
+    assert_eq!(s.matching_grid(2).unwrap().get(1, 5, 5), 7.0);
+    // Once their poses differ, each writes its own copy of the tile.
+    s.update(&step(2), &updates(&[0.0, 0.0, 0.0])).unwrap();
+    for mut t in s.insertion_targets(&fps).unwrap() {
+        t.grid.cell_mut(5, 5).unwrap()[1] = t.hypothesis as f32;
+    }
+    s.end_step(&step(2)).unwrap();
+    let p = s.particles();
+    assert!(!p[0].grid.shares_tile_with(&p[1].grid, keys[0]));
+    assert!(p[0].grid.shares_tile_with(&p[1].grid, keys[1]));
+    assert_eq!(s.tile_counts(), (4, 6));
     assert_eq!(s.matching_grid(2).unwrap().get(1, 5, 5), 2.0);
 }
 
@@ -224,6 +243,8 @@ fn insertions_beyond_the_memory_budget_are_refused_before_they_allocate() {
     let row = |y: i32| -> Vec<TileKey> { (0..10).map(|x| TileKey { tx: x, ty: y }).collect() };
     // Four particles, ten tiles each per scan: one scan's maps take 40 tiles.
     let mut s = store(4, 0.0);
+    // At four poses: particles at one pose with one map would take a single insertion.
+    s.update(&step(0), &updates(&[0.0; 4])).unwrap();
     s.budget = Some(3 * 40 * tile + 1000);
     let fp = |y: i32| vec![row(y); 4];
     s.insertion_targets(&fp(0)).unwrap();
